@@ -1,0 +1,99 @@
+"""The curved map, its inverse and the curved density (Eqs. 3.6–3.16, 3.8)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.stats import multivariate_normal
+
+from tests.conftest import random_curved_params
+from torchcgmm.kernels import (
+    bend,
+    curved_log_prob,
+    curved_map,
+    curved_map_inverse,
+    quadratic_features,
+    unbend,
+)
+from torchcgmm.kernels.curved import curved_log_prob_expanded
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), d=st.integers(1, 6), curvature=st.floats(0.0, 5.0))
+def test_inverse_of_curved_map_is_identity(seed, d, curvature):
+    centers, rotations, _, curvatures = random_curved_params(K=4, d=d, seed=seed, curvature=curvature)
+    X = torch.randn(50, d, generator=torch.Generator().manual_seed(seed), dtype=torch.float64) * 4
+    Z = curved_map(X, centers, rotations, curvatures)
+    assert Z.shape == (50, 4, d)
+    back = curved_map_inverse(Z, centers, rotations, curvatures)
+    torch.testing.assert_close(back, X[:, None, :].expand_as(back), rtol=1e-10, atol=1e-9)
+
+
+def test_bend_moves_only_the_non_principal_coordinates():
+    u = torch.tensor([[[2.0, 1.0, -1.0]]], dtype=torch.float64)
+    a = torch.tensor([[0.0, 0.5, -0.25]], dtype=torch.float64)
+    torch.testing.assert_close(bend(u, a), torch.tensor([[[2.0, 3.0, -2.0]]], dtype=torch.float64))
+    torch.testing.assert_close(unbend(bend(u, a), a), u)
+
+
+def test_curved_map_is_volume_preserving():
+    centers, rotations, _, curvatures = random_curved_params(K=1, d=3, seed=3, curvature=2.0)
+    x = torch.tensor([0.3, -1.2, 2.0], dtype=torch.float64)
+    jacobian = torch.autograd.functional.jacobian(
+        lambda v: curved_map(v[None], centers, rotations, curvatures)[0, 0], x
+    )
+    assert torch.linalg.det(jacobian).abs().item() == pytest.approx(1.0, abs=1e-12)
+
+
+def test_zero_curvature_is_exactly_the_flat_gaussian():
+    centers, rotations, variances, curvatures = random_curved_params(K=3, d=4, seed=1)
+    curvatures.zero_()
+    X = torch.randn(200, 4, dtype=torch.float64) * 3
+    ours = curved_log_prob(X, centers, rotations, variances, curvatures)
+    for k in range(3):
+        covariance = rotations[k].T @ torch.diag(variances[k]) @ rotations[k]
+        expected = multivariate_normal(centers[k].numpy(), covariance.numpy()).logpdf(X.numpy())
+        np.testing.assert_allclose(ours[:, k].numpy(), expected, rtol=1e-12, atol=1e-10)
+
+
+def test_curved_density_integrates_to_one_in_2d():
+    # A strongly bent component (at 6σ along its axis the curve is 32 units off it); trapezoidal
+    # rule on a 2401² grid over [-40, 40]². Tolerance 1e-5 covers the grid error; the mass
+    # outside the box is below 1e-8.
+    centers = torch.tensor([[0.5, -0.3]], dtype=torch.float64)
+    angle = 0.4
+    rotations = torch.tensor([[[math.cos(angle), math.sin(angle)], [-math.sin(angle), math.cos(angle)]]],
+                             dtype=torch.float64)
+    variances = torch.tensor([[1.0, 0.05]], dtype=torch.float64)
+    curvatures = torch.tensor([[0.0, 0.9]], dtype=torch.float64)
+    grid = torch.linspace(-40, 40, 2401, dtype=torch.float64)
+    xx, yy = torch.meshgrid(grid, grid, indexing="ij")
+    X = torch.stack([xx.reshape(-1), yy.reshape(-1)], dim=1)
+    density = curved_log_prob(X, centers, rotations, variances, curvatures)[:, 0].exp().reshape(2401, 2401)
+    mass = torch.trapezoid(torch.trapezoid(density, grid, dim=1), grid).item()
+    assert mass == pytest.approx(1.0, abs=1e-5)
+
+
+@pytest.mark.parametrize("curvature", [0.0, 0.5, 3.0])
+def test_expanded_density_equals_direct(curvature):
+    centers, rotations, variances, curvatures = random_curved_params(K=5, d=3, seed=7, curvature=curvature)
+    X = torch.randn(300, 3, dtype=torch.float64) * 3 + 1.0
+    shift = X.mean(dim=0)
+    direct = curved_log_prob(X, centers, rotations, variances, curvatures)
+    expanded = curved_log_prob_expanded(
+        X, centers, rotations, variances, curvatures, quadratic_features(X - shift), shift
+    )
+    torch.testing.assert_close(expanded, direct, rtol=1e-9, atol=1e-8)
+
+
+def test_density_follows_input_dtype_and_device(device):
+    centers, rotations, variances, curvatures = (
+        t.to(device=device, dtype=torch.float32) for t in random_curved_params(K=2, d=3, seed=2)
+    )
+    X = torch.randn(10, 3, device=device)
+    out = curved_log_prob(X, centers, rotations, variances, curvatures)
+    assert out.dtype == torch.float32 and out.device.type == device.type
+    assert bool(torch.isfinite(out).all())

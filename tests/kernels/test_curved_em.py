@@ -1,0 +1,85 @@
+"""Alg. 1 (one CGM), the full-EM M-step and the profile frame update."""
+
+import numpy as np
+import pytest
+import torch
+
+from tests.conftest import TRUE_BENT
+from torchcgmm.datasets import sample_curved_mixture
+from torchcgmm.kernels import (
+    curved_log_prob,
+    fit_curved_gaussians,
+    full_em_m_step,
+    optimize_frames,
+    profile_log_likelihood,
+    weighted_moments,
+)
+
+
+def _one_component(n=4000, curvature=0.5, seed=0):
+    k = slice(0, 1)
+    X, _ = sample_curved_mixture(
+        [1.0], TRUE_BENT["centers"][k], TRUE_BENT["rotations"][k], [[1.0, 0.01]], [[0.0, curvature]], n, seed
+    )
+    return torch.tensor(X)
+
+
+def test_algorithm_1_recovers_a_mildly_curved_gaussian():
+    X = _one_component(curvature=0.3)
+    params, log_likelihood, n_iter = fit_curved_gaussians(X, variance_update="diagonal")
+    assert params["curvatures"][0, 1].item() == pytest.approx(0.3, abs=0.03)
+    assert params["variances"][0, 0].item() == pytest.approx(1.0, rel=0.1)
+    assert bool(torch.isfinite(log_likelihood).all()) and n_iter >= 1
+
+
+def test_profile_objective_equals_the_refitted_expected_log_likelihood():
+    X = _one_component()
+    resp = torch.ones(len(X), 1, dtype=torch.float64)
+    moments = weighted_moments(X, resp)
+    centers = torch.tensor([[0.1, 0.05]], dtype=torch.float64)
+    rotations = torch.tensor(TRUE_BENT["rotations"][:1])
+    profile = profile_log_likelihood(X, resp, moments, centers, rotations, 0.0)
+    # Refit a and S for this frame through the full-EM formulas, then evaluate Σ log N_c.
+    from torchcgmm.kernels import curved_curvatures, curved_moments, curved_variances
+
+    frame = curved_moments(X, resp, moments, centers, rotations)
+    a = curved_curvatures(frame, torch.zeros(1, 2, dtype=torch.float64))
+    s = curved_variances(frame, a, 0.0)
+    exact = curved_log_prob(X, centers, rotations, s, a).sum()
+    constant = -0.5 * len(X) * 2 * (1 + np.log(2 * np.pi))
+    assert profile.item() + constant == pytest.approx(exact.item(), rel=1e-10)
+
+
+def test_optimize_frames_never_lowers_the_objective():
+    X = _one_component(curvature=0.6)
+    resp = torch.ones(len(X), 1, dtype=torch.float64)
+    moments = weighted_moments(X, resp)
+    angle = 0.5  # start 0.5 rad off the true axis
+    start = torch.tensor([[[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]]])
+    centers = torch.tensor([[0.3, -0.2]], dtype=torch.float64)
+    before = profile_log_likelihood(X, resp, moments, centers, start, 1e-6)
+    new_centers, new_rotations = optimize_frames(X, resp, moments, centers, start, reg_covar=1e-6, max_steps=30)
+    after = profile_log_likelihood(X, resp, moments, new_centers, new_rotations, 1e-6)
+    assert after.item() > before.item()
+    assert abs(new_rotations[0, 0, 0].item()) == pytest.approx(1.0, abs=1e-2)  # back on the x axis
+    torch.testing.assert_close(new_rotations @ new_rotations.mT, torch.eye(2, dtype=torch.float64)[None])
+
+
+@pytest.mark.parametrize("frame_update", ["profile", "thesis"])
+def test_empty_component_is_frozen_without_nan(frame_update):
+    X = _one_component(n=200)
+    resp = torch.zeros(len(X), 2, dtype=torch.float64)
+    resp[:, 0] = 1.0  # component 1 holds no membership at all
+    params = {
+        "centers": torch.tensor([[0.0, 0.0], [50.0, 50.0]], dtype=torch.float64),
+        "rotations": torch.eye(2, dtype=torch.float64).expand(2, 2, 2).clone(),
+        "variances": torch.ones(2, 2, dtype=torch.float64),
+        "curvatures": torch.zeros(2, 2, dtype=torch.float64),
+    }
+    new = full_em_m_step(
+        X, resp, torch.ones(len(X), dtype=torch.float64), params, reg_covar=1e-6,
+        frame_update=frame_update, empty_threshold=1e-6,
+    )
+    for name, value in new.items():
+        assert bool(torch.isfinite(value).all()), name
+        torch.testing.assert_close(value[1], params[name][1])

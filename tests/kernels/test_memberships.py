@@ -1,0 +1,63 @@
+"""Posterior and fuzzy memberships (Eqs. 4.4, 4.17; SPEC §2)."""
+
+import pytest
+import torch
+
+from torchcgmm.kernels import log_fuzzy_memberships, log_posterior, memberships
+
+
+@pytest.fixture
+def weighted_log_prob():
+    return torch.randn(200, 5, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 30
+
+
+def test_posterior_is_softmax_and_log_norm_is_logsumexp(weighted_log_prob):
+    resp, log_norm = memberships(weighted_log_prob)
+    torch.testing.assert_close(resp, torch.softmax(weighted_log_prob, dim=1))
+    torch.testing.assert_close(log_norm, torch.logsumexp(weighted_log_prob, dim=1))
+
+
+def test_fuzziness_two_equals_the_posterior(weighted_log_prob):
+    fuzzy, _ = memberships(weighted_log_prob, fuzziness=2.0)
+    posterior, _ = memberships(weighted_log_prob)
+    torch.testing.assert_close(fuzzy, posterior, rtol=0, atol=1e-15)
+
+
+def test_fuzzy_matches_the_thesis_formula_where_it_is_computable():
+    # Eq. 4.17 with d²_ik = 1 / (π_k N_c): ψ_ik = 1 / Σ_j (d²_ik / d²_ij)^(1/(m-1)).
+    ell = torch.randn(50, 4, dtype=torch.float64)
+    m = 1.5
+    d2 = 1.0 / ell.exp()
+    expected = 1.0 / ((d2[:, :, None] / d2[:, None, :]) ** (1.0 / (m - 1))).sum(dim=2)
+    torch.testing.assert_close(memberships(ell, m)[0], expected)
+
+
+def test_fuzziness_close_to_one_is_finite_and_nearly_hard(weighted_log_prob):
+    resp, log_norm = memberships(weighted_log_prob, fuzziness=1.01)
+    assert bool(torch.isfinite(resp).all()) and bool(torch.isfinite(log_norm).all())
+    torch.testing.assert_close(resp.sum(dim=1), torch.ones(200, dtype=torch.float64))
+    assert bool((resp.max(dim=1).values > 0.999).all())
+
+
+def test_large_fuzziness_tends_to_uniform(weighted_log_prob):
+    resp, _ = memberships(weighted_log_prob / 30, fuzziness=1e6)
+    torch.testing.assert_close(resp, torch.full_like(resp, 0.2), atol=1e-5, rtol=0)
+
+
+def test_log_norm_does_not_depend_on_fuzziness(weighted_log_prob):
+    _, a = memberships(weighted_log_prob, fuzziness=1.2)
+    _, b = log_posterior(weighted_log_prob)
+    torch.testing.assert_close(a, torch.logsumexp(weighted_log_prob, 1))
+    torch.testing.assert_close(b, a)
+
+
+def test_overwrite_reuses_memory_and_keeps_layout(weighted_log_prob):
+    column_major = weighted_log_prob.T.contiguous().T
+    resp, _ = memberships(column_major, overwrite=True)
+    assert resp.data_ptr() == column_major.data_ptr()
+    torch.testing.assert_close(resp, torch.softmax(weighted_log_prob, dim=1))
+
+
+def test_invalid_fuzziness_raises():
+    with pytest.raises(ValueError, match="fuzziness must be > 1"):
+        log_fuzzy_memberships(torch.zeros(2, 2), 1.0)

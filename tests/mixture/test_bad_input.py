@@ -1,0 +1,195 @@
+"""Every error path: bad data and bad parameters get a message that names the problem and the fix."""
+
+import re
+
+import numpy as np
+import pytest
+import scipy.sparse
+import torch
+from sklearn.exceptions import NotFittedError
+
+from torchcgmm import CurvedGaussianMixture, GaussianMixture
+
+ESTIMATORS = [GaussianMixture, CurvedGaussianMixture]
+
+
+@pytest.fixture
+def X():
+    return np.random.default_rng(0).normal(size=(50, 3))
+
+
+@pytest.fixture(params=ESTIMATORS, ids=lambda c: c.__name__)
+def Estimator(request):
+    return request.param
+
+
+def test_nan_is_rejected_with_its_location(Estimator, X):
+    X[4, 2] = np.nan
+    with pytest.raises(ValueError, match=r"Input X contains NaN \(1 value, first at row 4, column 2\).*impute"):
+        Estimator(2).fit(X)
+
+
+def test_infinity_is_rejected(Estimator, X):
+    X[1, 0] = np.inf
+    with pytest.raises(ValueError, match=r"Input X contains infinity.*first at row 1, column 0"):
+        Estimator(2).fit(X)
+
+
+def test_nan_in_a_tensor_is_rejected(Estimator, X):
+    T = torch.tensor(X)
+    T[0, 0] = float("nan")
+    with pytest.raises(ValueError, match="Input X contains NaN"):
+        Estimator(2).fit(T)
+
+
+def test_one_dimensional_input_says_how_to_reshape(Estimator):
+    with pytest.raises(ValueError, match=re.escape("got a 1-D array of shape (10,)") + ".*reshape\\(-1, 1\\)"):
+        Estimator(1).fit(np.arange(10.0))
+
+
+def test_three_dimensional_input_says_how_to_stack(Estimator):
+    with pytest.raises(ValueError, match=re.escape("got a 3-D array of shape (2, 5, 3)") + ".*reshape"):
+        Estimator(1).fit(np.zeros((2, 5, 3)))
+
+
+def test_fewer_samples_than_components(Estimator, X):
+    with pytest.raises(ValueError, match="n_components = 5, n_samples = 3. Reduce n_components"):
+        Estimator(5).fit(X[:3])
+
+
+def test_a_single_sample_is_rejected(Estimator, X):
+    with pytest.raises(ValueError, match="needs at least 2 samples.*n_samples = 1"):
+        Estimator(1).fit(X[:1])
+
+
+def test_empty_input_is_rejected(Estimator):
+    with pytest.raises(ValueError, match=r"Found array with 0 sample\(s\)"):
+        Estimator(1).fit(np.zeros((0, 3)))
+
+
+def test_zero_variance_feature_without_regularisation_is_an_error(Estimator, X):
+    X[:, 1] = 3.0
+    with pytest.raises(ValueError, match=r"Feature\(s\) \[1\] of X have zero variance.*set reg_covar > 0"):
+        Estimator(2, reg_covar=0.0).fit(X)
+
+
+def test_zero_variance_feature_with_regularisation_warns(Estimator, X):
+    X[:, 1] = 3.0
+    with pytest.warns(UserWarning, match=r"Feature\(s\) \[1\] of X have zero variance.*VarianceThreshold"):
+        Estimator(2, random_state=0).fit(X)
+
+
+def test_collapsed_data_without_regularisation_names_the_fix(X):
+    X = np.repeat(X[:2], 25, axis=0)  # two distinct points, three components
+    with pytest.raises(ValueError, match="ill-defined empirical covariance.*increase reg_covar"):
+        GaussianMixture(3, reg_covar=0.0, random_state=0).fit(X)
+
+
+def test_a_changed_feature_count_at_predict_time(Estimator, X):
+    model = Estimator(2, random_state=0, max_iter=5).fit(X)
+    for method in ("predict", "predict_proba", "score_samples", "score", "bic", "aic"):
+        with pytest.raises(ValueError, match="X has 2 features, but .* is expecting 3 features"):
+            getattr(model, method)(X[:, :2])
+
+
+def test_a_changed_feature_count_with_warm_start(Estimator, X):
+    model = Estimator(2, random_state=0, max_iter=5, warm_start=True).fit(X)
+    with pytest.raises(ValueError, match="warm_start=True continues the previous fit.*warm_start=False"):
+        model.fit(X[:, :2])
+
+
+@pytest.mark.parametrize("method", ["predict", "predict_proba", "score_samples", "score", "bic", "aic"])
+def test_an_unfitted_estimator(Estimator, X, method):
+    with pytest.raises(NotFittedError, match="is not fitted yet. Call 'fit'"):
+        getattr(Estimator(2), method)(X)
+
+
+def test_sampling_an_unfitted_estimator(Estimator):
+    with pytest.raises(NotFittedError, match="is not fitted yet"):
+        Estimator(2).sample(3)
+
+
+def test_sampling_needs_a_positive_count(Estimator, X):
+    model = Estimator(2, random_state=0, max_iter=5).fit(X)
+    with pytest.raises(ValueError, match="Invalid value for 'n_samples': 0"):
+        model.sample(0)
+
+
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        ({"n_components": 0}, "The 'n_components' parameter of {name} must be an int in the range [1, inf). Got 0 instead."),
+        ({"n_components": 2.5}, "The 'n_components' parameter of {name} must be an int in the range [1, inf). Got 2.5 instead."),
+        ({"tol": -1.0}, "The 'tol' parameter of {name} must be a float in the range [0.0, inf). Got -1.0 instead."),
+        ({"reg_covar": float("nan")}, "The 'reg_covar' parameter of {name} must be a float in the range [0.0, inf). Got nan instead."),
+        ({"max_iter": -1}, "The 'max_iter' parameter of {name} must be an int in the range [0, inf). Got -1 instead."),
+        ({"n_init": 0}, "The 'n_init' parameter of {name} must be an int in the range [1, inf). Got 0 instead."),
+        ({"init_params": "grid"}, "The 'init_params' parameter of {name} must be a str among {{'k-means++', 'kmeans', 'random', 'random_from_data'}}. Got 'grid' instead."),
+        ({"random_state": "seed"}, "The 'random_state' parameter of {name} must be None, an int, a numpy RandomState/Generator or a torch.Generator. Got 'seed' instead."),
+        ({"warm_start": 1}, "The 'warm_start' parameter of {name} must be an instance of 'bool'. Got 1 instead."),
+        ({"device": 3.5}, "The 'device' parameter of {name} must be None, a str naming a torch device"),
+        ({"dtype": "int8"}, "The 'dtype' parameter of {name} must be None, 'float32', 'float64', torch.float32 or torch.float64. Got 'int8' instead."),
+    ],
+)
+def test_invalid_common_parameters(Estimator, X, params, message):
+    with pytest.raises(ValueError, match=re.escape(message.format(name=Estimator.__name__))):
+        Estimator(**params).fit(X)
+
+
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        ({"algorithm": "gibbs"}, "The 'algorithm' parameter of CurvedGaussianMixture must be a str among {'em_opt', 'full_em'}. Got 'gibbs' instead."),
+        ({"fuzziness": 1.0}, "The 'fuzziness' parameter of CurvedGaussianMixture must be None or a float in the range (1.0, inf). Got 1.0 instead."),
+        ({"variance_update": "svd"}, "The 'variance_update' parameter of CurvedGaussianMixture must be a str among {'diagonal', 'eigen'}. Got 'svd' instead."),
+        ({"frame_update": "pca"}, "The 'frame_update' parameter of CurvedGaussianMixture must be a str among {'profile', 'thesis'}. Got 'pca' instead."),
+        ({"frame_steps": -1}, "The 'frame_steps' parameter of CurvedGaussianMixture must be an int in the range [0, inf). Got -1 instead."),
+        ({"n_iter_no_change": 0}, "The 'n_iter_no_change' parameter of CurvedGaussianMixture must be None or an int in the range [1, inf). Got 0 instead."),
+        ({"monotone": "yes"}, "The 'monotone' parameter of CurvedGaussianMixture must be an instance of 'bool'. Got 'yes' instead."),
+    ],
+)
+def test_invalid_curved_parameters(X, params, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        CurvedGaussianMixture(**params).fit(X)
+
+
+def test_invalid_gaussian_parameters(X):
+    with pytest.raises(ValueError, match=re.escape("The 'covariance_type' parameter of GaussianMixture must be a str among {'diag', 'full'}. Got 'tied' instead.")):
+        GaussianMixture(covariance_type="tied").fit(X)
+
+
+def test_bad_initial_parameters(X):
+    with pytest.raises(ValueError, match=re.escape("The parameter 'means_init' should have the shape (2, 3), but got (2, 2).")):
+        GaussianMixture(2, means_init=np.zeros((2, 2))).fit(X)
+    with pytest.raises(ValueError, match="'weights_init' should be non-negative and sum to 1"):
+        GaussianMixture(2, weights_init=np.array([0.5, 0.6])).fit(X)
+    with pytest.raises(ValueError, match="precisions_init must be symmetric positive-definite"):
+        GaussianMixture(2, precisions_init=-np.ones((2, 3, 3))).fit(X)
+
+
+@pytest.mark.parametrize(
+    "weights, message",
+    [
+        (np.ones(49), r"sample_weight must have shape \(50,\) to match X; got shape \(49,\)"),
+        (-np.ones(50), "Negative values in sample_weight are not allowed"),
+        (np.full(50, np.nan), "sample_weight contains NaN or infinity"),
+        (np.zeros(50), "sample_weight is zero for every sample"),
+    ],
+)
+def test_bad_sample_weight(Estimator, X, weights, message):
+    with pytest.raises(ValueError, match=message):
+        Estimator(2).fit(X, sample_weight=weights)
+
+
+def test_unavailable_cuda_device_names_the_alternative(Estimator, X):
+    if torch.cuda.is_available():
+        pytest.skip("CUDA is available here")
+    with pytest.raises(ValueError, match="CUDA is not available on this machine; use device='cpu'"):
+        Estimator(2, device="cuda").fit(X)
+
+
+def test_sparse_and_complex_input(Estimator, X):
+    with pytest.raises(TypeError, match="Sparse data was passed"):
+        Estimator(2).fit(scipy.sparse.csr_matrix(X))
+    with pytest.raises(ValueError, match="Complex data not supported"):
+        Estimator(2).fit(torch.tensor(X, dtype=torch.complex128))

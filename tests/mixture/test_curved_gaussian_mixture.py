@@ -1,0 +1,171 @@
+"""torchcgmm.CurvedGaussianMixture: reductions, guarantees and behaviour on curved data."""
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from scipy.stats import kstest
+from sklearn.exceptions import ConvergenceWarning
+
+from tests.conftest import TRUE_BENT
+from torchcgmm import CurvedGaussianMixture, GaussianMixture
+from torchcgmm.kernels import curved_map
+
+
+def _fit(X, **kwargs):
+    kwargs.setdefault("random_state", 0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        return CurvedGaussianMixture(**kwargs).fit(X)
+
+
+def _set_truth(model):
+    for name in ("weights", "centers", "rotations", "variances", "curvatures"):
+        setattr(model, name + "_", torch.tensor(TRUE_BENT[name], dtype=torch.float64))
+    return model
+
+
+def test_zero_curvature_scores_exactly_like_the_flat_mixture(blobs):
+    cgmm = _fit(blobs, n_components=3)
+    cgmm.curvatures_ = torch.zeros_like(cgmm.curvatures_)
+    gmm = GaussianMixture(3).fit(blobs)  # only for a fitted object to overwrite
+    gmm.weights_ = cgmm.weights_
+    gmm.means_ = cgmm.centers_
+    gmm.covariances_ = cgmm.rotations_.mT @ torch.diag_embed(cgmm.variances_) @ cgmm.rotations_
+    gmm.precisions_cholesky_ = torch.linalg.inv(torch.linalg.cholesky(gmm.covariances_)).mT
+    np.testing.assert_allclose(cgmm.score_samples(blobs), gmm.score_samples(blobs), rtol=1e-10)
+
+
+@pytest.mark.parametrize("algorithm", ["full_em", "em_opt"])
+@pytest.mark.parametrize("frame_update", ["profile", "thesis"])
+def test_returns_its_best_iterate(bent, algorithm, frame_update):
+    X, _ = bent
+    cgmm = _fit(X, n_components=3, algorithm=algorithm, frame_update=frame_update, max_iter=60)
+    assert cgmm.lower_bound_ == pytest.approx(cgmm.score(X), rel=1e-10)
+    assert cgmm.lower_bound_ >= max(cgmm.lower_bounds_) - 1e-12
+    for name in cgmm._parameter_names:
+        assert bool(torch.isfinite(getattr(cgmm, name)).all()), name
+
+
+def test_beats_the_flat_mixture_in_bic_on_bent_clusters(bent):
+    X, _ = bent
+    gmm_bic = GaussianMixture(3, random_state=0, n_init=3).fit(X).bic(X)
+    cgmm = _fit(X, n_components=3)
+    # Generating parameters: BIC 3659; a GMM: ≈ 6730. Require a gain of > 2 nats per sample.
+    assert gmm_bic - cgmm.bic(X) > 2.0 * len(X)
+    np.testing.assert_allclose(np.sort(np.abs(cgmm.curvatures_[:, 1].numpy())), [0.6, 0.6, 0.6], atol=0.1)
+
+
+def test_profile_update_never_lowers_the_likelihood(bent):
+    X, _ = bent
+    cgmm = _fit(X, n_components=3, tol=0.0, max_iter=40, n_iter_no_change=None)
+    assert bool(np.all(np.diff(cgmm.lower_bounds_) >= -1e-9))
+
+
+def test_monotone_thesis_update_never_lowers_the_likelihood(bent):
+    X, _ = bent
+    cgmm = _fit(X, n_components=3, frame_update="thesis", monotone=True, tol=0.0, max_iter=40,
+                n_iter_no_change=None)
+    assert bool(np.all(np.diff(cgmm.lower_bounds_) >= -1e-6))
+
+
+def test_generating_parameters_are_a_fixed_point_of_the_profile_update(bent):
+    X, _ = bent
+    model = _set_truth(_fit(X, n_components=3, max_iter=0))
+    start = model.score(X)
+    model.set_params(warm_start=True, max_iter=20)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        model.fit(X)
+    assert model.score(X) >= start
+    np.testing.assert_allclose(model.curvatures_.numpy(), TRUE_BENT["curvatures"], atol=0.05)
+
+
+def test_same_seed_gives_an_identical_fit(bent):
+    X, _ = bent
+    a, b = _fit(X, n_components=3, random_state=4), _fit(X, n_components=3, random_state=4)
+    for name in a._parameter_names:
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_fuzziness_two_equals_the_posterior(bent):
+    X, _ = bent
+    posterior = _fit(X, n_components=3, max_iter=30)
+    fuzzy = _fit(X, n_components=3, max_iter=30, fuzziness=2.0)
+    np.testing.assert_allclose(fuzzy.lower_bounds_, posterior.lower_bounds_, rtol=1e-9)
+
+
+def test_fuzziness_close_to_one_stays_finite(bent):
+    X, _ = bent
+    cgmm = _fit(X, n_components=4, fuzziness=1.01, max_iter=50)
+    assert np.isfinite(cgmm.lower_bound_)
+    for name in cgmm._parameter_names:
+        assert bool(torch.isfinite(getattr(cgmm, name)).all()), name
+
+
+def test_em_opt_first_half_is_flat(bent):
+    X, _ = bent
+
+    class Recording(CurvedGaussianMixture):
+        def _m_step(self, data, resp, state):
+            super()._m_step(data, resp, state)
+            self.trace.append(self.curvatures_.abs().max().item())
+
+    cgmm = Recording(3, algorithm="em_opt", max_iter=10, tol=0.0, n_iter_no_change=None, random_state=0)
+    cgmm.trace = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        cgmm.fit(X)
+    assert cgmm.trace[:5] == [0.0] * 5
+    assert min(cgmm.trace[5:]) > 0.0
+
+
+def test_float32_agrees_with_float64(bent):
+    X, _ = bent
+    double = _fit(X, n_components=3)
+    single = _fit(X, n_components=3, dtype="float32")
+    assert single.centers_.dtype == torch.float32
+    # Same seed; float32 round-off in the frame optimisation. Tolerance: 1% of the mean LL.
+    assert single.score(X) == pytest.approx(double.score(X), rel=1e-2)
+
+
+def test_samples_are_exact_through_the_inverse_map(bent):
+    X, _ = bent
+    model = _set_truth(_fit(X, n_components=3, max_iter=0))
+    samples, labels = model.sample(20000)
+    for k in range(3):
+        z = curved_map(torch.tensor(samples[labels == k]), model.centers_[k:k + 1], model.rotations_[k:k + 1],
+                       model.curvatures_[k:k + 1])[:, 0]
+        standardized = z / model.variances_[k].sqrt()
+        for j in range(2):
+            assert kstest(standardized[:, j].numpy(), "norm").pvalue > 1e-3
+
+
+def test_bic_and_aic_use_the_documented_parameter_counts(bent):
+    X, _ = bent
+    cgmm = _fit(X, n_components=3, max_iter=5)
+    K, d = 3, 2
+    n_free = (K - 1) + K * d + K * d * (d + 1) // 2 + K * (d - 1)
+    assert cgmm.bic(X) == pytest.approx(-2 * cgmm.score(X) * len(X) + n_free * np.log(len(X)))
+    assert cgmm.aic(X) == pytest.approx(-2 * cgmm.score(X) * len(X) + 2 * n_free)
+
+
+def test_tensor_input_gives_tensor_output(bent, device):
+    X = torch.tensor(bent[0], device=device)
+    cgmm = _fit(X, n_components=3, max_iter=10)
+    assert cgmm.centers_.device.type == device.type
+    labels = cgmm.predict(X)
+    assert isinstance(labels, torch.Tensor) and labels.device.type == device.type
+    samples, _ = cgmm.sample(5)
+    assert isinstance(samples, torch.Tensor)
+
+
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_float32_fit_matches_cpu(bent):
+    X, _ = bent
+    cpu = _fit(X, n_components=3)
+    gpu = _fit(X, n_components=3, device="cuda", dtype="float32")
+    assert gpu.centers_.device.type == "cuda"
+    assert gpu.score(X) == pytest.approx(cpu.score(X), rel=1e-2)

@@ -1,0 +1,18 @@
+"""scikit-learn's estimator contract, check by check, for every estimator."""
+
+from sklearn.utils.estimator_checks import parametrize_with_checks
+
+from torchcgmm import CurvedGaussianMixture, GaussianMixture
+
+
+# No expected failures: every check of scikit-learn's suite passes as is.
+@parametrize_with_checks(
+    [
+        GaussianMixture(random_state=0),
+        GaussianMixture(covariance_type="diag", random_state=0),
+        CurvedGaussianMixture(random_state=0),
+        CurvedGaussianMixture(algorithm="em_opt", fuzziness=1.2, frame_update="thesis", random_state=0),
+    ]
+)
+def test_scikit_learn_estimator_contract(estimator, check):
+    check(estimator)

@@ -1,0 +1,126 @@
+"""torchcgmm.GaussianMixture against scikit-learn (the oracle) and its own contract."""
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.mixture import GaussianMixture as SklearnGaussianMixture
+
+from torchcgmm import GaussianMixture
+
+
+def _inits(X, K, covariance_type, seed=0):
+    reference = SklearnGaussianMixture(K, covariance_type=covariance_type, max_iter=2, random_state=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        reference.fit(X)
+    return dict(weights_init=reference.weights_, means_init=reference.means_ + 0.3,
+                precisions_init=reference.precisions_)
+
+
+@pytest.mark.parametrize("covariance_type", ["full", "diag"])
+def test_per_iteration_log_likelihood_matches_scikit_learn(blobs, covariance_type):
+    inits = _inits(blobs, 3, covariance_type)
+    kwargs = dict(covariance_type=covariance_type, max_iter=25, tol=0.0, **inits)
+    ours = GaussianMixture(3, **kwargs)
+    theirs = SklearnGaussianMixture(3, **kwargs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        ours.fit(blobs)
+        theirs.fit(blobs)
+    np.testing.assert_allclose(ours.lower_bounds_, theirs.lower_bounds_, rtol=1e-8)
+    np.testing.assert_allclose(ours.means_.numpy(), theirs.means_, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(ours.covariances_.numpy(), theirs.covariances_, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(ours.score_samples(blobs), theirs.score_samples(blobs), rtol=1e-9)
+    np.testing.assert_allclose(ours.predict_proba(blobs), theirs.predict_proba(blobs), atol=1e-8)
+    assert ours.bic(blobs) == pytest.approx(theirs.bic(blobs), rel=1e-9)
+    assert ours.aic(blobs) == pytest.approx(theirs.aic(blobs), rel=1e-9)
+
+
+def test_log_likelihood_never_decreases(bent):
+    X, _ = bent
+    gmm = GaussianMixture(4, random_state=0, tol=0.0, max_iter=60)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        gmm.fit(X)
+    assert bool(np.all(np.diff(gmm.lower_bounds_) >= -1e-12))
+    assert gmm.lower_bound_ == pytest.approx(gmm.score(X), rel=1e-12)
+
+
+def test_same_seed_gives_an_identical_fit(blobs):
+    a = GaussianMixture(3, random_state=5, n_init=2).fit(blobs)
+    b = GaussianMixture(3, random_state=5, n_init=2).fit(blobs)
+    assert torch.equal(a.means_, b.means_) and torch.equal(a.covariances_, b.covariances_)
+
+
+@pytest.mark.parametrize("init_params", ["kmeans", "k-means++", "random", "random_from_data"])
+def test_every_initialisation_fits(blobs, init_params):
+    gmm = GaussianMixture(3, init_params=init_params, random_state=0, max_iter=300).fit(blobs)
+    assert gmm.converged_ and gmm.score(blobs) > -5.0
+
+
+def test_integer_sample_weights_equal_repeated_samples(blobs):
+    weights = np.random.default_rng(0).integers(0, 4, size=len(blobs))
+    inits = _inits(blobs, 3, "full")
+    weighted = GaussianMixture(3, max_iter=20, tol=0, **inits)
+    repeated = GaussianMixture(3, max_iter=20, tol=0, **inits)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        weighted.fit(blobs, sample_weight=weights)
+        repeated.fit(np.repeat(blobs, weights, axis=0))
+    np.testing.assert_allclose(weighted.means_.numpy(), repeated.means_.numpy(), rtol=1e-9)
+    np.testing.assert_allclose(weighted.lower_bounds_, repeated.lower_bounds_, rtol=1e-10)
+
+
+def test_warm_start_continues_from_the_previous_fit(blobs):
+    gmm = GaussianMixture(3, random_state=0, max_iter=3, tol=0, warm_start=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        gmm.fit(blobs)
+        first = gmm.lower_bound_
+        gmm.fit(blobs)
+    assert gmm.lower_bounds_[0] == pytest.approx(first, rel=1e-12)
+
+
+def test_sampling_reproduces_the_mixture(blobs):
+    gmm = GaussianMixture(3, random_state=0).fit(blobs)
+    X, labels = gmm.sample(30000)
+    assert X.shape == (30000, 3) and labels.shape == (30000,)
+    assert bool(np.all(np.diff(labels) >= 0))
+    for k in range(3):
+        np.testing.assert_allclose(X[labels == k].mean(0), gmm.means_[k].numpy(), atol=0.05)
+        np.testing.assert_allclose(np.cov(X[labels == k].T), gmm.covariances_[k].numpy(), atol=0.06)
+
+
+def test_outputs_follow_the_input_type(blobs):
+    gmm = GaussianMixture(3, random_state=0).fit(blobs)
+    assert isinstance(gmm.predict(blobs), np.ndarray)
+    as_tensor = torch.tensor(blobs, dtype=torch.float32)
+    out = gmm.score_samples(as_tensor)
+    assert isinstance(out, torch.Tensor) and out.dtype == torch.float32
+    assert gmm.predict(as_tensor).dtype == torch.int64
+
+
+def test_float32_agrees_with_float64(blobs):
+    double = GaussianMixture(3, random_state=0).fit(blobs)
+    single = GaussianMixture(3, random_state=0, dtype="float32").fit(blobs)
+    assert single.means_.dtype == torch.float32
+    # Same seed, same path; float32 round-off only (tolerance 1e-4 on the mean log-likelihood).
+    assert single.score(blobs) == pytest.approx(double.score(blobs), rel=1e-4)
+
+
+def test_to_moves_the_fitted_tensors(blobs):
+    gmm = GaussianMixture(3, random_state=0).fit(blobs).to(dtype=torch.float32)
+    assert all(getattr(gmm, name).dtype == torch.float32 for name in gmm._parameter_names)
+    assert np.isfinite(gmm.score(blobs))
+
+
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_fit_matches_cpu(blobs):
+    cpu = GaussianMixture(3, random_state=0).fit(blobs)
+    gpu = GaussianMixture(3, random_state=0, device="cuda", dtype="float64").fit(blobs)
+    assert gpu.means_.device.type == "cuda"
+    assert gpu.score(blobs) == pytest.approx(cpu.score(blobs), rel=1e-8)

@@ -1,0 +1,338 @@
+"""Declarative parameter constraints and data checks whose messages name the problem and the fix.
+
+Parameter messages follow scikit-learn's wording, e.g. ``The 'n_components' parameter of
+CurvedGaussianMixture must be an int in the range [1, inf). Got 0 instead.``
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from sklearn.utils.validation import check_array
+
+from ._device import resolve_dtype
+
+
+# --------------------------------------------------------------------------------------------
+# Parameter constraints
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A numeric range; ``kind`` is ``numbers.Integral`` or ``numbers.Real``."""
+
+    kind: type
+    left: float | None
+    right: float | None
+    closed: str = "both"  # "left", "right", "both" or "neither"
+
+    def is_satisfied_by(self, value) -> bool:
+        if isinstance(value, bool) or not isinstance(value, self.kind):
+            return False
+        if isinstance(value, numbers.Real) and math.isnan(value):
+            return False
+        if self.left is not None:
+            if self.closed in ("left", "both"):
+                if value < self.left:
+                    return False
+            elif value <= self.left:
+                return False
+        if self.right is not None:
+            if self.closed in ("right", "both"):
+                if value > self.right:
+                    return False
+            elif value >= self.right:
+                return False
+        return True
+
+    def __str__(self) -> str:
+        kind = "an int" if self.kind is numbers.Integral else "a float"
+        left_bracket = "[" if self.closed in ("left", "both") else "("
+        right_bracket = "]" if self.closed in ("right", "both") else ")"
+        left = "-inf" if self.left is None else f"{self.left}"
+        right = "inf" if self.right is None else f"{self.right}"
+        if self.left is None:
+            left_bracket = "("
+        if self.right is None:
+            right_bracket = ")"
+        return f"{kind} in the range {left_bracket}{left}, {right}{right_bracket}"
+
+
+@dataclass(frozen=True)
+class Options:
+    """One of a fixed set of strings."""
+
+    values: frozenset
+
+    def is_satisfied_by(self, value) -> bool:
+        return isinstance(value, str) and value in self.values
+
+    def __str__(self) -> str:
+        return "a str among {" + ", ".join(repr(v) for v in sorted(self.values)) + "}"
+
+
+class _NoneConstraint:
+    def is_satisfied_by(self, value) -> bool:
+        return value is None
+
+    def __str__(self) -> str:
+        return "None"
+
+
+class _BooleanConstraint:
+    def is_satisfied_by(self, value) -> bool:
+        return isinstance(value, (bool, np.bool_))
+
+    def __str__(self) -> str:
+        return "an instance of 'bool'"
+
+
+class _RandomStateConstraint:
+    def is_satisfied_by(self, value) -> bool:
+        return (
+            value is None
+            or (isinstance(value, numbers.Integral) and not isinstance(value, bool))
+            or isinstance(value, (np.random.RandomState, np.random.Generator, torch.Generator))
+        )
+
+    def __str__(self) -> str:
+        return "None, an int, a numpy RandomState/Generator or a torch.Generator"
+
+
+class _DeviceConstraint:
+    def is_satisfied_by(self, value) -> bool:
+        if value is None or isinstance(value, torch.device):
+            return True
+        if isinstance(value, str):
+            try:
+                torch.device(value)
+            except (RuntimeError, TypeError):
+                return False
+            return True
+        return False
+
+    def __str__(self) -> str:
+        return "None, a str naming a torch device (e.g. 'cpu', 'cuda:0') or a torch.device"
+
+
+class _DtypeConstraint:
+    def is_satisfied_by(self, value) -> bool:
+        if value is None:
+            return True
+        try:
+            resolve_dtype(value, torch.device("cpu"))
+        except ValueError:
+            return False
+        return True
+
+    def __str__(self) -> str:
+        return "None, 'float32', 'float64', torch.float32 or torch.float64"
+
+
+class _ArrayLikeConstraint:
+    def is_satisfied_by(self, value) -> bool:
+        return isinstance(value, (np.ndarray, torch.Tensor, list, tuple))
+
+    def __str__(self) -> str:
+        return "an array-like"
+
+
+NONE = _NoneConstraint()
+BOOLEAN = _BooleanConstraint()
+RANDOM_STATE = _RandomStateConstraint()
+DEVICE = _DeviceConstraint()
+DTYPE = _DtypeConstraint()
+ARRAY_LIKE = _ArrayLikeConstraint()
+
+
+def validate_parameters(estimator) -> None:
+    """Check every constructor parameter of ``estimator`` against ``_parameter_constraints``.
+
+    Raises
+    ------
+    ValueError
+        Naming the parameter, the estimator, what is allowed and what was given.
+    """
+    constraints = type(estimator)._parameter_constraints
+    params = estimator.get_params(deep=False)
+    for name, allowed in constraints.items():
+        value = params[name]
+        if any(constraint.is_satisfied_by(value) for constraint in allowed):
+            continue
+        descriptions = [str(c) for c in allowed]
+        if len(descriptions) == 1:
+            expected = descriptions[0]
+        else:
+            expected = ", ".join(descriptions[:-1]) + " or " + descriptions[-1]
+        raise ValueError(
+            f"The {name!r} parameter of {type(estimator).__name__} must be {expected}. "
+            f"Got {value!r} instead."
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Data checks
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class InputInfo:
+    """What the caller passed, so that outputs can follow its type, device and dtype."""
+
+    is_tensor: bool
+    device: torch.device | None
+    dtype: torch.dtype | None
+
+
+def _describe_non_finite(mask: torch.Tensor) -> str:
+    count = int(mask.sum())
+    first = torch.nonzero(mask)[0].tolist()
+    where = ", ".join(f"{axis} {index}" for axis, index in zip(("row", "column"), first))
+    return f"{count} value{'s' if count != 1 else ''}, first at {where}"
+
+
+def check_data(
+    X,
+    *,
+    estimator_name: str,
+    device: torch.device,
+    dtype: torch.dtype,
+    min_samples: int = 1,
+    n_features: int | None = None,
+    name: str = "X",
+) -> tuple[torch.Tensor, InputInfo]:
+    """Validate a data matrix and convert it to a tensor on ``device`` with ``dtype``.
+
+    Parameters
+    ----------
+    X : array-like or torch.Tensor of shape (n_samples, n_features)
+    estimator_name : str
+        Used in messages.
+    device, dtype
+        Target of the conversion.
+    min_samples : int
+        Fewest samples accepted.
+    n_features : int, optional
+        The feature count seen in ``fit``; a different count is an error.
+
+    Returns
+    -------
+    X : torch.Tensor of shape (n_samples, n_features)
+    info : InputInfo
+        The input's type, device and dtype.
+    """
+    if isinstance(X, torch.Tensor):
+        if X.is_complex():
+            raise ValueError(f"Complex data not supported: {name} has dtype {X.dtype}.")
+        if X.layout != torch.strided:
+            raise TypeError(
+                f"Sparse tensors are not supported for {name}; convert with {name}.to_dense()."
+            )
+        info = InputInfo(True, X.device, X.dtype if X.is_floating_point() else None)
+        tensor = X.detach()
+    else:
+        array = check_array(
+            X,
+            accept_sparse=False,
+            dtype="numeric",
+            ensure_2d=False,
+            allow_nd=True,
+            ensure_all_finite=False,
+            ensure_min_samples=0,
+            ensure_min_features=0,
+            input_name=name,
+        )
+        info = InputInfo(False, None, None)
+        tensor = torch.tensor(np.asarray(array))
+    if tensor.dim() != 2:
+        shape = tuple(tensor.shape)
+        if tensor.dim() < 2:
+            hint = (
+                f"Reshape your data with {name}.reshape(-1, 1) if it has a single feature or "
+                f"{name}.reshape(1, -1) if it is a single sample."
+            )
+        else:
+            hint = (
+                f"Stack samples into rows, e.g. {name}.reshape(-1, {name}.shape[-1]) for a stack "
+                "of demonstrations."
+            )
+        raise ValueError(
+            f"Expected a 2-D array {name} of shape (n_samples, n_features), got a "
+            f"{tensor.dim()}-D array of shape {shape}. {hint}"
+        )
+    n_rows, n_cols = tensor.shape
+    if n_rows < min_samples:
+        raise ValueError(
+            f"Found array with {n_rows} sample(s) (shape={tuple(tensor.shape)}) while a minimum of "
+            f"{min_samples} is required by {estimator_name}."
+        )
+    if n_cols == 0:
+        raise ValueError(
+            f"Found array with 0 feature(s) (shape={tuple(tensor.shape)}) while a minimum of 1 is "
+            f"required by {estimator_name}."
+        )
+    if n_features is not None and n_cols != n_features:
+        raise ValueError(
+            f"X has {n_cols} features, but {estimator_name} is expecting {n_features} features "
+            "as input. Pass data with the columns used in fit, or refit the estimator."
+        )
+    tensor = tensor.to(device=device, dtype=dtype)
+    finite = torch.isfinite(tensor)
+    if not bool(finite.all()):
+        nan = torch.isnan(tensor)
+        if bool(nan.any()):
+            raise ValueError(
+                f"Input {name} contains NaN ({_describe_non_finite(nan)}). {estimator_name} does "
+                "not accept missing values: remove or impute them (e.g. with "
+                "sklearn.impute.SimpleImputer) first."
+            )
+        raise ValueError(
+            f"Input {name} contains infinity or a value too large for {dtype} "
+            f"({_describe_non_finite(~finite)}). Remove those rows or rescale the data."
+        )
+    return tensor, info
+
+
+def check_sample_weight(sample_weight, n_samples: int, device, dtype) -> torch.Tensor:
+    """Validate ``sample_weight`` of shape (n_samples,): finite, non-negative, not all zero.
+
+    Returns
+    -------
+    torch.Tensor of shape (n_samples,)
+        The weights (ones when ``sample_weight`` is None).
+    """
+    if sample_weight is None:
+        return torch.ones(n_samples, device=device, dtype=dtype)
+    if isinstance(sample_weight, numbers.Real):
+        weights = torch.full((n_samples,), float(sample_weight), device=device, dtype=dtype)
+    elif isinstance(sample_weight, torch.Tensor):
+        weights = sample_weight.detach().to(device=device, dtype=dtype)
+    else:
+        weights = torch.as_tensor(np.asarray(sample_weight, dtype=np.float64)).to(device, dtype)
+    if weights.dim() != 1 or weights.shape[0] != n_samples:
+        raise ValueError(
+            f"sample_weight must have shape ({n_samples},) to match X; got shape "
+            f"{tuple(weights.shape)}."
+        )
+    if not bool(torch.isfinite(weights).all()):
+        raise ValueError("sample_weight contains NaN or infinity; pass finite weights.")
+    if bool((weights < 0).any()):
+        raise ValueError("Negative values in sample_weight are not allowed; pass weights >= 0.")
+    if not bool((weights > 0).any()):
+        raise ValueError("sample_weight is zero for every sample; at least one must be positive.")
+    return weights
+
+
+def to_output(tensor: torch.Tensor, info: InputInfo):
+    """Return ``tensor`` in the caller's type: numpy for array-likes, a tensor on the input's
+    device (and floating dtype, for floating results) for tensors."""
+    if info.is_tensor:
+        if tensor.is_floating_point() and info.dtype is not None:
+            tensor = tensor.to(info.dtype)
+        return tensor.to(info.device)
+    return tensor.detach().cpu().numpy()

@@ -1,0 +1,26 @@
+"""Datasets: seeded synthetic generators and small bundled data (nothing downloads)."""
+
+from __future__ import annotations
+
+from importlib import resources
+
+import numpy as np
+
+from ._synthetic import make_bent_clusters, rotation_2d, sample_curved_mixture
+
+__all__ = ["load_bent_clusters", "make_bent_clusters", "rotation_2d", "sample_curved_mixture"]
+
+
+def load_bent_clusters():
+    """The bundled bent-clusters data set (900 × 2, ``make_bent_clusters(random_state=0)``).
+
+    Returns
+    -------
+    X : ndarray of shape (900, 2)
+    labels : ndarray of shape (900,)
+        The generating component of each sample.
+    """
+    path = resources.files(__package__).joinpath("data", "bent_clusters.csv")
+    with path.open("r") as handle:
+        table = np.loadtxt(handle, delimiter=",", skiprows=1)
+    return table[:, :2], table[:, 2].astype(np.int64)

@@ -1,0 +1,213 @@
+"""The curved map, its inverse and the curved log-density (thesis Eqs. 3.3–3.8, 3.12–3.16).
+
+Conventions (SPEC §1): component ``k`` has centre ``C_k (d,)``, rotation ``R_k (d, d)`` whose
+**rows** are its axes (row 0 the principal one), variances ``s_k (d,)`` (the diagonal of S_k) and
+curvatures ``a_k (d,)`` with ``a_k[0] = 0``.
+
+- local coordinates  ``u = R_k (x - C_k)``                     (Eq. 3.3)
+- bend               ``A(u) = u + a ⊙ u_1²``                   (Eqs. 3.6, 3.12)
+- unbend             ``A⁻¹(z) = z - a ⊙ z_1²``                 (Eqs. 3.15–3.16)
+- curved map         ``f(x) = A(R(x - C))``, ``f⁻¹(z) = Rᵀ A⁻¹(z) + C``   (Eqs. 3.7, 3.11)
+- density            ``log N_c(x) = -½ Σ_j z_j²/s_j - ½ Σ_j log s_j - (d/2) log 2π``  (Eq. 3.8)
+
+``f`` is volume preserving (its Jacobian is ``R`` times a unit lower-triangular matrix), so
+``N_c`` integrates to one with no correction term; with ``a = 0`` it is exactly
+``N(x | C, Rᵀ diag(s) R)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .quadratic import quadratic_coefficients
+
+
+def local_coordinates(X: torch.Tensor, centers: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
+    """Rotated coordinates ``u_nk = R_k (x_n - C_k)`` of every sample in every component frame.
+
+    Parameters
+    ----------
+    X : torch.Tensor of shape (N, d)
+    centers : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+        Rows are the axes.
+
+    Returns
+    -------
+    torch.Tensor of shape (N, K, d)
+    """
+    n_components, n_features, _ = rotations.shape
+    projected_centers = torch.einsum("kij,kj->ki", rotations, centers).reshape(-1)
+    # One GEMM for all components: (N, d) @ (d, K*d), with the centre offsets fused in.
+    u = torch.addmm(-projected_centers, X, rotations.reshape(n_components * n_features, n_features).T)
+    return u.reshape(X.shape[0], n_components, n_features)
+
+
+def bend(u: torch.Tensor, curvatures: torch.Tensor) -> torch.Tensor:
+    """The non-linear transfer ``A(u) = u + a ⊙ u_1²`` (Eq. 3.6).
+
+    Parameters
+    ----------
+    u : torch.Tensor of shape (..., K, d)
+    curvatures : torch.Tensor of shape (K, d)
+        Column 0 is zero, so the first coordinate is left unchanged.
+
+    Returns
+    -------
+    torch.Tensor of shape (..., K, d)
+    """
+    return torch.addcmul(u, curvatures, u[..., :1].square())
+
+
+def unbend(z: torch.Tensor, curvatures: torch.Tensor) -> torch.Tensor:
+    """The inverse transfer ``A⁻¹(z) = z - a ⊙ z_1²`` (Eq. 3.16).
+
+    Parameters
+    ----------
+    z : torch.Tensor of shape (..., K, d)
+    curvatures : torch.Tensor of shape (K, d)
+
+    Returns
+    -------
+    torch.Tensor of shape (..., K, d)
+    """
+    return torch.addcmul(z, curvatures, z[..., :1].square(), value=-1.0)
+
+
+def curved_map(
+    X: torch.Tensor, centers: torch.Tensor, rotations: torch.Tensor, curvatures: torch.Tensor
+) -> torch.Tensor:
+    """The auxiliary function ``f_k(x) = A_k(R_k(x - C_k))`` for all samples and components (Eq. 3.7).
+
+    Parameters
+    ----------
+    X : torch.Tensor of shape (N, d)
+    centers : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+    curvatures : torch.Tensor of shape (K, d)
+
+    Returns
+    -------
+    torch.Tensor of shape (N, K, d)
+        The points in each component's curved space.
+    """
+    return bend(local_coordinates(X, centers, rotations), curvatures)
+
+
+def curved_map_inverse(
+    Z: torch.Tensor, centers: torch.Tensor, rotations: torch.Tensor, curvatures: torch.Tensor
+) -> torch.Tensor:
+    """The inverse ``f_k⁻¹(z) = R_kᵀ A_k⁻¹(z) + C_k`` (Eq. 3.11, with 3.16).
+
+    Parameters
+    ----------
+    Z : torch.Tensor of shape (..., K, d)
+        Points in each component's curved space.
+    centers : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+    curvatures : torch.Tensor of shape (K, d)
+
+    Returns
+    -------
+    torch.Tensor of shape (..., K, d)
+        The points in the original space.
+    """
+    y = unbend(Z, curvatures)
+    return torch.einsum("...ki,kij->...kj", y, rotations) + centers
+
+
+def curved_log_prob(
+    X: torch.Tensor,
+    centers: torch.Tensor,
+    rotations: torch.Tensor,
+    variances: torch.Tensor,
+    curvatures: torch.Tensor,
+    features: torch.Tensor | None = None,
+    shift: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Log-density ``log N_c(x_n | θ_k)`` of every sample under every curved component (Eq. 3.8).
+
+    Parameters
+    ----------
+    X : torch.Tensor of shape (N, d)
+    centers : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+    variances : torch.Tensor of shape (K, d)
+        The diagonal of S_k; strictly positive.
+    curvatures : torch.Tensor of shape (K, d)
+    features : torch.Tensor of shape (N, d + d(d+1)/2), optional
+        ``quadratic_features(X - shift)``: then the density is computed by
+        :func:`curved_log_prob_expanded` (GEMMs with ``(N, K)`` outputs only).
+    shift : torch.Tensor of shape (d,), optional
+        The shift of ``features``.
+
+    Returns
+    -------
+    torch.Tensor of shape (N, K)
+    """
+    if features is not None:
+        return curved_log_prob_expanded(X, centers, rotations, variances, curvatures, features, shift)
+    n_features = X.shape[1]
+    inv_std = variances.rsqrt()
+    # Whitened coordinates: û = u / √s comes from one GEMM with the rows of R_k scaled by 1/√s;
+    # then z/√s = û + (a s_1 / √s) ⊙ û_1², so the whole density is two passes over (N, K, d).
+    scaled_rotations = rotations * inv_std[:, :, None]
+    whitened = local_coordinates(X, centers, scaled_rotations)
+    scaled_curvatures = curvatures * inv_std * variances[:, :1]
+    standardized = bend(whitened, scaled_curvatures)
+    mahalanobis = torch.einsum("nkd,nkd->nk", standardized, standardized)
+    log_det = variances.log().sum(dim=1)
+    return -0.5 * (mahalanobis + log_det + n_features * math.log(2.0 * math.pi))
+
+
+def curved_log_prob_expanded(
+    X: torch.Tensor,
+    centers: torch.Tensor,
+    rotations: torch.Tensor,
+    variances: torch.Tensor,
+    curvatures: torch.Tensor,
+    features: torch.Tensor,
+    shift: torch.Tensor,
+) -> torch.Tensor:
+    """``curved_log_prob`` by expansion of the quadratic form (Eq. 3.8), for speed.
+
+    With ``u = R(x - C)`` and ``z = u + a u_1²``:
+    ``Σ_j z_j²/s_j = (x-C)ᵀRᵀS⁻¹R(x-C) + 2 u_1² Σ_j a_j u_j/s_j + u_1⁴ Σ_j a_j²/s_j``; the first
+    term is one GEMM on the quadratic features, the two projections another, and the rest three
+    in-place passes over ``(N, K)``. Round-off: see :mod:`torchcgmm.kernels.quadratic`.
+
+    Parameters
+    ----------
+    X : torch.Tensor of shape (N, d)
+    centers, rotations, variances, curvatures
+        As in :func:`curved_log_prob`.
+    features : torch.Tensor of shape (N, d + d(d+1)/2)
+        ``quadratic_features(X - shift)``.
+    shift : torch.Tensor of shape (d,)
+
+    Returns
+    -------
+    torch.Tensor of shape (N, K)
+        A view of component-major memory.
+    """
+    X_shifted, centers_shifted = X - shift, centers - shift
+    n_components, n_features = centers_shifted.shape
+    log_det = variances.log().sum(dim=1)
+    constant = -0.5 * (log_det + n_features * math.log(2.0 * math.pi))
+    # -½ (x-C)ᵀ Rᵀ S⁻¹ R (x-C) + constant, from one GEMM on the features (component-major).
+    flat_precision = rotations.mT @ (rotations / variances[:, :, None])
+    weights, offsets = quadratic_coefficients(flat_precision, centers_shifted)
+    log_prob = (weights.T @ features.T).mul_(-0.5).add_((constant - 0.5 * offsets)[:, None])
+    # u_1 = R_0 · (x - C) and -v = -Σ_j (a_j / s_j) u_j, in one GEMM.
+    directions = torch.cat(
+        [rotations[:, 0, :], -torch.einsum("kj,kji->ki", curvatures / variances, rotations)], dim=0
+    )
+    projection_offsets = (directions * torch.cat([centers_shifted, centers_shifted], dim=0)).sum(dim=1)
+    projections = (directions @ X_shifted.T).sub_(projection_offsets[:, None])
+    u1_squared = projections[:n_components].square_()
+    bend_weight = (curvatures.square() / variances).sum(dim=1)
+    # -½ [2 u_1² v + u_1⁴ Σ a²/s] = u_1² (-v - ½ u_1² Σ a²/s)
+    bend_term = projections[n_components:].addcmul_(u1_squared, -0.5 * bend_weight[:, None])
+    return log_prob.addcmul_(u1_squared, bend_term).T

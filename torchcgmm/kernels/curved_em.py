@@ -1,0 +1,373 @@
+"""Curved-Gaussian estimation steps: Alg. 1 (one CGM), the full-EM M-step of Alg. 2 and the
+optimisation step of Alg. 3, batched over components.
+
+Parameters travel as a dict of tensors with leading dimension ``K``: ``centers`` (relative to the
+common shift ``c`` of the data, see :func:`~torchcgmm.kernels.em.weighted_moments`), ``rotations``
+(rows are axes), ``variances`` and ``curvatures``.
+
+Empty components (SPEC §3): a component whose summed membership falls below
+``empty_threshold`` keeps its previous parameters (it is *frozen*); its weight π_k stays tiny
+but positive, so it can recover in a later iteration. Any update that would be non-finite is
+rejected the same way, so no NaN or inf can reach a fitted attribute.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .curved import curved_log_prob
+from .em import (
+    Moments,
+    curved_center,
+    curved_curvatures,
+    curved_moments,
+    curved_variances,
+    expected_complete_log_likelihood,
+    freeze_components,
+    partition_rotations,
+    scatter_about,
+    component_floor,
+    weighted_moments,
+)
+from .linalg import continuous_rotations, sorted_eigh
+
+
+def profile_log_likelihood(
+    X_shifted: torch.Tensor,
+    resp: torch.Tensor,
+    moments: Moments,
+    centers_shifted: torch.Tensor,
+    rotations: torch.Tensor,
+    reg_covar: float,
+) -> torch.Tensor:
+    """EM objective of each component with a_k and a diagonal S_k profiled out (differentiable).
+
+    For a frame (R, C) the maximisers are closed-form: ``a_j = -E[u_1² u_j] / E[u_1⁴]`` (Eq. 4.13)
+    and ``s_j = E[z_j²] = E[u_j²] - E[u_1² u_j]² / E[u_1⁴]`` (``j ≥ 2``; ``s_1 = E[u_1²]``), so
+    ``Q_k(R, C) = -½ n_k Σ_j log(s_j + reg_covar)`` up to a constant.
+
+    Parameters
+    ----------
+    X_shifted : torch.Tensor of shape (N, d)
+    resp : torch.Tensor of shape (N, K)
+    moments : Moments
+        ``weighted_moments(X_shifted, resp)``.
+    centers_shifted : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+    reg_covar : float
+
+    Returns
+    -------
+    torch.Tensor of shape (K,)
+    """
+    counts = moments.counts + component_floor(X_shifted.dtype)
+    scatter = scatter_about(moments, centers_shifted)
+    second = torch.diagonal(rotations @ scatter @ rotations.mT, dim1=-2, dim2=-1) / counts[:, None]
+    principal = rotations[:, 0, :]
+    u1_squared = (X_shifted @ principal.T - (principal * centers_shifted).sum(dim=1)).square()
+    weights = resp * u1_squared
+    weighted_sum = weights.T @ X_shifted - weights.sum(dim=0)[:, None] * centers_shifted
+    cubic = torch.einsum("kij,kj->ki", rotations, weighted_sum) / counts[:, None]
+    quartic = (weights * u1_squared).sum(dim=0) / counts
+    safe_quartic = torch.where(quartic > 0, quartic, torch.ones_like(quartic))
+    explained = torch.where((quartic > 0)[:, None], cubic.square() / safe_quartic[:, None], 0.0)
+    explained = torch.cat([torch.zeros_like(explained[:, :1]), explained[:, 1:]], dim=1)
+    variances = (second - explained).clamp_min(0.0) + reg_covar
+    return -0.5 * counts * variances.log().sum(dim=1)
+
+
+def optimize_frames(
+    X_shifted: torch.Tensor,
+    resp: torch.Tensor,
+    moments: Moments,
+    centers_shifted: torch.Tensor,
+    rotations: torch.Tensor,
+    *,
+    reg_covar: float,
+    max_steps: int = 5,
+):
+    """Maximise :func:`profile_log_likelihood` over every component's frame (R_k, C_k).
+
+    L-BFGS on the centre and the exponential-map coordinates of the rotation
+    (``R = R₀ exp(Ω)``, Ω skew-symmetric), all components in one objective; a component's new
+    frame is kept only if its objective did not decrease (a generalised-EM step).
+
+    Parameters
+    ----------
+    X_shifted : torch.Tensor of shape (N, d)
+    resp : torch.Tensor of shape (N, K)
+    moments : Moments
+    centers_shifted : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+    reg_covar : float
+    max_steps : int
+        L-BFGS iterations.
+
+    Returns
+    -------
+    centers_shifted : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+    """
+    n_components, n_features = centers_shifted.shape
+    scale = 1.0 / max(float(moments.counts.sum()), 1.0)
+    with torch.no_grad():
+        start = profile_log_likelihood(X_shifted, resp, moments, centers_shifted, rotations, reg_covar)
+    if max_steps == 0 or n_features == 1:
+        return centers_shifted, rotations
+    with torch.enable_grad():
+        generator = torch.zeros(n_components, n_features, n_features, dtype=X_shifted.dtype,
+                                device=X_shifted.device, requires_grad=True)
+        centers = centers_shifted.detach().clone().requires_grad_(True)
+
+        def rotated():
+            upper = torch.triu(generator, diagonal=1)
+            return rotations @ torch.linalg.matrix_exp(upper - upper.mT)
+
+        optimizer = torch.optim.LBFGS([generator, centers], max_iter=max_steps, line_search_fn="strong_wolfe")
+
+        def closure():
+            optimizer.zero_grad()
+            objective = profile_log_likelihood(X_shifted, resp, moments, centers, rotated(), reg_covar)
+            loss = -objective.sum() * scale
+            loss.backward()
+            return loss
+
+        optimizer.step(closure)
+    with torch.no_grad():
+        new_rotations, new_centers = rotated().detach(), centers.detach()
+        end = profile_log_likelihood(X_shifted, resp, moments, new_centers, new_rotations, reg_covar)
+        accept = torch.isfinite(end) & (end >= start)
+        new_centers = torch.where(accept[:, None], new_centers, centers_shifted)
+        new_rotations = torch.where(accept[:, None, None], new_rotations, rotations)
+    return new_centers, new_rotations
+
+
+def full_em_m_step(
+    X_shifted: torch.Tensor,
+    resp: torch.Tensor,
+    sample_weight: torch.Tensor,
+    params: dict,
+    *,
+    features: torch.Tensor | None = None,
+    reg_covar: float,
+    variance_update: str = "diagonal",
+    monotone: bool = False,
+    empty_threshold: float = 0.0,
+    match_axes: bool = True,
+    frame_update: str = "profile",
+    frame_steps: int = 15,
+) -> dict:
+    """One M-step of the full EM (Alg. 2).
+
+    ``frame_update="thesis"``: SPEC §3's order R_k (4.6–4.7) → C_k (4.8) → S_k (4.9–4.10) →
+    a_k (4.13). ``frame_update="profile"``: the frame (R_k, C_k) maximises the EM objective with
+    a_k and S_k profiled out (:func:`optimize_frames`), then a_k (4.13) and S_k (4.10) follow in
+    closed form; every block is then maximised or improved, so with posterior memberships and
+    ``"diagonal"`` variances the log-likelihood never decreases.
+
+    Parameters
+    ----------
+    X_shifted : torch.Tensor of shape (N, d)
+    resp : torch.Tensor of shape (N, K)
+        Posterior or fuzzy memberships times sample weights.
+    sample_weight : torch.Tensor of shape (N,)
+        Weights of the hard partition X_k = {x_i | r_ik ≥ r_ij} (Eq. 4.6).
+    params : dict
+        Current ``centers``, ``rotations``, ``variances``, ``curvatures``.
+    features : torch.Tensor of shape (N, d + d(d+1)/2), optional
+        ``quadratic_features(X_shifted)`` for the one-GEMM moments.
+    reg_covar : float
+    variance_update : {"diagonal", "eigen"}
+    monotone : bool
+        Generalised EM: per component, accept the new (R_k, C_k) only if the EM objective Q with
+        a_k then S_k re-fitted does not fall below that of the old (R_k, C_k) with a_k, S_k
+        re-fitted. With posterior memberships and ``variance_update="diagonal"`` every step then
+        maximises Q in its block, so the log-likelihood never decreases (up to ``reg_covar``).
+    empty_threshold : float
+        Components with ``Σ r < empty_threshold`` are frozen.
+    match_axes : bool
+        Keep the axis order and signs of the current rotations (False right after an
+        initialisation whose rotations are shared by all components: then axes are sorted by
+        eigenvalue).
+    frame_update : {"profile", "thesis"}
+    frame_steps : int
+        L-BFGS iterations of the profile frame update.
+
+    Returns
+    -------
+    dict
+        The updated parameters.
+    """
+    n_components, n_features = params["centers"].shape
+    if frame_update == "profile":
+        moments = weighted_moments(X_shifted, resp, features)
+        centers, rotations = params["centers"], params["rotations"]
+        if not match_axes:
+            # Frames shared by all components (fresh initialisation): start each component from
+            # its own weighted mean and principal axes.
+            counts = moments.counts + component_floor(moments.counts.dtype)
+            centers = moments.first / counts[:, None]
+            covariance = scatter_about(moments, centers) / counts[:, None, None]
+            rotations = continuous_rotations(covariance, rotations, match=False)[1]
+        centers, rotations = optimize_frames(
+            X_shifted, resp, moments, centers, rotations, reg_covar=reg_covar, max_steps=frame_steps
+        )
+        frame = curved_moments(X_shifted, resp, moments, centers, rotations)
+        curvatures = curved_curvatures(frame, params["curvatures"])
+        variances = curved_variances(frame, curvatures, reg_covar, variance_update)
+        new = {"centers": centers, "rotations": rotations, "variances": variances, "curvatures": curvatures}
+        return freeze_components(moments.counts > empty_threshold, new, params)
+    # Soft and hard moments from one pass over the data: one GEMM on the stacked memberships,
+    # component-major (2K, N).
+    stacked = resp.new_zeros(2 * n_components, resp.shape[0])
+    stacked[:n_components].copy_(resp.T)
+    labels = resp.max(dim=1).indices
+    stacked[n_components:].scatter_(0, labels[None, :], sample_weight[None, :].to(resp.dtype))
+    both = weighted_moments(X_shifted, stacked.T, features)
+    soft = Moments(*(m[:n_components] for m in both))
+    hard = Moments(*(m[n_components:] for m in both))
+    n_points = torch.bincount(labels[sample_weight > 0], minlength=n_components)
+    old_centers, old_rotations = params["centers"], params["rotations"]
+    old_curvatures = params["curvatures"]
+
+    rotations = partition_rotations(hard, n_points, old_rotations, n_features + 1, match_axes)
+    frame = curved_moments(X_shifted, resp, soft, old_centers, rotations, need_higher=False)
+    centers = curved_center(frame, old_centers, rotations, old_curvatures)
+    frame = curved_moments(X_shifted, resp, soft, centers, rotations)
+    if not monotone:
+        variances = curved_variances(frame, old_curvatures, reg_covar, variance_update)
+        curvatures = curved_curvatures(frame, old_curvatures)
+    else:
+        curvatures = curved_curvatures(frame, old_curvatures)
+        variances = curved_variances(frame, curvatures, reg_covar, variance_update)
+        old_frame = curved_moments(X_shifted, resp, soft, old_centers, old_rotations)
+        kept_curvatures = curved_curvatures(old_frame, old_curvatures)
+        kept_variances = curved_variances(old_frame, kept_curvatures, reg_covar, variance_update)
+        q_new = expected_complete_log_likelihood(frame, soft.counts, curvatures, variances)
+        q_kept = expected_complete_log_likelihood(old_frame, soft.counts, kept_curvatures, kept_variances)
+        accept = q_new >= q_kept
+        centers = torch.where(accept[:, None], centers, old_centers)
+        rotations = torch.where(accept[:, None, None], rotations, old_rotations)
+        curvatures = torch.where(accept[:, None], curvatures, kept_curvatures)
+        variances = torch.where(accept[:, None], variances, kept_variances)
+    new = {"centers": centers, "rotations": rotations, "variances": variances, "curvatures": curvatures}
+    return freeze_components(soft.counts > empty_threshold, new, params)
+
+
+def optimization_step(
+    X_shifted: torch.Tensor,
+    hard_resp: torch.Tensor,
+    params: dict,
+    *,
+    features: torch.Tensor | None = None,
+    reg_covar: float,
+    variance_update: str = "diagonal",
+    rotation_update: bool = True,
+    empty_threshold: float = 0.0,
+) -> dict:
+    """One optimisation step of Alg. 3 (one pass of Alg. 1 on every hard partition X_k):
+    C_k (3.10–3.11) → R_k (4.7) → S_k (3.17–3.18) → a_k (3.26).
+
+    Parameters
+    ----------
+    X_shifted : torch.Tensor of shape (N, d)
+    hard_resp : torch.Tensor of shape (N, K)
+        One-hot partition times sample weights.
+    params : dict
+    features : torch.Tensor of shape (N, d + d(d+1)/2), optional
+    reg_covar : float
+    variance_update : {"diagonal", "eigen"}
+    rotation_update : bool
+        Re-estimate R_k from Cov(X_k) (Alg. 3); False keeps R_k fixed (Alg. 1).
+    empty_threshold : float
+
+    Returns
+    -------
+    dict
+    """
+    n_features = params["centers"].shape[1]
+    moments = weighted_moments(X_shifted, hard_resp, features)
+    old_rotations, old_curvatures = params["rotations"], params["curvatures"]
+    frame = curved_moments(X_shifted, hard_resp, moments, params["centers"], old_rotations, need_higher=False)
+    centers = curved_center(frame, params["centers"], old_rotations, old_curvatures)
+    rotations = old_rotations
+    if rotation_update:
+        n_points = (hard_resp > 0).sum(dim=0)
+        rotations = partition_rotations(moments, n_points, old_rotations, n_features + 1)
+    frame = curved_moments(X_shifted, hard_resp, moments, centers, rotations)
+    variances = curved_variances(frame, old_curvatures, reg_covar, variance_update)
+    curvatures = curved_curvatures(frame, old_curvatures)
+    new = {"centers": centers, "rotations": rotations, "variances": variances, "curvatures": curvatures}
+    return freeze_components(moments.counts > empty_threshold, new, params)
+
+
+def fit_curved_gaussians(
+    X: torch.Tensor,
+    weights: torch.Tensor | None = None,
+    *,
+    max_iter: int = 100,
+    tol: float = 1e-8,
+    reg_covar: float = 1e-6,
+    variance_update: str = "eigen",
+):
+    """Alg. 1: maximum-likelihood estimation of one curved Gaussian per column of ``weights``.
+
+    R is the eigenbasis of the weighted covariance (Eq. 3.9), fixed; C starts at the weighted
+    mean, S at I and a at 0; then C (3.10–3.11), S (3.17–3.18) and a (3.26) are iterated until the
+    weighted log-likelihood of every component rises by at most ``tol`` per unit weight.
+
+    Parameters
+    ----------
+    X : torch.Tensor of shape (N, d)
+    weights : torch.Tensor of shape (N, K), optional
+        Non-negative weights of each sample for each of K independent fits; default one fit
+        with unit weights.
+    max_iter : int
+    tol : float
+    reg_covar : float
+    variance_update : {"eigen", "diagonal"}
+        The thesis's Eq. 3.18 takes the eigenvalues.
+
+    Returns
+    -------
+    params : dict
+        ``centers (K, d)``, ``rotations (K, d, d)``, ``variances (K, d)``, ``curvatures (K, d)``.
+    log_likelihood : torch.Tensor of shape (K,)
+        ``Σ_i w_ik log N_c(x_i | θ_k)`` at the returned parameters.
+    n_iter : int
+    """
+    if weights is None:
+        weights = torch.ones(X.shape[0], 1, dtype=X.dtype, device=X.device)
+    shift = X.mean(dim=0)
+    X_shifted = X - shift
+    moments = weighted_moments(X_shifted, weights)
+    counts = moments.counts + component_floor(X.dtype)
+    means = moments.first / counts[:, None]
+    covariance = scatter_about(moments, means) / counts[:, None, None]
+    _, rotations = sorted_eigh(covariance)
+    n_components, n_features = means.shape
+    params = {
+        "centers": means,
+        "rotations": rotations,
+        "variances": torch.ones_like(means),
+        "curvatures": torch.zeros_like(means),
+    }
+
+    def log_likelihood(p):
+        log_prob = curved_log_prob(X_shifted, p["centers"], p["rotations"], p["variances"], p["curvatures"])
+        return (weights * log_prob).sum(dim=0)
+
+    previous = log_likelihood(params)
+    n_iter = 0
+    for n_iter in range(1, max_iter + 1):
+        params = optimization_step(
+            X_shifted, weights, params, reg_covar=reg_covar, variance_update=variance_update,
+            rotation_update=False,
+        )
+        current = log_likelihood(params)
+        if bool(((current - previous) <= tol * counts).all()):
+            previous = current
+            break
+        previous = current
+    params = dict(params, centers=params["centers"] + shift)
+    return params, previous, n_iter

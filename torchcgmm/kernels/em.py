@@ -1,0 +1,367 @@
+"""Sufficient statistics and M-step formulas (thesis Eqs. 3.9–3.26, 4.5–4.15, 4.20–4.26).
+
+Everything a mixture's M-step needs comes from a few weighted moments that are computed in one
+pass over the data (``update``) and turned into parameters by closed forms (``compute``):
+
+- ``weighted_moments``: ``n_k = Σ r``, ``Σ r (x - c)``, ``Σ r (x - c)(x - c)ᵀ`` about a common
+  shift ``c`` (one GEMM for all components; the shift keeps the algebra well conditioned);
+- ``curved_moments``: in a component frame ``u = R(x - C)``, the moments ``E[u]``, ``E[uuᵀ]``,
+  ``E[u_1² u]`` and ``E[u_1⁴]`` that the curved updates of Eqs. 4.8–4.13 need. The first two are
+  algebra on ``weighted_moments``; the last two need one ``(N, K)`` projection and one GEMM.
+
+Because ``z = A(u) = u + a u_1²`` is polynomial in ``u``, ``E[z] = E[u] + a E[u_1²]`` and
+``E[zzᵀ] = E[uuᵀ] + a E[u_1²u]ᵀ + E[u_1²u] aᵀ + E[u_1⁴] aaᵀ``: the curved centre (4.8), the
+curved-space covariance (4.9), the variances (4.10) and the curvatures (4.13) follow without
+forming any ``(N, K, d)`` tensor.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+
+from .linalg import continuous_rotations, sorted_eigh
+from .quadratic import unpack_symmetric
+
+
+def component_floor(dtype: torch.dtype) -> float:
+    """The ``10 ε`` that scikit-learn adds to every ``n_k`` so that an empty component divides by
+    a tiny number instead of zero."""
+    return 10.0 * torch.finfo(dtype).eps
+
+
+class Moments(NamedTuple):
+    """Weighted moments about a common shift ``c``.
+
+    Attributes
+    ----------
+    counts : (K,)       Σ_i r_ik
+    first : (K, d)      Σ_i r_ik (x_i - c)
+    second : (K, d, d)  Σ_i r_ik (x_i - c)(x_i - c)ᵀ
+    """
+
+    counts: torch.Tensor
+    first: torch.Tensor
+    second: torch.Tensor
+
+
+def weighted_moments(X_shifted: torch.Tensor, resp: torch.Tensor, features: torch.Tensor | None = None) -> Moments:
+    """Zeroth, first and second weighted moments of every component (the E-step statistics).
+
+    Parameters
+    ----------
+    X_shifted : torch.Tensor of shape (N, d)
+        The data minus a common shift ``c`` (e.g. the data mean).
+    resp : torch.Tensor of shape (N, K)
+        Memberships times sample weights.
+    features : torch.Tensor of shape (N, d + d(d+1)/2), optional
+        ``quadratic_features(X_shifted)``: then all moments come from one GEMM ``respᵀ T(X)``;
+        otherwise from an ``(N, K d)`` product.
+
+    Returns
+    -------
+    Moments
+    """
+    n_samples, n_features = X_shifted.shape
+    n_components = resp.shape[1]
+    counts = resp.sum(dim=0)
+    if features is not None:
+        statistics = resp.T @ features
+        first = statistics[:, :n_features]
+        second = unpack_symmetric(statistics[:, n_features:], n_features)
+        return Moments(counts, first, second)
+    first = resp.T @ X_shifted
+    weighted = (resp[:, :, None] * X_shifted[:, None, :]).reshape(n_samples, n_components * n_features)
+    second = (weighted.T @ X_shifted).reshape(n_components, n_features, n_features)
+    return Moments(counts, first, second)
+
+
+def scatter_about(moments: Moments, points: torch.Tensor) -> torch.Tensor:
+    """``Σ_i r_ik (x_i - p_k)(x_i - p_k)ᵀ`` for points ``p_k`` given relative to the shift.
+
+    Parameters
+    ----------
+    moments : Moments
+    points : torch.Tensor of shape (K, d)
+        ``p_k - c``.
+
+    Returns
+    -------
+    torch.Tensor of shape (K, d, d)
+    """
+    cross = moments.first[:, :, None] * points[:, None, :]
+    outer = points[:, :, None] * points[:, None, :]
+    return moments.second - cross - cross.mT + moments.counts[:, None, None] * outer
+
+
+def gaussian_parameters(moments: Moments, shift: torch.Tensor, reg_covar: float, covariance_type: str = "full"):
+    """Means and covariances of the flat M-step (Eqs. 4.14–4.15), scikit-learn's estimators.
+
+    Parameters
+    ----------
+    moments : Moments
+        About ``shift``.
+    shift : torch.Tensor of shape (d,)
+    reg_covar : float
+        Added to the diagonal of each covariance.
+    covariance_type : {"full", "diag"}
+
+    Returns
+    -------
+    counts : torch.Tensor of shape (K,)
+        ``n_k + 10 ε``.
+    means : torch.Tensor of shape (K, d)
+    covariances : torch.Tensor of shape (K, d, d) or (K, d)
+    """
+    counts = moments.counts + component_floor(moments.counts.dtype)
+    means_shifted = moments.first / counts[:, None]
+    scatter = scatter_about(moments, means_shifted)
+    if covariance_type == "diag":
+        covariances = torch.diagonal(scatter, dim1=-2, dim2=-1) / counts[:, None] + reg_covar
+    else:
+        covariances = scatter / counts[:, None, None]
+        covariances = covariances + reg_covar * torch.eye(
+            covariances.shape[-1], dtype=covariances.dtype, device=covariances.device
+        )
+    return counts, means_shifted + shift, covariances
+
+
+class CurvedMoments(NamedTuple):
+    """Moments of ``u = R(x - C)`` in each component frame, normalised by ``n_k + 10 ε``.
+
+    Attributes
+    ----------
+    mean : (K, d)           E[u]
+    second : (K, d, d)      E[u uᵀ]
+    cubic : (K, d)          E[u_1² u]
+    quartic : (K,)          E[u_1⁴]
+    """
+
+    mean: torch.Tensor
+    second: torch.Tensor
+    cubic: torch.Tensor
+    quartic: torch.Tensor
+
+
+def curved_moments(
+    X_shifted: torch.Tensor,
+    resp: torch.Tensor,
+    moments: Moments,
+    centers_shifted: torch.Tensor,
+    rotations: torch.Tensor,
+    need_higher: bool = True,
+) -> CurvedMoments:
+    """Frame moments for the curved updates (Eqs. 4.8–4.13).
+
+    Parameters
+    ----------
+    X_shifted : torch.Tensor of shape (N, d)
+    resp : torch.Tensor of shape (N, K)
+    moments : Moments
+        ``weighted_moments(X_shifted, resp)``.
+    centers_shifted : torch.Tensor of shape (K, d)
+        ``C_k - c``.
+    rotations : torch.Tensor of shape (K, d, d)
+    need_higher : bool
+        Compute ``E[u_1² u]`` and ``E[u_1⁴]`` (one ``(N, K)`` projection and one GEMM); when
+        False they are returned as zeros.
+
+    Returns
+    -------
+    CurvedMoments
+    """
+    counts = moments.counts + component_floor(moments.counts.dtype)
+    centered_first = moments.first - moments.counts[:, None] * centers_shifted
+    mean = torch.einsum("kij,kj->ki", rotations, centered_first) / counts[:, None]
+    scatter = scatter_about(moments, centers_shifted)
+    second = rotations @ scatter @ rotations.mT / counts[:, None, None]
+    if not need_higher:
+        zeros = torch.zeros_like(mean)
+        return CurvedMoments(mean, second, zeros, zeros[:, 0])
+    principal = rotations[:, 0, :]
+    # Component-major (K, N): u_1 of every sample, then w = r u_1² and its moments.
+    u1_squared = (principal @ X_shifted.T).sub_((principal * centers_shifted).sum(dim=1)[:, None]).square_()
+    weights = resp.T * u1_squared
+    weighted_sum = weights @ X_shifted - weights.sum(dim=1)[:, None] * centers_shifted
+    cubic = torch.einsum("kij,kj->ki", rotations, weighted_sum) / counts[:, None]
+    quartic = weights.mul_(u1_squared).sum(dim=1) / counts
+    return CurvedMoments(mean, second, cubic, quartic)
+
+
+def curved_center(frame: CurvedMoments, centers: torch.Tensor, rotations: torch.Tensor, curvatures: torch.Tensor):
+    """Centre update ``C := f⁻¹(E_r[f(x)])`` (Eqs. 3.10–3.11, 4.8, 4.23).
+
+    Parameters
+    ----------
+    frame : CurvedMoments
+        At the current ``(R, C)``.
+    centers : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+    curvatures : torch.Tensor of shape (K, d)
+
+    Returns
+    -------
+    torch.Tensor of shape (K, d)
+    """
+    curved_mean = frame.mean + curvatures * frame.second[:, :1, 0]
+    local = curved_mean - curvatures * curved_mean[:, :1].square()
+    return torch.einsum("ki,kij->kj", local, rotations) + centers
+
+
+def curved_space_covariance(frame: CurvedMoments, curvatures: torch.Tensor) -> torch.Tensor:
+    """``Σ_CS = E_r[f(x) f(x)ᵀ]`` (Eqs. 3.17, 4.9, 4.24).
+
+    Parameters
+    ----------
+    frame : CurvedMoments
+    curvatures : torch.Tensor of shape (K, d)
+
+    Returns
+    -------
+    torch.Tensor of shape (K, d, d)
+    """
+    cross = curvatures[:, :, None] * frame.cubic[:, None, :]
+    outer = curvatures[:, :, None] * curvatures[:, None, :]
+    return frame.second + cross + cross.mT + frame.quartic[:, None, None] * outer
+
+
+def curved_variances(
+    frame: CurvedMoments, curvatures: torch.Tensor, reg_covar: float, variance_update: str = "diagonal"
+) -> torch.Tensor:
+    """Variances ``s_k`` from the curved-space covariance (Eqs. 3.18, 4.10, 4.25).
+
+    Parameters
+    ----------
+    frame : CurvedMoments
+    curvatures : torch.Tensor of shape (K, d)
+    reg_covar : float
+        Added to every variance.
+    variance_update : {"diagonal", "eigen"}
+        ``"diagonal"``: ``diag(Σ_CS)``, the maximum-likelihood diagonal S given f (SPEC §3);
+        ``"eigen"``: the eigenvalues of ``Σ_CS``, largest first (the thesis).
+
+    Returns
+    -------
+    torch.Tensor of shape (K, d)
+    """
+    covariance = curved_space_covariance(frame, curvatures)
+    if variance_update == "eigen":
+        variances = sorted_eigh(covariance)[0]
+    else:
+        variances = torch.diagonal(covariance, dim1=-2, dim2=-1)
+    return variances.clamp_min(0.0) + reg_covar
+
+
+def curved_curvatures(frame: CurvedMoments, previous: torch.Tensor) -> torch.Tensor:
+    """Curvatures ``a_kt = -E_r[u_1² u_{t+1}] / E_r[u_1⁴]`` (Eqs. 3.26, 4.13, 4.26).
+
+    Exact maximiser of the EM objective in ``a`` for fixed ``(R, C)``, whatever ``S``. Where
+    ``E[u_1⁴]`` vanishes (an emptied component: the thesis's 0/0) the previous curvature is kept.
+
+    Parameters
+    ----------
+    frame : CurvedMoments
+    previous : torch.Tensor of shape (K, d)
+
+    Returns
+    -------
+    torch.Tensor of shape (K, d)
+        Column 0 is zero.
+    """
+    tiny = torch.finfo(frame.quartic.dtype).tiny
+    defined = frame.quartic > tiny ** 0.5
+    curvatures = -frame.cubic / torch.where(defined, frame.quartic, torch.ones_like(frame.quartic))[:, None]
+    curvatures[:, 0] = 0.0
+    return torch.where(defined[:, None], curvatures, previous)
+
+
+def expected_complete_log_likelihood(frame: CurvedMoments, counts: torch.Tensor, curvatures, variances):
+    """Per-component ``Σ_i r_ik log N_c(x_i | θ_k)`` from frame moments (the Q of Eq. 4.1 less π).
+
+    Parameters
+    ----------
+    frame : CurvedMoments
+    counts : torch.Tensor of shape (K,)
+        ``Σ_i r_ik``.
+    curvatures, variances : torch.Tensor of shape (K, d)
+
+    Returns
+    -------
+    torch.Tensor of shape (K,)
+    """
+    second = torch.diagonal(curved_space_covariance(frame, curvatures), dim1=-2, dim2=-1)
+    d = variances.shape[1]
+    per_sample = (second / variances).sum(dim=1) + variances.log().sum(dim=1) + d * math.log(2 * math.pi)
+    return -0.5 * counts * per_sample
+
+
+def hard_memberships(resp: torch.Tensor, sample_weight: torch.Tensor):
+    """Hard partition ``X_k = {x_i | r_ik ≥ r_ij}`` (Eqs. 4.6, 4.21).
+
+    Parameters
+    ----------
+    resp : torch.Tensor of shape (N, K)
+    sample_weight : torch.Tensor of shape (N,)
+
+    Returns
+    -------
+    labels : torch.Tensor of shape (N,), int64
+    one_hot : torch.Tensor of shape (N, K)
+        One-hot memberships times sample weights (a view of component-major memory).
+    """
+    labels = resp.max(dim=1).indices  # (max is several times faster than argmax on CPU)
+    one_hot = resp.new_zeros(resp.shape[1], resp.shape[0])
+    one_hot.scatter_(0, labels[None, :], sample_weight[None, :].to(resp.dtype))
+    return labels, one_hot.T
+
+
+def partition_rotations(
+    hard_moments: Moments, n_points: torch.Tensor, previous: torch.Tensor, min_points: int, match: bool = True
+):
+    """``R_k := evd_R[Cov(X_k)]`` on the hard partition (Eqs. 4.6–4.7), with axis continuity.
+
+    A component with fewer than ``min_points`` points (SPEC: d + 1) keeps its previous rotation.
+
+    Parameters
+    ----------
+    hard_moments : Moments
+        ``weighted_moments`` of the hard memberships.
+    n_points : torch.Tensor of shape (K,)
+        Points in each partition.
+    previous : torch.Tensor of shape (K, d, d)
+    min_points : int
+    match : bool
+        Follow ``previous``'s axis order and signs (see :func:`~torchcgmm.kernels.linalg.continuous_rotations`).
+
+    Returns
+    -------
+    torch.Tensor of shape (K, d, d)
+    """
+    moments = hard_moments
+    counts = moments.counts + component_floor(moments.counts.dtype)
+    covariance = scatter_about(moments, moments.first / counts[:, None]) / counts[:, None, None]
+    keep = n_points < min_points
+    return continuous_rotations(covariance, previous, keep, match)[1]
+
+
+def freeze_components(active: torch.Tensor, new: dict, old: dict) -> dict:
+    """Keep the old parameters of inactive components and of any non-finite update.
+
+    Parameters
+    ----------
+    active : torch.Tensor of shape (K,), bool
+    new, old : dict of str to torch.Tensor with leading dimension K
+
+    Returns
+    -------
+    dict
+    """
+    merged = {}
+    for name, value in new.items():
+        previous = old[name]
+        finite = torch.isfinite(value).reshape(value.shape[0], -1).all(dim=1)
+        keep = (active & finite).reshape((-1,) + (1,) * (value.dim() - 1))
+        merged[name] = torch.where(keep, value, previous)
+    return merged

@@ -1,0 +1,139 @@
+"""Flat Gaussian log-densities via Cholesky factors of the precisions (thesis Eq. 3.1).
+
+The parametrisation is scikit-learn's: ``precisions_cholesky[k]`` is the upper-triangular ``P_k``
+with ``P_k P_kᵀ = Σ_k⁻¹`` (full) or the vector ``1/σ_k`` (diag), so that the squared Mahalanobis
+distance is ``‖(x - μ_k) P_k‖²``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .quadratic import quadratic_forms
+
+ILL_DEFINED_COVARIANCE = (
+    "Fitting the mixture model failed because some components have ill-defined empirical "
+    "covariance (for instance caused by singleton or collapsed samples). Try to decrease the "
+    "number of components, increase reg_covar, or scale the input data."
+)
+
+
+def precisions_cholesky_from_covariances(covariances: torch.Tensor, covariance_type: str = "full"):
+    """Cholesky factors of the precision matrices.
+
+    Parameters
+    ----------
+    covariances : torch.Tensor of shape (K, d, d) for "full" or (K, d) for "diag"
+    covariance_type : {"full", "diag"}
+
+    Returns
+    -------
+    torch.Tensor of shape (K, d, d) (upper triangular) or (K, d)
+
+    Raises
+    ------
+    ValueError
+        When a covariance is not positive definite, with the fix (increase ``reg_covar``...).
+    """
+    if covariance_type == "diag":
+        if bool((covariances <= 0).any()):
+            raise ValueError(ILL_DEFINED_COVARIANCE)
+        return covariances.rsqrt()
+    cov_cholesky, info = torch.linalg.cholesky_ex(covariances)
+    if bool((info != 0).any()):
+        raise ValueError(ILL_DEFINED_COVARIANCE)
+    identity = torch.eye(covariances.shape[-1], dtype=covariances.dtype, device=covariances.device)
+    inverse_cholesky = torch.linalg.solve_triangular(
+        cov_cholesky, identity.expand_as(cov_cholesky), upper=False
+    )
+    return inverse_cholesky.mT
+
+
+def precisions_cholesky_from_precisions(precisions: torch.Tensor, covariance_type: str = "full"):
+    """Cholesky factors ``P`` (upper, ``P Pᵀ = Λ``) of given precision matrices.
+
+    Parameters
+    ----------
+    precisions : torch.Tensor of shape (K, d, d) or (K, d)
+
+    Returns
+    -------
+    torch.Tensor of the same shape
+    """
+    if covariance_type == "diag":
+        return precisions.sqrt()
+    # Λ = L Lᵀ with L lower; scikit-learn stores P = L (lower) here, which also satisfies P Pᵀ = Λ.
+    cholesky, info = torch.linalg.cholesky_ex(precisions)
+    if bool((info != 0).any()):
+        raise ValueError("precisions_init must be symmetric positive-definite matrices.")
+    return cholesky
+
+
+def covariances_from_precisions_cholesky(precisions_cholesky: torch.Tensor, covariance_type: str):
+    """Covariances ``Σ = (P Pᵀ)⁻¹`` from precision Cholesky factors.
+
+    Parameters
+    ----------
+    precisions_cholesky : torch.Tensor of shape (K, d, d) or (K, d)
+
+    Returns
+    -------
+    torch.Tensor of shape (K, d, d) or (K, d)
+    """
+    if covariance_type == "diag":
+        return precisions_cholesky.square().reciprocal()
+    return torch.linalg.inv(precisions_cholesky @ precisions_cholesky.mT)
+
+
+def gaussian_log_prob(
+    X: torch.Tensor,
+    means: torch.Tensor,
+    precisions_cholesky: torch.Tensor,
+    covariance_type: str = "full",
+    features: torch.Tensor | None = None,
+    shift: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Log-density ``log N(x_n | μ_k, Σ_k)`` of every sample under every component (Eq. 3.1).
+
+    Parameters
+    ----------
+    X : torch.Tensor of shape (N, d)
+    means : torch.Tensor of shape (K, d)
+    precisions_cholesky : torch.Tensor of shape (K, d, d) ("full") or (K, d) ("diag")
+    covariance_type : {"full", "diag"}
+    features : torch.Tensor of shape (N, d + d(d+1)/2), optional
+        ``quadratic_features(X - shift)``: the full-covariance Mahalanobis distances then come
+        from one GEMM with an ``(N, K)`` output (see :mod:`torchcgmm.kernels.quadratic`).
+    shift : torch.Tensor of shape (d,), optional
+
+    Returns
+    -------
+    torch.Tensor of shape (N, K)
+    """
+    n_samples, n_features = X.shape
+    n_components = means.shape[0]
+    if covariance_type == "diag":
+        precisions = precisions_cholesky.square()
+        log_det = precisions_cholesky.log().sum(dim=1)
+        # scikit-learn's expansion, kept for identical round-off.
+        mahalanobis = (
+            (means.square() * precisions).sum(dim=1)
+            - 2.0 * (X @ (means * precisions).T)
+            + X.square() @ precisions.T
+        )
+    elif features is not None:
+        log_det = torch.diagonal(precisions_cholesky, dim1=-2, dim2=-1).log().sum(dim=1)
+        precisions = precisions_cholesky @ precisions_cholesky.mT
+        mahalanobis = quadratic_forms(features, precisions, means - shift)
+        constant = log_det - 0.5 * n_features * math.log(2.0 * math.pi)
+        return mahalanobis.mul_(-0.5).add_(constant)
+    else:
+        log_det = torch.diagonal(precisions_cholesky, dim1=-2, dim2=-1).log().sum(dim=1)
+        # y_nk = x_n P_k - μ_k P_k for all k in one GEMM: (N, d) @ (d, K*d).
+        stacked = precisions_cholesky.permute(1, 0, 2).reshape(n_features, n_components * n_features)
+        offsets = torch.einsum("ki,kij->kj", means, precisions_cholesky).reshape(-1)
+        y = torch.addmm(-offsets, X, stacked).reshape(n_samples, n_components, n_features)
+        mahalanobis = torch.einsum("nkd,nkd->nk", y, y)
+    return -0.5 * (n_features * math.log(2.0 * math.pi) + mahalanobis) + log_det

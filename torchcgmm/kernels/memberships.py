@@ -1,0 +1,85 @@
+"""Posterior and fuzzy memberships, in log space (thesis Eqs. 4.4, 4.16–4.17; SPEC §2).
+
+With ``ℓ_ik = log π_k + log N_c(x_i | θ_k)``:
+
+- posterior  ``γ_ik = softmax_k(ℓ_ik)``                 (Eq. 4.4, with the π_k of Eq. 4.1)
+- fuzzy      ``ψ_ik = softmax_k(ℓ_ik / (m - 1))``       (Eq. 4.17 with d²_ik = 1/exp(ℓ_ik))
+
+``m = 2`` gives the posterior, ``m → 1⁺`` hard assignments, ``m > 2`` fuzzier ones; computed this
+way ``m = 1.01`` is as safe as any other value.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def log_posterior(weighted_log_prob: torch.Tensor):
+    """Log posterior memberships and the per-sample log mixture density.
+
+    Parameters
+    ----------
+    weighted_log_prob : torch.Tensor of shape (N, K)
+        ``log π_k + log p(x_i | θ_k)``.
+
+    Returns
+    -------
+    log_resp : torch.Tensor of shape (N, K)
+    log_prob_norm : torch.Tensor of shape (N,)
+        ``log Σ_k π_k p(x_i | θ_k)``.
+    """
+    log_prob_norm = torch.logsumexp(weighted_log_prob, dim=1)
+    return weighted_log_prob - log_prob_norm[:, None], log_prob_norm
+
+
+def log_fuzzy_memberships(weighted_log_prob: torch.Tensor, fuzziness: float) -> torch.Tensor:
+    """Log fuzzy memberships ``log ψ_ik`` (Eq. 4.17) for fuzziness ``m > 1``.
+
+    Parameters
+    ----------
+    weighted_log_prob : torch.Tensor of shape (N, K)
+    fuzziness : float
+        ``m > 1``.
+
+    Returns
+    -------
+    torch.Tensor of shape (N, K)
+    """
+    if not fuzziness > 1.0:
+        raise ValueError(f"fuzziness must be > 1, got {fuzziness!r}.")
+    return torch.log_softmax(weighted_log_prob / (fuzziness - 1.0), dim=1)
+
+
+def memberships(weighted_log_prob: torch.Tensor, fuzziness: float | None = None, overwrite: bool = False):
+    """Memberships for the M-step and the per-sample log mixture density.
+
+    Parameters
+    ----------
+    weighted_log_prob : torch.Tensor of shape (N, K)
+        Any memory layout; the outputs keep it.
+    fuzziness : float or None
+        ``None`` for the posterior γ, else the fuzziness ``m > 1`` of ψ.
+    overwrite : bool
+        Reuse ``weighted_log_prob``'s memory for the result (it is destroyed).
+
+    Returns
+    -------
+    resp : torch.Tensor of shape (N, K)
+        γ or ψ; each row sums to one.
+    log_prob_norm : torch.Tensor of shape (N,)
+        The log mixture density of each sample (independent of ``fuzziness``).
+    """
+    maximum = weighted_log_prob.amax(dim=1, keepdim=True)
+    shifted = weighted_log_prob.sub_(maximum) if overwrite else weighted_log_prob - maximum
+    if fuzziness is None:
+        resp = shifted.exp_()
+        total = resp.sum(dim=1, keepdim=True)
+        log_prob_norm = (maximum + total.log()).squeeze(1)
+        return resp.div_(total), log_prob_norm
+    if not fuzziness > 1.0:
+        raise ValueError(f"fuzziness must be > 1, got {fuzziness!r}.")
+    log_prob_norm = maximum.squeeze(1) + torch.logsumexp(shifted, dim=1)
+    # softmax(ℓ / (m - 1)): the row maximum of ℓ/(m-1) is maximum/(m-1), so exp(0) = 1 is the
+    # largest term and the normaliser never vanishes, for any m > 1.
+    resp = shifted.mul_(1.0 / (fuzziness - 1.0)).exp_()
+    return resp.div_(resp.sum(dim=1, keepdim=True)), log_prob_norm

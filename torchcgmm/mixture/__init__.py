@@ -1,0 +1,7 @@
+"""Mixture estimators (scikit-learn API) on a shared base class that owns the fit loop."""
+
+from ._base import BaseMixture
+from ._curved_gaussian_mixture import CurvedGaussianMixture
+from ._gaussian_mixture import GaussianMixture
+
+__all__ = ["BaseMixture", "CurvedGaussianMixture", "GaussianMixture"]

@@ -1,0 +1,509 @@
+"""The base class of every mixture: it owns the fit loop, subclasses supply the steps.
+
+In the manner of scikit-learn's ``BaseMixture``: validation, initialisation, ``n_init`` restarts,
+the E/M iteration, keeping the best parameters, the ConvergenceWarning and a final E-step so that
+``fit_predict`` agrees with ``predict``. Unlike it, the loop keeps the **best iterate** (the
+curved EM of the thesis is not monotone, SPEC §3) and stops a stalled or cycling run after
+``n_iter_no_change`` iterations without improvement.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from abc import ABCMeta, abstractmethod
+from dataclasses import dataclass, field
+from numbers import Integral, Real
+
+import torch
+from sklearn.base import BaseEstimator, DensityMixin
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.utils.validation import check_is_fitted
+
+from .._device import make_generator, resolve_device, resolve_dtype
+from .._validation import (
+    BOOLEAN,
+    DEVICE,
+    DTYPE,
+    RANDOM_STATE,
+    Interval,
+    Options,
+    check_data,
+    check_sample_weight,
+    to_output,
+    validate_parameters,
+)
+from ..kernels.memberships import log_posterior, memberships
+from ..kernels.quadratic import quadratic_features, use_quadratic_features
+
+
+@dataclass
+class FitData:
+    """The validated training data of one ``fit`` call.
+
+    Attributes
+    ----------
+    X : (N, d) tensor in the compute device and dtype
+    X_shifted : (N, d) tensor, ``X - shift``
+    shift : (d,) weighted mean of X; sufficient statistics are taken about it
+    sample_weight : (N,) tensor
+    total_weight : float, ``Σ sample_weight``
+    features : (N, d + d(d+1)/2) tensor or None, ``quadratic_features(X_shifted)`` when the
+        estimator uses the one-GEMM path
+    """
+
+    X: torch.Tensor
+    X_shifted: torch.Tensor
+    shift: torch.Tensor
+    sample_weight: torch.Tensor
+    total_weight: float
+    features: torch.Tensor | None = None
+    unit_weights: bool = False
+
+
+@dataclass
+class FitState:
+    """Mutable per-run state handed to the steps (iteration number, algorithm phase)."""
+
+    iteration: int = 0
+    phase: str = "main"
+    fresh_start: bool = True
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class RunResult:
+    params: dict
+    lower_bound: float
+    lower_bounds: list
+    n_iter: int
+    best_iter: int
+    converged: bool
+    stalled: bool
+
+
+class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
+    """Base class for mixture models (not for direct use).
+
+    Subclasses implement ``_initialize``, ``_estimate_weighted_log_prob``, ``_m_step``,
+    ``_get_parameters``, ``_set_parameters``, ``_n_parameters`` and ``_sample_components``.
+    """
+
+    _parameter_constraints: dict = {
+        "n_components": [Interval(Integral, 1, None, closed="left")],
+        "tol": [Interval(Real, 0.0, None, closed="left")],
+        "reg_covar": [Interval(Real, 0.0, None, closed="left")],
+        "max_iter": [Interval(Integral, 0, None, closed="left")],
+        "n_init": [Interval(Integral, 1, None, closed="left")],
+        "init_params": [Options(frozenset({"kmeans", "k-means++", "random", "random_from_data"}))],
+        "random_state": [RANDOM_STATE],
+        "warm_start": [BOOLEAN],
+        "device": [DEVICE],
+        "dtype": [DTYPE],
+    }
+
+    #: Names of the fitted tensors, moved together by :meth:`to`.
+    _parameter_names: tuple = ()
+
+    # ------------------------------------------------------------------ hooks for subclasses
+
+    @abstractmethod
+    def _initialize(self, data: FitData, generator: torch.Generator) -> None:
+        """Set the initial parameters."""
+
+    @abstractmethod
+    def _estimate_weighted_log_prob(self, X: torch.Tensor, features=None, shift=None) -> torch.Tensor:
+        """``log π_k + log p(x | θ_k)`` of shape (N, K); ``features`` are
+        ``quadratic_features(X - shift)`` when the fast path is used."""
+
+    @abstractmethod
+    def _reference_shift(self) -> torch.Tensor:
+        """A point near the data (the mixture's mean), about which prediction features are taken."""
+
+    def _use_features(self, n_features: int) -> bool:
+        """Whether E- and M-steps run on the quadratic features (see kernels.quadratic)."""
+        return use_quadratic_features(n_features, self.n_components)
+
+    def _weighted_log_prob(self, X: torch.Tensor) -> torch.Tensor:
+        if not self._use_features(X.shape[1]):
+            return self._estimate_weighted_log_prob(X)
+        shift = self._reference_shift()
+        return self._estimate_weighted_log_prob(X, quadratic_features(X - shift), shift)
+
+    @abstractmethod
+    def _m_step(self, data: FitData, resp: torch.Tensor, state: FitState) -> None:
+        """Update the parameters from memberships ``resp (N, K)`` (already times sample weights)."""
+
+    @abstractmethod
+    def _n_parameters(self) -> int:
+        """Number of free parameters (for BIC/AIC)."""
+
+    @abstractmethod
+    def _sample_components(self, labels: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """Draw one sample from component ``labels[i]`` for each i; shape (n, d)."""
+
+    def _check_parameters(self, n_features: int) -> None:
+        """Checks that involve several parameters or the data's shape (override as needed)."""
+
+    def _fuzziness(self):
+        """Fuzziness of the memberships used in the M-step; None for the posterior."""
+        return None
+
+    def _n_iter_no_change(self):
+        return None
+
+    def _on_convergence(self, state: FitState) -> bool:
+        """Called when the change is below ``tol``; return False to keep iterating (e.g. to
+        switch the algorithm's phase)."""
+        return True
+
+    def _get_parameters(self) -> dict:
+        return {name: getattr(self, name).clone() for name in self._parameter_names}
+
+    def _set_parameters(self, params: dict) -> None:
+        for name, value in params.items():
+            setattr(self, name, value)
+
+    # ------------------------------------------------------------------ data helpers
+
+    def _compute_device_dtype(self, X=None):
+        device = resolve_device(self.device, X)
+        return device, resolve_dtype(self.dtype, device)
+
+    def _validate_predict_data(self, X):
+        check_is_fitted(self)
+        reference = self.weights_
+        return check_data(
+            X,
+            estimator_name=type(self).__name__,
+            device=reference.device,
+            dtype=reference.dtype,
+            n_features=self.n_features_in_,
+        )
+
+    def _check_degenerate_features(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
+        support = X if bool((sample_weight > 0).all()) else X[sample_weight > 0]
+        constant = (support.max(dim=0).values == support.min(dim=0).values).nonzero().flatten().tolist()
+        if not constant:
+            return
+        message = (
+            f"Feature(s) {constant} of X have zero variance: the likelihood of a density model is "
+            "unbounded along a constant feature"
+        )
+        if self.reg_covar == 0:
+            raise ValueError(
+                message + ". Drop those features (e.g. sklearn.feature_selection.VarianceThreshold) "
+                "or set reg_covar > 0."
+            )
+        warnings.warn(
+            message + f", so their density is a spike of variance reg_covar={self.reg_covar} that "
+            "dominates the log-likelihood. Consider dropping them "
+            "(e.g. sklearn.feature_selection.VarianceThreshold).",
+            UserWarning,
+            stacklevel=3,
+        )
+
+    # ------------------------------------------------------------------ fitting
+
+    def fit(self, X, y=None, sample_weight=None):
+        """Estimate the parameters with the EM loop, keeping the best of ``n_init`` runs.
+
+        Parameters
+        ----------
+        X : array-like or torch.Tensor of shape (n_samples, n_features)
+        y : ignored
+        sample_weight : array-like of shape (n_samples,), optional
+            Non-negative weights; each sample's statistics are multiplied by its weight.
+
+        Returns
+        -------
+        self
+        """
+        self.fit_predict(X, y, sample_weight=sample_weight)
+        return self
+
+    def fit_predict(self, X, y=None, sample_weight=None):
+        """Fit the model and return the most probable component of each sample.
+
+        Parameters
+        ----------
+        X : array-like or torch.Tensor of shape (n_samples, n_features)
+        y : ignored
+        sample_weight : array-like of shape (n_samples,), optional
+
+        Returns
+        -------
+        labels : ndarray or torch.Tensor of shape (n_samples,)
+        """
+        validate_parameters(self)
+        name = type(self).__name__
+        device, dtype = self._compute_device_dtype(X)
+        X, info = check_data(X, estimator_name=name, device=device, dtype=dtype)
+        n_samples, n_features = X.shape
+        if n_samples < 2:
+            raise ValueError(
+                f"{name} needs at least 2 samples to estimate a covariance; got n_samples = "
+                f"{n_samples}. Provide more samples."
+            )
+        if n_samples < self.n_components:
+            raise ValueError(
+                f"Expected n_samples >= n_components but got n_components = {self.n_components}, "
+                f"n_samples = {n_samples}. Reduce n_components or provide more samples."
+            )
+        self._check_parameters(n_features)
+        sample_weight = check_sample_weight(sample_weight, n_samples, device, dtype)
+        self._check_degenerate_features(X, sample_weight)
+
+        do_init = not (self.warm_start and hasattr(self, "converged_"))
+        if not do_init:
+            if self.n_features_in_ != n_features:
+                raise ValueError(
+                    f"X has {n_features} features, but {name} is expecting {self.n_features_in_} "
+                    "features as input (warm_start=True continues the previous fit). Pass data with "
+                    "the same columns or set warm_start=False."
+                )
+            self.to(device=device, dtype=dtype)
+        total_weight = float(sample_weight.sum())
+        shift = (sample_weight[:, None] * X).sum(dim=0) / total_weight
+        X_shifted = X - shift
+        features = quadratic_features(X_shifted) if self._use_features(n_features) else None
+        unit_weights = bool((sample_weight == 1).all())
+        data = FitData(X, X_shifted, shift, sample_weight, total_weight, features, unit_weights)
+        generator = make_generator(self.random_state)
+
+        best: RunResult | None = None
+        for _ in range(self.n_init if do_init else 1):
+            if do_init:
+                self._initialize(data, generator)
+            previous = -math.inf if do_init else self.lower_bound_
+            result = self._run(data, previous, fresh_start=do_init)
+            if best is None or result.lower_bound > best.lower_bound:
+                best = result
+
+        self._set_parameters(best.params)
+        self.converged_ = best.converged
+        self.n_iter_ = best.n_iter
+        self.best_iter_ = best.best_iter
+        self.lower_bound_ = best.lower_bound
+        self.lower_bounds_ = best.lower_bounds
+        self.n_features_in_ = n_features
+        self._fitted_on_tensor = info.is_tensor
+        if not best.converged and self.max_iter > 0:
+            if best.stalled:
+                detail = (
+                    f"the best log-likelihood did not improve by more than tol={self.tol} for "
+                    f"n_iter_no_change={self._n_iter_no_change()} iterations (a limit cycle or a "
+                    f"stall); the best iterate (iteration {best.best_iter}) is returned. Try "
+                    "fuzziness=1.2, monotone=True, more n_init, or a larger tol."
+                )
+            else:
+                detail = (
+                    f"it did not converge in max_iter={self.max_iter} iterations; the best iterate "
+                    f"(iteration {best.best_iter}) is returned. Increase max_iter or tol, try other "
+                    "init parameters, or check for degenerate data."
+                )
+            warnings.warn(f"Best performing initialization of {name}: {detail}", ConvergenceWarning)
+        labels = self._estimate_weighted_log_prob(X, data.features, data.shift).max(dim=1).indices
+        return to_output(labels, info)
+
+    def _snapshot(self) -> dict:
+        return {name: getattr(self, name).clone() for name in self._parameter_names}
+
+    def _mean_log_likelihood(self, data: FitData, log_prob_norm: torch.Tensor) -> float:
+        if data.unit_weights:
+            value = float(log_prob_norm.sum()) / data.total_weight
+        else:
+            value = float((data.sample_weight * log_prob_norm).sum()) / data.total_weight
+        if not math.isfinite(value):
+            raise ValueError(
+                f"The log-likelihood of {type(self).__name__} became {value}: the data are "
+                "degenerate for this model. Increase reg_covar, scale the data, or reduce "
+                "n_components."
+            )
+        return value
+
+    def _run(self, data: FitData, previous: float, fresh_start: bool = True) -> RunResult:
+        """One EM run from the current parameters; returns its best iterate."""
+        fuzziness = self._fuzziness()
+        patience = self._n_iter_no_change()
+        state = FitState(fresh_start=fresh_start)
+        lower_bounds: list = []
+        best_params, best_ll, best_iter = None, -math.inf, 0
+        since_improvement = 0
+        converged = stalled = False
+        n_iter = 0
+        for n_iter in range(1, self.max_iter + 1):
+            state.iteration = n_iter
+            weighted_log_prob = self._estimate_weighted_log_prob(data.X, data.features, data.shift)
+            resp, log_prob_norm = memberships(weighted_log_prob, fuzziness, overwrite=True)
+            log_likelihood = self._mean_log_likelihood(data, log_prob_norm)
+            lower_bounds.append(log_likelihood)
+            if log_likelihood > best_ll + self.tol or best_params is None:
+                since_improvement = 0
+            else:
+                since_improvement += 1
+            if log_likelihood > best_ll or best_params is None:
+                best_params, best_ll, best_iter = self._snapshot(), log_likelihood, n_iter - 1
+            if not data.unit_weights:
+                resp = resp.mul_(data.sample_weight[:, None])
+            self._m_step(data, resp, state)
+            change = log_likelihood - previous
+            previous = log_likelihood
+            if abs(change) < self.tol:
+                if self._on_convergence(state):
+                    converged = True
+                    break
+                previous = -math.inf
+            if patience is not None and since_improvement >= patience:
+                stalled = True
+                break
+        weighted_log_prob = self._estimate_weighted_log_prob(data.X, data.features, data.shift)
+        _, log_prob_norm = log_posterior(weighted_log_prob)
+        final_ll = self._mean_log_likelihood(data, log_prob_norm)
+        if final_ll >= best_ll or best_params is None:
+            best_params, best_ll, best_iter = self._snapshot(), final_ll, n_iter
+        return RunResult(best_params, best_ll, lower_bounds, n_iter, best_iter, converged, stalled)
+
+    # ------------------------------------------------------------------ inference
+
+    def score_samples(self, X):
+        """Log-density ``log Σ_k π_k p(x | θ_k)`` of each sample (Eq. 3.27).
+
+        Parameters
+        ----------
+        X : array-like or torch.Tensor of shape (n_samples, n_features)
+
+        Returns
+        -------
+        ndarray or torch.Tensor of shape (n_samples,)
+        """
+        X, info = self._validate_predict_data(X)
+        return to_output(torch.logsumexp(self._weighted_log_prob(X), dim=1), info)
+
+    def score(self, X, y=None, sample_weight=None):
+        """Mean (weighted) log-likelihood per sample.
+
+        Parameters
+        ----------
+        X : array-like or torch.Tensor of shape (n_samples, n_features)
+        y : ignored
+        sample_weight : array-like of shape (n_samples,), optional
+
+        Returns
+        -------
+        float
+        """
+        X, _ = self._validate_predict_data(X)
+        weights = check_sample_weight(sample_weight, X.shape[0], X.device, X.dtype)
+        log_prob = torch.logsumexp(self._weighted_log_prob(X), dim=1)
+        return float((weights * log_prob).sum() / weights.sum())
+
+    def predict_proba(self, X):
+        """Posterior probability of each component for each sample (Eq. 4.4).
+
+        Parameters
+        ----------
+        X : array-like or torch.Tensor of shape (n_samples, n_features)
+
+        Returns
+        -------
+        ndarray or torch.Tensor of shape (n_samples, n_components)
+        """
+        X, info = self._validate_predict_data(X)
+        log_resp, _ = log_posterior(self._weighted_log_prob(X))
+        return to_output(log_resp.exp(), info)
+
+    def predict(self, X):
+        """Most probable component of each sample.
+
+        Parameters
+        ----------
+        X : array-like or torch.Tensor of shape (n_samples, n_features)
+
+        Returns
+        -------
+        ndarray or torch.Tensor of shape (n_samples,), int64
+        """
+        X, info = self._validate_predict_data(X)
+        return to_output(self._weighted_log_prob(X).max(dim=1).indices, info)
+
+    def sample(self, n_samples=1):
+        """Draw samples from the fitted mixture (seeded by ``random_state``).
+
+        Parameters
+        ----------
+        n_samples : int
+
+        Returns
+        -------
+        X : ndarray or torch.Tensor of shape (n_samples, n_features)
+            A tensor when the model was fitted on a tensor, else an ndarray.
+        labels : ndarray or torch.Tensor of shape (n_samples,)
+            The component of each sample, sorted.
+        """
+        check_is_fitted(self)
+        if isinstance(n_samples, bool) or not isinstance(n_samples, Integral) or n_samples < 1:
+            raise ValueError(
+                f"Invalid value for 'n_samples': {n_samples!r}. The sampling requires at least "
+                "one sample."
+            )
+        generator = make_generator(self.random_state)
+        weights = self.weights_.detach().to("cpu", torch.float64)
+        labels = torch.multinomial(weights, int(n_samples), replacement=True, generator=generator)
+        labels = labels.sort().values.to(self.weights_.device)
+        samples = self._sample_components(labels, generator)
+        if getattr(self, "_fitted_on_tensor", False):
+            return samples, labels
+        return samples.cpu().numpy(), labels.cpu().numpy()
+
+    def _standard_normal(self, shape, generator: torch.Generator) -> torch.Tensor:
+        draws = torch.randn(shape, generator=generator, dtype=torch.float64)
+        return draws.to(device=self.weights_.device, dtype=self.weights_.dtype)
+
+    def bic(self, X):
+        """Bayesian information criterion ``-2 L + ln(N) n_free`` (Eq. 4.27, SPEC §3 counts).
+
+        Parameters
+        ----------
+        X : array-like or torch.Tensor of shape (n_samples, n_features)
+
+        Returns
+        -------
+        float
+        """
+        n_samples = self._validate_predict_data(X)[0].shape[0]
+        return -2.0 * self.score(X) * n_samples + self._n_parameters() * math.log(n_samples)
+
+    def aic(self, X):
+        """Akaike information criterion ``-2 L + 2 n_free``.
+
+        Parameters
+        ----------
+        X : array-like or torch.Tensor of shape (n_samples, n_features)
+
+        Returns
+        -------
+        float
+        """
+        n_samples = self._validate_predict_data(X)[0].shape[0]
+        return -2.0 * self.score(X) * n_samples + 2.0 * self._n_parameters()
+
+    def to(self, device=None, dtype=None):
+        """Move the fitted tensors to ``device`` and/or ``dtype`` (in place); returns self.
+
+        Parameters
+        ----------
+        device : str or torch.device, optional
+        dtype : torch.dtype or str, optional
+        """
+        check_is_fitted(self)
+        target_device = resolve_device(device, self.weights_) if device is not None else self.weights_.device
+        target_dtype = resolve_dtype(dtype, target_device) if dtype is not None else self.weights_.dtype
+        for name in self._parameter_names:
+            setattr(self, name, getattr(self, name).to(device=target_device, dtype=target_dtype))
+        return self
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.allow_nan = False
+        return tags

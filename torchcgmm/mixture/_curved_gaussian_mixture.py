@@ -1,0 +1,264 @@
+"""Curved Gaussian mixture (thesis Chs. 3–4): full EM (Alg. 2) and EM + optimisation (Alg. 3)."""
+
+from __future__ import annotations
+
+from numbers import Integral, Real
+
+import torch
+
+from .._validation import BOOLEAN, NONE, Interval, Options
+from ..kernels.curved import curved_log_prob, curved_map_inverse
+from ..kernels.curved_em import full_em_m_step, optimization_step
+from ..kernels.em import (
+    component_floor,
+    freeze_components,
+    gaussian_parameters,
+    hard_memberships,
+    weighted_moments,
+)
+from ..kernels.init import kmeans, kmeans_plusplus
+from ..kernels.linalg import continuous_rotations, sorted_eigh
+from ._base import BaseMixture, FitData, FitState
+from ._gaussian_mixture import initial_memberships
+
+#: A component whose summed membership falls below this fraction of the total weight is
+#: "empty": it keeps its previous parameters (frozen) until it gathers mass again.
+EMPTY_FRACTION = 1e-6
+
+
+class CurvedGaussianMixture(BaseMixture):
+    """Mixture of Gaussians with curved principal axes (CGMM), thesis Eqs. 3.27 and 4.1–4.26.
+
+    Component ``k`` maps ``x`` to its curved space ``z = f_k(x) = A_k(R_k(x - C_k))`` with
+    ``A_k(u) = u + a_k ⊙ u_1²`` and has density ``N(f_k(x) | 0, diag(s_k))`` (SPEC §1).
+
+    Parameters
+    ----------
+    n_components : int, default=1
+    algorithm : {"full_em", "em_opt"}, default="full_em"
+        ``"full_em"``: Alg. 2, every parameter updated in every iteration in the order
+        memberships → π → R (hard-partition PCA, 4.6–4.7) → C (4.8) → S (4.9–4.10) → a (4.13).
+        ``"em_opt"``: Alg. 3, a flat GMM EM for the first half of ``max_iter`` (or until it
+        converges), then per-component Alg. 1 steps on the hard partitions (π kept).
+    frame_update : {"profile", "thesis"}, default="profile"
+        How each component's frame (rotation R_k, centre C_k) is re-estimated in the M-step.
+        ``"profile"``: maximise the EM objective over (R_k, C_k) with a_k and S_k profiled out in
+        closed form (a few L-BFGS steps on the rotation's exponential map and the centre, a step
+        kept only if it does not lower the objective): a generalised EM whose log-likelihood
+        never decreases under posterior memberships. ``"thesis"``: R_k from the PCA of the hard
+        partition (4.6–4.7) and C_k = f⁻¹(E[f(x)]) (4.8), as in Alg. 2. On strongly bent
+        clusters the PCA's eigenvalues are nearly equal and its axes swing far from the curve, so
+        "thesis" stalls far from the optimum (measured on the bundled bent clusters, K = 3:
+        BIC ≈ 3640 with "profile" from every seed, 6100–6900 with "thesis", 6650–6730 for a GMM).
+    frame_steps : int, default=15
+        L-BFGS iterations of the profile frame update per M-step.
+    fuzziness : None or float > 1, default=None
+        ``None``: posterior memberships; ``m > 1``: fuzzy memberships ψ = softmax(ℓ/(m − 1))
+        (Eq. 4.17, SPEC §2) in the M-step. ``m = 2`` equals the posterior.
+    variance_update : {"diagonal", "eigen"}, default="diagonal"
+        ``"diagonal"``: S = diag(Σ_CS), the maximum-likelihood choice; ``"eigen"``: the
+        eigenvalues of Σ_CS as in Eq. 4.10 (for the thesis's figures).
+    monotone : bool, default=False
+        For ``frame_update="thesis"`` (full EM): a component's new (R_k, C_k) is accepted only
+        when it does not lower the EM objective (SPEC §3's option); with posterior memberships
+        and ``"diagonal"`` variances the log-likelihood then never decreases.
+    tol : float, default=1e-3
+        Convergence threshold on the change of the mean log-likelihood per sample.
+    reg_covar : float, default=1e-6
+        Added to every variance.
+    max_iter : int, default=100
+    n_iter_no_change : int or None, default=20
+        Stop (``converged_=False``, ConvergenceWarning) when the best log-likelihood has not risen
+        by more than ``tol`` for this many iterations: the limit cycles and stalls of the
+        thesis's EM (SPEC §3). None disables it.
+    n_init : int, default=1
+    init_params : {"kmeans", "k-means++", "random", "random_from_data"}, default="kmeans"
+        How the centres are chosen (Alg. 2 uses k-means); R_k and S_k start from the
+        eigen-decomposition of Cov(X), a_k = 0, π_k = 1/K.
+    random_state, warm_start, device, dtype
+        As in :class:`~torchcgmm.GaussianMixture`.
+
+    Attributes
+    ----------
+    weights_ : torch.Tensor of shape (n_components,)
+    centers_ : torch.Tensor of shape (n_components, n_features)
+    rotations_ : torch.Tensor of shape (n_components, n_features, n_features)
+        Rows are the component's axes, row 0 the principal (curved) one.
+    variances_ : torch.Tensor of shape (n_components, n_features)
+    curvatures_ : torch.Tensor of shape (n_components, n_features)
+        Column 0 is always 0.
+    converged_, n_iter_, best_iter_, lower_bound_, lower_bounds_, n_features_in_
+        As in :class:`~torchcgmm.GaussianMixture`; the returned parameters are those of the
+        best iterate, and ``lower_bound_`` is their mean log-likelihood.
+
+    Notes
+    -----
+    Empty components: a component whose summed membership falls below ``1e-6`` of the total
+    weight keeps its previous parameters (it is frozen, its weight tiny but positive); a
+    component with fewer than ``d + 1`` points in its hard partition keeps its rotation; a
+    curvature whose denominator ``Σ r u_1⁴`` vanishes keeps its previous value. No NaN or inf
+    reaches a fitted attribute.
+    """
+
+    _parameter_constraints = {
+        **BaseMixture._parameter_constraints,
+        "algorithm": [Options(frozenset({"full_em", "em_opt"}))],
+        "frame_update": [Options(frozenset({"profile", "thesis"}))],
+        "frame_steps": [Interval(Integral, 0, None, closed="left")],
+        "fuzziness": [NONE, Interval(Real, 1.0, None, closed="neither")],
+        "variance_update": [Options(frozenset({"diagonal", "eigen"}))],
+        "monotone": [BOOLEAN],
+        "n_iter_no_change": [NONE, Interval(Integral, 1, None, closed="left")],
+    }
+    _parameter_names = ("weights_", "centers_", "rotations_", "variances_", "curvatures_")
+
+    def __init__(
+        self,
+        n_components=1,
+        *,
+        algorithm="full_em",
+        frame_update="profile",
+        frame_steps=15,
+        fuzziness=None,
+        variance_update="diagonal",
+        monotone=False,
+        tol=1e-3,
+        reg_covar=1e-6,
+        max_iter=100,
+        n_iter_no_change=20,
+        n_init=1,
+        init_params="kmeans",
+        random_state=None,
+        warm_start=False,
+        device=None,
+        dtype=None,
+    ):
+        self.n_components = n_components
+        self.algorithm = algorithm
+        self.frame_update = frame_update
+        self.frame_steps = frame_steps
+        self.fuzziness = fuzziness
+        self.variance_update = variance_update
+        self.monotone = monotone
+        self.tol = tol
+        self.reg_covar = reg_covar
+        self.max_iter = max_iter
+        self.n_iter_no_change = n_iter_no_change
+        self.n_init = n_init
+        self.init_params = init_params
+        self.random_state = random_state
+        self.warm_start = warm_start
+        self.device = device
+        self.dtype = dtype
+
+    # ------------------------------------------------------------------ hooks
+
+    def _fuzziness(self):
+        return None if self.fuzziness is None else float(self.fuzziness)
+
+    def _n_iter_no_change(self):
+        return self.n_iter_no_change
+
+    def _initialize(self, data: FitData, generator: torch.Generator) -> None:
+        K = self.n_components
+        X_shifted, weights = data.X_shifted, data.sample_weight
+        if self.init_params == "kmeans":
+            centers, _ = kmeans(X_shifted, K, generator, weights)
+        elif self.init_params == "k-means++":
+            centers, _ = kmeans_plusplus(X_shifted, K, generator, weights)
+        else:
+            resp = initial_memberships(data, K, self.init_params, generator)
+            moments = weighted_moments(X_shifted, resp * weights[:, None], data.features)
+            centers = gaussian_parameters(moments, torch.zeros_like(data.shift), 0.0)[1]
+        moments = weighted_moments(X_shifted, weights[:, None], data.features)
+        covariance = gaussian_parameters(moments, torch.zeros_like(data.shift), self.reg_covar)[2]
+        eigenvalues, rotation = sorted_eigh(covariance)
+        d = X_shifted.shape[1]
+        self.weights_ = torch.full((K,), 1.0 / K, dtype=data.X.dtype, device=data.X.device)
+        self.centers_ = centers + data.shift
+        self.rotations_ = rotation.expand(K, d, d).clone()
+        self.variances_ = eigenvalues.clamp_min(self.reg_covar).expand(K, d).clone()
+        self.curvatures_ = torch.zeros(K, d, dtype=data.X.dtype, device=data.X.device)
+
+    def _reference_shift(self) -> torch.Tensor:
+        return self.weights_ @ self.centers_
+
+    def _estimate_weighted_log_prob(self, X: torch.Tensor, features=None, shift=None) -> torch.Tensor:
+        log_prob = curved_log_prob(
+            X, self.centers_, self.rotations_, self.variances_, self.curvatures_, features, shift
+        )
+        return log_prob.add_(self.weights_.log())
+
+    def _phase(self, state: FitState) -> str:
+        if self.algorithm == "full_em":
+            return "curved"
+        if state.phase == "main" and state.iteration > self.max_iter // 2:
+            state.phase = "curved"
+        return "flat" if state.phase == "main" else "curved"
+
+    def _on_convergence(self, state: FitState) -> bool:
+        if self.algorithm == "em_opt" and state.phase == "main":
+            state.phase = "curved"  # Alg. 3: the flat EM converged, start the optimisation
+            return False
+        return True
+
+    def _m_step(self, data: FitData, resp: torch.Tensor, state: FitState) -> None:
+        params = {
+            "centers": self.centers_ - data.shift,
+            "rotations": self.rotations_,
+            "variances": self.variances_,
+            "curvatures": self.curvatures_,
+        }
+        empty = EMPTY_FRACTION * data.total_weight
+        phase = self._phase(state)
+        counts = resp.sum(dim=0)
+        if phase == "flat":
+            # Alg. 3, first phase: flat EM (Eqs. 4.5, 4.14–4.15), Σ_k = R_kᵀ S_k R_k.
+            moments = weighted_moments(data.X_shifted, resp, data.features)
+            counts, means, covariances = gaussian_parameters(moments, torch.zeros_like(data.shift), self.reg_covar)
+            first = state.fresh_start and state.iteration == 1
+            variances, rotations = continuous_rotations(covariances, self.rotations_, match=not first)
+            new = {"centers": means, "rotations": rotations, "variances": variances,
+                   "curvatures": torch.zeros_like(means)}
+            params = freeze_components(moments.counts > empty, new, params)
+            self.weights_ = counts / counts.sum()
+        elif self.algorithm == "em_opt" and self.frame_update == "profile":
+            # Alg. 3's second phase with the profile frame update: fit each component to its hard
+            # partition X_k (π kept from the first phase).
+            _, hard = hard_memberships(resp, data.sample_weight)
+            params = full_em_m_step(
+                data.X_shifted, hard, data.sample_weight, params, features=data.features,
+                reg_covar=self.reg_covar, variance_update=self.variance_update, empty_threshold=empty,
+                frame_update="profile", frame_steps=self.frame_steps,
+            )
+        elif self.algorithm == "em_opt":
+            _, hard = hard_memberships(resp, data.sample_weight)
+            params = optimization_step(
+                data.X_shifted, hard, params, features=data.features,
+                reg_covar=self.reg_covar,
+                variance_update=self.variance_update, empty_threshold=empty,
+            )
+        else:
+            floored = counts + component_floor(counts.dtype)
+            self.weights_ = floored / floored.sum()  # Eq. 4.5
+            params = full_em_m_step(
+                data.X_shifted, resp, data.sample_weight, params, features=data.features,
+                reg_covar=self.reg_covar,
+                variance_update=self.variance_update, monotone=self.monotone, empty_threshold=empty,
+                match_axes=not (state.fresh_start and state.iteration == 1),
+                frame_update=self.frame_update, frame_steps=self.frame_steps,
+            )
+        self.centers_ = params["centers"] + data.shift
+        self.rotations_ = params["rotations"]
+        self.variances_ = params["variances"]
+        self.curvatures_ = params["curvatures"]
+
+    def _n_parameters(self) -> int:
+        K, d = self.centers_.shape
+        return int((K - 1) + K * d + K * d * (d + 1) // 2 + K * (d - 1))
+
+    def _sample_components(self, labels: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        noise = self._standard_normal((labels.shape[0], self.centers_.shape[1]), generator)
+        curved = noise * self.variances_[labels].sqrt()
+        # Exact sampling through f⁻¹: z ~ N(0, S_k), x = f_k⁻¹(z) (f is volume preserving).
+        return curved_map_inverse(curved, self.centers_[labels], self.rotations_[labels], self.curvatures_[labels])

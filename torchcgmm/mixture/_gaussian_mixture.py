@@ -1,0 +1,207 @@
+"""Flat Gaussian mixture, scikit-learn compatible, on batched torch kernels."""
+
+from __future__ import annotations
+
+import torch
+
+from .._validation import ARRAY_LIKE, NONE, Options
+from ..kernels.em import gaussian_parameters, weighted_moments
+from ..kernels.gaussian import (
+    covariances_from_precisions_cholesky,
+    gaussian_log_prob,
+    precisions_cholesky_from_covariances,
+    precisions_cholesky_from_precisions,
+)
+from ..kernels.init import kmeans, kmeans_plusplus
+from ._base import BaseMixture, FitData, FitState
+
+
+def initial_memberships(data: FitData, n_components: int, init_params: str, generator: torch.Generator):
+    """Initial memberships ``(N, K)`` as in scikit-learn's ``_initialize_parameters``.
+
+    ``"kmeans"``: one-hot k-means labels; ``"k-means++"``: one-hot at the k-means++ seeds;
+    ``"random"``: uniform random rows normalised to one; ``"random_from_data"``: one-hot at K
+    distinct random samples.
+    """
+    X = data.X
+    n_samples = X.shape[0]
+    resp = torch.zeros(n_samples, n_components, dtype=X.dtype, device=X.device)
+    columns = torch.arange(n_components, device=X.device)
+    if init_params == "kmeans":
+        _, labels = kmeans(data.X_shifted, n_components, generator, data.sample_weight)
+        resp[torch.arange(n_samples, device=X.device), labels] = 1.0
+    elif init_params == "k-means++":
+        _, indices = kmeans_plusplus(data.X_shifted, n_components, generator, data.sample_weight)
+        resp[indices, columns] = 1.0
+    elif init_params == "random":
+        resp = torch.rand(n_samples, n_components, generator=generator, dtype=torch.float64)
+        resp = (resp / resp.sum(dim=1, keepdim=True)).to(device=X.device, dtype=X.dtype)
+    else:
+        indices = torch.randperm(n_samples, generator=generator)[:n_components].to(X.device)
+        resp[indices, columns] = 1.0
+    return resp
+
+
+class GaussianMixture(BaseMixture):
+    """Gaussian mixture with full or diagonal covariances, fitted by EM (thesis Eqs. 4.5, 4.14–4.15).
+
+    A drop-in for :class:`sklearn.mixture.GaussianMixture` (same parameters and attribute
+    names) on batched torch kernels: with the same initial parameters it reproduces
+    scikit-learn's per-iteration log-likelihood in float64.
+
+    Parameters
+    ----------
+    n_components : int, default=1
+    covariance_type : {"full", "diag"}, default="full"
+    tol : float, default=1e-3
+        Convergence threshold on the change of the mean log-likelihood per sample.
+    reg_covar : float, default=1e-6
+        Added to the diagonal of every covariance.
+    max_iter : int, default=100
+    n_init : int, default=1
+        Restarts; the run with the best log-likelihood is kept.
+    init_params : {"kmeans", "k-means++", "random", "random_from_data"}, default="kmeans"
+    weights_init : array-like of shape (n_components,), optional
+    means_init : array-like of shape (n_components, n_features), optional
+    precisions_init : array-like, optional
+        ``(n_components, n_features, n_features)`` ("full") or ``(n_components, n_features)``.
+    random_state : None, int, numpy or torch generator
+        Seeds a torch.Generator; a seed gives the same fit bit for bit on the CPU.
+    warm_start : bool, default=False
+        Continue from the last fit's parameters.
+    device : None, str or torch.device
+        Compute device; None follows a tensor input, else the CPU.
+    dtype : None, "float32" or "float64"
+        Compute dtype; None is float64 on the CPU and float32 on an accelerator.
+
+    Attributes
+    ----------
+    weights_ : torch.Tensor of shape (n_components,)
+    means_ : torch.Tensor of shape (n_components, n_features)
+    covariances_ : torch.Tensor of shape (n_components, n_features, n_features) or (n_components, n_features)
+    precisions_cholesky_ : torch.Tensor, same shape as ``covariances_``
+    converged_ : bool
+    n_iter_ : int
+    best_iter_ : int
+        Iteration whose parameters are returned (0 is the initialisation).
+    lower_bound_ : float
+        Mean log-likelihood per sample of the returned parameters.
+    lower_bounds_ : list of float
+        ``lower_bounds_[i]``: mean log-likelihood per sample of the parameters that entered
+        iteration ``i + 1`` (scikit-learn's convention).
+    n_features_in_ : int
+    """
+
+    _parameter_constraints = {
+        **BaseMixture._parameter_constraints,
+        "covariance_type": [Options(frozenset({"full", "diag"}))],
+        "weights_init": [ARRAY_LIKE, NONE],
+        "means_init": [ARRAY_LIKE, NONE],
+        "precisions_init": [ARRAY_LIKE, NONE],
+    }
+    _parameter_names = ("weights_", "means_", "covariances_", "precisions_cholesky_")
+
+    def __init__(
+        self,
+        n_components=1,
+        *,
+        covariance_type="full",
+        tol=1e-3,
+        reg_covar=1e-6,
+        max_iter=100,
+        n_init=1,
+        init_params="kmeans",
+        weights_init=None,
+        means_init=None,
+        precisions_init=None,
+        random_state=None,
+        warm_start=False,
+        device=None,
+        dtype=None,
+    ):
+        self.n_components = n_components
+        self.covariance_type = covariance_type
+        self.tol = tol
+        self.reg_covar = reg_covar
+        self.max_iter = max_iter
+        self.n_init = n_init
+        self.init_params = init_params
+        self.weights_init = weights_init
+        self.means_init = means_init
+        self.precisions_init = precisions_init
+        self.random_state = random_state
+        self.warm_start = warm_start
+        self.device = device
+        self.dtype = dtype
+
+    # ------------------------------------------------------------------ steps
+
+    def _check_init_array(self, value, name, shape, reference):
+        tensor = torch.as_tensor(value).to(device=reference.device, dtype=reference.dtype)
+        if tuple(tensor.shape) != shape:
+            raise ValueError(
+                f"The parameter {name!r} should have the shape {shape}, but got {tuple(tensor.shape)}."
+            )
+        if not bool(torch.isfinite(tensor).all()):
+            raise ValueError(f"The parameter {name!r} contains NaN or infinity.")
+        return tensor
+
+    def _initialize(self, data: FitData, generator: torch.Generator) -> None:
+        K, d = self.n_components, data.X.shape[1]
+        resp = initial_memberships(data, K, self.init_params, generator)
+        moments = weighted_moments(data.X_shifted, resp * data.sample_weight[:, None], data.features)
+        counts, means, covariances = gaussian_parameters(moments, data.shift, self.reg_covar, self.covariance_type)
+        weights = counts / counts.sum()
+        if self.weights_init is not None:
+            weights = self._check_init_array(self.weights_init, "weights_init", (K,), data.X)
+            if bool((weights < 0).any()) or abs(float(weights.sum()) - 1.0) > 1e-6:
+                raise ValueError(
+                    "The parameter 'weights_init' should be non-negative and sum to 1; got "
+                    f"sum {float(weights.sum()):.6g}."
+                )
+        if self.means_init is not None:
+            means = self._check_init_array(self.means_init, "means_init", (K, d), data.X)
+        precision_shape = (K, d, d) if self.covariance_type == "full" else (K, d)
+        if self.precisions_init is not None:
+            precisions = self._check_init_array(self.precisions_init, "precisions_init", precision_shape, data.X)
+            if self.covariance_type == "diag" and bool((precisions <= 0).any()):
+                raise ValueError("The parameter 'precisions_init' should be positive.")
+            precisions_cholesky = precisions_cholesky_from_precisions(precisions, self.covariance_type)
+            covariances = covariances_from_precisions_cholesky(precisions_cholesky, self.covariance_type)
+        else:
+            precisions_cholesky = precisions_cholesky_from_covariances(covariances, self.covariance_type)
+        self.weights_, self.means_ = weights, means
+        self.covariances_, self.precisions_cholesky_ = covariances, precisions_cholesky
+
+    def _use_features(self, n_features: int) -> bool:
+        return self.covariance_type == "full" and super()._use_features(n_features)
+
+    def _reference_shift(self) -> torch.Tensor:
+        return self.weights_ @ self.means_
+
+    def _estimate_weighted_log_prob(self, X: torch.Tensor, features=None, shift=None) -> torch.Tensor:
+        log_prob = gaussian_log_prob(
+            X, self.means_, self.precisions_cholesky_, self.covariance_type, features, shift
+        )
+        return log_prob.add_(self.weights_.log())
+
+    def _m_step(self, data: FitData, resp: torch.Tensor, state: FitState) -> None:
+        moments = weighted_moments(data.X_shifted, resp, data.features)
+        counts, means, covariances = gaussian_parameters(moments, data.shift, self.reg_covar, self.covariance_type)
+        self.weights_ = counts / counts.sum()
+        self.means_ = means
+        self.covariances_ = covariances
+        self.precisions_cholesky_ = precisions_cholesky_from_covariances(covariances, self.covariance_type)
+
+    def _n_parameters(self) -> int:
+        K, d = self.means_.shape
+        covariance_params = K * d * (d + 1) // 2 if self.covariance_type == "full" else K * d
+        return int(covariance_params + K * d + K - 1)
+
+    def _sample_components(self, labels: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        d = self.means_.shape[1]
+        noise = self._standard_normal((labels.shape[0], d), generator)
+        if self.covariance_type == "diag":
+            return self.means_[labels] + noise * self.covariances_[labels].sqrt()
+        cholesky = torch.linalg.cholesky(self.covariances_)
+        return self.means_[labels] + torch.einsum("nij,nj->ni", cholesky[labels], noise)

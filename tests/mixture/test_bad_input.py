@@ -11,6 +11,7 @@ from sklearn.exceptions import NotFittedError
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
 
 ESTIMATORS = [GaussianMixture, CurvedGaussianMixture]
+pytestmark = pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
 
 
 @pytest.fixture

@@ -84,13 +84,17 @@ def optimize_frames(
     rotations: torch.Tensor,
     *,
     reg_covar: float,
-    max_steps: int = 5,
+    max_steps: int = 15,
+    max_samples: int | None = 8192,
 ):
     """Maximise :func:`profile_log_likelihood` over every component's frame (R_k, C_k).
 
     L-BFGS on the centre and the exponential-map coordinates of the rotation
     (``R = R₀ exp(Ω)``, Ω skew-symmetric), all components in one objective; a component's new
-    frame is kept only if its objective did not decrease (a generalised-EM step).
+    frame is kept only if its objective on **all** the data did not decrease (a generalised-EM
+    step). The search itself runs on an evenly strided subsample of at most ``max_samples``
+    samples: a frame has only ``d(d+1)/2`` parameters per component, and the guard on the full
+    data keeps the step monotone whatever the subsample.
 
     Parameters
     ----------
@@ -102,6 +106,8 @@ def optimize_frames(
     reg_covar : float
     max_steps : int
         L-BFGS iterations.
+    max_samples : int or None
+        Size cap of the subsample the search runs on (None: all samples).
 
     Returns
     -------
@@ -109,11 +115,16 @@ def optimize_frames(
     rotations : torch.Tensor of shape (K, d, d)
     """
     n_components, n_features = centers_shifted.shape
-    scale = 1.0 / max(float(moments.counts.sum()), 1.0)
     with torch.no_grad():
         start = profile_log_likelihood(X_shifted, resp, moments, centers_shifted, rotations, reg_covar)
     if max_steps == 0 or n_features == 1:
         return centers_shifted, rotations
+    search_X, search_resp, search_moments = X_shifted, resp, moments
+    if max_samples is not None and X_shifted.shape[0] > max_samples:
+        stride = -(-X_shifted.shape[0] // max_samples)
+        search_X, search_resp = X_shifted[::stride], resp[::stride]
+        search_moments = weighted_moments(search_X, search_resp)
+    scale = 1.0 / max(float(search_moments.counts.sum()), 1.0)
     with torch.enable_grad():
         generator = torch.zeros(n_components, n_features, n_features, dtype=X_shifted.dtype,
                                 device=X_shifted.device, requires_grad=True)
@@ -123,11 +134,14 @@ def optimize_frames(
             upper = torch.triu(generator, diagonal=1)
             return rotations @ torch.linalg.matrix_exp(upper - upper.mT)
 
-        optimizer = torch.optim.LBFGS([generator, centers], max_iter=max_steps, line_search_fn="strong_wolfe")
+        optimizer = torch.optim.LBFGS(
+            [generator, centers], max_iter=max_steps, line_search_fn="strong_wolfe",
+            tolerance_grad=1e-7, tolerance_change=1e-7,
+        )
 
         def closure():
             optimizer.zero_grad()
-            objective = profile_log_likelihood(X_shifted, resp, moments, centers, rotated(), reg_covar)
+            objective = profile_log_likelihood(search_X, search_resp, search_moments, centers, rotated(), reg_covar)
             loss = -objective.sum() * scale
             loss.backward()
             return loss

@@ -1,0 +1,65 @@
+"""Every recipe config composes with Hydra's compose API, and the recipes run on small inputs."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+hydra = pytest.importorskip("hydra")
+from hydra import compose, initialize_config_dir  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = str(ROOT / "conf")
+
+
+def _recipe(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "recipes" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("config_name", ["fit_mixtures", "benchmark_em"])
+def test_every_config_composes(config_name):
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name=config_name)
+    assert cfg is not None
+
+
+def test_fit_mixtures_on_the_bundled_data(tmp_path):
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name="fit_mixtures", overrides=["max_iter=60"])
+    rows = _recipe("fit_mixtures").run(cfg, tmp_path)
+    by_model = {row["model"]: row for row in rows}
+    assert by_model["CGMM"]["bic"] < by_model["GMM"]["bic"] - 1000
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["n_samples"] == 900 and len(saved["results"]) == 3
+    assert "CGMM" in _recipe("fit_mixtures").format_table(rows)
+
+
+def test_fit_mixtures_reads_a_user_csv(tmp_path):
+    data = tmp_path / "points.csv"
+    data.write_text("\n".join(f"{i % 7},{(i * 3) % 11},{i % 5}" for i in range(60)))
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name="fit_mixtures", overrides=[f"data.path={data}", "n_components=2",
+                                                             "data.columns=[0,1]", "max_iter=10"])
+    rows = _recipe("fit_mixtures").run(cfg, tmp_path / "out")
+    assert len(rows) == 3
+
+
+def test_fit_mixtures_names_a_missing_file(tmp_path):
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name="fit_mixtures", overrides=[f"data.path={tmp_path / 'missing.csv'}"])
+    with pytest.raises(FileNotFoundError, match="no such file. Pass a CSV"):
+        _recipe("fit_mixtures").run(cfg, tmp_path)
+
+
+def test_benchmark_runs_on_a_tiny_size():
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name="benchmark_em", overrides=["sizes=[[2000,3,4]]", "repeats=1",
+                                                             "short_iterations=1", "long_iterations=2"])
+    module = _recipe("benchmark_em")
+    rows = module.run(cfg)
+    assert set(rows[0]["seconds"]) == {"sklearn GMM", "torchcgmm GMM", "CGMM thesis", "CGMM profile"}
+    assert "sk/GMM" in module.format_table(rows)

@@ -1,0 +1,126 @@
+"""Model comparison and timing helpers used by the recipes (no Hydra, no printing)."""
+
+from __future__ import annotations
+
+import logging
+import time
+import warnings
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from sklearn.base import clone
+from sklearn.exceptions import ConvergenceWarning
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class FitReport:
+    """What one fitted mixture scored on its data."""
+
+    model: str
+    n_components: int
+    bic: float
+    aic: float
+    mean_log_likelihood: float
+    n_iter: int
+    converged: bool
+    seconds: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def compare_mixtures(X, models: dict) -> list[FitReport]:
+    """Fit every model on ``X`` and report BIC, AIC and mean log-likelihood.
+
+    Parameters
+    ----------
+    X : array-like of shape (n_samples, n_features)
+    models : dict of str to estimator
+        Unfitted mixtures; each is cloned before fitting.
+
+    Returns
+    -------
+    list of FitReport
+        In the order of ``models``.
+    """
+    reports = []
+    for name, model in models.items():
+        estimator = clone(model)
+        start = time.perf_counter()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", ConvergenceWarning)
+            estimator.fit(X)
+        seconds = time.perf_counter() - start
+        for warning in caught:
+            logger.warning("%s: %s", name, warning.message)
+        reports.append(
+            FitReport(
+                model=name,
+                n_components=int(estimator.n_components),
+                bic=float(estimator.bic(X)),
+                aic=float(estimator.aic(X)),
+                mean_log_likelihood=float(estimator.score(X)),
+                n_iter=int(estimator.n_iter_),
+                converged=bool(estimator.converged_),
+                seconds=seconds,
+            )
+        )
+        logger.info("%s: BIC %.1f, mean log-likelihood %.4f", name, reports[-1].bic, reports[-1].mean_log_likelihood)
+    return reports
+
+
+def seconds_per_em_iteration(estimator, X, short: int = 2, long: int = 7, repeats: int = 3) -> float:
+    """Wall time of one EM iteration, measured as a difference of warm-started fits.
+
+    Fits ``short`` and ``long`` iterations from the same parameters (``warm_start=True``,
+    ``tol=0``) and divides the difference of the best-of-``repeats`` times by ``long - short``,
+    so that validation, feature construction and initialisation cancel out (if the difference
+    is not positive, the long fit's mean time per iteration is returned). Works for
+    torchcgmm's and scikit-learn's mixtures alike.
+
+    Parameters
+    ----------
+    estimator : mixture estimator (unfitted)
+    X : array-like of shape (n_samples, n_features)
+    short, long : int
+        Iteration counts of the two timed fits.
+    repeats : int
+
+    Returns
+    -------
+    float
+        Seconds per iteration.
+    """
+    model = clone(estimator).set_params(max_iter=1, tol=0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        model.fit(X)
+        snapshot = {k: v for k, v in vars(model).items() if k.endswith("_")}
+        model.set_params(warm_start=True)
+        timings = {}
+        for n_iter in (short, long):
+            best = np.inf
+            for _ in range(repeats):
+                for key, value in snapshot.items():
+                    setattr(model, key, value.clone() if hasattr(value, "clone") else value)
+                model.set_params(max_iter=n_iter)
+                start = time.perf_counter()
+                model.fit(X)
+                best = min(best, time.perf_counter() - start)
+            timings[n_iter] = best
+    difference = (timings[long] - timings[short]) / (long - short)
+    # Below the timer's resolution the difference can vanish: fall back to the plain mean.
+    return difference if difference > 0 else timings[long] / long
+
+
+def em_flops_per_iteration(n_samples: int, n_features: int, n_components: int) -> float:
+    """Floating-point operations of one full-covariance EM iteration on the quadratic features.
+
+    E-step: one ``(N, d + d(d+1)/2) × (d + d(d+1)/2, K)`` GEMM; M-step: its transpose-shaped
+    twin; each is ``2 N K (d + d(d+1)/2)`` flops. Elementwise work (``exp``, the softmax) is
+    ``O(N K)`` and excluded.
+    """
+    width = n_features + n_features * (n_features + 1) // 2
+    return 2 * (2.0 * n_samples * n_components * width)

@@ -60,19 +60,14 @@ def profile_log_likelihood(
     -------
     torch.Tensor of shape (K,)
     """
-    counts = moments.counts + component_floor(X_shifted.dtype)
-    scatter = scatter_about(moments, centers_shifted)
-    second = torch.diagonal(rotations @ scatter @ rotations.mT, dim1=-2, dim2=-1) / counts[:, None]
-    principal = rotations[:, 0, :]
-    u1_squared = (X_shifted @ principal.T - (principal * centers_shifted).sum(dim=1)).square()
-    weights = resp * u1_squared
-    weighted_sum = weights.T @ X_shifted - weights.sum(dim=0)[:, None] * centers_shifted
-    cubic = torch.einsum("kij,kj->ki", rotations, weighted_sum) / counts[:, None]
-    quartic = (weights * u1_squared).sum(dim=0) / counts
+    frame = curved_moments(X_shifted, resp, moments, centers_shifted, rotations)
+    second = torch.diagonal(frame.second, dim1=-2, dim2=-1)
+    quartic = frame.quartic
     safe_quartic = torch.where(quartic > 0, quartic, torch.ones_like(quartic))
-    explained = torch.where((quartic > 0)[:, None], cubic.square() / safe_quartic[:, None], 0.0)
+    explained = torch.where((quartic > 0)[:, None], frame.cubic.square() / safe_quartic[:, None], 0.0)
     explained = torch.cat([torch.zeros_like(explained[:, :1]), explained[:, 1:]], dim=1)
     variances = (second - explained).clamp_min(0.0) + reg_covar
+    counts = moments.counts + component_floor(X_shifted.dtype)
     return -0.5 * counts * variances.log().sum(dim=1)
 
 

@@ -181,12 +181,22 @@ def curved_moments(
         zeros = torch.zeros_like(mean)
         return CurvedMoments(mean, second, zeros, zeros[:, 0])
     principal = rotations[:, 0, :]
-    # Component-major (K, N): u_1 of every sample, then w = r u_1² and its moments.
-    u1_squared = (principal @ X_shifted.T).sub_((principal * centers_shifted).sum(dim=1)[:, None]).square_()
-    weights = resp.T * u1_squared
+    # Component-major (K, N): u_1 of every sample, then w = r u_1² and its moments. In place
+    # (no temporaries of that size) unless gradients flow through the frame (the profile update).
+    offsets = (principal * centers_shifted).sum(dim=1)[:, None]
+    if torch.is_grad_enabled() and (centers_shifted.requires_grad or rotations.requires_grad):
+        u1_squared = (principal @ X_shifted.T - offsets).square()
+        weights = resp.T * u1_squared
+        quartic_weights = weights * u1_squared
+    else:
+        u1_squared = (principal @ X_shifted.T).sub_(offsets).square_()
+        weights = resp.T * u1_squared
+        quartic_weights = None
     weighted_sum = weights @ X_shifted - weights.sum(dim=1)[:, None] * centers_shifted
     cubic = torch.einsum("kij,kj->ki", rotations, weighted_sum) / counts[:, None]
-    quartic = weights.mul_(u1_squared).sum(dim=1) / counts
+    if quartic_weights is None:
+        quartic_weights = weights.mul_(u1_squared)
+    quartic = quartic_weights.sum(dim=1) / counts
     return CurvedMoments(mean, second, cubic, quartic)
 
 

@@ -20,7 +20,7 @@ def _recipe(name):
     return module
 
 
-@pytest.mark.parametrize("config_name", ["fit_mixtures", "benchmark_em"])
+@pytest.mark.parametrize("config_name", ["fit_mixtures", "benchmark_em", "density_benchmark"])
 def test_every_config_composes(config_name):
     with initialize_config_dir(config_dir=CONF, version_base=None):
         cfg = compose(config_name=config_name)
@@ -63,3 +63,33 @@ def test_benchmark_runs_on_a_tiny_size():
     rows = module.run(cfg)
     assert set(rows[0]["seconds"]) == {"sklearn GMM", "torchcgmm GMM", "CGMM thesis", "CGMM profile"}
     assert "sk/GMM" in module.format_table(rows)
+
+
+def test_density_preset_composes():
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name="density_benchmark", overrides=["experiment=density_thesis"])
+    assert list(cfg.n_components) == list(range(1, 11)) and cfg.max_iter == 200
+
+
+def test_unknown_group_option_fails_before_any_work():
+    from hydra.errors import MissingConfigException
+
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        with pytest.raises(MissingConfigException, match="density_everything"):
+            compose(config_name="density_benchmark", overrides=["data=density_everything"])
+
+
+def test_density_benchmark_on_a_tiny_grid(tmp_path):
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name="density_benchmark", overrides=[
+            "data.names=[curved_2d,wine]", "n_components=[1,2]", "max_iter=15",
+            "fuzziness.values=[null,1.2]", "fuzziness.datasets=[curved_2d]", "fuzziness.max_iter=10"])
+    results = _recipe("density_benchmark").run(cfg, tmp_path / "run", tmp_path / "docs")
+    assert len(results["rows"]) == 2 * 2 * 4
+    assert set(results["claims"]["bic"]) == {"curved_2d", "wine"}
+    assert "curved_2d" in results["claims"]["fuzziness"]
+    for figure in ("density_bic.png", "density_convergence.png", "density_fuzziness.png"):
+        assert (tmp_path / "docs" / "figures" / figure).stat().st_size > 1000
+    summary = (tmp_path / "docs" / "results" / "density.md").read_text()
+    assert "Claim 1" in summary and "Claim 2" in summary
+    assert (tmp_path / "run" / "density_bic.csv").read_text().startswith("dataset,model,K,bic")

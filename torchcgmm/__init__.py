@@ -3,8 +3,8 @@
 Public names (SPEC §10) live here; the math is in :mod:`torchcgmm.kernels`.
 """
 
-from .mixture import CurvedGaussianMixture, GaussianMixture
+from .mixture import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
 
 __version__ = "0.1.0"
 
-__all__ = ["CurvedGaussianMixture", "GaussianMixture", "__version__"]
+__all__ = ["CurvedGaussianMixture", "FuzzyGaussianMixture", "GaussianMixture", "__version__"]

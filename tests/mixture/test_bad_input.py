@@ -8,9 +8,9 @@ import scipy.sparse
 import torch
 from sklearn.exceptions import NotFittedError
 
-from torchcgmm import CurvedGaussianMixture, GaussianMixture
+from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
 
-ESTIMATORS = [GaussianMixture, CurvedGaussianMixture]
+ESTIMATORS = [GaussianMixture, CurvedGaussianMixture, FuzzyGaussianMixture]
 pytestmark = pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
 
 
@@ -147,11 +147,24 @@ def test_invalid_common_parameters(Estimator, X, params, message):
         ({"frame_steps": -1}, "The 'frame_steps' parameter of CurvedGaussianMixture must be an int in the range [0, inf). Got -1 instead."),
         ({"n_iter_no_change": 0}, "The 'n_iter_no_change' parameter of CurvedGaussianMixture must be None or an int in the range [1, inf). Got 0 instead."),
         ({"monotone": "yes"}, "The 'monotone' parameter of CurvedGaussianMixture must be an instance of 'bool'. Got 'yes' instead."),
+        ({"init_covariance": "eye"}, "The 'init_covariance' parameter of CurvedGaussianMixture must be a str among {'cluster', 'global'}. Got 'eye' instead."),
     ],
 )
 def test_invalid_curved_parameters(X, params, message):
     with pytest.raises(ValueError, match=re.escape(message)):
         CurvedGaussianMixture(**params).fit(X)
+
+
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        ({"fuzziness": 0.5}, "The 'fuzziness' parameter of FuzzyGaussianMixture must be None or a float in the range (1.0, inf). Got 0.5 instead."),
+        ({"curvature_threshold": -1.0}, "The 'curvature_threshold' parameter of FuzzyGaussianMixture must be a float in the range [0.0, inf). Got -1.0 instead."),
+    ],
+)
+def test_invalid_fuzzy_parameters(X, params, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        FuzzyGaussianMixture(**params).fit(X)
 
 
 def test_invalid_gaussian_parameters(X):

@@ -169,3 +169,14 @@ def test_cuda_float32_fit_matches_cpu(bent):
     gpu = _fit(X, n_components=3, device="cuda", dtype="float32")
     assert gpu.centers_.device.type == "cuda"
     assert gpu.score(X) == pytest.approx(cpu.score(X), rel=1e-2)
+
+
+def test_initial_covariances_global_or_per_cluster(bent):
+    X, _ = bent
+    thesis = _fit(X, n_components=3, init_covariance="global", max_iter=0)
+    assert bool((thesis.rotations_ == thesis.rotations_[0]).all())
+    torch.testing.assert_close(thesis.weights_, torch.full((3,), 1 / 3, dtype=torch.float64))
+    cluster = _fit(X, n_components=3, max_iter=0)
+    assert not bool((cluster.rotations_ == cluster.rotations_[0]).all())
+    # Per-cluster starting Gaussians score the data better than copies of the global one.
+    assert cluster.score(X) > thesis.score(X)

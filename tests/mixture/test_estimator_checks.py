@@ -2,7 +2,7 @@
 
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from torchcgmm import CurvedGaussianMixture, GaussianMixture
+from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
 
 
 # No expected failures: every check of scikit-learn's suite passes as is.
@@ -12,6 +12,8 @@ from torchcgmm import CurvedGaussianMixture, GaussianMixture
         GaussianMixture(covariance_type="diag", random_state=0),
         CurvedGaussianMixture(random_state=0),
         CurvedGaussianMixture(algorithm="em_opt", fuzziness=1.2, frame_update="thesis", random_state=0),
+        FuzzyGaussianMixture(random_state=0),
+        FuzzyGaussianMixture(fuzziness=1.2, curvature_threshold=0.0, random_state=0),
     ]
 )
 def test_scikit_learn_estimator_contract(estimator, check):

@@ -6,9 +6,30 @@ from importlib import resources
 
 import numpy as np
 
+from ._density import (
+    DENSITY_DATASETS,
+    load_density_dataset,
+    load_sensory,
+    make_gaussian_data,
+    make_glyph,
+    make_spring,
+    make_stacked_r,
+)
 from ._synthetic import make_bent_clusters, rotation_2d, sample_curved_mixture
 
-__all__ = ["load_bent_clusters", "make_bent_clusters", "rotation_2d", "sample_curved_mixture"]
+__all__ = [
+    "DENSITY_DATASETS",
+    "load_bent_clusters",
+    "load_density_dataset",
+    "load_sensory",
+    "make_bent_clusters",
+    "make_gaussian_data",
+    "make_glyph",
+    "make_spring",
+    "make_stacked_r",
+    "rotation_2d",
+    "sample_curved_mixture",
+]
 
 
 def load_bent_clusters():

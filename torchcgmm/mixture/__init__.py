@@ -2,6 +2,7 @@
 
 from ._base import BaseMixture
 from ._curved_gaussian_mixture import CurvedGaussianMixture
+from ._fuzzy_gaussian_mixture import FuzzyGaussianMixture
 from ._gaussian_mixture import GaussianMixture
 
-__all__ = ["BaseMixture", "CurvedGaussianMixture", "GaussianMixture"]
+__all__ = ["BaseMixture", "CurvedGaussianMixture", "FuzzyGaussianMixture", "GaussianMixture"]

@@ -500,7 +500,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         target_device = resolve_device(device, self.weights_) if device is not None else self.weights_.device
         target_dtype = resolve_dtype(dtype, target_device) if dtype is not None else self.weights_.dtype
         for name in self._parameter_names:
-            setattr(self, name, getattr(self, name).to(device=target_device, dtype=target_dtype))
+            value = getattr(self, name)
+            dtype_of = target_dtype if value.is_floating_point() else value.dtype
+            setattr(self, name, value.to(device=target_device, dtype=dtype_of))
         return self
 
     def __sklearn_tags__(self):

@@ -1,0 +1,2 @@
+# Every Ch. 4 data set (torchcgmm.datasets.DENSITY_DATASETS).
+names: [gaussian_2d, curved_2d, gaussian_3d, curved_3d, glyph_6, glyph_O, glyph_R, spring, wine, diabetes, breast_cancer]

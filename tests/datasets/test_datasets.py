@@ -1,0 +1,62 @@
+"""Seeded, offline data sets of Chs. 4–5 (thesis sizes, determinism, bold variants)."""
+
+import numpy as np
+import pytest
+
+from torchcgmm.datasets import (
+    DENSITY_DATASETS,
+    load_bent_clusters,
+    load_density_dataset,
+    make_bent_clusters,
+    make_glyph,
+)
+from torchcgmm.datasets._density import _glyph_polygons, _inside
+
+SIZES = {
+    "gaussian_2d": (1000, 2), "curved_2d": (1200, 2), "gaussian_3d": (900, 3), "curved_3d": (1800, 3),
+    "glyph_6": (831, 2), "glyph_O": (1149, 2), "glyph_R": (1515, 3), "spring": (2730, 3),
+    "wine": (178, 13), "diabetes": (442, 10), "breast_cancer": (569, 30),
+}
+NEW = {"glyph_6": 503, "glyph_O": 945, "glyph_R": 285, "spring": 546}
+
+
+@pytest.mark.parametrize("name", DENSITY_DATASETS)
+def test_sizes_and_determinism(name):
+    X, is_new = load_density_dataset(name)
+    assert X.shape == SIZES[name] and not is_new.any() and np.isfinite(X).all()
+    np.testing.assert_array_equal(X, load_density_dataset(name)[0])
+
+
+@pytest.mark.parametrize("name", sorted(NEW))
+def test_bold_variants_add_the_thesis_counts_after_the_regular_points(name):
+    regular, _ = load_density_dataset(name)
+    bold, is_new = load_density_dataset(name, bold=True)
+    assert is_new.sum() == NEW[name] and len(bold) == len(regular) + NEW[name]
+    assert not is_new[: len(regular)].any()
+    if name != "glyph_R":  # 'R' interleaves its layers; the 2-D sets keep the regular points verbatim
+        np.testing.assert_array_equal(bold[~is_new], regular)
+
+
+def test_new_glyph_points_lie_in_the_bold_glyph_only():
+    X, is_new = make_glyph("6", bold=True)
+    assert _inside(X[~is_new], _glyph_polygons("6", bold=False)).all()
+    assert not _inside(X[is_new], _glyph_polygons("6", bold=False)).any()
+    assert _inside(X[is_new], _glyph_polygons("6", bold=True)).all()
+
+
+def test_sensory_sets_are_standardised():
+    X, _ = load_density_dataset("wine")
+    np.testing.assert_allclose(X.mean(axis=0), 0.0, atol=1e-12)
+    np.testing.assert_allclose(X.std(axis=0), 1.0, rtol=1e-12)
+
+
+def test_bundled_bent_clusters_are_the_generator_output():
+    X, labels = load_bent_clusters()
+    X2, labels2 = make_bent_clusters(random_state=0)
+    np.testing.assert_array_equal(X, X2)
+    np.testing.assert_array_equal(labels, labels2)
+
+
+def test_unknown_names_are_rejected_with_the_choices():
+    with pytest.raises(ValueError, match="Unknown data set 'glyph_Q'; choose one of"):
+        load_density_dataset("glyph_Q")

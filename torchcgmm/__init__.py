@@ -3,8 +3,18 @@
 Public names (SPEC §10) live here; the math is in :mod:`torchcgmm.kernels`.
 """
 
+from .evaluation import relative_log_likelihood
+from .io import load, save
 from .mixture import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
 
 __version__ = "0.1.0"
 
-__all__ = ["CurvedGaussianMixture", "FuzzyGaussianMixture", "GaussianMixture", "__version__"]
+__all__ = [
+    "CurvedGaussianMixture",
+    "FuzzyGaussianMixture",
+    "GaussianMixture",
+    "load",
+    "relative_log_likelihood",
+    "save",
+    "__version__",
+]

@@ -298,8 +298,9 @@ def check_data(
     return tensor, info
 
 
-def check_sample_weight(sample_weight, n_samples: int, device, dtype) -> torch.Tensor:
-    """Validate ``sample_weight`` of shape (n_samples,): finite, non-negative, not all zero.
+def check_sample_weight(sample_weight, n_samples: int, device, dtype, allow_all_zero: bool = False) -> torch.Tensor:
+    """Validate ``sample_weight`` of shape (n_samples,): finite, non-negative, not all zero
+    (unless ``allow_all_zero``, e.g. for a masked batch in ``partial_fit``).
 
     Returns
     -------
@@ -323,7 +324,7 @@ def check_sample_weight(sample_weight, n_samples: int, device, dtype) -> torch.T
         raise ValueError("sample_weight contains NaN or infinity; pass finite weights.")
     if bool((weights < 0).any()):
         raise ValueError("Negative values in sample_weight are not allowed; pass weights >= 0.")
-    if not bool((weights > 0).any()):
+    if not allow_all_zero and not bool((weights > 0).any()):
         raise ValueError("sample_weight is zero for every sample; at least one must be positive.")
     return weights
 

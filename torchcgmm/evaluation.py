@@ -71,6 +71,30 @@ def compare_mixtures(X, models: dict) -> list[FitReport]:
     return reports
 
 
+def relative_log_likelihood(model, history_model, full_model, X) -> float:
+    """The relative log-likelihood increase RL of thesis Eq. 5.11.
+
+    ``RL = (L(Θ_j | X) - L(Θ_his | X)) / (L(Θ_all | X) - L(Θ_his | X))``: 0 for the model fitted on
+    the history alone, 1 for the model fitted on all the data in batch; ``model`` is the
+    incrementally updated one.
+
+    Parameters
+    ----------
+    model, history_model, full_model : fitted mixtures
+    X : array-like of shape (n_samples, n_features)
+
+    Returns
+    -------
+    float
+        NaN when the batch model does not beat the history model on ``X`` (RL undefined).
+    """
+    history = history_model.score(X)
+    gain = full_model.score(X) - history
+    if not gain > 0:
+        return float("nan")
+    return (model.score(X) - history) / gain
+
+
 def seconds_per_em_iteration(estimator, X, short: int = 2, long: int = 7, repeats: int = 3) -> float:
     """Wall time of one EM iteration, measured as a difference of warm-started fits.
 

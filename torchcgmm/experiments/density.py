@@ -269,6 +269,24 @@ def summary_markdown(rows: list[dict], fuzziness: dict, verdicts: dict, figures:
     for dataset, runs in fuzziness.items():
         parts = ", ".join(f"{label}: {run['iterations_to_99']} it. → {run['final']:.4f}" for label, run in runs.items())
         lines.append(f"- {dataset}: {parts}")
+    lines += [
+        "",
+        "## Caveats",
+        "",
+        "- 'R' is five exact planes (z ∈ {0, 2, 4, 6, 8}) and diabetes has a binary feature (sex): a",
+        "  component can collapse onto one plane or value, its variance floored at `reg_covar`, and the",
+        "  likelihood then rewards the spike. Sharp BIC drops on those two sets (e.g. GMM at K = 4 on",
+        "  diabetes, FE at K = 3 on 'R') are such collapses, not better models.",
+        "- The FGMM's curved density omits the Jacobian of its (arc length, distance) coordinates; on the",
+        "  glyph 'O' at K = 2 its fitted density still integrates to 1.000 on a grid (the Jacobian",
+        "  `1 − κ l_2` averages out), so its win there is genuine: arc-length coordinates follow the",
+        "  two semicircles better than a parabolic bend.",
+        "- m > 2 (fuzzier than the posterior) maximises the fuzzy objective, not the likelihood: its",
+        "  log-likelihood falls after the first iterations; \"iterations to 99 %\" is then fast but to a",
+        "  worse value (see the final LL).",
+        "- One initialisation per fit (`n_init=1`); CGMM contains the GMM (a = 0), so a CGMM BIC above",
+        "  the GMM's by more than the curvature penalty `K (d − 1) ln N` is a local optimum.",
+    ]
     lines += ["", "## Figures", ""]
     for title, path in figures.items():
         lines.append(f"![{title}](../figures/{Path(path).name})")

@@ -104,6 +104,8 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
 
     #: Names of the fitted tensors, moved together by :meth:`to`.
     _parameter_names: tuple = ()
+    #: Names of the incremental statistics kept for :meth:`partial_fit` (also moved by :meth:`to`).
+    _statistic_names: tuple = ()
 
     # ------------------------------------------------------------------ hooks for subclasses
 
@@ -141,6 +143,13 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
     @abstractmethod
     def _sample_components(self, labels: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         """Draw one sample from component ``labels[i]`` for each i; shape (n, d)."""
+
+    def _finalize(self, data: FitData, weighted_log_prob: torch.Tensor) -> None:
+        """After ``fit``: compute the incremental statistics from the training data (one pass)."""
+
+    def _partial_fit(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
+        """Absorb new samples into the fitted model without the history."""
+        raise NotImplementedError(f"{type(self).__name__} does not support partial_fit.")
 
     def _check_parameters(self, n_features: int) -> None:
         """Checks that involve several parameters or the data's shape (override as needed)."""
@@ -287,6 +296,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         self.lower_bound_ = best.lower_bound
         self.lower_bounds_ = best.lower_bounds
         self.n_features_in_ = n_features
+        self.n_samples_seen_ = n_samples
         self._fitted_on_tensor = info.is_tensor
         if not best.converged and self.max_iter > 0:
             if best.stalled:
@@ -303,8 +313,37 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                     "init parameters, or check for degenerate data."
                 )
             warnings.warn(f"Best performing initialization of {name}: {detail}", ConvergenceWarning)
-        labels = self._estimate_weighted_log_prob(X, data.features, data.shift).max(dim=1).indices
+        weighted_log_prob = self._estimate_weighted_log_prob(X, data.features, data.shift)
+        labels = weighted_log_prob.max(dim=1).indices
+        self._finalize(data, weighted_log_prob)
         return to_output(labels, info)
+
+    def partial_fit(self, X, y=None, sample_weight=None):
+        """Update the fitted model with new samples only; the history is never needed.
+
+        On an unfitted estimator the first call fits on this batch (scikit-learn's convention).
+        Afterwards each call absorbs ``X`` into the statistics kept since ``fit`` (see the
+        estimator's documentation for the update it applies).
+
+        Parameters
+        ----------
+        X : array-like or torch.Tensor of shape (n_samples, n_features)
+        y : ignored
+        sample_weight : array-like of shape (n_samples,), optional
+
+        Returns
+        -------
+        self
+        """
+        if not hasattr(self, "converged_"):
+            return self.fit(X, sample_weight=sample_weight)
+        validate_parameters(self)
+        X, info = self._validate_predict_data(X)
+        weights = check_sample_weight(sample_weight, X.shape[0], X.device, X.dtype, allow_all_zero=True)
+        if bool((weights > 0).any()):
+            self._partial_fit(X, weights)
+        self.n_samples_seen_ = getattr(self, "n_samples_seen_", 0) + int(X.shape[0])
+        return self
 
     def _snapshot(self) -> dict:
         return {name: getattr(self, name).clone() for name in self._parameter_names}
@@ -499,7 +538,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         check_is_fitted(self)
         target_device = resolve_device(device, self.weights_) if device is not None else self.weights_.device
         target_dtype = resolve_dtype(dtype, target_device) if dtype is not None else self.weights_.dtype
-        for name in self._parameter_names:
+        for name in self._parameter_names + self._statistic_names:
+            if not hasattr(self, name):
+                continue
             value = getattr(self, name)
             dtype_of = target_dtype if value.is_floating_point() else value.dtype
             setattr(self, name, value.to(device=target_device, dtype=dtype_of))

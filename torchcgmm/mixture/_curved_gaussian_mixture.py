@@ -16,7 +16,10 @@ from ..kernels.em import (
     hard_memberships,
     weighted_moments,
 )
+from ..kernels.em import curved_moments
+from ..kernels.incremental import IncrementalState, incremental_step, state_from_moments
 from ..kernels.init import kmeans, kmeans_plusplus
+from ..kernels.memberships import memberships
 from ..kernels.linalg import continuous_rotations, sorted_eigh
 from ._base import BaseMixture, FitData, FitState
 from ._gaussian_mixture import initial_memberships
@@ -81,6 +84,10 @@ class CurvedGaussianMixture(BaseMixture):
         π_k = 1/K. Measured (GMM BIC − CGMM BIC at K = 2, 3, 4; higher is better): curved 3-D
         Gaussians +19/+124/−71 with "cluster" against −440/−138/−280 with "global"; better in
         10 of 13 such cases over five Ch. 4 data sets.
+    batch_size : int, default=1
+        Samples absorbed per step of :meth:`partial_fit`. 1 is the thesis's sequential Alg. 4;
+        larger batches apply the same approximations to sums over the batch (memberships
+        computed once per batch), vectorised for speed.
     random_state, warm_start, device, dtype
         As in :class:`~torchcgmm.GaussianMixture`.
 
@@ -96,6 +103,21 @@ class CurvedGaussianMixture(BaseMixture):
     converged_, n_iter_, best_iter_, lower_bound_, lower_bounds_, n_features_in_
         As in :class:`~torchcgmm.GaussianMixture`; the returned parameters are those of the
         best iterate, and ``lower_bound_`` is their mean log-likelihood.
+    memberships_sum_ : torch.Tensor of shape (n_components,)
+        ω_k (Eq. 5.1), the incremental statistics kept for :meth:`partial_fit` together with
+    curved_covariances_ : torch.Tensor of shape (n_components, n_features, n_features)
+        Σ_k (Eq. 5.4),
+    curvature_numerators_ : torch.Tensor of shape (n_components, n_features)
+        γ_k (Eq. 5.8), and
+    curvature_denominators_ : torch.Tensor of shape (n_components,)
+        λ_k (Eq. 5.9). Computed from the training data at the end of ``fit``; O(K d²) whatever
+        the number of samples seen.
+    n_samples_seen_ : int
+
+    Notes on partial_fit
+    --------------------
+    Alg. 4 / Eqs. 5.1–5.10 (SPEC §4): the rotations R_k stay fixed; π, C_k, S_k and a_k follow
+    from the kept statistics and the new samples only (see :mod:`torchcgmm.kernels.incremental`).
 
     Notes
     -----
@@ -112,12 +134,14 @@ class CurvedGaussianMixture(BaseMixture):
         "frame_update": [Options(frozenset({"profile", "thesis"}))],
         "frame_steps": [Interval(Integral, 0, None, closed="left")],
         "init_covariance": [Options(frozenset({"cluster", "global"}))],
+        "batch_size": [Interval(Integral, 1, None, closed="left")],
         "fuzziness": [NONE, Interval(Real, 1.0, None, closed="neither")],
         "variance_update": [Options(frozenset({"diagonal", "eigen"}))],
         "monotone": [BOOLEAN],
         "n_iter_no_change": [NONE, Interval(Integral, 1, None, closed="left")],
     }
     _parameter_names = ("weights_", "centers_", "rotations_", "variances_", "curvatures_")
+    _statistic_names = ("memberships_sum_", "curved_covariances_", "curvature_numerators_", "curvature_denominators_")
 
     def __init__(
         self,
@@ -136,6 +160,7 @@ class CurvedGaussianMixture(BaseMixture):
         n_init=1,
         init_params="kmeans",
         init_covariance="cluster",
+        batch_size=1,
         random_state=None,
         warm_start=False,
         device=None,
@@ -155,6 +180,7 @@ class CurvedGaussianMixture(BaseMixture):
         self.n_init = n_init
         self.init_params = init_params
         self.init_covariance = init_covariance
+        self.batch_size = batch_size
         self.random_state = random_state
         self.warm_start = warm_start
         self.device = device
@@ -271,6 +297,36 @@ class CurvedGaussianMixture(BaseMixture):
         self.rotations_ = params["rotations"]
         self.variances_ = params["variances"]
         self.curvatures_ = params["curvatures"]
+
+    def _finalize(self, data: FitData, weighted_log_prob: torch.Tensor) -> None:
+        resp, _ = memberships(weighted_log_prob.clone(), self._fuzziness())
+        resp = resp * data.sample_weight[:, None]
+        moments = weighted_moments(data.X_shifted, resp, data.features)
+        frame = curved_moments(data.X_shifted, resp, moments, self.centers_ - data.shift, self.rotations_)
+        self._set_state(state_from_moments(moments.counts, frame, self.curvatures_))
+
+    def _set_state(self, state: IncrementalState) -> None:
+        self.memberships_sum_, self.curved_covariances_ = state.memberships, state.covariances
+        self.curvature_numerators_, self.curvature_denominators_ = state.numerators, state.denominators
+
+    def _partial_fit(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
+        state = IncrementalState(
+            self.memberships_sum_, self.curved_covariances_, self.curvature_numerators_, self.curvature_denominators_
+        )
+        params = {"weights": self.weights_, "centers": self.centers_, "rotations": self.rotations_,
+                  "variances": self.variances_, "curvatures": self.curvatures_}
+        fuzziness = self._fuzziness()
+        for start in range(0, X.shape[0], self.batch_size):
+            batch = X[start:start + self.batch_size]
+            log_prob = curved_log_prob(batch, params["centers"], params["rotations"], params["variances"],
+                                       params["curvatures"]) + params["weights"].log()
+            resp, _ = memberships(log_prob, fuzziness, overwrite=True)
+            resp = resp * sample_weight[start:start + self.batch_size, None]
+            params, state = incremental_step(batch, resp, params, state, reg_covar=self.reg_covar,
+                                             variance_update=self.variance_update)
+        self.weights_, self.centers_, self.variances_ = params["weights"], params["centers"], params["variances"]
+        self.curvatures_ = params["curvatures"]
+        self._set_state(state)
 
     def _n_parameters(self) -> int:
         K, d = self.centers_.shape

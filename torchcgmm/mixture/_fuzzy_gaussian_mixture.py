@@ -15,7 +15,9 @@ from ..kernels.fgmm import (
     parabola_length_inverse,
     parabola_points,
 )
+from ..kernels.incremental import gaussian_direct_update
 from ..kernels.linalg import continuous_rotations
+from ..kernels.memberships import memberships
 from ._base import BaseMixture, FitData, FitState
 from ._curved_gaussian_mixture import EMPTY_FRACTION
 from ._gaussian_mixture import initial_memberships
@@ -64,6 +66,14 @@ class FuzzyGaussianMixture(BaseMixture):
         The parabolas' ``c`` and ``b`` (column 0 zero; zero rows for flat components).
     curved_ : torch.Tensor of shape (n_components,), bool
     converged_, n_iter_, best_iter_, lower_bound_, lower_bounds_, n_features_in_
+    posterior_sums_ : torch.Tensor of shape (n_components,)
+        Cumulated memberships of all samples seen, kept for :meth:`partial_fit`.
+
+    Notes on partial_fit
+    --------------------
+    As :class:`~torchcgmm.GaussianMixture`'s direct update, iterated on the new data only: flat
+    components update mean and covariance (then their PCA frame, with axis continuity); curved
+    components keep their frame and parabola and cumulate ``Σ_1`` and ``Σ_2`` the same way.
     """
 
     _parameter_constraints = {
@@ -73,6 +83,7 @@ class FuzzyGaussianMixture(BaseMixture):
         "n_iter_no_change": [NONE, Interval(Integral, 1, None, closed="left")],
     }
     _parameter_names = ("weights_", "means_", "rotations_", "variances_", "coefficients_", "offsets_", "curved_")
+    _statistic_names = ("posterior_sums_",)
 
     def __init__(
         self,
@@ -163,6 +174,42 @@ class FuzzyGaussianMixture(BaseMixture):
         self.weights_ = counts / counts.sum()
         for name, value in merged.items():
             setattr(self, name, value)
+
+    def _finalize(self, data: FitData, weighted_log_prob: torch.Tensor) -> None:
+        resp, _ = memberships(weighted_log_prob.clone(), self._fuzziness())
+        self.posterior_sums_ = (resp * data.sample_weight[:, None]).sum(dim=0)
+
+    def _partial_fit(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
+        old_counts = self.posterior_sums_
+        old_means, old_variances, old_rotations = self.means_, self.variances_, self.rotations_
+        old_covariances = old_rotations.mT @ torch.diag_embed(old_variances) @ old_rotations
+        shift = self._reference_shift()
+        d = X.shape[1]
+        previous = None
+        for _ in range(max(self.max_iter, 1)):
+            resp, log_norm = memberships(self._estimate_weighted_log_prob(X), self._fuzziness())
+            resp = resp * sample_weight[:, None]
+            weights, means, covariances, batch_counts = gaussian_direct_update(
+                X - shift, resp, shift, old_counts, old_means, old_covariances, reg_covar=self.reg_covar
+            )
+            eigenvalues, rotations = continuous_rotations(covariances, old_rotations)
+            total = old_counts + batch_counts
+            y = torch.einsum("kij,nkj->nki", old_rotations, X[:, None, :] - old_means)
+            arc_length, distance = curve_coordinates(y, self.coefficients_, self.offsets_)
+            along = (old_counts * old_variances[:, 0] + (resp * arc_length.square()).sum(0)) / total
+            across = (old_counts * old_variances[:, 1 if d > 1 else 0]
+                      + (resp * distance.square()).sum(0) / max(d - 1, 1)) / total
+            curve_variances = torch.cat([along[:, None], across[:, None].expand(-1, d - 1)], dim=1)
+            curved = self.curved_[:, None]
+            self.weights_ = weights
+            self.means_ = torch.where(curved, old_means, means)
+            self.rotations_ = torch.where(curved[:, :, None], old_rotations, rotations)
+            self.variances_ = torch.where(curved, curve_variances + 0.0, eigenvalues)
+            mean_log_likelihood = float((sample_weight * log_norm).sum() / sample_weight.sum())
+            if previous is not None and abs(mean_log_likelihood - previous) < self.tol:
+                break
+            previous = mean_log_likelihood
+        self.posterior_sums_ = old_counts + batch_counts
 
     def _n_parameters(self) -> int:
         K, d = self.means_.shape

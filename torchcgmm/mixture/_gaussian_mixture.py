@@ -12,7 +12,9 @@ from ..kernels.gaussian import (
     precisions_cholesky_from_covariances,
     precisions_cholesky_from_precisions,
 )
+from ..kernels.incremental import gaussian_direct_update
 from ..kernels.init import kmeans, kmeans_plusplus
+from ..kernels.memberships import memberships
 from ._base import BaseMixture, FitData, FitState
 
 
@@ -90,6 +92,15 @@ class GaussianMixture(BaseMixture):
         ``lower_bounds_[i]``: mean log-likelihood per sample of the parameters that entered
         iteration ``i + 1`` (scikit-learn's convention).
     n_features_in_ : int
+    posterior_sums_ : torch.Tensor of shape (n_components,)
+        The cumulated posteriors ``E⁰_k`` of all samples seen, kept for :meth:`partial_fit`.
+    n_samples_seen_ : int
+
+    Notes on partial_fit
+    --------------------
+    The direct update of Calinon & Billard (2007) (SPEC §4): only ``E⁰`` and the current
+    parameters are kept; EM is iterated on the new data alone (up to ``max_iter`` times, until
+    the mean log-likelihood of the new data changes by less than ``tol``), then ``E⁰ += E``.
     """
 
     _parameter_constraints = {
@@ -100,6 +111,7 @@ class GaussianMixture(BaseMixture):
         "precisions_init": [ARRAY_LIKE, NONE],
     }
     _parameter_names = ("weights_", "means_", "covariances_", "precisions_cholesky_")
+    _statistic_names = ("posterior_sums_",)
 
     def __init__(
         self,
@@ -192,6 +204,29 @@ class GaussianMixture(BaseMixture):
         self.means_ = means
         self.covariances_ = covariances
         self.precisions_cholesky_ = precisions_cholesky_from_covariances(covariances, self.covariance_type)
+
+    def _finalize(self, data: FitData, weighted_log_prob: torch.Tensor) -> None:
+        resp, _ = memberships(weighted_log_prob.clone())
+        self.posterior_sums_ = (resp * data.sample_weight[:, None]).sum(dim=0)
+
+    def _partial_fit(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
+        old_counts, old_means, old_covariances = self.posterior_sums_, self.means_, self.covariances_
+        shift = self._reference_shift()
+        X_shifted = X - shift
+        previous = None
+        for _ in range(max(self.max_iter, 1)):
+            resp, log_norm = memberships(self._estimate_weighted_log_prob(X))
+            mean_log_likelihood = float((sample_weight * log_norm).sum() / sample_weight.sum())
+            weights, means, covariances, batch_counts = gaussian_direct_update(
+                X_shifted, resp * sample_weight[:, None], shift, old_counts, old_means, old_covariances,
+                reg_covar=self.reg_covar, covariance_type=self.covariance_type,
+            )
+            self.weights_, self.means_, self.covariances_ = weights, means, covariances
+            self.precisions_cholesky_ = precisions_cholesky_from_covariances(covariances, self.covariance_type)
+            if previous is not None and abs(mean_log_likelihood - previous) < self.tol:
+                break
+            previous = mean_log_likelihood
+        self.posterior_sums_ = old_counts + batch_counts
 
     def _n_parameters(self) -> int:
         K, d = self.means_.shape

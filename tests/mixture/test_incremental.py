@@ -1,0 +1,172 @@
+"""partial_fit (thesis Alg. 4, Eqs. 5.1–5.10; Calinon & Billard's direct update) and the RL metric."""
+
+import copy
+import pickle
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from sklearn.base import clone
+from sklearn.exceptions import ConvergenceWarning
+
+from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture, relative_log_likelihood
+from torchcgmm.datasets import load_density_dataset
+
+pytestmark = pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
+ESTIMATORS = [CurvedGaussianMixture, GaussianMixture, FuzzyGaussianMixture]
+
+
+@pytest.fixture
+def glyph():
+    X, is_new = load_density_dataset("glyph_6", bold=True)
+    return X[~is_new], X[is_new], X
+
+
+def _transcription(model, X_new, fuzziness):
+    """Eqs. 5.2–5.10 written sample by sample and component by component in numpy."""
+    C = model.centers_.numpy().copy()
+    R = model.rotations_.numpy()
+    S = model.variances_.numpy().copy()
+    a = model.curvatures_.numpy().copy()
+    pi = model.weights_.numpy().copy()
+    omega = model.memberships_sum_.numpy().copy()
+    Sigma = model.curved_covariances_.numpy().copy()
+    gamma = model.curvature_numerators_.numpy().copy()
+    lam = model.curvature_denominators_.numpy().copy()
+    K, d = C.shape
+
+    def f(k, x, center):
+        u = R[k] @ (x - center)
+        return u + a[k] * u[0] ** 2
+
+    for x in X_new:
+        ell = np.array([np.log(pi[k]) - 0.5 * np.sum(f(k, x, C[k]) ** 2 / S[k]) - 0.5 * np.sum(np.log(S[k]))
+                        - 0.5 * d * np.log(2 * np.pi) for k in range(K)])
+        scaled = ell if fuzziness is None else ell / (fuzziness - 1.0)
+        psi = np.exp(scaled - scaled.max())
+        psi /= psi.sum()
+        pi = (omega + psi) / np.sum(omega + psi)                                    # (5.2)
+        for k in range(K):
+            z = psi[k] * f(k, x, C[k]) / (omega[k] + psi[k])
+            new_center = R[k].T @ (z - a[k] * z[0] ** 2) + C[k]                      # (5.3)
+            f_center = f(k, new_center, C[k])
+            moved = f(k, x, C[k]) - f_center                                          # (5.5)
+            Sigma[k] = (omega[k] * (Sigma[k] + np.outer(f_center, f_center))
+                        + psi[k] * np.outer(moved, moved)) / (omega[k] + psi[k])      # (5.6)
+            S[k] = np.diag(Sigma[k]) + model.reg_covar                               # (5.7)
+            y = R[k] @ (x - new_center)
+            gamma[k, 1:] += psi[k] * y[0] ** 2 * y[1:]                                # (5.8)
+            lam[k] += psi[k] * y[0] ** 4                                              # (5.9)
+            a[k, 1:] = -gamma[k, 1:] / lam[k]                                         # (5.10)
+            omega[k] += psi[k]                                                        # (5.1)
+            C[k] = new_center
+    return dict(weights_=pi, centers_=C, variances_=S, curvatures_=a, memberships_sum_=omega)
+
+
+@pytest.mark.parametrize("fuzziness", [None, 1.5])
+def test_sequential_update_matches_the_equations_written_out(glyph, fuzziness):
+    history, new, _ = glyph
+    model = CurvedGaussianMixture(3, fuzziness=fuzziness, random_state=0, max_iter=30).fit(history)
+    expected = _transcription(model, new[:40], fuzziness)
+    model.partial_fit(new[:40])
+    for name, value in expected.items():
+        np.testing.assert_allclose(getattr(model, name).numpy(), value, rtol=1e-10, atol=1e-12, err_msg=name)
+
+
+def test_minibatch_applies_the_same_sums_and_stays_close(glyph):
+    history, new, X = glyph
+    base = CurvedGaussianMixture(3, fuzziness=1.2, random_state=0, max_iter=30).fit(history)
+    sequential = copy.deepcopy(base).partial_fit(new)
+    batched = copy.deepcopy(base).set_params(batch_size=64).partial_fit(new)
+    for name in base._parameter_names + base._statistic_names:
+        assert bool(torch.isfinite(getattr(batched, name)).all()), name
+    # Same approximations, memberships once per batch: close, not equal.
+    assert batched.score(X) == pytest.approx(sequential.score(X), abs=0.05)
+
+
+def test_a_batch_of_one_sample_equals_the_sequential_step(glyph):
+    history, new, _ = glyph
+    base = CurvedGaussianMixture(3, random_state=0, max_iter=30).fit(history)
+    one = copy.deepcopy(base).set_params(batch_size=1).partial_fit(new[:1])
+    big = copy.deepcopy(base).set_params(batch_size=500).partial_fit(new[:1])
+    for name in base._parameter_names + base._statistic_names:
+        torch.testing.assert_close(getattr(one, name), getattr(big, name))
+
+
+def test_partial_fit_on_the_training_data_changes_nothing_for_the_gmm(glyph):
+    _, _, X = glyph
+    gmm = GaussianMixture(4, random_state=0, tol=1e-10, max_iter=2000).fit(X)
+    before = {name: getattr(gmm, name).clone() for name in ("weights_", "means_", "covariances_")}
+    score = gmm.score(X)
+    gmm.partial_fit(X)
+    # The fit converged to 1e-10 in mean log-likelihood, which pins the parameters to ~1e-5:
+    # the likelihood may move by that order squared, the parameters by that order.
+    assert abs(gmm.score(X) - score) < 1e-9
+    for name, value in before.items():
+        torch.testing.assert_close(getattr(gmm, name), value, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("Estimator", ESTIMATORS)
+def test_new_data_raise_the_likelihood_towards_the_batch_fit(glyph, Estimator):
+    history, new, X = glyph
+    history_model = Estimator(4, random_state=0).fit(history)
+    full_model = Estimator(4, random_state=0).fit(X)
+    updated = clone(history_model).fit(history).partial_fit(new)
+    assert relative_log_likelihood(updated, history_model, full_model, X) > 0.8
+    assert relative_log_likelihood(history_model, history_model, full_model, X) == 0.0
+    assert relative_log_likelihood(full_model, history_model, full_model, X) == 1.0
+
+
+@pytest.mark.parametrize("Estimator", ESTIMATORS)
+def test_the_kept_state_does_not_grow_with_the_samples_seen(glyph, Estimator):
+    history, new, _ = glyph
+    model = Estimator(3, random_state=0).fit(history)
+    sizes = lambda m: sum(getattr(m, n).numel() for n in m._parameter_names + m._statistic_names)  # noqa: E731
+    before = sizes(model)
+    model.partial_fit(new).partial_fit(new)
+    assert sizes(model) == before
+    assert model.n_samples_seen_ == len(history) + 2 * len(new)
+
+
+def test_first_partial_fit_initialises_from_the_batch(glyph):
+    history, _, _ = glyph
+    a = CurvedGaussianMixture(3, random_state=0).partial_fit(history)
+    b = CurvedGaussianMixture(3, random_state=0).fit(history)
+    torch.testing.assert_close(a.centers_, b.centers_)
+
+
+@pytest.mark.parametrize("Estimator", ESTIMATORS)
+def test_zero_weight_samples_are_ignored(glyph, Estimator):
+    history, new, _ = glyph
+    base = Estimator(3, random_state=0).fit(history)
+    masked = copy.deepcopy(base).partial_fit(new[:10], sample_weight=np.r_[np.zeros(5), np.ones(5)])
+    subset = copy.deepcopy(base).partial_fit(new[5:10])
+    for name in base._parameter_names + base._statistic_names:
+        torch.testing.assert_close(getattr(masked, name), getattr(subset, name), rtol=1e-12, atol=1e-12)
+    untouched = copy.deepcopy(base).partial_fit(new[:10], sample_weight=np.zeros(10))
+    for name in base._parameter_names + base._statistic_names:
+        assert torch.equal(getattr(untouched, name), getattr(base, name)), name
+
+
+@pytest.mark.parametrize("Estimator", ESTIMATORS)
+def test_pickle_and_clone_keep_working_after_partial_fit(glyph, Estimator):
+    history, new, X = glyph
+    model = Estimator(3, random_state=0).fit(history).partial_fit(new[:20])
+    restored = pickle.loads(pickle.dumps(model))
+    np.testing.assert_array_equal(restored.score_samples(X), model.score_samples(X))
+    assert clone(model).get_params() == model.get_params()
+
+
+@pytest.mark.parametrize("Estimator", ESTIMATORS)
+def test_partial_fit_bad_input(glyph, Estimator):
+    history, new, _ = glyph
+    model = Estimator(3, random_state=0).fit(history)
+    with pytest.raises(ValueError, match="X has 3 features, but .* is expecting 2 features"):
+        model.partial_fit(np.zeros((4, 3)))
+    bad = new[:5].copy()
+    bad[2, 1] = np.nan
+    with pytest.raises(ValueError, match=r"Input X contains NaN \(1 value, first at row 2, column 1\)"):
+        model.partial_fit(bad)
+    with pytest.raises(ValueError, match="could not convert|Unable to convert|dtype"):
+        model.partial_fit(np.array([["a", "b"], ["c", "d"]]))

@@ -1,0 +1,100 @@
+"""torchcgmm.save / torchcgmm.load: exact round trips, safe loading, clear errors."""
+
+import os
+
+import numpy as np
+import pytest
+import torch
+
+import torchcgmm
+from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
+
+pytestmark = pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
+
+
+@pytest.fixture
+def data(bent):
+    X, _ = bent
+    return X[:600], X[600:], X
+
+
+@pytest.mark.parametrize("Estimator", [CurvedGaussianMixture, GaussianMixture, FuzzyGaussianMixture])
+def test_round_trip_predicts_and_continues_identically(tmp_path, data, Estimator):
+    history, new, X = data
+    model = Estimator(3, random_state=0, dtype="float64").fit(history)
+    path = torchcgmm.save(model, tmp_path / "model.tcgmm")
+    loaded = torchcgmm.load(path)
+    assert type(loaded) is Estimator and loaded.get_params() == model.get_params()
+    np.testing.assert_array_equal(loaded.predict(X), model.predict(X))
+    np.testing.assert_array_equal(loaded.score_samples(X), model.score_samples(X))
+    assert loaded.lower_bounds_ == model.lower_bounds_ and loaded.converged_ == model.converged_
+    model.partial_fit(new)
+    loaded.partial_fit(new)
+    for name in model._parameter_names + model._statistic_names:
+        assert torch.equal(getattr(loaded, name), getattr(model, name)), name
+
+
+def test_array_parameters_round_trip(tmp_path, data):
+    history, _, _ = data
+    means = np.array([[0.0, 0.0], [4.5, 1.0], [1.5, 4.5]])
+    model = GaussianMixture(3, means_init=means, random_state=1).fit(history)
+    loaded = torchcgmm.load(torchcgmm.save(model, tmp_path / "gmm.tcgmm"))
+    np.testing.assert_array_equal(loaded.means_init, means)
+
+
+def test_an_unfitted_estimator_round_trips_its_hyper_parameters(tmp_path):
+    model = CurvedGaussianMixture(4, fuzziness=1.2, algorithm="em_opt")
+    loaded = torchcgmm.load(torchcgmm.save(model, tmp_path / "m.tcgmm"))
+    assert loaded.get_params() == model.get_params() and not hasattr(loaded, "weights_")
+
+
+def test_a_file_that_is_not_a_model(tmp_path):
+    path = tmp_path / "notes.txt"
+    path.write_text("hello")
+    with pytest.raises(ValueError, match="is not a torchcgmm model file"):
+        torchcgmm.load(path)
+
+
+def test_truncated_and_corrupt_files_are_reported_and_left_untouched(tmp_path, data):
+    model = CurvedGaussianMixture(3, random_state=0).fit(data[0])
+    raw = torchcgmm.save(model, tmp_path / "m.tcgmm").read_bytes()
+    truncated = tmp_path / "truncated.tcgmm"
+    truncated.write_bytes(raw[:-100])
+    with pytest.raises(ValueError, match="is truncated"):
+        torchcgmm.load(truncated)
+    assert truncated.read_bytes() == raw[:-100]
+    corrupt = bytearray(raw)
+    corrupt[-50] ^= 0xFF
+    corrupt_path = tmp_path / "corrupt.tcgmm"
+    corrupt_path.write_bytes(bytes(corrupt))
+    with pytest.raises(ValueError, match="is corrupt: its checksum does not match"):
+        torchcgmm.load(corrupt_path)
+    assert corrupt_path.read_bytes() == bytes(corrupt)
+    header_only = tmp_path / "header.tcgmm"
+    header_only.write_bytes(raw[:20])
+    with pytest.raises(ValueError, match="is truncated"):
+        torchcgmm.load(header_only)
+
+
+def test_a_failed_save_leaves_the_previous_file_in_place(tmp_path, data, monkeypatch):
+    model = CurvedGaussianMixture(3, random_state=0).fit(data[0])
+    path = torchcgmm.save(model, tmp_path / "m.tcgmm")
+    good = path.read_bytes()
+
+    def failing_replace(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", failing_replace)
+    with pytest.raises(OSError, match="disk full"):
+        torchcgmm.save(model, path)
+    assert path.read_bytes() == good
+    assert [p.name for p in tmp_path.iterdir()] == ["m.tcgmm"]
+
+
+def test_unsaveable_parameters_and_foreign_objects_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="'random_state' parameter is a RandomState. Set it to an int"):
+        torchcgmm.save(CurvedGaussianMixture(random_state=np.random.RandomState(0)), tmp_path / "m.tcgmm")
+    from sklearn.mixture import GaussianMixture as SklearnGaussianMixture
+
+    with pytest.raises(TypeError, match="stores torchcgmm estimators"):
+        torchcgmm.save(SklearnGaussianMixture(), tmp_path / "m.tcgmm")

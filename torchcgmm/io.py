@@ -1,0 +1,147 @@
+"""Save and load estimators: parameters, incremental statistics and hyper-parameters.
+
+File layout: the magic line ``TORCHCGMM 1\\n``, the SHA-256 of the payload (32 bytes), the
+payload's length (8 bytes, little endian), then the payload written by :func:`torch.save`:
+plain dicts of tensors, numbers, strings and lists. Loading uses ``torch.load(weights_only=True)``
+(no arbitrary pickle) and instantiates only torchcgmm's own estimator classes, so a file cannot
+run code. A wrong magic, length or checksum is reported before anything is unpickled. Saving
+writes a temporary file next to the target and renames it, so an interrupted save never leaves a
+half-written model in place of a good one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import struct
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+MAGIC = b"TORCHCGMM 1\n"
+_HEADER = len(MAGIC) + 32 + 8
+_SCALARS = ("converged_", "n_iter_", "best_iter_", "lower_bound_", "lower_bounds_", "n_features_in_",
+            "n_samples_seen_", "_fitted_on_tensor")
+
+
+def _registry() -> dict:
+    from .mixture import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
+
+    return {cls.__name__: cls for cls in (CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture)}
+
+
+def _encode_params(estimator) -> tuple[dict, dict]:
+    plain, arrays = {}, {}
+    for name, value in estimator.get_params(deep=False).items():
+        if value is None or isinstance(value, (bool, int, float, str)):
+            plain[name] = value
+        elif isinstance(value, torch.dtype):
+            plain[name] = str(value).replace("torch.", "")
+        elif isinstance(value, torch.device):
+            plain[name] = str(value)
+        elif isinstance(value, (np.integer, np.floating)):
+            plain[name] = value.item()
+        elif isinstance(value, (np.ndarray, torch.Tensor, list, tuple)):
+            arrays[name] = torch.as_tensor(np.asarray(value) if not isinstance(value, torch.Tensor) else value).cpu()
+        else:
+            raise ValueError(
+                f"Cannot save {type(estimator).__name__}: its {name!r} parameter is a "
+                f"{type(value).__name__}. Set it to an int, a float, a string or None (e.g. "
+                f"random_state=0) before saving."
+            )
+    return plain, arrays
+
+
+def save(estimator, path) -> Path:
+    """Write ``estimator`` (fitted or not) to ``path``.
+
+    Parameters
+    ----------
+    estimator : GaussianMixture, CurvedGaussianMixture or FuzzyGaussianMixture
+    path : str or os.PathLike
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+    """
+    registry = _registry()
+    name = type(estimator).__name__
+    if registry.get(name) is not type(estimator):
+        raise TypeError(f"torchcgmm.save stores torchcgmm estimators; got {type(estimator).__name__}.")
+    plain, arrays = _encode_params(estimator)
+    tensors = {
+        attribute: getattr(estimator, attribute).detach().cpu()
+        for attribute in estimator._parameter_names + estimator._statistic_names
+        if hasattr(estimator, attribute)
+    }
+    scalars = {attribute: getattr(estimator, attribute) for attribute in _SCALARS if hasattr(estimator, attribute)}
+    payload = {"class": name, "params": plain, "array_params": arrays, "tensors": tensors, "scalars": scalars}
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    data = buffer.getvalue()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as out:
+            out.write(MAGIC + hashlib.sha256(data).digest() + struct.pack("<Q", len(data)) + data)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load(path, map_location=None):
+    """Read an estimator written by :func:`save`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    map_location : str or torch.device, optional
+        Device for the tensors; default the CPU (a model saved on a GPU loads on any machine).
+
+    Returns
+    -------
+    estimator
+        Predicts identically to the saved one and continues ``partial_fit`` identically.
+
+    Raises
+    ------
+    ValueError
+        When the file is not a torchcgmm model, is truncated or corrupt, or names an unknown class.
+    """
+    path = Path(path)
+    raw = path.read_bytes()
+    if not raw.startswith(MAGIC):
+        raise ValueError(f"{path} is not a torchcgmm model file (no 'TORCHCGMM' header); save models "
+                         "with torchcgmm.save.")
+    if len(raw) < _HEADER:
+        raise ValueError(f"{path} is truncated: {len(raw)} bytes, shorter than the file header.")
+    digest = raw[len(MAGIC): len(MAGIC) + 32]
+    (length,) = struct.unpack("<Q", raw[len(MAGIC) + 32: _HEADER])
+    data = raw[_HEADER:]
+    if len(data) != length:
+        raise ValueError(f"{path} is truncated or has trailing bytes: the header announces {length} bytes of "
+                         f"model, the file holds {len(data)}. Re-save the model.")
+    if hashlib.sha256(data).digest() != digest:
+        raise ValueError(f"{path} is corrupt: its checksum does not match its content. Re-save the model.")
+    try:
+        payload = torch.load(io.BytesIO(data), map_location=map_location or "cpu", weights_only=True)
+    except Exception as exc:  # a valid checksum over content torch cannot read
+        raise ValueError(f"{path} could not be read as a torchcgmm model: {exc}") from exc
+    registry = _registry()
+    if payload.get("class") not in registry:
+        raise ValueError(f"{path} holds an unknown estimator class {payload.get('class')!r}.")
+    params = dict(payload["params"])
+    params.update({name: value.numpy() for name, value in payload["array_params"].items()})
+    estimator = registry[payload["class"]](**params)
+    for name, value in payload["tensors"].items():
+        setattr(estimator, name, value)
+    for name, value in payload["scalars"].items():
+        setattr(estimator, name, value)
+    return estimator

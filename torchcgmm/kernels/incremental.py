@@ -1,0 +1,213 @@
+"""Incremental estimation without the history (thesis Alg. 4, Eqs. 5.1–5.10; SPEC §4).
+
+A CGMM keeps, per component, besides θ_k = (π_k, C_k, R_k, S_k, a_k):
+
+- ``ω_k = Σ_i ψ_ik`` (5.1), the summed memberships;
+- ``Σ_k = Σ_i ψ_ik f_k(x_i) f_k(x_i)ᵀ / ω_k`` (5.4), the curved-space second moment;
+- ``γ_k = Σ_i ψ_ik u_i1² u_i`` (5.8) and ``λ_k = Σ_i ψ_ik u_i1⁴`` (5.9), the curvature statistics.
+
+That is ``O(K d²)`` numbers whatever the number of samples seen. For a batch of new samples
+(``B = 1`` is the thesis's sequential algorithm, exactly), with R_k fixed:
+
+1. memberships ψ of the batch under the current model;                              (4.17)
+2. ``π_k ∝ ω_k + Σ_b ψ_bk``;                                                          (5.2)
+3. ``C'_k = f_k⁻¹(Σ_b ψ_bk f_k(x_b) / (ω_k + Σ_b ψ_bk))`` (the history's term is 0);   (5.3)
+4. ``Σ'_k = [ω_k (Σ_k + f_k(C'_k) f_k(C'_k)ᵀ) + Σ_b ψ_bk f'_k(x_b) f'_k(x_b)ᵀ] / (ω_k + Σ_b ψ_bk)``
+   with ``f'_k(x) = f_k(x) - f_k(C'_k)``;                                             (5.5–5.6)
+5. ``S'_k`` from ``Σ'_k`` (diagonal or eigenvalues, plus ``reg_covar``);               (5.7)
+6. ``γ_k += Σ_b ψ_bk y_b1² y_b``, ``λ_k += Σ_b ψ_bk y_b1⁴`` with ``y = R_k(x - C'_k)``;  (5.8–5.9)
+7. ``a'_k = -γ_k / λ_k``;                                                             (5.10)
+8. ``ω_k += Σ_b ψ_bk``.
+
+A mini-batch applies the same approximations to sums over the batch (vectorised, for speed);
+it is not the sequential algorithm for B > 1, because memberships are computed once per batch.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from .curved import bend, curved_map, curved_map_inverse, local_coordinates
+from .em import CurvedMoments, curved_space_covariance
+from .linalg import sorted_eigh
+
+
+class IncrementalState(NamedTuple):
+    """Per-component statistics of Alg. 4.
+
+    Attributes
+    ----------
+    memberships : (K,)       ω_k
+    covariances : (K, d, d)  Σ_k, the curved-space second moment
+    numerators : (K, d)      γ_k (column 0 unused, zero)
+    denominators : (K,)      λ_k
+    """
+
+    memberships: torch.Tensor
+    covariances: torch.Tensor
+    numerators: torch.Tensor
+    denominators: torch.Tensor
+
+
+def state_from_moments(counts: torch.Tensor, frame: CurvedMoments, curvatures: torch.Tensor) -> IncrementalState:
+    """The statistics after a batch fit, from its final memberships' moments (one pass).
+
+    Parameters
+    ----------
+    counts : torch.Tensor of shape (K,)
+        ``Σ_i ψ_ik``.
+    frame : CurvedMoments
+        Moments of ``u = R_k(x - C_k)`` at the fitted frame, normalised by the counts.
+    curvatures : torch.Tensor of shape (K, d)
+
+    Returns
+    -------
+    IncrementalState
+    """
+    numerators = frame.cubic * counts[:, None]
+    numerators = torch.cat([torch.zeros_like(numerators[:, :1]), numerators[:, 1:]], dim=1)
+    return IncrementalState(
+        counts.clone(), curved_space_covariance(frame, curvatures), numerators, frame.quartic * counts
+    )
+
+
+def incremental_step(
+    X: torch.Tensor,
+    resp: torch.Tensor,
+    params: dict,
+    state: IncrementalState,
+    *,
+    reg_covar: float,
+    variance_update: str = "diagonal",
+):
+    """Absorb a batch of new samples (Eqs. 5.2–5.10).
+
+    Parameters
+    ----------
+    X : torch.Tensor of shape (B, d)
+    resp : torch.Tensor of shape (B, K)
+        Memberships of the batch under the current model, times sample weights.
+    params : dict
+        ``weights, centers, rotations, variances, curvatures``.
+    state : IncrementalState
+    reg_covar : float
+    variance_update : {"diagonal", "eigen"}
+
+    Returns
+    -------
+    params : dict
+        Updated parameters (rotations unchanged).
+    state : IncrementalState
+    """
+    centers, rotations, curvatures = params["centers"], params["rotations"], params["curvatures"]
+    omega = state.memberships
+    batch_mass = resp.sum(dim=0)  # (K,)
+    total = omega + batch_mass
+    safe_total = torch.where(total > 0, total, torch.ones_like(total))
+    weights = total / total.sum()  # (5.2)
+
+    curved = curved_map(X, centers, rotations, curvatures)  # f_k(x_b): (B, K, d)
+    curved_mean = torch.einsum("bk,bkd->kd", resp, curved) / safe_total[:, None]
+    new_centers = curved_map_inverse(curved_mean[None], centers, rotations, curvatures)[0]  # (5.3)
+
+    shift = bend(torch.einsum("kij,kj->ki", rotations, new_centers - centers)[None], curvatures)[0]  # f_k(C'_k)
+    moved = curved - shift[None]  # f'_k(x_b) = f_k(x_b) - f_k(C'_k)          (5.5)
+    covariances = (
+        omega[:, None, None] * (state.covariances + shift[:, :, None] * shift[:, None, :])
+        + torch.einsum("bk,bki,bkj->kij", resp, moved, moved)
+    ) / safe_total[:, None, None]  # (5.6)
+    if variance_update == "eigen":
+        variances = sorted_eigh(covariances)[0]
+    else:
+        variances = torch.diagonal(covariances, dim1=-2, dim2=-1)
+    variances = variances.clamp_min(0.0) + reg_covar  # (5.7)
+
+    y = local_coordinates(X, new_centers, rotations)  # (B, K, d)
+    y1_squared = y[..., 0].square()
+    numerators = state.numerators + torch.einsum("bk,bk,bkd->kd", resp, y1_squared, y)  # (5.8)
+    numerators[:, 0] = 0.0
+    denominators = state.denominators + (resp * y1_squared.square()).sum(dim=0)  # (5.9)
+    defined = denominators > torch.finfo(denominators.dtype).tiny ** 0.5
+    safe = torch.where(defined, denominators, torch.ones_like(denominators))
+    new_curvatures = torch.where(defined[:, None], -numerators / safe[:, None], curvatures)  # (5.10)
+    new_curvatures[:, 0] = 0.0
+
+    finite = (
+        torch.isfinite(new_centers).all(dim=1) & torch.isfinite(variances).all(dim=1)
+        & torch.isfinite(new_curvatures).all(dim=1) & torch.isfinite(covariances).flatten(1).all(dim=1)
+    )
+    active = (batch_mass > 0) & finite
+
+    def keep(new, old):
+        return torch.where(active.reshape((-1,) + (1,) * (new.dim() - 1)), new, old)
+
+    new_params = {
+        "weights": weights,
+        "centers": keep(new_centers, centers),
+        "rotations": rotations,
+        "variances": keep(variances, params["variances"]),
+        "curvatures": keep(new_curvatures, curvatures),
+    }
+    new_state = IncrementalState(total, keep(covariances, state.covariances), numerators, denominators)
+    return new_params, new_state
+
+
+def gaussian_direct_update(
+    X_shifted: torch.Tensor,
+    resp: torch.Tensor,
+    shift: torch.Tensor,
+    old_counts: torch.Tensor,
+    old_means: torch.Tensor,
+    old_covariances: torch.Tensor,
+    *,
+    reg_covar: float,
+    covariance_type: str = "full",
+):
+    """The direct update of Calinon & Billard (2007) for a flat mixture (SPEC §4).
+
+    ``π = (E⁰ + E) / Σ(E⁰ + E)``, ``μ = (E⁰ μ⁰ + Σ_b p_b x_b) / (E⁰ + E)`` and
+    ``Σ = [E⁰ (Σ⁰ + (μ⁰ - μ)(μ⁰ - μ)ᵀ) + Σ_b p_b (x_b - μ)(x_b - μ)ᵀ + E reg I] / (E⁰ + E)``
+    (``Σ⁰`` already holds ``reg I``, so a fixed point of the batch fit stays a fixed point).
+
+    Parameters
+    ----------
+    X_shifted : torch.Tensor of shape (B, d)
+        New samples minus ``shift``.
+    resp : torch.Tensor of shape (B, K)
+        Their posteriors under the current parameters, times sample weights.
+    shift : torch.Tensor of shape (d,)
+    old_counts : torch.Tensor of shape (K,)
+        ``E⁰``, the cumulated posteriors of everything absorbed so far.
+    old_means : torch.Tensor of shape (K, d)
+    old_covariances : torch.Tensor of shape (K, d, d) or (K, d)
+    reg_covar : float
+    covariance_type : {"full", "diag"}
+
+    Returns
+    -------
+    weights : (K,), means : (K, d), covariances : like ``old_covariances``, batch_counts : (K,)
+    """
+    from .em import scatter_about, weighted_moments
+
+    moments = weighted_moments(X_shifted, resp)
+    batch_counts = moments.counts
+    total = old_counts + batch_counts
+    safe = torch.where(total > 0, total, torch.ones_like(total))
+    old_shifted = old_means - shift
+    means_shifted = (old_counts[:, None] * old_shifted + moments.first) / safe[:, None]
+    difference = old_shifted - means_shifted
+    scatter = scatter_about(moments, means_shifted)
+    if covariance_type == "diag":
+        covariances = (
+            old_counts[:, None] * (old_covariances + difference.square())
+            + torch.diagonal(scatter, dim1=-2, dim2=-1) + batch_counts[:, None] * reg_covar
+        ) / safe[:, None]
+    else:
+        eye = torch.eye(X_shifted.shape[1], dtype=X_shifted.dtype, device=X_shifted.device)
+        covariances = (
+            old_counts[:, None, None] * (old_covariances + difference[:, :, None] * difference[:, None, :])
+            + scatter + batch_counts[:, None, None] * reg_covar * eye
+        ) / safe[:, None, None]
+    return total / total.sum(), means_shifted + shift, covariances, batch_counts

@@ -20,7 +20,9 @@ def _recipe(name):
     return module
 
 
-@pytest.mark.parametrize("config_name", ["fit_mixtures", "benchmark_em", "density_benchmark"])
+@pytest.mark.parametrize(
+    "config_name", ["fit_mixtures", "benchmark_em", "density_benchmark", "online_learning", "benchmark_online"]
+)
 def test_every_config_composes(config_name):
     with initialize_config_dir(config_dir=CONF, version_base=None):
         cfg = compose(config_name=config_name)
@@ -93,3 +95,28 @@ def test_density_benchmark_on_a_tiny_grid(tmp_path):
     summary = (tmp_path / "docs" / "results" / "density.md").read_text()
     assert "Claim 1" in summary and "Claim 2" in summary
     assert (tmp_path / "run" / "density_bic.csv").read_text().startswith("dataset,model,K,bic")
+
+
+def test_online_learning_on_one_glyph(tmp_path):
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name="online_learning", overrides=[
+            "data.names=[glyph_6]", "fuzziness=[null,1.2]", "n_components=3", "record_every=100",
+            "models.CGMM.max_iter=30", "models.GMM.max_iter=30"])
+    out = _recipe("online_learning").run(cfg, tmp_path / "run", tmp_path / "docs")
+    assert set(out["runs"]) == {("glyph_6", "CGMM", "posterior"), ("glyph_6", "CGMM", "m=1.2"),
+                                ("glyph_6", "GMM", "posterior")}
+    run = out["runs"][("glyph_6", "CGMM", "m=1.2")]
+    assert run["steps"][-1] == 503 and run["n_history"] == 831
+    assert run["final_rl"]["new"] > 0.5
+    assert run["bytes_incremental"] < run["bytes_batch"] / 10
+    assert "Tables 5.1" in (tmp_path / "docs" / "results" / "online.md").read_text()
+    assert (tmp_path / "docs" / "figures" / "online_rl.png").stat().st_size > 1000
+
+
+def test_online_benchmark_on_a_tiny_stream():
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name="benchmark_online", overrides=[
+            "sequential_samples=50", "minibatch_samples=[2000,4000]", "chunk=1000", "n_features=3",
+            "n_components=2"])
+    result = _recipe("benchmark_online").run(cfg)
+    assert result["sequential_samples_per_second"] > 0 and len(result["peak_rss_mib"]) == 2

@@ -76,7 +76,9 @@ def relative_log_likelihood(model, history_model, full_model, X) -> float:
 
     ``RL = (L(Θ_j | X) - L(Θ_his | X)) / (L(Θ_all | X) - L(Θ_his | X))``: 0 for the model fitted on
     the history alone, 1 for the model fitted on all the data in batch; ``model`` is the
-    incrementally updated one.
+    incrementally updated one. On the history itself the denominator is usually negative (the
+    history model fits its own data best), so RL(X_his) > 0 then means the update lost likelihood
+    on the history; the formula is returned as the thesis defines it.
 
     Parameters
     ----------
@@ -86,11 +88,11 @@ def relative_log_likelihood(model, history_model, full_model, X) -> float:
     Returns
     -------
     float
-        NaN when the batch model does not beat the history model on ``X`` (RL undefined).
+        NaN when the denominator is zero.
     """
     history = history_model.score(X)
     gain = full_model.score(X) - history
-    if not gain > 0:
+    if gain == 0:
         return float("nan")
     return (model.score(X) - history) / gain
 

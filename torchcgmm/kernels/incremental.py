@@ -25,13 +25,15 @@ it is not the sequential algorithm for B > 1, because memberships are computed o
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
 
-from .curved import bend, curved_map, curved_map_inverse, local_coordinates
+from .curved import bend, local_coordinates, unbend
 from .em import CurvedMoments, curved_space_covariance
 from .linalg import sorted_eigh
+from .memberships import memberships
 
 
 class IncrementalState(NamedTuple):
@@ -75,23 +77,25 @@ def state_from_moments(counts: torch.Tensor, frame: CurvedMoments, curvatures: t
 
 def incremental_step(
     X: torch.Tensor,
-    resp: torch.Tensor,
+    sample_weight: torch.Tensor,
     params: dict,
     state: IncrementalState,
     *,
+    fuzziness: float | None = None,
     reg_covar: float,
     variance_update: str = "diagonal",
 ):
-    """Absorb a batch of new samples (Eqs. 5.2–5.10).
+    """Absorb a batch of new samples (Eqs. 5.2–5.10), memberships included.
 
     Parameters
     ----------
     X : torch.Tensor of shape (B, d)
-    resp : torch.Tensor of shape (B, K)
-        Memberships of the batch under the current model, times sample weights.
+    sample_weight : torch.Tensor of shape (B,)
     params : dict
         ``weights, centers, rotations, variances, curvatures``.
     state : IncrementalState
+    fuzziness : float or None
+        Memberships ψ (Eq. 4.17) or the posterior (None).
     reg_covar : float
     variance_update : {"diagonal", "eigen"}
 
@@ -102,55 +106,63 @@ def incremental_step(
     state : IncrementalState
     """
     centers, rotations, curvatures = params["centers"], params["rotations"], params["curvatures"]
+    variances = params["variances"]
+    n_features = X.shape[1]
+    u = local_coordinates(X, centers, rotations)  # R_k (x_b - C_k): (B, K, d)
+    curved = bend(u, curvatures)  # f_k(x_b)
+    log_prob = -0.5 * ((curved.square() / variances).sum(dim=-1) + variances.log().sum(dim=-1)
+                       + n_features * math.log(2.0 * math.pi))
+    resp, _ = memberships(log_prob + params["weights"].log(), fuzziness, overwrite=True)
+    resp = resp * sample_weight[:, None]  # ψ (B, K)
+
     omega = state.memberships
     batch_mass = resp.sum(dim=0)  # (K,)
     total = omega + batch_mass
     safe_total = torch.where(total > 0, total, torch.ones_like(total))
     weights = total / total.sum()  # (5.2)
 
-    curved = curved_map(X, centers, rotations, curvatures)  # f_k(x_b): (B, K, d)
-    curved_mean = torch.einsum("bk,bkd->kd", resp, curved) / safe_total[:, None]
-    new_centers = curved_map_inverse(curved_mean[None], centers, rotations, curvatures)[0]  # (5.3)
-
-    shift = bend(torch.einsum("kij,kj->ki", rotations, new_centers - centers)[None], curvatures)[0]  # f_k(C'_k)
-    moved = curved - shift[None]  # f'_k(x_b) = f_k(x_b) - f_k(C'_k)          (5.5)
+    curved_mean = (resp[:, :, None] * curved).sum(dim=0) / safe_total[:, None]
+    local = unbend(curved_mean, curvatures)
+    new_centers = torch.bmm(local[:, None, :], rotations)[:, 0] + centers  # (5.3)
+    delta = torch.bmm(rotations, (new_centers - centers)[:, :, None])[:, :, 0]  # R_k (C'_k - C_k)
+    shift = bend(delta[None], curvatures)[0]  # f_k(C'_k)
+    moved = curved - shift  # f'_k(x_b) = f_k(x_b) - f_k(C'_k)             (5.5)
+    weighted = (resp[:, :, None] * moved).transpose(0, 1)  # (K, B, d)
     covariances = (
         omega[:, None, None] * (state.covariances + shift[:, :, None] * shift[:, None, :])
-        + torch.einsum("bk,bki,bkj->kij", resp, moved, moved)
+        + torch.bmm(weighted.mT, moved.transpose(0, 1))
     ) / safe_total[:, None, None]  # (5.6)
     if variance_update == "eigen":
-        variances = sorted_eigh(covariances)[0]
+        new_variances = sorted_eigh(covariances)[0]
     else:
-        variances = torch.diagonal(covariances, dim1=-2, dim2=-1)
-    variances = variances.clamp_min(0.0) + reg_covar  # (5.7)
+        new_variances = torch.diagonal(covariances, dim1=-2, dim2=-1)
+    new_variances = new_variances.clamp_min(0.0) + reg_covar  # (5.7)
 
-    y = local_coordinates(X, new_centers, rotations)  # (B, K, d)
+    y = u - delta  # R_k (x_b - C'_k)
     y1_squared = y[..., 0].square()
-    numerators = state.numerators + torch.einsum("bk,bk,bkd->kd", resp, y1_squared, y)  # (5.8)
+    weighted_y1 = resp * y1_squared  # (B, K)
+    numerators = state.numerators + (weighted_y1[:, :, None] * y).sum(dim=0)  # (5.8)
     numerators[:, 0] = 0.0
-    denominators = state.denominators + (resp * y1_squared.square()).sum(dim=0)  # (5.9)
+    denominators = state.denominators + (weighted_y1 * y1_squared).sum(dim=0)  # (5.9)
     defined = denominators > torch.finfo(denominators.dtype).tiny ** 0.5
     safe = torch.where(defined, denominators, torch.ones_like(denominators))
     new_curvatures = torch.where(defined[:, None], -numerators / safe[:, None], curvatures)  # (5.10)
     new_curvatures[:, 0] = 0.0
 
     finite = (
-        torch.isfinite(new_centers).all(dim=1) & torch.isfinite(variances).all(dim=1)
+        torch.isfinite(new_centers).all(dim=1) & torch.isfinite(new_variances).all(dim=1)
         & torch.isfinite(new_curvatures).all(dim=1) & torch.isfinite(covariances).flatten(1).all(dim=1)
     )
-    active = (batch_mass > 0) & finite
-
-    def keep(new, old):
-        return torch.where(active.reshape((-1,) + (1,) * (new.dim() - 1)), new, old)
-
+    active = ((batch_mass > 0) & finite)[:, None]
     new_params = {
         "weights": weights,
-        "centers": keep(new_centers, centers),
+        "centers": torch.where(active, new_centers, centers),
         "rotations": rotations,
-        "variances": keep(variances, params["variances"]),
-        "curvatures": keep(new_curvatures, curvatures),
+        "variances": torch.where(active, new_variances, variances),
+        "curvatures": torch.where(active, new_curvatures, curvatures),
     }
-    new_state = IncrementalState(total, keep(covariances, state.covariances), numerators, denominators)
+    new_state = IncrementalState(total, torch.where(active[:, :, None], covariances, state.covariances),
+                                 numerators, denominators)
     return new_params, new_state
 
 

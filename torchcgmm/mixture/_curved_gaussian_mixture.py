@@ -317,13 +317,11 @@ class CurvedGaussianMixture(BaseMixture):
                   "variances": self.variances_, "curvatures": self.curvatures_}
         fuzziness = self._fuzziness()
         for start in range(0, X.shape[0], self.batch_size):
-            batch = X[start:start + self.batch_size]
-            log_prob = curved_log_prob(batch, params["centers"], params["rotations"], params["variances"],
-                                       params["curvatures"]) + params["weights"].log()
-            resp, _ = memberships(log_prob, fuzziness, overwrite=True)
-            resp = resp * sample_weight[start:start + self.batch_size, None]
-            params, state = incremental_step(batch, resp, params, state, reg_covar=self.reg_covar,
-                                             variance_update=self.variance_update)
+            stop = start + self.batch_size
+            params, state = incremental_step(
+                X[start:stop], sample_weight[start:stop], params, state, fuzziness=fuzziness,
+                reg_covar=self.reg_covar, variance_update=self.variance_update,
+            )
         self.weights_, self.centers_, self.variances_ = params["weights"], params["centers"], params["variances"]
         self.curvatures_ = params["curvatures"]
         self._set_state(state)

@@ -1,0 +1,11 @@
+# partial_fit throughput (d=10, K=8, CPU) and peak memory against the number of samples streamed.
+defaults:
+  - _self_
+n_features: 10
+n_components: 8
+sequential_samples: 4000
+minibatch_size: 1000
+minibatch_samples: [100000, 1000000]   # peak memory must stay flat between these
+chunk: 10000
+random_state: 0
+output: benchmark_online.json

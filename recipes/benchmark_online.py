@@ -1,0 +1,78 @@
+"""partial_fit throughput (sequential Alg. 4 and mini-batch) and peak memory while streaming.
+
+    python recipes/benchmark_online.py
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import resource
+import time
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+from torchcgmm import CurvedGaussianMixture
+
+
+def peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run(cfg: DictConfig) -> dict:
+    rng = np.random.default_rng(cfg.random_state)
+    centers = rng.normal(scale=4.0, size=(cfg.n_components, cfg.n_features))
+
+    def chunk(n):
+        return torch.as_tensor(centers[rng.integers(0, cfg.n_components, n)] + rng.normal(size=(n, cfg.n_features)))
+
+    model = CurvedGaussianMixture(cfg.n_components, frame_update="thesis", max_iter=20,
+                                  random_state=cfg.random_state).fit(chunk(5000))
+    sequential = copy.deepcopy(model).set_params(batch_size=1)
+    X = chunk(cfg.sequential_samples)
+    start = time.perf_counter()
+    sequential.partial_fit(X)
+    sequential_rate = len(X) / (time.perf_counter() - start)
+
+    batched = copy.deepcopy(model).set_params(batch_size=cfg.minibatch_size)
+    streamed, rates, peaks = 0, [], []
+    for target in cfg.minibatch_samples:
+        start, absorbed = time.perf_counter(), 0
+        while streamed < target:
+            n = min(cfg.chunk, target - streamed)
+            batched.partial_fit(chunk(n))
+            streamed += n
+            absorbed += n
+        rates.append(absorbed / (time.perf_counter() - start))
+        peaks.append(peak_rss_mib())
+    return {
+        "n_features": cfg.n_features, "n_components": cfg.n_components,
+        "sequential_samples_per_second": sequential_rate,
+        "minibatch_size": cfg.minibatch_size,
+        "minibatch_samples_per_second": rates,
+        "samples_streamed": list(cfg.minibatch_samples),
+        "peak_rss_mib": peaks,
+        "state_bytes": int(sum(getattr(batched, n).element_size() * getattr(batched, n).numel()
+                               for n in batched._parameter_names + batched._statistic_names)),
+    }
+
+
+@hydra.main(version_base=None, config_path="../conf", config_name="benchmark_online")
+def main(cfg: DictConfig) -> None:
+    result = run(cfg)
+    (Path(HydraConfig.get().runtime.output_dir) / cfg.output).write_text(json.dumps(result, indent=2))
+    print(f"d={result['n_features']} K={result['n_components']}")
+    print(f"sequential (batch_size=1): {result['sequential_samples_per_second']:,.0f} samples/s (target 2,000)")
+    for n, rate, peak in zip(result["samples_streamed"], result["minibatch_samples_per_second"], result["peak_rss_mib"]):
+        print(f"mini-batch {result['minibatch_size']}: {rate:,.0f} samples/s (target 100,000); "
+              f"peak RSS {peak:.0f} MiB after {n:,} samples")
+    print(f"state kept: {result['state_bytes']} bytes")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,64 @@
+"""Thesis Ch. 5 online learning: RL curves (Figs. 5.4–5.5), likelihood tables (5.1–5.3), storage.
+
+    python recipes/online_learning.py
+    python recipes/online_learning.py 'fuzziness=[null,1.2]' 'data.names=[glyph_6]'
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate, to_absolute_path
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from torchcgmm.experiments import online
+
+logger = logging.getLogger("online_learning")
+
+
+def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "python recipes/online_learning.py") -> dict:
+    jobs = []
+    for name in cfg.data.names:
+        for model_name, spec in cfg.models.items():
+            fuzzy = "fuzziness" in instantiate(spec).get_params()
+            jobs += [(name, model_name, value) for value in (list(cfg.fuzziness) if fuzzy else [None])]
+    splits = {name: online.split(name, cfg.data.new_fraction, cfg.random_state) for name in cfg.data.names}
+    results = {}
+    for name, model_name, value in tqdm(jobs, desc="online runs"):
+        model = instantiate(cfg.models[model_name]).set_params(n_components=cfg.n_components)
+        label = "posterior" if value is None else f"m={value:g}"
+        if "fuzziness" in model.get_params():
+            model.set_params(fuzziness=value)
+        history, new = splits[name]
+        results[(name, model_name, label)] = online.online_run(model, history, new, cfg.record_every)
+    verdicts = online.claims(results)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    serialisable = {"/".join(key): run for key, run in results.items()}
+    (output_dir / "online_results.json").write_text(json.dumps(
+        {"runs": serialisable, "claims": verdicts, "config": OmegaConf.to_container(cfg)}, indent=2))
+    (docs_dir / "figures").mkdir(parents=True, exist_ok=True)
+    (docs_dir / "results").mkdir(parents=True, exist_ok=True)
+    figure = online.plot_rl(results, docs_dir / "figures" / "online_rl.png")
+    (docs_dir / "results" / "online.md").write_text(online.summary_markdown(results, verdicts, figure, command))
+    return {"runs": results, "claims": verdicts}
+
+
+@hydra.main(version_base=None, config_path="../conf", config_name="online_learning")
+def main(cfg: DictConfig) -> None:
+    command = ("python recipes/online_learning.py " + " ".join(sys.argv[1:])).strip()
+    docs_dir = Path(to_absolute_path(cfg.docs_dir))
+    out = run(cfg, Path(HydraConfig.get().runtime.output_dir), docs_dir, command)
+    for key, verdict in out["claims"].items():
+        print(f"{key:<34} RL(X_new) {verdict['rl_new']:6.3f} (>= {verdict['threshold']}: "
+              f"{'held' if verdict['rl_new_held'] else 'NOT held'}), dL(X_his) {verdict['history_change']:+.3f}")
+    print(f"summary: {docs_dir / 'results' / 'online.md'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,144 @@
+"""Thesis Ch. 5 online-learning experiments: RL curves, likelihood tables, storage.
+
+Batch fit on the history, then sample-by-sample ``partial_fit`` with the new data, recording
+RL(X_new), RL(X_his) and RL(X_all) (Eq. 5.11) along the way (Figs. 5.4–5.5) and
+L(Θ_his), L(Θ_M), L(Θ_all) on X_new at the end (Tables 5.1–5.3).
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+from sklearn.base import clone
+
+from ..datasets import load_density_dataset
+from ..evaluation import relative_log_likelihood
+from .density import _pyplot, fit_quietly
+
+
+def split(name: str, new_fraction: float = 0.3, random_state: int = 0):
+    """History and new data: glyphs and the spring use their bold variants' added points as the
+    new data; other sets a seeded random split.
+
+    Returns
+    -------
+    X_history, X_new : ndarray
+    """
+    X, is_new = load_density_dataset(name, bold=True)
+    if not is_new.any():
+        order = np.random.default_rng(random_state).permutation(len(X))
+        n_new = int(round(new_fraction * len(X)))
+        is_new = np.zeros(len(X), dtype=bool)
+        is_new[order[:n_new]] = True
+    return X[~is_new], X[is_new]
+
+
+def model_bytes(model) -> int:
+    """Bytes the incremental model keeps: parameters plus incremental statistics."""
+    return int(sum(getattr(model, name).element_size() * getattr(model, name).numel()
+                   for name in model._parameter_names + model._statistic_names))
+
+
+def online_run(model, X_history, X_new, record_every: int = 10) -> dict:
+    """Fit on the history, absorb X_new sample by sample, record RL curves and final tables."""
+    X_all = np.concatenate([X_history, X_new])
+    history_model, _ = fit_quietly(clone(model), X_history)
+    full_model, _ = fit_quietly(clone(model), X_all)
+    online = copy.deepcopy(history_model)
+    steps, curves = [0], {"new": [0.0], "history": [0.0], "all": [0.0]}
+    targets = {"new": X_new, "history": X_history, "all": X_all}
+    for start in range(0, len(X_new), record_every):
+        online.partial_fit(X_new[start:start + record_every])
+        steps.append(min(start + record_every, len(X_new)))
+        for key, X in targets.items():
+            curves[key].append(relative_log_likelihood(online, history_model, full_model, X))
+    table = {
+        "L_history_on_new": history_model.score(X_new),
+        "L_online_on_new": online.score(X_new),
+        "L_all_on_new": full_model.score(X_new),
+        "L_history_on_history": history_model.score(X_history),
+        "L_online_on_history": online.score(X_history),
+    }
+    return {
+        "steps": steps, "rl": curves, "table": table,
+        "final_rl": {key: values[-1] for key, values in curves.items()},
+        "bytes_incremental": model_bytes(online),
+        "bytes_batch": int(X_all.nbytes) + model_bytes(full_model),
+        "n_history": len(X_history), "n_new": len(X_new),
+    }
+
+
+def claims(results: dict) -> dict:
+    """RL(X_new) ≥ 0.9 on glyph data and > 0.5 on the sensory stand-ins after all new data;
+    the history's mean log-likelihood roughly unchanged (within 0.1 nats per sample)."""
+    verdicts = {}
+    for (dataset, model, fuzziness), run in results.items():
+        threshold = 0.9 if dataset.startswith("glyph") else 0.5
+        change = run["table"]["L_online_on_history"] - run["table"]["L_history_on_history"]
+        verdicts[f"{dataset}/{model}/{fuzziness}"] = {
+            "rl_new": run["final_rl"]["new"], "threshold": threshold,
+            "rl_new_held": bool(run["final_rl"]["new"] >= threshold),
+            "history_change": change, "history_held": bool(abs(change) <= 0.1),
+        }
+    return verdicts
+
+
+def plot_rl(results: dict, path: Path) -> Path:
+    """Figs. 5.4–5.5: RL(X_new), RL(X_his), RL(X_all) against the number of new samples."""
+    plt = _pyplot()
+    datasets = sorted({d for d, _, _ in results})
+    keys = ("new", "history", "all")
+    fig, axes = plt.subplots(len(datasets), 3, figsize=(12, 2.6 * len(datasets)), squeeze=False)
+    for row, dataset in enumerate(datasets):
+        for column, key in enumerate(keys):
+            ax = axes[row, column]
+            for (d, model, fuzziness), run in sorted(results.items()):
+                if d == dataset:
+                    ax.plot(run["steps"], run["rl"][key], label=f"{model} {fuzziness}")
+            ax.set_title(f"{dataset}: RL(X_{key})", fontsize=9)
+            ax.set_xlabel("new samples absorbed")
+            ax.axhline(1.0, color="grey", lw=0.5)
+        axes[row, 0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def summary_markdown(results: dict, verdicts: dict, figure: Path, command: str) -> str:
+    lines = [
+        "# Online learning (thesis Ch. 5): what held", "",
+        f"Produced by `{command}`. History: the regular glyph (or spring); new: the points only the bold "
+        "variant adds; sensory stand-ins: a seeded 70/30 split. Θ_his is fitted on the history, Θ_all on all "
+        "the data (batch), Θ_M is Θ_his after sample-by-sample `partial_fit` on the new data (Alg. 4 for the "
+        "CGMM, the direct update for the GMM).", "",
+        "## RL and likelihood tables (Tables 5.1–5.3: mean log-likelihood per sample on X_new)", "",
+        "| data set | model | memberships | N his / M new | L(Θ_his) | L(Θ_M) | L(Θ_all) | RL(X_new) | RL(X_all) | ΔL on X_his | bytes kept (incremental / batch) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for (dataset, model, fuzziness), run in sorted(results.items()):
+        t = run["table"]
+        lines.append(
+            f"| {dataset} | {model} | {fuzziness} | {run['n_history']} / {run['n_new']} | {t['L_history_on_new']:.3f} | "
+            f"{t['L_online_on_new']:.3f} | {t['L_all_on_new']:.3f} | {run['final_rl']['new']:.3f} | "
+            f"{run['final_rl']['all']:.3f} | {t['L_online_on_history'] - t['L_history_on_history']:+.3f} | "
+            f"{run['bytes_incremental']} / {run['bytes_batch']} |"
+        )
+    held = sum(v["rl_new_held"] for v in verdicts.values())
+    kept = sum(v["history_held"] for v in verdicts.values())
+    lines += [
+        "", "## Claims", "",
+        f"- RL(X_new) ≥ 0.9 on glyph data and > 0.5 on the sensory stand-ins: held in {held} of {len(verdicts)} runs.",
+        f"- The history's mean log-likelihood changes by at most 0.1 nats per sample: held in {kept} of {len(verdicts)} runs.",
+        "", "Runs where a claim did not hold:", "",
+    ]
+    for key, v in verdicts.items():
+        if not (v["rl_new_held"] and v["history_held"]):
+            lines.append(f"- {key}: RL(X_new) = {v['rl_new']:.3f} (threshold {v['threshold']}), ΔL on X_his = {v['history_change']:+.3f}")
+    lines += ["", "RL(X_his) is plotted with the thesis's formula; its denominator L(Θ_all|X_his) − L(Θ_his|X_his) is "
+              "negative when the history model fits its own data best, so values above 0 there mean likelihood lost on "
+              "the history.", "", f"![RL curves](../figures/{figure.name})", ""]
+    return "\n".join(lines)
+

@@ -26,9 +26,6 @@ class ScriptedMixture(BaseMixture):
         self.init_params, self.random_state, self.warm_start = init_params, random_state, warm_start
         self.device, self.dtype = device, dtype
 
-    def _n_iter_no_change(self):
-        return self.n_iter_no_change
-
     def _initialize(self, data, generator):
         self.weights_ = torch.ones(1, dtype=data.X.dtype)
         self.means_ = torch.full((1, data.X.shape[1]), self.offsets[0], dtype=data.X.dtype)

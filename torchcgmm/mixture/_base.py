@@ -155,11 +155,14 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         """Checks that involve several parameters or the data's shape (override as needed)."""
 
     def _fuzziness(self):
-        """Fuzziness of the memberships used in the M-step; None for the posterior."""
-        return None
+        """Fuzziness of the memberships used in the M-step (the ``fuzziness`` parameter of the
+        estimators that have one); None for the posterior."""
+        value = getattr(self, "fuzziness", None)
+        return None if value is None else float(value)
 
     def _n_iter_no_change(self):
-        return None
+        """The ``n_iter_no_change`` parameter of the estimators that have one, else None."""
+        return getattr(self, "n_iter_no_change", None)
 
     def _on_convergence(self, state: FitState) -> bool:
         """Called when the change is below ``tol``; return False to keep iterating (e.g. to

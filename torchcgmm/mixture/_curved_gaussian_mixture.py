@@ -188,12 +188,6 @@ class CurvedGaussianMixture(BaseMixture):
 
     # ------------------------------------------------------------------ hooks
 
-    def _fuzziness(self):
-        return None if self.fuzziness is None else float(self.fuzziness)
-
-    def _n_iter_no_change(self):
-        return self.n_iter_no_change
-
     def _initialize(self, data: FitData, generator: torch.Generator) -> None:
         K = self.n_components
         X_shifted, weights = data.X_shifted, data.sample_weight

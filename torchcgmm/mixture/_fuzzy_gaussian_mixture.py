@@ -116,12 +116,6 @@ class FuzzyGaussianMixture(BaseMixture):
         self.device = device
         self.dtype = dtype
 
-    def _fuzziness(self):
-        return None if self.fuzziness is None else float(self.fuzziness)
-
-    def _n_iter_no_change(self):
-        return self.n_iter_no_change
-
     def _use_features(self, n_features: int) -> bool:
         return False
 

@@ -56,7 +56,8 @@ def main(cfg: DictConfig) -> None:
     out = run(cfg, Path(HydraConfig.get().runtime.output_dir), docs_dir, command)
     for key, verdict in out["claims"].items():
         print(f"{key:<34} RL(X_new) {verdict['rl_new']:6.3f} (>= {verdict['threshold']}: "
-              f"{'held' if verdict['rl_new_held'] else 'NOT held'}), dL(X_his) {verdict['history_change']:+.3f}")
+              f"{'held' if verdict['rl_new_held'] else 'NOT held'}), dL(X_his) {verdict['history_change']:+.3f} "
+              f"(batch {verdict['batch_history_change']:+.3f})")
     print(f"summary: {docs_dir / 'results' / 'online.md'}")
 
 

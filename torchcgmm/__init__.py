@@ -6,13 +6,17 @@ Public names (SPEC §10) live here; the math is in :mod:`torchcgmm.kernels`.
 from .evaluation import relative_log_likelihood
 from .io import load, save
 from .mixture import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
+from .regression import CGMR, GMMGPR, GMR
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "CGMR",
     "CurvedGaussianMixture",
     "FuzzyGaussianMixture",
     "GaussianMixture",
+    "GMMGPR",
+    "GMR",
     "load",
     "relative_log_likelihood",
     "save",

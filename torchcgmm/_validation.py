@@ -278,7 +278,7 @@ def check_data(
         )
     if n_features is not None and n_cols != n_features:
         raise ValueError(
-            f"X has {n_cols} features, but {estimator_name} is expecting {n_features} features "
+            f"{name} has {n_cols} features, but {estimator_name} is expecting {n_features} features "
             "as input. Pass data with the columns used in fit, or refit the estimator."
         )
     tensor = tensor.to(device=device, dtype=dtype)

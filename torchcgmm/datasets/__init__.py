@@ -15,12 +15,15 @@ from ._density import (
     make_spring,
     make_stacked_r,
 )
+from ._lasa import lasa_names, load_lasa, time_indexed
 from ._synthetic import make_bent_clusters, rotation_2d, sample_curved_mixture
 
 __all__ = [
     "DENSITY_DATASETS",
     "load_bent_clusters",
+    "lasa_names",
     "load_density_dataset",
+    "load_lasa",
     "load_sensory",
     "make_bent_clusters",
     "make_gaussian_data",
@@ -29,6 +32,7 @@ __all__ = [
     "make_stacked_r",
     "rotation_2d",
     "sample_curved_mixture",
+    "time_indexed",
 ]
 
 

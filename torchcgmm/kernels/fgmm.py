@@ -23,6 +23,8 @@ import math
 
 import torch
 
+from .polynomial import cubic_real_roots
+
 
 def parabola_points(z: torch.Tensor, coefficients: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
     """Points ``γ(z) = (z, c_j z² + b_j)`` on each component's parabola.
@@ -55,42 +57,14 @@ def project_onto_parabola(y: torch.Tensor, coefficients: torch.Tensor, offsets: 
     torch.Tensor of shape (N, K)
         The real root of ``2 A z³ + B z - y_1 = 0`` nearest to the sample (``y_1 / B`` when A = 0).
     """
+    # (solved by kernels.polynomial.cubic_real_roots)
     c, b = coefficients[:, 1:], offsets[:, 1:]
     A = c.square().sum(dim=1)  # (K,)
     B = 1.0 + 2.0 * (c * (b - y[..., 1:])).sum(dim=-1)  # (N, K)
     y1 = y[..., 0]
-    tiny = torch.finfo(y.dtype).tiny ** 0.25
-    curved = A > tiny
-    safe_A = torch.where(curved, A, torch.ones_like(A))
-    # Depressed cubic z³ + p z + q = 0.
-    p = B / (2.0 * safe_A)
-    q = -y1 / (2.0 * safe_A)
-    discriminant = (q / 2.0).square() + (p / 3.0) ** 3
-    root_disc = discriminant.clamp_min(0.0).sqrt()
-    # One real root (discriminant > 0): Cardano, with real cube roots.
-    one_root = _real_cbrt(-q / 2 + root_disc) + _real_cbrt(-q / 2 - root_disc)
-    # Three real roots (discriminant ≤ 0, p < 0): trigonometric form.
-    safe_p = torch.where(p < 0, p, -torch.ones_like(p))
-    radius = 2.0 * (-safe_p / 3.0).sqrt()
-    argument = ((3.0 * q) / (2.0 * safe_p) * (-3.0 / safe_p).sqrt()).clamp(-1.0, 1.0)
-    angle = torch.arccos(argument) / 3.0
-    shifts = torch.tensor([0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0], dtype=y.dtype, device=y.device)
-    three = radius[..., None] * torch.cos(angle[..., None] - shifts)  # (N, K, 3)
-    candidates = torch.where((discriminant > 0)[..., None], one_root[..., None].expand_as(three), three)
+    candidates = cubic_real_roots(2.0 * A, torch.zeros_like(B), B, -y1)  # (N, K, 3)
     distances = (y[..., None, :] - _parabola_points_3(candidates, coefficients, offsets)).square().sum(dim=-1)
-    z = torch.gather(candidates, -1, distances.argmin(dim=-1, keepdim=True)).squeeze(-1)
-    # Two Newton steps on the cubic polish the closed form's round-off.
-    for _ in range(2):
-        value = 2.0 * A * z.pow(3) + B * z - y1
-        slope = 6.0 * A * z.square() + B
-        usable = slope.abs() > tiny
-        z = z - torch.where(usable, value / torch.where(usable, slope, torch.ones_like(slope)), 0.0)
-    flat = y1 / torch.where(B.abs() > tiny, B, torch.ones_like(B))
-    return torch.where(curved, z, flat)
-
-
-def _real_cbrt(value: torch.Tensor) -> torch.Tensor:
-    return torch.sign(value) * value.abs().pow(1.0 / 3.0)
+    return torch.gather(candidates, -1, distances.argmin(dim=-1, keepdim=True)).squeeze(-1)
 
 
 def _parabola_points_3(z: torch.Tensor, coefficients: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:

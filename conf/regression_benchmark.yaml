@@ -1,0 +1,13 @@
+# Thesis Ch. 8.3: CGMM-CGMR (each weighting), GMM-GMR, GMM-GPR and the gmr package on LASA.
+#   python recipes/regression_benchmark.py
+#   python recipes/regression_benchmark.py 'data.names=[GShape,Angle]' 'n_components=[3]'
+defaults:
+  - _self_
+  - data: regression_lasa
+  - experiment: null
+
+n_components: [2, 3, 4, 5, 6, 8]
+use_gmr_package: true
+examples: [GShape, Angle, Sshape]
+random_state: 0
+docs_dir: docs

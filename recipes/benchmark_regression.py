@@ -1,0 +1,63 @@
+"""Time CGMR / GMR prediction against the ``gmr`` package (1000 queries, K=10, d=10 by default).
+
+    python recipes/benchmark_regression.py
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import hydra
+import numpy as np
+from omegaconf import DictConfig
+from sklearn.exceptions import ConvergenceWarning
+
+from torchcgmm import CGMR, GMR, CurvedGaussianMixture, GaussianMixture
+
+
+def best_time(function, repeats: int) -> float:
+    function()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def run(cfg: DictConfig) -> dict:
+    from gmr import GMM as PackageGMM
+
+    rng = np.random.default_rng(cfg.random_state)
+    X = rng.normal(size=(5000, cfg.n_features)) + rng.integers(0, 4, size=(5000, 1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        cgmm = CurvedGaussianMixture(cfg.n_components, random_state=0, max_iter=10).fit(X)
+        gmm = GaussianMixture(cfg.n_components, random_state=0).fit(X)
+    reference = PackageGMM(cfg.n_components, priors=gmm.weights_.numpy(), means=gmm.means_.numpy(),
+                           covariances=gmm.covariances_.numpy())
+    T = rng.normal(size=(cfg.n_queries, 1))
+    cgmr = CGMR(cgmm, prefit=True).fit(None)
+    newton = CGMR(cgmm, prefit=True, solver="newton").fit(None)
+    gmr = GMR(gmm, prefit=True).fit(None)
+    seconds = {
+        "gmr package GMR": best_time(lambda: reference.predict(np.array([0]), T), cfg.repeats),
+        "torchcgmm GMR": best_time(lambda: gmr.predict(T), cfg.repeats),
+        "CGMR exact": best_time(lambda: cgmr.predict(T), cfg.repeats),
+        "CGMR newton": best_time(lambda: newton.predict(T), max(1, cfg.repeats // 3)),
+    }
+    return {"seconds": seconds, "unconverged_newton": newton.n_unconverged_}
+
+
+@hydra.main(version_base=None, config_path="../conf", config_name="benchmark_regression")
+def main(cfg: DictConfig) -> None:
+    result = run(cfg)
+    base = result["seconds"]["gmr package GMR"]
+    print(f"{cfg.n_queries} queries, K={cfg.n_components}, d={cfg.n_features}")
+    for name, seconds in result["seconds"].items():
+        print(f"{name:<18} {seconds * 1e3:8.2f} ms  ({seconds / base:5.2f}x the gmr package)")
+
+
+if __name__ == "__main__":
+    main()

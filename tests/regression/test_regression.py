@@ -1,0 +1,226 @@
+"""CGMR, GMR and GMM-GPR (Alg. 5, SPEC §6) against oracles, analytic ridges and the sklearn API."""
+
+import math
+import re
+
+import numpy as np
+import pytest
+import torch
+from scipy.optimize import minimize_scalar
+from sklearn.model_selection import GridSearchCV
+from sklearn.pipeline import Pipeline
+from sklearn.preprocessing import FunctionTransformer
+
+from tests.conftest import random_curved_params
+from torchcgmm import CGMR, GMMGPR, GMR, CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
+from torchcgmm.kernels.regression import cgmr_predict, curved_ridge, curved_ridge_exact, gmr_predict
+from torchcgmm.metrics import mean_squared_norm_error, neg_mean_squared_norm_error, root_mean_squared_norm_error
+
+pytestmark = pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
+
+
+def _trajectories(n=6, steps=60, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, steps)
+    return [np.column_stack([t, np.sin(3 * t) + 0.02 * rng.normal(size=steps),
+                             np.cos(2 * t) ** 2 + 0.02 * rng.normal(size=steps)]) for _ in range(n)]
+
+
+def _flat_cgmm(K=4, d=3, seed=1):
+    model = CurvedGaussianMixture(K)
+    centers, rotations, variances, curvatures = random_curved_params(K=K, d=d, seed=seed)
+    model.weights_ = torch.tensor([0.1, 0.2, 0.3, 0.4][:K], dtype=torch.float64)
+    model.weights_ = model.weights_ / model.weights_.sum()
+    model.centers_, model.rotations_, model.variances_ = centers, rotations, variances
+    model.curvatures_ = torch.zeros_like(curvatures)
+    model.n_features_in_, model.converged_ = d, True
+    return model
+
+
+def test_laplace_cgmr_with_zero_curvature_equals_gmr():
+    cgmm = _flat_cgmm()
+    gmm = GaussianMixture(4)
+    gmm.weights_, gmm.means_ = cgmm.weights_, cgmm.centers_
+    gmm.covariances_ = cgmm.rotations_.mT @ torch.diag_embed(cgmm.variances_) @ cgmm.rotations_
+    gmm.n_features_in_, gmm.converged_ = 3, True
+    T = np.random.default_rng(0).normal(scale=3, size=(80, 1))
+    cgmr = CGMR(cgmm, prefit=True, weighting="laplace").fit(None)
+    gmr = GMR(gmm, prefit=True).fit(None)
+    mean_c, cov_c = cgmr.predict(T, return_cov=True)
+    mean_g, cov_g = gmr.predict(T, return_cov=True)
+    np.testing.assert_allclose(mean_c, mean_g, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(cov_c, cov_g, rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("input_dims", [(0,), (0, 2)])
+def test_gmr_equals_the_gmr_package(input_dims):
+    gmr_package = pytest.importorskip("gmr")
+    gmm = GaussianMixture(3, random_state=0).fit(np.concatenate(_trajectories()))
+    reference = gmr_package.GMM(3, priors=gmm.weights_.numpy(), means=gmm.means_.numpy(),
+                                covariances=gmm.covariances_.numpy())
+    T = np.random.default_rng(1).uniform(0, 1, size=(50, len(input_dims)))
+    ours = GMR(gmm, prefit=True, input_dims=input_dims).fit(None).predict(T)
+    np.testing.assert_allclose(ours, reference.predict(np.array(input_dims), T), rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("solver", [curved_ridge, curved_ridge_exact])
+def test_the_solver_finds_the_analytic_ridge_of_a_bent_component(solver):
+    # z = (t, s + a t²): the ridge is s* = -a t².
+    d = torch.float64
+    C, R = torch.zeros(1, 2, dtype=d), torch.eye(2, dtype=d)[None]
+    S, a = torch.tensor([[1.0, 0.05]], dtype=d), torch.tensor([[0.0, 0.7]], dtype=d)
+    T = torch.linspace(-3, 3, 13, dtype=d)[:, None]
+    ridge, hessian, cost, converged = solver(T, C, R, S, a, (0,))
+    torch.testing.assert_close(ridge[:, 0, 0], -0.7 * T[:, 0].square(), rtol=0, atol=1e-10)
+    torch.testing.assert_close(cost[:, 0], 0.5 * T[:, 0].square())
+    torch.testing.assert_close(hessian[:, 0, 0, 0], torch.full((13,), 20.0, dtype=d))
+    assert bool(converged.all())
+
+
+@pytest.mark.parametrize("d, d_in", [(3, 1), (5, 2), (10, 1)])
+def test_the_exact_ridge_is_never_worse_than_newton_and_has_zero_gradient(d, d_in):
+    centers, rotations, variances, curvatures = random_curved_params(K=5, d=d, seed=d, curvature=1.0)
+    T = torch.randn(100, d_in, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) * 2
+    dims = tuple(range(d_in))
+    s_newton, _, cost_newton, _ = curved_ridge(T, centers, rotations, variances, curvatures, dims, max_iter=200)
+    s_exact, hessian, cost_exact, _ = curved_ridge_exact(T, centers, rotations, variances, curvatures, dims)
+    assert bool((cost_exact <= cost_newton + 1e-9 * (1 + cost_newton.abs())).all())
+    # The exact point is stationary and its Hessian is the autograd Hessian of the cost.
+    s = s_exact[:3, :2].clone().requires_grad_(True)
+    x = torch.cat([T[:3, None, :].expand(-1, 2, -1), s], dim=-1)
+    y = torch.einsum("kij,qkj->qki", rotations[:2], x - centers[:2])
+    z = y + curvatures[:2] * y[..., :1].square()
+    cost = 0.5 * (z.square() / variances[:2]).sum()
+    gradient, = torch.autograd.grad(cost, s, create_graph=True)
+    assert gradient.abs().max().item() < 1e-6 * (1 + cost.item())
+
+
+@pytest.mark.parametrize("solver", [curved_ridge, curved_ridge_exact])
+def test_the_solver_matches_a_global_scalar_search_on_a_rotated_component(solver):
+    d = torch.float64
+    angle = 0.6
+    R = torch.tensor([[[math.cos(angle), math.sin(angle)], [-math.sin(angle), math.cos(angle)]]], dtype=d)
+    C, S = torch.tensor([[0.5, -1.0]], dtype=d), torch.tensor([[1.0, 0.05]], dtype=d)
+    a = torch.tensor([[0.0, 0.7]], dtype=d)
+    T = torch.linspace(-2, 2, 9, dtype=d)[:, None]
+    ridge, _, cost, _ = solver(T, C, R, S, a, (0,))
+
+    def objective(value, t):
+        y = R[0] @ (torch.tensor([t, value], dtype=d) - C[0])
+        return 0.5 * float(((y + a[0] * y[0] ** 2) ** 2 / S[0]).sum())
+
+    for i, t in enumerate(T[:, 0].tolist()):
+        best = min((minimize_scalar(objective, bracket=(b, b + 1), args=(t,)) for b in (-10, -3, 0, 3, 10)),
+                   key=lambda r: r.fun)
+        assert cost[i, 0].item() == pytest.approx(best.fun, rel=1e-8, abs=1e-10)
+
+
+def test_far_queries_give_finite_output_and_unconverged_ones_are_counted():
+    X = np.concatenate(_trajectories())
+    model = CGMR(CurvedGaussianMixture(3, random_state=0)).fit(X)
+    far = np.array([[-1e3], [0.5], [1e4]])
+    prediction = model.predict(far)
+    assert np.isfinite(prediction).all() and model.n_unconverged_ >= 0
+    hurried = CGMR(model.mixture_, prefit=True, solver="newton", max_iter=1).fit(None)
+    assert np.isfinite(hurried.predict(far)).all()
+    assert hurried.n_unconverged_ > 0
+
+
+@pytest.mark.parametrize("weighting", ["laplace", "prior", "thesis"])
+def test_cgmr_fits_curved_trajectories(weighting):
+    demos = _trajectories()
+    model = CGMR(CurvedGaussianMixture(4, random_state=0), weighting=weighting).fit(demos)
+    t = demos[0][:, :1]
+    error = root_mean_squared_norm_error(model.predict(t), np.stack(demos)[:, :, 1:])
+    assert error < 0.1
+    assert model.score(np.concatenate(demos)) > 0.9
+
+
+def test_float32_and_float64_agree():
+    demos = _trajectories()
+    double = CGMR(CurvedGaussianMixture(3, random_state=0)).fit(demos)
+    single = CGMR(CurvedGaussianMixture(3, random_state=0, dtype="float32")).fit(demos)
+    T = torch.linspace(0, 1, 20)[:, None]
+    out = single.predict(T)
+    assert out.dtype == torch.float32
+    np.testing.assert_allclose(out.numpy(), double.predict(T.double()).numpy(), atol=2e-2)
+
+
+def test_inputs_stacked_from_a_3d_array_or_a_list_agree():
+    demos = _trajectories()
+    a = GMR(GaussianMixture(3, random_state=0)).fit(demos)
+    b = GMR(GaussianMixture(3, random_state=0)).fit(np.stack(demos))
+    T = np.linspace(0, 1, 5)[:, None]
+    np.testing.assert_array_equal(a.predict(T), b.predict(T))
+
+
+def test_pipeline_and_grid_search():
+    demos = _trajectories()
+    X = np.concatenate(demos)
+    pipeline = Pipeline([("identity", FunctionTransformer()), ("cgmr", CGMR(CurvedGaussianMixture(2, random_state=0)))])
+    pipeline.fit(X)
+    assert pipeline.predict(np.linspace(0, 1, 7)[:, None]).shape == (7, 2)
+    search = GridSearchCV(GMR(GaussianMixture(2, random_state=0)),
+                          {"mixture__n_components": [1, 3]}, cv=3, scoring=neg_mean_squared_norm_error)
+    search.fit(X)
+    assert search.best_params_["mixture__n_components"] == 3
+    r2 = GridSearchCV(CGMR(CurvedGaussianMixture(2, random_state=0, max_iter=20)), {"weighting": ["laplace", "prior"]}, cv=2)
+    r2.fit(X)
+    assert r2.best_score_ > 0.5
+
+
+def test_gmm_gpr_baseline_runs_on_the_centres():
+    demos = _trajectories()
+    model = GMMGPR(GaussianMixture(6, random_state=0)).fit(demos)
+    out = model.predict(np.linspace(0, 1, 10)[:, None])
+    assert out.shape == (10, 2) and np.isfinite(out).all()
+
+
+def test_bad_input_names_the_problem():
+    X = np.concatenate(_trajectories())
+    model = CGMR(CurvedGaussianMixture(2, random_state=0)).fit(X)
+    with pytest.raises(ValueError, match="T has 2 features, but CGMR is expecting 1 features"):
+        model.predict(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="prefit=True needs a fitted mixture"):
+        CGMR(CurvedGaussianMixture(2), prefit=True).fit(X)
+    with pytest.raises(TypeError, match="CGMR needs a CurvedGaussianMixture as mixture; got GaussianMixture"):
+        CGMR(GaussianMixture(2)).fit(X)
+    with pytest.raises(TypeError, match="GMR needs a GaussianMixture as mixture; got FuzzyGaussianMixture"):
+        GMR(FuzzyGaussianMixture(2)).fit(X)
+    with pytest.raises(ValueError, match=re.escape("input_dims=(5,) do not fit data with 3 features")):
+        GMR(GaussianMixture(2), input_dims=(5,)).fit(X)
+    with pytest.raises(ValueError, match="The 'weighting' parameter of CGMR must be a str among"):
+        CGMR(weighting="uniform").fit(X)
+    with pytest.raises(ValueError, match="The 'input_dims' parameter of GMR must be a non-empty tuple"):
+        GMR(input_dims=()).fit(X)
+    with pytest.raises(ValueError, match="Demonstrations have different widths"):
+        GMR().fit([np.zeros((5, 3)), np.zeros((5, 2))])
+
+
+def test_the_mean_squared_norm_error_is_eq_8_1():
+    reproduction = np.zeros((4, 2))
+    demos = np.ones((3, 4, 2))
+    assert mean_squared_norm_error(reproduction, demos) == pytest.approx(2.0)
+    assert root_mean_squared_norm_error(reproduction, demos) == pytest.approx(math.sqrt(2.0))
+    with pytest.raises(ValueError, match="do not match the reproduction"):
+        mean_squared_norm_error(reproduction, np.ones((3, 5, 2)))
+
+
+def test_kernel_level_gmr_weights_sum_to_one():
+    gmm = GaussianMixture(3, random_state=0).fit(np.concatenate(_trajectories()))
+    T = torch.rand(10, 1, dtype=torch.float64)
+    _, _, h = gmr_predict(T, gmm.weights_, gmm.means_, gmm.covariances_, (0,), None)
+    torch.testing.assert_close(h.sum(1), torch.ones(10, dtype=torch.float64))
+    cgmm = CurvedGaussianMixture(3, random_state=0).fit(np.concatenate(_trajectories()))
+    _, _, h, converged = cgmr_predict(T, cgmm.weights_, cgmm.centers_, cgmm.rotations_, cgmm.variances_,
+                                      cgmm.curvatures_, (0,), weighting="thesis")
+    torch.testing.assert_close(h.sum(1), torch.ones(10, dtype=torch.float64))
+
+
+def test_the_rank_two_log_determinant_matches_slogdet():
+    from torchcgmm.kernels.regression import ridge_points
+
+    centers, rotations, variances, curvatures = random_curved_params(K=4, d=6, seed=3, curvature=1.2)
+    T = torch.randn(30, 2, dtype=torch.float64)
+    points = ridge_points(T, centers, rotations, variances, curvatures, (0, 3))
+    torch.testing.assert_close(points.log_det_hessian(), torch.linalg.slogdet(points.hessian())[1])

@@ -1,0 +1,179 @@
+"""Thesis Ch. 8.3 regression experiments: CGMM-CGMR (each weighting), GMM-GMR, GMM-GPR and the
+``gmr`` package's GMR on LASA shapes and synthetic curved trajectories."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+from sklearn.exceptions import ConvergenceWarning
+
+from ..datasets import load_lasa, time_indexed
+from ..metrics import root_mean_squared_norm_error
+from ..mixture import CurvedGaussianMixture, GaussianMixture
+from ..regression import CGMR, GMMGPR, GMR
+from .density import _pyplot
+
+
+def synthetic_trajectories(n_demos: int = 7, n_steps: int = 100, random_state: int = 0) -> list[np.ndarray]:
+    """Curved 3-D reaching motions with human-like variation (tempo warp, amplitude, noise);
+    returns ``(n_steps, 3)`` position arrays (time is added by :func:`time_indexed`)."""
+    rng = np.random.default_rng(random_state)
+    demos = []
+    for _ in range(n_demos):
+        u = np.linspace(0, 1, n_steps) ** rng.uniform(0.8, 1.25)  # tempo warp
+        scale = rng.uniform(0.9, 1.1)
+        path = np.column_stack([np.sin(np.pi * u) * 0.3, 0.5 * u - 0.2 * np.sin(2 * np.pi * u), 0.2 * u ** 2])
+        demos.append(scale * path + rng.normal(scale=0.002, size=path.shape))
+    return demos
+
+
+def load_shape(name: str, n_steps: int):
+    """Time-indexed demos (t, positions) of a LASA shape or of "synthetic"."""
+    demos = synthetic_trajectories(n_steps=n_steps) if name == "synthetic" else load_lasa(name)
+    return time_indexed(demos, n_steps)
+
+
+def methods(K: int, random_state: int = 0) -> dict:
+    """The compared regressors at K components."""
+    cgmm = CurvedGaussianMixture(K, random_state=random_state)
+    gmm = GaussianMixture(K, random_state=random_state)
+    return {
+        "CGMR-laplace": CGMR(cgmm, weighting="laplace"),
+        "CGMR-prior": CGMR(cgmm, weighting="prior"),
+        "CGMR-thesis": CGMR(cgmm, weighting="thesis"),
+        "GMR": GMR(gmm),
+        "GMM-GPR": GMMGPR(gmm),
+    }
+
+
+def evaluate_shape(name: str, ks, n_train: int, n_steps: int, random_state: int = 0, use_gmr_package: bool = True):
+    """Errors (√ of Eq. 8.1) on the training and held-out demos for every method and K."""
+    demos = load_shape(name, n_steps)
+    train, test = demos[:n_train], demos[n_train:]
+    t = demos[0][:, :1]
+    train_targets = np.stack(train)[:, :, 1:]
+    test_targets = np.stack(test)[:, :, 1:]
+    rows = []
+    for K in ks:
+        fitted_cgmm = fitted_gmm = None
+        for method, model in methods(K, random_state).items():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                shared = fitted_cgmm if method.startswith("CGMR") else fitted_gmm
+                if shared is not None:
+                    model.set_params(mixture=shared, prefit=True)
+                model.fit(train)
+            if method.startswith("CGMR"):
+                fitted_cgmm = model.mixture_
+            else:
+                fitted_gmm = model.mixture_
+            prediction = model.predict(t)
+            rows.append({"shape": name, "K": K, "method": method,
+                         "train": root_mean_squared_norm_error(prediction, train_targets),
+                         "test": root_mean_squared_norm_error(prediction, test_targets)})
+        if use_gmr_package:
+            try:
+                from gmr import GMM as PackageGMM
+            except ImportError:  # pragma: no cover - gmr is in the test extra
+                continue
+            reference = PackageGMM(K, random_state=random_state).from_samples(np.concatenate(train))
+            prediction = reference.predict(np.array([0]), t)
+            rows.append({"shape": name, "K": K, "method": "gmr package",
+                         "train": root_mean_squared_norm_error(prediction, train_targets),
+                         "test": root_mean_squared_norm_error(prediction, test_targets)})
+    return rows, {"t": t, "train": train, "test": test}
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Median held-out error per (method, K), and CGMR-laplace vs GMR per shape."""
+    out = {"median_test": {}, "median_train": {}, "wins_vs_gmr": {}, "median_ratio_vs_gmr": {}}
+    methods_ = sorted({r["method"] for r in rows})
+    ks = sorted({r["K"] for r in rows})
+    for method in methods_:
+        for K in ks:
+            test = [r["test"] for r in rows if r["method"] == method and r["K"] == K]
+            train = [r["train"] for r in rows if r["method"] == method and r["K"] == K]
+            if test:
+                out["median_test"][f"{method}|{K}"] = float(np.median(test))
+                out["median_train"][f"{method}|{K}"] = float(np.median(train))
+    table = {(r["shape"], r["method"], r["K"]): r["test"] for r in rows}
+    shapes = sorted({r["shape"] for r in rows})
+    for method in [m for m in methods_ if m.startswith("CGMR")]:
+        for K in ks:
+            wins = sum(table[(s, method, K)] < table[(s, "GMR", K)] for s in shapes if (s, "GMR", K) in table)
+            out["wins_vs_gmr"][f"{method}|{K}"] = f"{wins}/{len(shapes)}"
+            gmr_median = out["median_test"].get(f"GMR|{K}")
+            if gmr_median:
+                out["median_ratio_vs_gmr"][f"{method}|{K}"] = out["median_test"][f"{method}|{K}"] / gmr_median
+    return out
+
+
+def plot_medians(rows: list[dict], path: Path) -> Path:
+    """Fig. 8.9-like: median held-out error against K for every method."""
+    plt = _pyplot()
+    summary = summarise(rows)["median_test"]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for method in sorted({r["method"] for r in rows}):
+        points = sorted((int(k.split("|")[1]), v) for k, v in summary.items() if k.split("|")[0] == method)
+        ax.plot(*zip(*points), marker="o", label=method)
+    ax.set_xlabel("K")
+    ax.set_ylabel("median held-out error (√ Eq. 8.1)")
+    ax.set_yscale("log")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_examples(examples: dict, predictions: dict, path: Path) -> Path:
+    """Fig. 8.10/8.11-like: demos and reproductions for a few shapes."""
+    plt = _pyplot()
+    names = list(examples)
+    fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 4), squeeze=False)
+    for ax, name in zip(axes.flat, names):
+        for demo in examples[name]["train"]:
+            ax.plot(demo[:, 1], demo[:, 2], color="0.6", lw=1)
+        for demo in examples[name]["test"]:
+            ax.plot(demo[:, 1], demo[:, 2], color="0.8", lw=1, ls="--")
+        for method, prediction in predictions[name].items():
+            ax.plot(prediction[:, 0], prediction[:, 1], lw=2, label=method)
+        ax.set_title(name)
+        ax.set_aspect("equal")
+    axes.flat[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def summary_markdown(rows, summary, figures, command) -> str:
+    ks = sorted({r["K"] for r in rows})
+    methods_ = sorted({r["method"] for r in rows})
+    lines = ["# Regression (thesis Ch. 8.3): what held", "",
+             f"Produced by `{command}`. Errors are √ of Eq. 8.1 (a root mean squared norm, mm for LASA) of the "
+             "reproduction against the training demos and against held-out demos of the same shape; medians "
+             f"over {len({r['shape'] for r in rows})} shapes.", "",
+             "## Median held-out error per K", "",
+             "| method | " + " | ".join(f"K={k}" for k in ks) + " |", "| --- | " + " | ".join("---" for _ in ks) + " |"]
+    for method in methods_:
+        cells = [f"{summary['median_test'].get(f'{method}|{k}', math.nan):.3f}" for k in ks]
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    lines += ["", "## CGMR against GMR", "", "| weighting | " + " | ".join(f"K={k}" for k in ks) + " |",
+              "| --- | " + " | ".join("---" for _ in ks) + " |"]
+    for method in [m for m in methods_ if m.startswith("CGMR")]:
+        cells = [f"{summary['wins_vs_gmr'].get(f'{method}|{k}', '–')} shapes, median ×"
+                 f"{summary['median_ratio_vs_gmr'].get(f'{method}|{k}', math.nan):.2f}" for k in ks]
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    k3 = summary["wins_vs_gmr"].get("CGMR-laplace|3")
+    worst = max((v for k, v in summary["median_ratio_vs_gmr"].items() if k.startswith("CGMR-laplace")), default=math.nan)
+    lines += ["", "## Claims", "",
+              f"- At K = 3, CGMM-CGMR (Laplace) has a lower held-out error than GMM-GMR on {k3} shapes.",
+              f"- Its median held-out error is at most ×{worst:.3f} GMM-GMR's over all K "
+              f"({'held' if worst <= 1.05 else 'not held'}: the claim allows ×1.05).", "", "## Figures", ""]
+    for title, path in figures.items():
+        lines.append(f"![{title}](../figures/{Path(path).name})")
+    return "\n".join(lines) + "\n"

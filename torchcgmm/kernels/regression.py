@@ -1,0 +1,368 @@
+"""Regression from mixtures: GMR for flat components and CGMR's ridge points (Alg. 5,
+Eqs. 7.3–7.14; SPEC §6).
+
+Every function is batched over queries ``T (Q, d_in)`` and components ``K``; ``input_dims`` and
+``output_dims`` split the ``d`` joint dimensions (SPEC §6: default input column 0, time).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+
+from .polynomial import cubic_real_roots
+
+
+def split_dims(input_dims, n_features: int, device=None):
+    """Index tensors of the input and output dimensions."""
+    inputs = torch.as_tensor(list(input_dims), dtype=torch.long, device=device)
+    mask = torch.ones(n_features, dtype=torch.bool, device=device)
+    mask[inputs] = False
+    return inputs, torch.nonzero(mask).flatten()
+
+
+def gaussian_conditioning(means: torch.Tensor, covariances: torch.Tensor, inputs, outputs):
+    """Blocks of each component's conditional ``x_out | x_in``.
+
+    Parameters
+    ----------
+    means : torch.Tensor of shape (K, d)
+    covariances : torch.Tensor of shape (K, d, d)
+    inputs, outputs : torch.Tensor of int64
+
+    Returns
+    -------
+    input_means : (K, d_in)
+    input_covariances : (K, d_in, d_in)
+    gains : (K, d_out, d_in)
+        ``Σ_oi Σ_ii⁻¹``.
+    output_means : (K, d_out)
+    conditional_covariances : (K, d_out, d_out)
+        ``Σ_oo - Σ_oi Σ_ii⁻¹ Σ_io``.
+    """
+    s_ii = covariances[:, inputs][:, :, inputs]
+    s_oi = covariances[:, outputs][:, :, inputs]
+    s_oo = covariances[:, outputs][:, :, outputs]
+    gains = torch.linalg.solve(s_ii, s_oi.mT).mT
+    conditional = s_oo - gains @ s_oi.mT
+    return means[:, inputs], s_ii, gains, means[:, outputs], 0.5 * (conditional + conditional.mT)
+
+
+def _gaussian_log_density(T, means, covariances):
+    """``log N(t_q | μ_k, Σ_k)`` of shape (Q, K) for small d (Cholesky per component)."""
+    cholesky = torch.linalg.cholesky(covariances)
+    diff = T[:, None, :] - means[None]
+    solved = torch.linalg.solve_triangular(cholesky[None].expand(T.shape[0], -1, -1, -1), diff[..., None], upper=False)
+    mahalanobis = solved.squeeze(-1).square().sum(dim=-1)
+    log_det = 2.0 * torch.diagonal(cholesky, dim1=-2, dim2=-1).log().sum(dim=-1)
+    return -0.5 * (mahalanobis + log_det + means.shape[1] * math.log(2.0 * math.pi))
+
+
+def gmr_predict(T, weights, means, covariances, input_dims, covariance: str | None = "exact"):
+    """Gaussian mixture regression (Calinon; SPEC §6).
+
+    ``h_k(t) ∝ π_k N(t | μ_k,i, Σ_k,ii)``, ``μ_k(t) = μ_k,o + Σ_k,oi Σ_k,ii⁻¹ (t - μ_k,i)``,
+    ``ŝ(t) = Σ_k h_k μ_k(t)``.
+
+    Parameters
+    ----------
+    T : torch.Tensor of shape (Q, d_in)
+    weights : torch.Tensor of shape (K,)
+    means : torch.Tensor of shape (K, d)
+    covariances : torch.Tensor of shape (K, d, d)
+    input_dims : sequence of int
+    covariance : {"exact", "calinon", None}
+        ``"exact"``: the mixture's moment ``Σ h (Σ̂ + μ μᵀ) - ŝ ŝᵀ``; ``"calinon"``: ``Σ h² Σ̂``.
+
+    Returns
+    -------
+    mean : torch.Tensor of shape (Q, d_out)
+    covariance : torch.Tensor of shape (Q, d_out, d_out) or None
+    responsibilities : torch.Tensor of shape (Q, K)
+    """
+    inputs, outputs = split_dims(input_dims, means.shape[1], means.device)
+    mu_i, s_ii, gains, mu_o, conditional = gaussian_conditioning(means, covariances, inputs, outputs)
+    log_h = weights.log() + _gaussian_log_density(T, mu_i, s_ii)
+    h = torch.softmax(log_h, dim=1)
+    component_means = mu_o[None] + torch.einsum("koi,qki->qko", gains, T[:, None, :] - mu_i[None])
+    mean = torch.einsum("qk,qko->qo", h, component_means)
+    if covariance is None:
+        return mean, None, h
+    if covariance == "calinon":
+        cov = torch.einsum("qk,koe->qoe", h.square(), conditional)
+    else:
+        second = conditional[None] + component_means[..., :, None] * component_means[..., None, :]
+        cov = torch.einsum("qk,qkoe->qoe", h, second) - mean[:, :, None] * mean[:, None, :]
+    return mean, cov, h
+
+
+def curved_ridge(
+    T,
+    centers,
+    rotations,
+    variances,
+    curvatures,
+    input_dims,
+    *,
+    max_iter: int = 50,
+    tol: float = 1e-10,
+):
+    """Each component's conditional maximum ``ŝ_k(t) = argmin_s ½ zᵀ S⁻¹ z``, ``z = f_k((t, s))``.
+
+    Damped Newton (SPEC §6): with ``y = R(x - C)``, ``J = I + 2 y_1 a e_1ᵀ`` and ``q = S⁻¹ z``, the
+    gradient in ``y`` is ``Jᵀ q`` and the Hessian ``Jᵀ S⁻¹ J + 2 (aᵀq) e_1 e_1ᵀ``; in ``s`` both are
+    taken through ``R[:, out]``. Starts at the flat conditional mean (curvature ignored); adds
+    ``μ I`` with ``μ = max(0, -λ_min) + ε`` when the Hessian is not positive definite; the step
+    length is the first of 1, ½, …, 1/64 that lowers the cost (all tried at once). All queries ×
+    components are one tensor program.
+
+    Parameters
+    ----------
+    T : torch.Tensor of shape (Q, d_in)
+    centers, rotations, variances, curvatures
+        The CGMM's parameters (SPEC §1).
+    input_dims : sequence of int
+    max_iter : int
+    tol : float
+        Converged when the step is below ``tol (1 + ‖s‖)``.
+
+    Returns
+    -------
+    ridge : torch.Tensor of shape (Q, K, d_out)
+    hessian : torch.Tensor of shape (Q, K, d_out, d_out)
+        Of the cost in ``s`` at the returned points.
+    cost : torch.Tensor of shape (Q, K)
+    converged : torch.Tensor of shape (Q, K), bool
+    """
+    n_features = centers.shape[1]
+    inputs, outputs = split_dims(input_dims, n_features, centers.device)
+    # Flat conditional mean of Σ = Rᵀ S R as the start.
+    flat_covariances = rotations.mT @ (variances[:, :, None] * rotations)
+    mu_i, _, gains, mu_o, _ = gaussian_conditioning(centers, flat_covariances, inputs, outputs)
+    s = mu_o[None] + torch.einsum("koi,qki->qko", gains, T[:, None, :] - mu_i[None])
+    output_rotation = rotations[:, :, outputs]  # ∂y/∂s: (K, d, d_out)
+    # y = R (x - C) = R[:, in] t + R[:, out] s - R C; the t part is fixed per (query, component).
+    fixed = torch.einsum("kji,qi->qkj", rotations[:, :, inputs], T) - torch.einsum("kji,ki->kj", rotations, centers)
+    eye = torch.eye(len(outputs), dtype=T.dtype, device=T.device)
+    alphas = 0.5 ** torch.arange(7, dtype=T.dtype, device=T.device)
+
+    def costs(points):  # points (Q, K, A, d_out) -> (Q, K, A)
+        y = fixed[:, :, None, :] + torch.einsum("kjo,qkao->qkaj", output_rotation, points)
+        z = y + curvatures[:, None, :] * y[..., :1].square()
+        return 0.5 * (z.square() / variances[:, None, :]).sum(-1)
+
+    def derivatives(points):  # gradient (Q, K, d_out), Hessian (Q, K, d_out, d_out), cost (Q, K)
+        y = fixed + torch.einsum("kjo,qko->qkj", output_rotation, points)
+        y1 = y[..., 0]
+        z = y + curvatures * y1[..., None].square()
+        q = z / variances
+        jacobian = torch.eye(n_features, dtype=T.dtype, device=T.device).expand(*y.shape[:2], -1, -1).clone()
+        jacobian[..., :, 0] += 2.0 * y1[..., None] * curvatures
+        hessian_y = torch.einsum("qkji,kj,qkjl->qkil", jacobian, 1.0 / variances, jacobian)
+        hessian_y[..., 0, 0] += 2.0 * (curvatures * q).sum(-1)
+        gradient = torch.einsum("kio,qkji,qkj->qko", output_rotation, jacobian, q)  # R_outᵀ Jᵀ q
+        hessian = torch.einsum("kjo,qkjl,klp->qkop", output_rotation, hessian_y, output_rotation)
+        return gradient, hessian, 0.5 * (z * q).sum(-1)
+
+    converged = torch.zeros(s.shape[:2], dtype=torch.bool, device=T.device)
+    for _ in range(max_iter):
+        gradient, hessian, current = derivatives(s)
+        smallest = torch.linalg.eigvalsh(hessian)[..., 0]
+        scale = torch.diagonal(hessian, dim1=-2, dim2=-1).abs().mean(-1) + torch.finfo(T.dtype).eps
+        damping = torch.where(smallest > 1e-12 * scale, 0.0, 1e-6 * scale - smallest)
+        step = -torch.linalg.solve(hessian + damping[..., None, None] * eye, gradient[..., None])[..., 0]
+        trial = costs(s[:, :, None, :] + alphas[:, None] * step[:, :, None, :])
+        better = trial < current[..., None]
+        first = better.to(torch.int8).argmax(-1)  # first step length that lowers the cost
+        length = torch.where(better.any(-1), alphas[first], 0.0)
+        update = length[..., None] * step
+        update = torch.where(torch.isfinite(update).all(-1, keepdim=True), update, 0.0)
+        s = s + update
+        converged = update.norm(dim=-1) <= tol * (1.0 + s.norm(dim=-1))
+        if bool(converged.all()):
+            break
+    _, hessian, cost = derivatives(s)
+    return s, hessian, cost, converged
+
+
+def ridge_points(T, centers, rotations, variances, curvatures, input_dims) -> "RidgePoints":
+    """Each component's conditional maximum in closed form (the optimum :func:`curved_ridge` seeks).
+
+    With ``y = y_0(t) + B s`` (``B = R[:, out]``), fixing the principal coordinate ``y_1 = τ`` makes
+    ``z = y_0 + a τ² + B s`` affine in ``s``; minimising ``½ zᵀ S⁻¹ z`` under the linear constraint
+    ``b_1ᵀ s = τ - y_{0,1}`` is closed-form, and the profiled cost is the quartic
+    ``C*(τ) = ½ (p_0 + 2 p_1 τ² + p_2 τ⁴) + (α - τ - γ τ²)² / (2β)`` with
+    ``P = D - D B M⁻¹ Bᵀ D``, ``M = Bᵀ D B``, ``D = S⁻¹``, ``g = D B M⁻¹ b_1``, ``β = b_1ᵀ M⁻¹ b_1``,
+    ``p_0 = y_0ᵀ P y_0``, ``p_1 = aᵀ P y_0``, ``p_2 = aᵀ P a``, ``α = y_{0,1} - gᵀ y_0``, ``γ = gᵀ a``.
+    Its stationary points are the real roots of the cubic
+    ``(2 p_2 + 2γ²/β) τ³ + (3γ/β) τ² + (2 p_1 + (1 - 2γα)/β) τ - α/β = 0``; the lowest-cost root is
+    the global minimum. No iteration, no damping; every (query, component) pair is solved.
+    When the principal axis lies in the input space (``β = 0``), ``τ = y_{0,1}`` is fixed.
+
+    Parameters as :func:`curved_ridge`.
+
+    Returns
+    -------
+    RidgePoints
+        The points, their costs and the rank-2 structure of their Hessians.
+    """
+    n_features = centers.shape[1]
+    inputs, outputs = split_dims(input_dims, n_features, centers.device)
+    d_out = len(outputs)
+    D = 1.0 / variances  # (K, d)
+    B = rotations[:, :, outputs]  # (K, d, d_out)
+    M = B.mT @ (D[:, :, None] * B)  # (K, d_out, d_out)
+    M_inv = torch.linalg.inv(M)
+    F = M_inv @ (B.mT * D[:, None, :])  # M⁻¹ Bᵀ D: (K, d_out, d)
+    P = torch.diag_embed(D) - (D[:, :, None] * B) @ F  # (K, d, d), symmetric
+    b1 = B[:, 0, :]  # (K, d_out)
+    Mb1 = (M_inv @ b1[:, :, None])[..., 0]
+    beta = (b1 * Mb1).sum(-1)  # (K,)
+    g = D * (B @ Mb1[:, :, None])[..., 0]  # D B M⁻¹ b1: (K, d)
+    a = curvatures
+    Pa = (P @ a[:, :, None])[..., 0]
+    p2 = (a * Pa).sum(-1)
+    gamma = (g * a).sum(-1)
+    Fa = (F @ a[:, :, None])[..., 0]  # (K, d_out)
+    free = beta > torch.finfo(T.dtype).eps * torch.diagonal(M_inv, dim1=-2, dim2=-1).sum(-1)
+    safe_beta = torch.where(free, beta, torch.ones_like(beta))
+
+    # Component-major (K, Q, ·) so that every product is one batched GEMM.
+    n_components = centers.shape[0]
+    projected_centers = (rotations @ centers[:, :, None])[..., 0]  # R C: (K, d)
+    y0 = torch.baddbmm(-projected_centers[:, None, :], T[None].expand(n_components, -1, -1),
+                       rotations[:, :, inputs].mT)  # (K, Q, d)
+    # One GEMM for P y0 | g·y0 | F y0 (P symmetric).
+    projections = y0 @ torch.cat([P, g[:, :, None], F.mT], dim=2)  # (K, Q, d + 1 + d_out)
+    p0 = (projections[..., :n_features] * y0).sum(-1)
+    p1 = (projections[..., :n_features] * a[:, None, :]).sum(-1)
+    alpha = y0[..., 0] - projections[..., n_features]
+    Fy0 = projections[..., n_features + 1:]
+    beta_, gamma_, p2_, free_ = safe_beta[:, None], gamma[:, None], p2[:, None], free[:, None]
+
+    candidates = cubic_real_roots(
+        (2.0 * p2_ + 2.0 * gamma_.square() / beta_).expand_as(p0),
+        (3.0 * gamma_ / beta_).expand_as(p0),
+        2.0 * p1 + (1.0 - 2.0 * gamma_ * alpha) / beta_,
+        -alpha / beta_,
+    )  # (K, Q, 3)
+    tau2 = candidates.square()
+    residual = alpha[..., None] - candidates - gamma_[..., None] * tau2
+    profiled = 0.5 * (p0[..., None] + 2.0 * p1[..., None] * tau2 + p2_[..., None] * tau2.square()) + torch.where(
+        free_[..., None], 0.5 * residual.square() / beta_[..., None], 0.0)
+    best = torch.gather(candidates, -1, profiled.argmin(-1, keepdim=True)).squeeze(-1)
+    tau = torch.where(free_, best, y0[..., 0])  # (K, Q)
+    tau_squared = tau.square()
+    s_free = -(Fy0 + tau_squared[..., None] * Fa[:, None, :])  # -M⁻¹ Bᵀ D (y0 + a τ²)
+    lam = torch.where(free_, (tau - y0[..., 0] - (s_free * b1[:, None, :]).sum(-1)) / beta_, 0.0)
+    points = torch.addcmul(s_free, lam[..., None], Mb1[:, None, :])  # (K, Q, d_out)
+    z = torch.baddbmm(y0, points, B.mT) + tau_squared[..., None] * a[:, None, :]
+    Dz = z * D[:, None, :]
+    cost = 0.5 * (z * Dz).sum(-1)
+    # Hessian in s at the optimum: H = M + U C Uᵀ with U = [b1, m], m = Bᵀ D a and
+    # C = [[c, 2τ], [2τ, 0]], c = 4 τ² aᵀ D a + 2 aᵀ D z (a rank-2 update of the constant M).
+    m = (B.mT @ (D * a)[:, :, None])[..., 0]
+    c = 4.0 * tau_squared * (a * D * a).sum(-1)[:, None] + 2.0 * (Dz * a[:, None, :]).sum(-1)
+    return RidgePoints(points.transpose(0, 1), cost.T, M, M_inv, b1, m, c.T, tau.T)
+
+
+class RidgePoints(NamedTuple):
+    """Closed-form ridge points and the rank-2 structure of their Hessians."""
+
+    points: torch.Tensor  # (Q, K, d_out)
+    cost: torch.Tensor  # (Q, K)
+    M: torch.Tensor  # (K, d_out, d_out)
+    M_inv: torch.Tensor  # (K, d_out, d_out)
+    b1: torch.Tensor  # (K, d_out)
+    m: torch.Tensor  # (K, d_out)
+    c: torch.Tensor  # (Q, K)
+    tau: torch.Tensor  # (Q, K)
+
+    def hessian(self) -> torch.Tensor:
+        """``H = M + 2τ (b1 mᵀ + m b1ᵀ) + c b1 b1ᵀ`` of shape (Q, K, d_out, d_out)."""
+        outer = self.b1[:, :, None] * self.m[:, None, :]
+        return (self.M[None] + 2.0 * self.tau[..., None, None] * (outer + outer.mT)[None]
+                + self.c[..., None, None] * (self.b1[:, :, None] * self.b1[:, None, :])[None])
+
+    def log_det_hessian(self) -> torch.Tensor:
+        """``log |H|`` by the matrix determinant lemma: ``|M| |I + C G|`` with ``G = Uᵀ M⁻¹ U``."""
+        U = torch.stack([self.b1, self.m], dim=-1)  # (K, d_out, 2)
+        G = U.mT @ self.M_inv @ U  # (K, 2, 2)
+        c, t2 = self.c, 2.0 * self.tau
+        a11 = 1.0 + c * G[None, :, 0, 0] + t2 * G[None, :, 1, 0]
+        a12 = c * G[None, :, 0, 1] + t2 * G[None, :, 1, 1]
+        a21 = t2 * G[None, :, 0, 0]
+        a22 = 1.0 + t2 * G[None, :, 0, 1]
+        small = (a11 * a22 - a12 * a21).clamp_min(torch.finfo(c.dtype).tiny)
+        return torch.linalg.slogdet(self.M)[1][None] + small.log()
+
+
+def curved_ridge_exact(T, centers, rotations, variances, curvatures, input_dims):
+    """Each component's conditional maximum in closed form (see :func:`ridge_points`).
+
+    Returns as :func:`curved_ridge`: ``ridge (Q, K, d_out)``, ``hessian (Q, K, d_out, d_out)``,
+    ``cost (Q, K)``, ``converged`` (all True).
+    """
+    points = ridge_points(T, centers, rotations, variances, curvatures, input_dims)
+    return points.points, points.hessian(), points.cost, torch.ones_like(points.cost, dtype=torch.bool)
+
+
+def cgmr_predict(T, weights, centers, rotations, variances, curvatures, input_dims, *, weighting: str = "laplace",
+                 solver: str = "exact", max_iter: int = 50, tol: float = 1e-10, return_cov: bool = False):
+    """CGMR (Alg. 5): a weighted sum of each component's ridge point.
+
+    Weights (SPEC §6): ``"thesis"`` ``ω ∝ N_c(x̂)`` (Eq. 7.13); ``"prior"`` ``ω ∝ π N_c(x̂)``;
+    ``"laplace"`` ``ω ∝ π N_c(x̂) |H|^(-½) (2π)^(d_out/2)``, the Laplace approximation of the
+    component's marginal density of t, which equals GMR's weight exactly when a = 0.
+
+    Parameters
+    ----------
+    T : torch.Tensor of shape (Q, d_in)
+    weights, centers, rotations, variances, curvatures
+        The CGMM's parameters.
+    input_dims : sequence of int
+    weighting : {"thesis", "prior", "laplace"}
+    solver : {"exact", "newton"}
+        :func:`curved_ridge_exact` (closed form, global) or :func:`curved_ridge` (damped Newton).
+    return_cov : bool
+        Also return the Laplace covariance mixture ``Σ h (H⁻¹ + ŝ_k ŝ_kᵀ) - ŝ ŝᵀ``.
+
+    Returns
+    -------
+    mean : (Q, d_out)
+    covariance : (Q, d_out, d_out) or None
+    responsibilities : (Q, K)
+    converged : (Q, K) bool
+    """
+    structured = None
+    if solver == "newton":
+        ridge, hessian, cost, converged = curved_ridge(T, centers, rotations, variances, curvatures, input_dims,
+                                                       max_iter=max_iter, tol=tol)
+    else:
+        structured = ridge_points(T, centers, rotations, variances, curvatures, input_dims)
+        ridge, cost = structured.points, structured.cost
+        converged = torch.ones_like(cost, dtype=torch.bool)
+    d = centers.shape[1]
+    d_out = ridge.shape[-1]
+    log_density = -cost - 0.5 * variances.log().sum(-1) - 0.5 * d * math.log(2.0 * math.pi)
+    log_w = log_density.clone()
+    if weighting in ("prior", "laplace"):
+        log_w = log_w + weights.log()
+    if weighting == "laplace":
+        if structured is not None:
+            log_det = structured.log_det_hessian()
+        else:
+            log_det = torch.linalg.eigvalsh(hessian).clamp_min(torch.finfo(T.dtype).tiny).log().sum(-1)
+        log_w = log_w - 0.5 * log_det + 0.5 * d_out * math.log(2.0 * math.pi)
+    h = torch.softmax(log_w, dim=1)
+    mean = torch.einsum("qk,qko->qo", h, ridge)
+    if not return_cov:
+        return mean, None, h, converged
+    if structured is not None:
+        hessian = structured.hessian()
+    inverse = torch.linalg.inv(hessian + torch.finfo(T.dtype).eps * torch.eye(d_out, dtype=T.dtype, device=T.device))
+    second = inverse + ridge[..., :, None] * ridge[..., None, :]
+    cov = torch.einsum("qk,qkoe->qoe", h, second) - mean[:, :, None] * mean[:, None, :]
+    return mean, cov, h, converged

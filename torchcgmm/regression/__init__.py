@@ -1,0 +1,334 @@
+"""Regression from mixtures as scikit-learn estimators: CGMR, GMR and the GMM-GPR baseline.
+
+``fit(X)`` fits a clone of ``mixture`` on the joint data ``X (N, d)`` (or on aligned
+demonstrations: a list of ``(T_i, d)`` arrays or an ``(n, T, d)`` array, which are stacked), or
+uses the mixture as is with ``prefit=True``. ``predict(T)`` maps ``T (n, len(input_dims))`` to
+``(n, d - len(input_dims))``; ``transform`` is ``predict``; ``score(X)`` is the R² of the
+outputs predicted from the inputs of joint data (or of ``(T, S)`` when ``y`` is given).
+"""
+
+from __future__ import annotations
+
+from numbers import Integral, Real
+
+import numpy as np
+import torch
+from sklearn.base import BaseEstimator, clone
+from sklearn.metrics import r2_score
+from sklearn.utils.validation import check_is_fitted
+
+from .._validation import BOOLEAN, NONE, Interval, Options, check_data, to_output, validate_parameters
+from ..kernels.regression import cgmr_predict, gmr_predict
+from ..mixture import CurvedGaussianMixture, GaussianMixture
+
+__all__ = ["CGMR", "GMR", "GMMGPR", "stack_demonstrations"]
+
+
+def stack_demonstrations(X):
+    """Joint samples from joint data ``(N, d)``, a list of ``(T_i, d)`` demos or an ``(n, T, d)`` array.
+
+    Returns
+    -------
+    ndarray or torch.Tensor of shape (N, d)
+    """
+    if isinstance(X, (list, tuple)) and len(X) and np.ndim(X[0]) == 2:
+        widths = {np.shape(demo)[1] for demo in X}
+        if len(widths) != 1:
+            raise ValueError(f"Demonstrations have different widths {sorted(widths)}; every demo must be (T_i, d).")
+        if isinstance(X[0], torch.Tensor):
+            return torch.cat([torch.as_tensor(demo) for demo in X])
+        return np.concatenate([np.asarray(demo, dtype=np.float64) for demo in X])
+    if isinstance(X, torch.Tensor) and X.dim() == 3:
+        return X.reshape(-1, X.shape[-1])
+    if isinstance(X, np.ndarray) and X.ndim == 3:
+        return X.reshape(-1, X.shape[-1])
+    return X
+
+
+class _InputDims:
+    def is_satisfied_by(self, value) -> bool:
+        return isinstance(value, (tuple, list)) and len(value) > 0 and all(
+            isinstance(v, Integral) and not isinstance(v, bool) and v >= 0 for v in value
+        ) and len(set(value)) == len(value)
+
+    def __str__(self) -> str:
+        return "a non-empty tuple of distinct non-negative ints"
+
+
+class _Estimator:
+    def is_satisfied_by(self, value) -> bool:
+        return hasattr(value, "fit") and hasattr(value, "get_params")
+
+    def __str__(self) -> str:
+        return "an estimator"
+
+
+MIXTURE = [NONE, _Estimator()]
+
+
+class _MixtureRegressor(BaseEstimator):
+    """Shared fit / validation / score of the regressors."""
+
+    _mixture_types: tuple = ()
+    _default_mixture = None
+
+    def _check_mixture(self, mixture):
+        if not isinstance(mixture, self._mixture_types):
+            names = " or ".join(t.__name__ for t in self._mixture_types)
+            raise TypeError(
+                f"{type(self).__name__} needs a {names} as mixture; got {type(mixture).__name__}. "
+                f"Pass e.g. mixture={self._mixture_types[0].__name__}(n_components=3)."
+            )
+
+    def fit(self, X, y=None):
+        """Fit the mixture on joint data (or take it as is with ``prefit=True``).
+
+        Parameters
+        ----------
+        X : array-like of shape (N, d), list of (T_i, d) arrays, or array of shape (n, T, d)
+        y : ignored
+
+        Returns
+        -------
+        self
+        """
+        validate_parameters(self)
+        mixture = self._default_mixture() if self.mixture is None else self.mixture
+        self._check_mixture(mixture)
+        if self.prefit:
+            check_is_fitted(mixture, msg=(f"prefit=True needs a fitted mixture; {type(mixture).__name__} is not "
+                                          "fitted yet. Fit it first or set prefit=False."))
+            self.mixture_ = mixture
+        else:
+            self.mixture_ = clone(mixture).fit(stack_demonstrations(X))
+        n_features = self.mixture_.n_features_in_
+        if max(self.input_dims) >= n_features or len(self.input_dims) >= n_features:
+            raise ValueError(
+                f"input_dims={tuple(self.input_dims)} do not fit data with {n_features} features: every index "
+                f"must be below {n_features} and at least one dimension must remain as output."
+            )
+        self.n_features_in_ = n_features
+        self.n_outputs_ = n_features - len(self.input_dims)
+        return self
+
+    def _queries(self, T):
+        check_is_fitted(self)
+        reference = getattr(self.mixture_, "weights_")
+        dtype = reference.dtype if isinstance(reference, torch.Tensor) else torch.float64
+        device = reference.device if isinstance(reference, torch.Tensor) else torch.device("cpu")
+        if isinstance(T, np.ndarray) and T.ndim == 1 and len(self.input_dims) == 1:
+            T = T[:, None]
+        return check_data(T, estimator_name=type(self).__name__, device=device, dtype=dtype,
+                          n_features=len(self.input_dims), name="T")
+
+    def transform(self, T):
+        """Same as :meth:`predict`."""
+        return self.predict(T)
+
+    def _split(self, X, y):
+        if y is not None:
+            return X, y
+        X = stack_demonstrations(X)
+        X = X.detach().cpu().numpy() if isinstance(X, torch.Tensor) else np.asarray(X, dtype=np.float64)
+        outputs = [i for i in range(X.shape[1]) if i not in set(self.input_dims)]
+        return X[:, list(self.input_dims)], X[:, outputs]
+
+    def score(self, X, y=None):
+        """R² of the predicted outputs: on joint data ``X`` (``y=None``) or on ``(T=X, S=y)``."""
+        T, S = self._split(X, y)
+        prediction = self.predict(T)
+        prediction = prediction.detach().cpu().numpy() if isinstance(prediction, torch.Tensor) else prediction
+        return float(r2_score(np.asarray(S), prediction))
+
+
+class GMR(_MixtureRegressor):
+    """Gaussian mixture regression (Calinon 2007; SPEC §6) on a flat mixture.
+
+    Parameters
+    ----------
+    mixture : torchcgmm.GaussianMixture, optional
+        Default ``GaussianMixture(3, random_state=0)``. Full covariances are needed (a diagonal
+        mixture is converted).
+    input_dims : tuple of int, default=(0,)
+        The conditioning dimensions (time by default); the others are predicted.
+    prefit : bool, default=False
+    covariance : {"exact", "calinon"}, default="exact"
+        Which predictive covariance ``predict(..., return_cov=True)`` returns.
+
+    Attributes
+    ----------
+    mixture_ : the fitted mixture
+    n_features_in_ : int, the joint dimension d
+    n_outputs_ : int
+    """
+
+    _parameter_constraints = {
+        "mixture": MIXTURE,
+        "input_dims": [_InputDims()],
+        "prefit": [BOOLEAN],
+        "covariance": [Options(frozenset({"exact", "calinon"}))],
+    }
+    _mixture_types = (GaussianMixture,)
+
+    @staticmethod
+    def _default_mixture():
+        return GaussianMixture(3, random_state=0)
+
+    def __init__(self, mixture=None, *, input_dims=(0,), prefit=False, covariance="exact"):
+        self.mixture = mixture
+        self.input_dims = input_dims
+        self.prefit = prefit
+        self.covariance = covariance
+
+    def predict(self, T, return_cov=False):
+        """Conditional mean (and covariance) of the outputs given the inputs.
+
+        Parameters
+        ----------
+        T : array-like or torch.Tensor of shape (n, len(input_dims))
+        return_cov : bool
+
+        Returns
+        -------
+        mean : (n, d_out)
+        covariance : (n, d_out, d_out), if ``return_cov``
+        """
+        T, info = self._queries(T)
+        m = self.mixture_
+        covariances = m.covariances_ if m.covariance_type == "full" else torch.diag_embed(m.covariances_)
+        mean, cov, _ = gmr_predict(T, m.weights_, m.means_, covariances, self.input_dims,
+                                   self.covariance if return_cov else None)
+        if return_cov:
+            return to_output(mean, info), to_output(cov, info)
+        return to_output(mean, info)
+
+
+class CGMR(_MixtureRegressor):
+    """Curved Gaussian mixture regression (thesis Alg. 5, Eqs. 7.3–7.14; SPEC §6).
+
+    For each query and component, the conditional maximum of the curved component is found by a
+    batched damped Newton solver (:func:`torchcgmm.kernels.regression.curved_ridge`); the
+    prediction is their weighted sum.
+
+    Parameters
+    ----------
+    mixture : torchcgmm.CurvedGaussianMixture, optional
+        Default ``CurvedGaussianMixture(3, random_state=0)``.
+    input_dims : tuple of int, default=(0,)
+    prefit : bool, default=False
+    weighting : {"laplace", "prior", "thesis"}, default="laplace"
+        ``"thesis"``: ω ∝ N_c(x̂) (Eq. 7.13); ``"prior"``: ω ∝ π N_c(x̂); ``"laplace"``:
+        ω ∝ π N_c(x̂) |H|^(-½) (2π)^(d_out/2), which equals GMR exactly when the curvatures are
+        0 (tested). Measured on LASA by a prototype (SPEC §6): the thesis's weighting degrades at
+        K ≥ 5 while Laplace matches or beats GMR.
+    solver : {"exact", "newton"}, default="exact"
+        ``"exact"``: the ridge point in closed form (:func:`~torchcgmm.kernels.regression.curved_ridge_exact`:
+        for a fixed principal coordinate the problem is a constrained quadratic, and the profiled
+        cost is a quartic whose stationary points are a cubic's roots), the global optimum for every
+        query. ``"newton"``: the batched damped Newton of SPEC §6
+        (:func:`~torchcgmm.kernels.regression.curved_ridge`), which can stop in a local minimum.
+    max_iter : int, default=50
+        Newton iterations (``solver="newton"``).
+    tol : float, default=1e-10
+
+    Attributes
+    ----------
+    mixture_, n_features_in_, n_outputs_
+    n_unconverged_ : int
+        (query, component) pairs whose Newton iteration hit ``max_iter`` in the last ``predict``.
+    """
+
+    _parameter_constraints = {
+        "mixture": MIXTURE,
+        "input_dims": [_InputDims()],
+        "prefit": [BOOLEAN],
+        "weighting": [Options(frozenset({"laplace", "prior", "thesis"}))],
+        "solver": [Options(frozenset({"exact", "newton"}))],
+        "max_iter": [Interval(Integral, 1, None, closed="left")],
+        "tol": [Interval(Real, 0.0, None, closed="left")],
+    }
+    _mixture_types = (CurvedGaussianMixture,)
+
+    @staticmethod
+    def _default_mixture():
+        return CurvedGaussianMixture(3, random_state=0)
+
+    def __init__(self, mixture=None, *, input_dims=(0,), prefit=False, weighting="laplace", solver="exact",
+                 max_iter=50, tol=1e-10):
+        self.mixture = mixture
+        self.input_dims = input_dims
+        self.prefit = prefit
+        self.weighting = weighting
+        self.solver = solver
+        self.max_iter = max_iter
+        self.tol = tol
+
+    def predict(self, T, return_cov=False):
+        """Reference outputs for the inputs ``T`` (Alg. 5).
+
+        Parameters
+        ----------
+        T : array-like or torch.Tensor of shape (n, len(input_dims))
+        return_cov : bool
+            Also return the Laplace covariance mixture.
+
+        Returns
+        -------
+        mean : (n, d_out)
+        covariance : (n, d_out, d_out), if ``return_cov``
+        """
+        T, info = self._queries(T)
+        m = self.mixture_
+        mean, cov, _, converged = cgmr_predict(
+            T, m.weights_, m.centers_, m.rotations_, m.variances_, m.curvatures_, self.input_dims,
+            weighting=self.weighting, solver=self.solver, max_iter=self.max_iter, tol=self.tol, return_cov=return_cov,
+        )
+        self.n_unconverged_ = int((~converged).sum())
+        if return_cov:
+            return to_output(mean, info), to_output(cov, info)
+        return to_output(mean, info)
+
+
+class GMMGPR(_MixtureRegressor):
+    """The GMM-GPR baseline of thesis Ch. 8.3: a Gaussian process on the flat mixture's centres.
+
+    The GP (scikit-learn's ``GaussianProcessRegressor``, constant × RBF + white-noise kernel,
+    normalised targets) is fitted on the component means: inputs their ``input_dims`` parts,
+    targets the rest.
+
+    Parameters
+    ----------
+    mixture : torchcgmm.GaussianMixture, optional
+    input_dims : tuple of int, default=(0,)
+    prefit : bool, default=False
+    """
+
+    _parameter_constraints = {"mixture": MIXTURE, "input_dims": [_InputDims()], "prefit": [BOOLEAN]}
+    _mixture_types = (GaussianMixture,)
+
+    @staticmethod
+    def _default_mixture():
+        return GaussianMixture(3, random_state=0)
+
+    def __init__(self, mixture=None, *, input_dims=(0,), prefit=False):
+        self.mixture = mixture
+        self.input_dims = input_dims
+        self.prefit = prefit
+
+    def fit(self, X, y=None):
+        from sklearn.gaussian_process import GaussianProcessRegressor
+        from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+        super().fit(X, y)
+        means = self.mixture_.means_.detach().cpu().numpy()
+        outputs = [i for i in range(means.shape[1]) if i not in set(self.input_dims)]
+        kernel = ConstantKernel() * RBF() + WhiteKernel(noise_level=1e-3)
+        self.gpr_ = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=2, random_state=0)
+        self.gpr_.fit(means[:, list(self.input_dims)], means[:, outputs])
+        return self
+
+    def predict(self, T):
+        """GP posterior mean at ``T (n, len(input_dims))``; returns (n, d_out)."""
+        T_tensor, info = self._queries(T)
+        mean = torch.as_tensor(np.asarray(self.gpr_.predict(T_tensor.cpu().numpy())), dtype=T_tensor.dtype)
+        return to_output(mean.reshape(len(T_tensor), -1), info)

@@ -224,3 +224,14 @@ def test_the_rank_two_log_determinant_matches_slogdet():
     T = torch.randn(30, 2, dtype=torch.float64)
     points = ridge_points(T, centers, rotations, variances, curvatures, (0, 3))
     torch.testing.assert_close(points.log_det_hessian(), torch.linalg.slogdet(points.hessian())[1])
+
+
+def test_standardisation_makes_cgmr_equivariant_to_column_scales():
+    demos = _trajectories()
+    scaled = [demo * np.array([1.0, 1000.0, 0.01]) for demo in demos]
+    t = demos[0][:, :1]
+    plain = CGMR(CurvedGaussianMixture(3, random_state=0)).fit(demos).predict(t)
+    rescaled = CGMR(CurvedGaussianMixture(3, random_state=0)).fit(scaled).predict(t)
+    np.testing.assert_allclose(rescaled / np.array([1000.0, 0.01]), plain, rtol=1e-6, atol=1e-8)
+    raw = CGMR(CurvedGaussianMixture(3, random_state=0), standardize=False).fit(demos)
+    assert raw.location_ is None and raw.predict(t).shape == plain.shape

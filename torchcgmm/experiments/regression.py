@@ -58,18 +58,16 @@ def evaluate_shape(name: str, ks, n_train: int, n_steps: int, random_state: int 
     test_targets = np.stack(test)[:, :, 1:]
     rows = []
     for K in ks:
-        fitted_cgmm = fitted_gmm = None
+        fitted = {}
         for method, model in methods(K, random_state).items():
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
-                shared = fitted_cgmm if method.startswith("CGMR") else fitted_gmm
-                if shared is not None:
-                    model.set_params(mixture=shared, prefit=True)
-                model.fit(train)
-            if method.startswith("CGMR"):
-                fitted_cgmm = model.mixture_
-            else:
-                fitted_gmm = model.mixture_
+                if method.startswith("CGMR") and "CGMR" in fitted:
+                    # The weighting only enters predict: reuse the fitted CGMM.
+                    model = fitted["CGMR"].set_params(weighting=model.weighting)
+                else:
+                    model.fit(train)
+                    fitted.setdefault("CGMR" if method.startswith("CGMR") else method, model)
             prediction = model.predict(t)
             rows.append({"shape": name, "K": K, "method": method,
                          "train": root_mean_squared_norm_error(prediction, train_targets),

@@ -1,0 +1,141 @@
+"""DTWAligner, SkillRecognizer and LifelongSkillLearner (thesis Chs. 6.3, 7.1, Fig. 7.2)."""
+
+import numpy as np
+import pytest
+from sklearn.model_selection import GridSearchCV
+from sklearn.pipeline import make_pipeline
+
+from torchcgmm import CurvedGaussianMixture, GaussianMixture
+from torchcgmm.pipeline import DTWAligner, LifelongSkillLearner, SkillRecognizer
+
+tslearn = pytest.importorskip("tslearn")
+pytestmark = pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
+
+SHAPES = {
+    "arc": lambda u: np.column_stack([np.cos(np.pi * u), np.sin(np.pi * u)]),
+    "line": lambda u: np.column_stack([2 * u - 1, 0.5 * u]),
+    "wave": lambda u: np.column_stack([2 * u - 1, 0.4 * np.sin(4 * np.pi * u)]),
+}
+
+
+def _skill_demos(n_per_skill=6, seed=0):
+    """Variable-length demos with tempo warps and noise, three skills."""
+    rng = np.random.default_rng(seed)
+    demos, labels = [], []
+    for label, shape in SHAPES.items():
+        for _ in range(n_per_skill):
+            steps = int(rng.integers(40, 70))
+            u = np.linspace(0, 1, steps) ** rng.uniform(0.7, 1.4)
+            demos.append(shape(u) * rng.uniform(0.9, 1.1) + rng.normal(scale=0.01, size=(steps, 2)))
+            labels.append(label)
+    return demos, np.array(labels)
+
+
+def test_alignment_follows_the_tslearn_path_on_a_known_warp():
+    from tslearn.metrics import dtw_path
+
+    reference = np.array([[0.0], [1.0], [2.0], [3.0]])
+    demo = np.array([[0.0], [0.0], [1.0], [2.0], [2.0], [3.0]])
+    path, distance = dtw_path(reference, demo)
+    assert path == [(0, 0), (0, 1), (1, 2), (2, 3), (2, 4), (3, 5)] and distance == 0.0
+    aligner = DTWAligner().fit([reference, demo])
+    np.testing.assert_allclose(aligner.align(demo), reference)
+    aligned = aligner.transform([demo, reference])
+    assert aligned.shape == (2, 4, 2)
+    np.testing.assert_allclose(aligned[0, :, 0], np.linspace(0, 1, 4))
+    np.testing.assert_allclose(aligned[:, :, 1], np.repeat(reference.T, 2, axis=0))
+
+
+def test_reference_choices_and_time_stamps():
+    demos, _ = _skill_demos()
+    arcs = demos[:6]
+    medoid = DTWAligner(reference="medoid").fit(arcs)
+    assert 0 <= medoid.reference_index_ < 6
+    indexed = DTWAligner(reference=2, time_step=1 / 60).fit(arcs)
+    assert indexed.reference_index_ == 2
+    np.testing.assert_allclose(np.diff(indexed.time_), 1 / 60)
+    banded = DTWAligner(sakoe_chiba_radius=3).fit(arcs).transform(arcs)
+    assert banded.shape == (6, len(arcs[0]), 3)
+    with pytest.raises(ValueError, match="reference=9 is not a demo index"):
+        DTWAligner(reference=9).fit(arcs)
+
+
+@pytest.mark.parametrize("mixture", [GaussianMixture(3, random_state=0), CurvedGaussianMixture(3, random_state=0, max_iter=40)])
+def test_pipeline_recognises_held_out_demos(mixture):
+    demos, labels = _skill_demos(n_per_skill=8)
+    train = np.r_[0:5, 8:13, 16:21]
+    test = np.setdiff1d(np.arange(len(demos)), train)
+    pipeline = make_pipeline(DTWAligner(), SkillRecognizer(mixture))
+    pipeline.fit([demos[i] for i in train], labels[train])
+    assert (pipeline.predict([demos[i] for i in test]) == labels[test]).all()
+    recognizer = pipeline[-1]
+    aligned = pipeline[0].transform([demos[i] for i in test])
+    scores = recognizer.score_matrix(aligned)
+    assert scores.shape == (len(test), 3)
+    np.testing.assert_allclose(recognizer.predict_proba(aligned).sum(axis=1), 1.0)
+
+
+def test_grid_search_tunes_the_recognizers_mixture():
+    demos, labels = _skill_demos(n_per_skill=6)
+    pipeline = make_pipeline(DTWAligner(), SkillRecognizer(CurvedGaussianMixture(1, random_state=0, max_iter=20)))
+    grid = {"skillrecognizer__mixture__n_components": [1, 2], "skillrecognizer__mixture__fuzziness": [None, 1.2]}
+    search = GridSearchCV(pipeline, grid, cv=3)
+    search.fit(demos, labels)
+    assert len(search.cv_results_["params"]) == 4
+    assert search.best_score_ >= 0.9
+    assert search.best_estimator_.predict(demos[:2]).tolist() == labels[:2].tolist()
+
+
+def test_reject_option_labels_unexplained_demos():
+    demos, labels = _skill_demos()
+    recognizer = SkillRecognizer(GaussianMixture(2, random_state=0), reject_threshold=-50.0, reject_label="none")
+    aligned = DTWAligner().fit(demos).transform(demos)
+    recognizer.fit(aligned, labels)
+    outlier = aligned[:1].copy()
+    outlier[..., 1:] += 50.0
+    assert recognizer.predict(outlier)[0] == "none"
+
+
+def test_lifelong_learning_absorbs_new_demos_and_keeps_no_data(tmp_path):
+    demos, labels = _skill_demos(n_per_skill=10, seed=1)
+    batch = np.r_[0:4, 10:14, 20:24]
+    stream = np.setdiff1d(np.arange(len(demos)), batch)
+    learner = LifelongSkillLearner(GaussianMixture(3, random_state=0)).fit([demos[i] for i in batch], labels[batch])
+    evaluation = {label: [demos[i] for i in range(len(demos)) if labels[i] == label] for label in SHAPES}
+
+    def mean_log_likelihood():
+        return {label: np.mean([learner.scores(d)[label] for d in evaluation[label]]) for label in SHAPES}
+
+    def state_size():
+        return sum(getattr(m, n).numel() for _, m in learner.skills_.values()
+                   for n in m._parameter_names + m._statistic_names)
+
+    before, size, seen = mean_log_likelihood(), state_size(), {k: m.n_samples_seen_ for k, (_, m) in learner.skills_.items()}
+    recognised = [learner.observe(demos[i]) for i in stream]
+    after = mean_log_likelihood()
+    assert recognised == list(labels[stream])
+    assert all(after[label] > before[label] for label in SHAPES)
+    # No demo data kept: the state has the same size; only the counts of samples seen grew.
+    assert state_size() == size
+    assert all(m.n_samples_seen_ > seen[k] for k, (_, m) in learner.skills_.items())
+    assert len(learner.history_) == len(stream)
+    saved = learner.save(tmp_path / "library")
+    loaded = LifelongSkillLearner.load(saved)
+    assert loaded.scores(demos[0]) == pytest.approx(learner.scores(demos[0]))
+    assert loaded.observe(demos[stream[0]]) == labels[stream[0]]
+
+
+def test_bad_demonstrations_are_rejected_with_the_reason():
+    demos, labels = _skill_demos()
+    with pytest.raises(ValueError, match=r"demos\[1\] must be a \(T, D\) array with T >= 2"):
+        DTWAligner().fit([demos[0], np.zeros(5)])
+    bad = demos[0].copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(ValueError, match=r"demos\[0\] contains NaN"):
+        SkillRecognizer(GaussianMixture(1)).fit([bad], ["arc"])
+    with pytest.raises(ValueError, match="different widths"):
+        DTWAligner().fit([demos[0], np.zeros((5, 3))])
+    with pytest.raises(ValueError, match="one label per demo"):
+        SkillRecognizer(GaussianMixture(1)).fit(demos[:3], ["arc"])
+    with pytest.raises(ValueError, match="holds no skill library"):
+        LifelongSkillLearner.load("/nonexistent/library")

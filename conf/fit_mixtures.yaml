@@ -22,10 +22,11 @@ models:
     random_state: ${random_state}
     n_init: ${n_init}
     max_iter: ${max_iter}
-  CGMM-thesis:
+  CGMM-thesis:             # the thesis's Alg. 2 exactly: global initialisation, PCA frame update
     _target_: torchcgmm.CurvedGaussianMixture
     n_components: ${n_components}
     frame_update: thesis
+    init_covariance: global
     random_state: ${random_state}
     n_init: ${n_init}
     max_iter: ${max_iter}

@@ -16,10 +16,15 @@ from ._density import (
     make_stacked_r,
 )
 from ._lasa import lasa_names, load_lasa, time_indexed
+from ._skills import SKILL_NAMES, SKILLS, make_skill_demonstrations, skill_recording
 from ._synthetic import make_bent_clusters, rotation_2d, sample_curved_mixture
 
 __all__ = [
     "DENSITY_DATASETS",
+    "SKILL_NAMES",
+    "SKILLS",
+    "make_skill_demonstrations",
+    "skill_recording",
     "load_bent_clusters",
     "lasa_names",
     "load_density_dataset",

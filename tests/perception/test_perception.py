@@ -1,0 +1,129 @@
+"""Vive perception (Eqs. 6.1–6.9): hand-computed poses, the file format, every malformed case."""
+
+import math
+
+import numpy as np
+import pytest
+
+from torchcgmm.perception import (
+    COLUMNS,
+    HAND_TO_END_EFFECTOR,
+    Recording,
+    ViveConfig,
+    arm_states,
+    continuous_quaternions,
+    demonstrations,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+    read_recording,
+    segment,
+    write_recording,
+)
+
+IDENTITY = [1.0, 0.0, 0.0, 0.0]
+X_90 = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]  # 90° about x: y → z, z → -y
+
+
+def _recording(hand, elbow, trigger=None):
+    hand, elbow = np.atleast_2d(hand).astype(float), np.atleast_2d(elbow).astype(float)
+    if len(hand) == 1:
+        hand, elbow = np.repeat(hand, 2, 0), np.repeat(elbow, 2, 0)
+    trigger = np.ones(len(hand), dtype=bool) if trigger is None else np.asarray(trigger, dtype=bool)
+    return Recording(np.arange(len(hand)) / 60.0, trigger, hand, elbow)
+
+
+def test_identity_controllers_give_the_hand_computed_state():
+    # Elbow controller at (0, 1, 0), identity: elbow (0, 1.05, 0), shoulder (0, 1.05, 0.32).
+    recording = _recording([0.3, 1.0, -0.2] + IDENTITY, [0.0, 1.0, 0.0] + IDENTITY)
+    states, shoulder = arm_states(recording)
+    np.testing.assert_allclose(shoulder, [0.0, 1.05, 0.32])
+    np.testing.assert_allclose(states[0, :3], [0.3, -0.05, -0.52])       # p_E = hand - shoulder (6.1, 6.8)
+    np.testing.assert_allclose(states[0, 7:], [0.0, 0.0, -0.32])         # p_W = elbow - shoulder (6.3)
+    np.testing.assert_allclose(quaternion_to_matrix(states[0, 3:7]), HAND_TO_END_EFFECTOR, atol=1e-12)  # (6.2)
+
+
+def test_rotated_elbow_controller_moves_the_offset_and_the_shoulder():
+    # Rotated 90° about x: the 50 mm offset along y goes to +z, the upper arm along z goes to -y.
+    recording = _recording([0.0, 1.0, 0.0] + IDENTITY, [0.0, 1.0, 0.0] + X_90)
+    states, shoulder = arm_states(recording)
+    np.testing.assert_allclose(shoulder, [0.0, 1.0 - 0.32, 0.05], atol=1e-12)
+    np.testing.assert_allclose(states[0, 7:], [0.0, 0.32, 0.0], atol=1e-12)
+
+
+def test_scale_and_configurable_geometry():
+    recording = _recording([0.3, 1.0, -0.2] + IDENTITY, [0.0, 1.0, 0.0] + IDENTITY)
+    config = ViveConfig(elbow_offset=(0.0, 0.0, 0.0), upper_arm=0.3, scale=2.0)
+    states, shoulder = arm_states(recording, config)
+    np.testing.assert_allclose(shoulder, [0.0, 1.0, 0.3])
+    np.testing.assert_allclose(states[0, 7:], [0.0, 0.0, -0.6])
+
+
+def test_quaternion_conversions_and_sign_continuity():
+    from scipy.spatial.transform import Rotation
+
+    rotations = Rotation.random(200, random_state=0)
+    xyzw = rotations.as_quat()
+    q = np.column_stack([xyzw[:, 3], xyzw[:, :3]])
+    np.testing.assert_allclose(quaternion_to_matrix(q), rotations.as_matrix(), atol=1e-12)
+    back = matrix_to_quaternion(rotations.as_matrix())
+    np.testing.assert_allclose(np.abs(np.sum(back * q, axis=1)), 1.0, atol=1e-12)
+    flipped = q.copy()
+    flipped[1::2] *= -1
+    smooth = continuous_quaternions(np.repeat(q[:1], 10, 0) * np.where(np.arange(10) % 2, -1, 1)[:, None])
+    assert np.all(np.sum(smooth[1:] * smooth[:-1], axis=1) > 0)
+
+
+def test_write_read_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(20, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    recording = Recording(np.arange(20) / 60.0, np.r_[np.zeros(3), np.ones(10), np.zeros(7)].astype(bool),
+                          np.column_stack([rng.normal(size=(20, 3)), q]), np.column_stack([rng.normal(size=(20, 3)), q]))
+    loaded = read_recording(write_recording(tmp_path / "session.csv", recording))
+    for name in ("timestamps", "trigger"):
+        np.testing.assert_array_equal(getattr(loaded, name), getattr(recording, name))
+    for name in ("hand", "elbow"):  # positions exact; quaternions renormalised on reading (1 ulp)
+        np.testing.assert_array_equal(getattr(loaded, name)[:, :3], getattr(recording, name)[:, :3])
+        np.testing.assert_allclose(getattr(loaded, name)[:, 3:], getattr(recording, name)[:, 3:], rtol=0, atol=1e-15)
+    assert segment(loaded) == [slice(3, 13)]
+
+
+def test_segmentation_by_trigger():
+    trigger = np.array([0, 1, 1, 1, 0, 0, 1, 1, 0, 1], dtype=bool)
+    recording = _recording(np.tile([0.3, 1.0, -0.2] + IDENTITY, (10, 1)), np.tile([0.0, 1.0, 0.0] + IDENTITY, (10, 1)), trigger)
+    assert segment(recording) == [slice(1, 4), slice(6, 8)]  # the one-sample press at the end is dropped
+    assert [len(d) for d in demonstrations(recording)] == [3, 2]
+
+
+@pytest.fixture
+def good_file(tmp_path):
+    recording = _recording(np.tile([0.3, 1.0, -0.2] + IDENTITY, (4, 1)), np.tile([0.0, 1.0, 0.0] + IDENTITY, (4, 1)))
+    return write_recording(tmp_path / "good.csv", recording)
+
+
+def _corrupt(path, line, field, value):
+    lines = path.read_text().splitlines()
+    cells = lines[line - 1].split(",")
+    cells[COLUMNS.index(field)] = value
+    lines[line - 1] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda p: p.write_text("time,trigger\n"), "line 1 must be the header"),
+        (lambda p: p.write_text(p.read_text()[:-40]), "line 5 has .* fields, expected 16 \\(a truncated"),
+        (lambda p: _corrupt(p, 3, "hand_y", "abc"), "line 3, field hand_y: 'abc' is not a number"),
+        (lambda p: _corrupt(p, 2, "elbow_x", "nan"), "line 2, field elbow_x: nan is not finite"),
+        (lambda p: _corrupt(p, 4, "trigger", "2"), "line 4, field trigger: '2' must be 0 or 1"),
+        (lambda p: _corrupt(p, 3, "hand_qw", "2.0"), "line 3, fields hand_qw..hand_qz: the quaternion has norm"),
+        (lambda p: _corrupt(p, 4, "timestamp", "0.0"), "timestamps must increase strictly; line 4"),
+        (lambda p: _corrupt(p, 2, "hand_x", "300.0"), "line 2, hand position beyond 10 m: positions must be in metres"),
+    ],
+)
+def test_malformed_recordings_are_rejected_with_line_and_field(good_file, edit, message):
+    edit(good_file)
+    with pytest.raises(ValueError, match=message):
+        read_recording(good_file)

@@ -16,7 +16,7 @@ from ._density import (
     make_stacked_r,
 )
 from ._lasa import lasa_names, load_lasa, time_indexed
-from ._skills import SKILL_NAMES, SKILLS, make_skill_demonstrations, skill_recording
+from ._skills import SKILL_NAMES, SKILLS, lasa_recording, make_skill_demonstrations, skill_recording
 from ._synthetic import make_bent_clusters, rotation_2d, sample_curved_mixture
 
 __all__ = [
@@ -27,6 +27,7 @@ __all__ = [
     "skill_recording",
     "load_bent_clusters",
     "lasa_names",
+    "lasa_recording",
     "load_density_dataset",
     "load_lasa",
     "load_sensory",

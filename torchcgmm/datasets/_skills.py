@@ -1,9 +1,10 @@
-"""Seeded generator of the thesis's ten arm skills as Vive recordings (SPEC §9; thesis Ch. 8.1).
+"""Seeded generators of Vive recordings: the thesis's ten arm skills and LASA shapes drawn as
+skills (SPEC §9; thesis Ch. 8.1).
 
 The skills are not public; this synthesises them. An anthropomorphic arm (shoulder fixed, upper
 arm 0.32 m, forearm 0.28 m) moves its hand along a parametric path per skill; every repeat varies
 its tempo (duration ±15 %), its timing (a monotone warp), its amplitude (±12 %) and its posture
-(elbow swivel), plus ≈ 2 mm sensor noise. The hand and elbow controllers' poses are written at
+(elbow swivel), plus ≈ 2 mm and ≈ 0.3° sensor noise. The hand and elbow controllers' poses are written at
 60 Hz in the OpenVR frame (y up, −z forward) with the trigger pressed during each demonstration,
 so the data go through :mod:`torchcgmm.perception` like real recordings. Modelled, not measured.
 """
@@ -125,6 +126,41 @@ def elbow_position(hand: np.ndarray, swivel: float) -> np.ndarray:
     return along * axis + radius * (np.cos(swivel) * first + np.sin(swivel) * second)
 
 
+def _session(paths, rng, config: ViveConfig, noise: float, pause: float, shoulder=None,
+             angular_noise: float = 0.005) -> Recording:
+    """Vive controller poses for a sequence of hand paths ``[(positions (T, 3), rotations (T, 3, 3), swivel)]``,
+    the trigger pressed during each path and released for ``pause`` seconds after it; ``noise``
+    (m) and ``angular_noise`` (rad per axis) model the tracker."""
+    shoulder = np.array([0.1, 1.35, 0.2]) + rng.normal(scale=0.01, size=3) if shoulder is None else shoulder
+    hands, elbows, triggers = [], [], []
+    rest = int(round(pause * FPS))
+    for positions, rotations, swivel in paths:
+        steps = len(positions)
+        elbow = elbow_position(positions, swivel=swivel)
+        positions = np.concatenate([positions, np.repeat(positions[-1:], rest, axis=0)])
+        rotations = np.concatenate([rotations, np.repeat(rotations[-1:], rest, axis=0)])
+        elbow = np.concatenate([elbow, np.repeat(elbow[-1:], rest, axis=0)])
+        triggers.append(np.r_[np.ones(steps, dtype=bool), np.zeros(rest, dtype=bool)])
+        # Hand controller: R_hand = R_E (^hand R_E)ᵀ, so that perception's Eq. 6.2 returns R_E.
+        jitter = rng.normal(scale=angular_noise, size=(len(rotations), 3))
+        rotations = (rotations @ _rotation("x", jitter[:, 0]) @ _rotation("y", jitter[:, 1])
+                     @ _rotation("z", jitter[:, 2]))
+        hand_rotation = rotations @ config.hand_to_end_effector.T
+        hand_positions = positions + shoulder + rng.normal(scale=noise, size=positions.shape)
+        hands.append(np.column_stack([hand_positions, matrix_to_quaternion(hand_rotation)]))
+        # Elbow controller: its frame's z axis points from the elbow to the shoulder (Eq. 6.5);
+        # the controller sits elbow_offset back from the elbow in that frame (Eq. 6.4).
+        z = -elbow / np.linalg.norm(elbow, axis=1, keepdims=True)
+        forearm = positions - elbow
+        x = forearm - np.sum(forearm * z, axis=1, keepdims=True) * z
+        x /= np.linalg.norm(x, axis=1, keepdims=True)
+        frame = np.stack([x, np.cross(z, x), z], axis=-1)
+        controller = elbow + shoulder - frame @ np.asarray(config.elbow_offset) + rng.normal(scale=noise, size=elbow.shape)
+        elbows.append(np.column_stack([controller, matrix_to_quaternion(frame)]))
+    hand = np.concatenate(hands)
+    return Recording(np.arange(len(hand)) / FPS, np.concatenate(triggers), hand, np.concatenate(elbows))
+
+
 def skill_recording(skill: str, n_demos: int, *, random_state=0, config: ViveConfig | None = None,
                     noise: float = 0.002, pause: float = 0.4) -> Recording:
     """One Vive session of ``n_demos`` repeats of ``skill``, the trigger pressed during each.
@@ -136,35 +172,47 @@ def skill_recording(skill: str, n_demos: int, *, random_state=0, config: ViveCon
     """
     config = ViveConfig() if config is None else config
     rng = np.random.default_rng([SKILLS.index(skill), int(random_state)])
-    shoulder = np.array([0.1, 1.35, 0.2]) + rng.normal(scale=0.01, size=3)
-    hands, elbows, triggers = [], [], []
+    paths = []
     for _ in range(n_demos):
         steps = int(round(_DURATION[skill] * rng.uniform(0.85, 1.15) * FPS))
         u = np.linspace(0.0, 1.0, steps) ** rng.uniform(0.8, 1.25)  # monotone timing warp
         positions, rotations = hand_path(skill, u, amplitude=rng.uniform(0.88, 1.12))
-        elbow = elbow_position(positions, swivel=rng.uniform(0.2, 0.6))
-        rest = int(round(pause * FPS))
-        positions = np.concatenate([positions, np.repeat(positions[-1:], rest, axis=0)])
-        rotations = np.concatenate([rotations, np.repeat(rotations[-1:], rest, axis=0)])
-        elbow = np.concatenate([elbow, np.repeat(elbow[-1:], rest, axis=0)])
-        triggers.append(np.r_[np.ones(steps, dtype=bool), np.zeros(rest, dtype=bool)])
-        # Hand controller: R_hand = R_E (^hand R_E)ᵀ, so that perception's Eq. 6.2 returns R_E.
-        hand_rotation = rotations @ config.hand_to_end_effector.T
-        hand_positions = positions + shoulder + rng.normal(scale=noise, size=positions.shape)
-        hands.append(np.column_stack([hand_positions, matrix_to_quaternion(hand_rotation)]))
-        # Elbow controller: its frame's z axis points from the elbow to the shoulder (Eq. 6.5);
-        # the controller sits elbow_offset back from the elbow in that frame (Eq. 6.4).
-        z = -elbow / np.linalg.norm(elbow, axis=1, keepdims=True)
-        forearm = positions - elbow
-        x = forearm - np.sum(forearm * z, axis=1, keepdims=True) * z
-        x /= np.linalg.norm(x, axis=1, keepdims=True)
-        y = np.cross(z, x)
-        frame = np.stack([x, y, z], axis=-1)
-        controller = elbow + shoulder - frame @ np.asarray(config.elbow_offset) + rng.normal(scale=noise, size=elbow.shape)
-        elbows.append(np.column_stack([controller, matrix_to_quaternion(frame)]))
-    hand = np.concatenate(hands)
-    timestamps = np.arange(len(hand)) / FPS
-    return Recording(timestamps, np.concatenate(triggers), hand, np.concatenate(elbows))
+        paths.append((positions, rotations, rng.uniform(0.2, 0.6)))
+    return _session(paths, rng, config, noise, pause)
+
+
+def lasa_recording(name: str, *, random_state=0, config: ViveConfig | None = None, size: float = 0.25,
+                   duration: float = 2.5, noise: float = 0.002, directory=None) -> Recording:
+    """A LASA shape drawn as a skill: its real 2-D hand paths in a vertical plane in front of the shoulder.
+
+    The paths (mm) are scaled so the shape spans ``size`` metres and placed in the plane 0.4 m in
+    front of the shoulder (x right, y up); the pen keeps a fixed orientation and the elbow comes
+    from the same two-link arm model as the synthetic skills (modelled, not measured). Each demo
+    is resampled to ``duration`` seconds at 60 Hz.
+
+    Returns
+    -------
+    Recording
+    """
+    from ._lasa import load_lasa
+
+    config = ViveConfig() if config is None else config
+    rng = np.random.default_rng([1000, int(random_state), len(name)])
+    demos = load_lasa(name, directory)
+    everything = np.concatenate(demos)
+    span = (everything.max(axis=0) - everything.min(axis=0)).max()
+    center = 0.5 * (everything.max(axis=0) + everything.min(axis=0))
+    steps = int(round(duration * FPS))
+    paths = []
+    for demo in demos:
+        source = np.linspace(0.0, 1.0, len(demo))
+        target = np.linspace(0.0, 1.0, steps)
+        planar = np.column_stack([np.interp(target, source, demo[:, j]) for j in range(2)])
+        planar = (planar - center) / span * size
+        positions = np.column_stack([0.1 + planar[:, 0], -0.1 + planar[:, 1], np.full(steps, -0.4)])
+        rotations = np.repeat(_rotation("x", np.array([-0.5 * np.pi]))[None, 0], steps, axis=0)
+        paths.append((positions, rotations, 0.4 + rng.normal(scale=0.05)))
+    return _session(paths, rng, config, noise, pause=0.4)
 
 
 def make_skill_demonstrations(n_demos: int = 20, *, random_state=0, config: ViveConfig | None = None) -> dict:

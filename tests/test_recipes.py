@@ -22,7 +22,8 @@ def _recipe(name):
 
 @pytest.mark.parametrize(
     "config_name",
-    ["fit_mixtures", "benchmark_em", "density_benchmark", "online_learning", "benchmark_online", "regression_benchmark"],
+    ["fit_mixtures", "benchmark_em", "density_benchmark", "online_learning", "benchmark_online", "regression_benchmark",
+     "benchmark_regression", "skill_recognition"],
 )
 def test_every_config_composes(config_name):
     with initialize_config_dir(config_dir=CONF, version_base=None):
@@ -135,3 +136,16 @@ def test_regression_benchmark_on_synthetic_trajectories(tmp_path):
     summary = (tmp_path / "docs" / "results" / "regression.md").read_text()
     assert "CGMR against GMR" in summary
     assert (tmp_path / "docs" / "figures" / "regression_examples.png").stat().st_size > 1000
+
+
+def test_skill_recognition_lifelong_part(tmp_path):
+    pytest.importorskip("tslearn")
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name="skill_recognition", overrides=[
+            "lasa=false", "skills_batch=4", "skills_incremental=2", "models.CGMM.max_iter=15", "n_components=2"])
+    results = _recipe("skill_recognition").run(cfg, tmp_path / "run", tmp_path / "docs")
+    for name in ("CGMM", "GMM"):
+        assert len(results["lifelong"][name]["curve"]) == 3
+        assert results["lifelong"][name]["recognition_accuracy"] == 1.0
+    assert (tmp_path / "docs" / "figures" / "lifelong_skills.png").stat().st_size > 1000
+    assert "Fig. 8.8" in (tmp_path / "docs" / "results" / "recognition.md").read_text()

@@ -1,0 +1,11 @@
+# Thesis Chs. 7-8: recognition on LASA (DTW pipeline and time-indexed) and on the ten synthetic
+# skills, and lifelong learning (Figs. 8.5, 8.8).   python recipes/skill_recognition.py
+defaults:
+  - _self_
+  - model@models.CGMM: cgmm
+  - model@models.GMM: gmm
+n_components: 4            # K=4: 97.4 % with CGMM on the 26 regular LASA shapes (K=3: 96.2 %)
+lasa: true
+skills_batch: 10
+skills_incremental: 10
+docs_dir: docs

@@ -1,0 +1,75 @@
+"""Recognition (LASA, ten synthetic skills) and lifelong learning; Figs. 8.5 and 8.8.
+
+    python recipes/skill_recognition.py
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import hydra
+import numpy as np
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate, to_absolute_path
+from omegaconf import DictConfig
+from tqdm import tqdm
+
+from torchcgmm.experiments import skills
+
+
+def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "python recipes/skill_recognition.py") -> dict:
+    models = {name: instantiate(spec).set_params(n_components=cfg.n_components) for name, spec in cfg.models.items()}
+    (docs_dir / "figures").mkdir(parents=True, exist_ok=True)
+    (docs_dir / "results").mkdir(parents=True, exist_ok=True)
+    results, lines = {"lasa": {}, "lifelong": {}}, ["# Recognition and lifelong learning (thesis Chs. 7–8)", "",
+                                                   f"Produced by `{command}`.", ""]
+    if cfg.lasa:
+        (raw_train, raw_test), (timed_train, timed_test), y_train, y_test = skills.lasa_split()
+        multi = np.array([name.startswith("Multi_Models") for name in y_test])
+        lines += ["## LASA (4 demos per shape to train, 3 held out)", "",
+                  "| model | protocol | 26 shapes | Multi_Models_1–4 |", "| --- | --- | --- | --- |"]
+        for name, model in tqdm(models.items(), desc="LASA"):
+            for protocol, (train, test, align) in {"DTW pipeline": (raw_train, raw_test, True),
+                                                    "time-indexed": (timed_train, timed_test, False)}.items():
+                correct, scores, classes = skills.recognise(train, y_train, test, y_test, model, align)
+                results["lasa"][f"{name}/{protocol}"] = {"regular": float(correct[~multi].mean()),
+                                                          "multi_models": float(correct[multi].mean())}
+                lines.append(f"| {name} | {protocol} | {correct[~multi].mean():.1%} | {correct[multi].mean():.1%} |")
+                if name == "CGMM" and protocol == "DTW pipeline":
+                    skills.plot_score_matrix(scores, classes, y_test, docs_dir / "figures" / "lasa_score_matrix.png",
+                                             "CGMM score matrix on held-out LASA demos (Fig. 8.5)")
+        lines += ["", "![score matrix](../figures/lasa_score_matrix.png)", ""]
+    lines += ["## Ten synthetic arm skills: lifelong learning (Fig. 8.8)", "",
+              f"Batch phase on {cfg.skills_batch} demos per skill, then {cfg.skills_incremental} incremental cycles "
+              "(one unlabelled demo per skill per cycle: recognised, aligned, absorbed with partial_fit, discarded).", "",
+              "| model | recognition during the cycles | skills whose log-likelihood on all their demos rose |",
+              "| --- | --- | --- |"]
+    for name, model in tqdm(models.items(), desc="lifelong"):
+        result = skills.lifelong_curve(model, cfg.skills_batch, cfg.skills_incremental)
+        results["lifelong"][name] = result
+        rose = sum(result["curve"][-1][s] > result["curve"][0][s] for s in skills.SKILLS)
+        lines.append(f"| {name} | {result['recognition_accuracy']:.1%} | {rose}/{len(skills.SKILLS)} |")
+    skills.plot_lifelong(results["lifelong"], docs_dir / "figures" / "lifelong_skills.png")
+    lines += ["", "![lifelong learning](../figures/lifelong_skills.png)", ""]
+    (docs_dir / "results" / "recognition.md").write_text("\n".join(lines))
+    output_dir.mkdir(parents=True, exist_ok=True)
+    (output_dir / "recognition_results.json").write_text(json.dumps(results, indent=2))
+    return results
+
+
+@hydra.main(version_base=None, config_path="../conf", config_name="skill_recognition")
+def main(cfg: DictConfig) -> None:
+    docs_dir = Path(to_absolute_path(cfg.docs_dir))
+    command = ("python recipes/skill_recognition.py " + " ".join(sys.argv[1:])).strip()
+    results = run(cfg, Path(HydraConfig.get().runtime.output_dir), docs_dir, command)
+    for key, value in results["lasa"].items():
+        print(f"LASA {key:<24} 26 shapes {value['regular']:.1%}   Multi_Models {value['multi_models']:.1%}")
+    for key, value in results["lifelong"].items():
+        print(f"lifelong {key}: recognition {value['recognition_accuracy']:.1%}")
+    print(f"summary: {docs_dir / 'results' / 'recognition.md'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -67,7 +67,8 @@ def _transcription(model, X_new, fuzziness):
 @pytest.mark.parametrize("fuzziness", [None, 1.5])
 def test_sequential_update_matches_the_equations_written_out(glyph, fuzziness):
     history, new, _ = glyph
-    model = CurvedGaussianMixture(3, fuzziness=fuzziness, random_state=0, max_iter=30).fit(history)
+    model = CurvedGaussianMixture(3, fuzziness=fuzziness, random_state=0, max_iter=30,
+                                  incremental_update="thesis").fit(history)
     expected = _transcription(model, new[:40], fuzziness)
     model.partial_fit(new[:40])
     for name, value in expected.items():
@@ -170,3 +171,33 @@ def test_partial_fit_bad_input(glyph, Estimator):
         model.partial_fit(bad)
     with pytest.raises(ValueError, match="could not convert|Unable to convert|dtype"):
         model.partial_fit(np.array([["a", "b"], ["c", "d"]]))
+
+
+def test_centered_update_leaves_a_profile_fit_in_place_on_its_own_data():
+    from torchcgmm.datasets import make_skill_demonstrations
+    from torchcgmm.pipeline import DTWAligner
+
+    demos = make_skill_demonstrations(10, random_state=0)["SC"]
+    X = DTWAligner().fit(demos).transform(demos).reshape(-1, 11)
+    changes = {}
+    for update in ("thesis", "centered"):
+        model = CurvedGaussianMixture(4, random_state=0, incremental_update=update).fit(X)
+        for batch_size in (1, len(X)):
+            absorbed = copy.deepcopy(model).set_params(batch_size=batch_size).partial_fit(X)
+            changes[update, batch_size] = absorbed.score(X) - model.score(X)
+    # Absorbing the training data again in one batch: Alg. 4 leaves the profile optimum, the
+    # centered update stays put; sample by sample (a time-ordered stream) both drift, Alg. 4 ten
+    # times more.
+    assert changes["thesis", len(X)] < -1.0
+    assert abs(changes["centered", len(X)]) < 0.01
+    assert changes["centered", 1] > changes["thesis", 1] + 1.0
+
+
+def test_centered_and_thesis_updates_agree_when_the_history_mean_is_zero(glyph):
+    history, new, _ = glyph
+    base = CurvedGaussianMixture(3, random_state=0, frame_update="thesis", max_iter=30).fit(history)
+    base.curved_means_ = torch.zeros_like(base.curved_means_)
+    a = copy.deepcopy(base).set_params(incremental_update="thesis").partial_fit(new[:30])
+    b = copy.deepcopy(base).set_params(incremental_update="centered").partial_fit(new[:30])
+    for name in ("weights_", "centers_", "variances_", "curvatures_"):
+        torch.testing.assert_close(getattr(a, name), getattr(b, name))

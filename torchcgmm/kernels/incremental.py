@@ -45,12 +45,16 @@ class IncrementalState(NamedTuple):
     covariances : (K, d, d)  Σ_k, the curved-space second moment
     numerators : (K, d)      γ_k (column 0 unused, zero)
     denominators : (K,)      λ_k
+    means : (K, d)           m_k = E_ψ[f_k(x)], the history's curved-space mean; Alg. 4 takes it as 0
+        ("the first term in the numerator is 0"), which holds at a fixed point of the thesis's batch
+        update but not at the profile-likelihood optimum.
     """
 
     memberships: torch.Tensor
     covariances: torch.Tensor
     numerators: torch.Tensor
     denominators: torch.Tensor
+    means: torch.Tensor | None = None  # E[f_k(x)], (K, d): the thesis assumes 0 (centered update only)
 
 
 def state_from_moments(counts: torch.Tensor, frame: CurvedMoments, curvatures: torch.Tensor) -> IncrementalState:
@@ -70,8 +74,9 @@ def state_from_moments(counts: torch.Tensor, frame: CurvedMoments, curvatures: t
     """
     numerators = frame.cubic * counts[:, None]
     numerators = torch.cat([torch.zeros_like(numerators[:, :1]), numerators[:, 1:]], dim=1)
+    curved_mean = frame.mean + curvatures * frame.second[:, :1, 0]  # E[z] = E[u] + a E[u_1²]
     return IncrementalState(
-        counts.clone(), curved_space_covariance(frame, curvatures), numerators, frame.quartic * counts
+        counts.clone(), curved_space_covariance(frame, curvatures), numerators, frame.quartic * counts, curved_mean
     )
 
 
@@ -84,6 +89,7 @@ def incremental_step(
     fuzziness: float | None = None,
     reg_covar: float,
     variance_update: str = "diagonal",
+    centered: bool = False,
 ):
     """Absorb a batch of new samples (Eqs. 5.2–5.10), memberships included.
 
@@ -98,6 +104,12 @@ def incremental_step(
         Memberships ψ (Eq. 4.17) or the posterior (None).
     reg_covar : float
     variance_update : {"diagonal", "eigen"}
+    centered : bool
+        Keep the history's curved mean ``m_k`` (``state.means``): the centre moves by the new
+        samples' deviation from it, ``C' = f⁻¹(Σ ψ (f(x) - m) / (ω + Σψ))``, Eq. 5.6 keeps the
+        cross terms ``-(m sᵀ + s mᵀ)`` with ``s = f(C')``, and ``m`` follows. With ``m = 0`` this is
+        exactly Alg. 4; unlike Alg. 4 it leaves a profile-likelihood fit in place when fed the
+        training data again.
 
     Returns
     -------
@@ -107,6 +119,7 @@ def incremental_step(
     """
     centers, rotations, curvatures = params["centers"], params["rotations"], params["curvatures"]
     variances = params["variances"]
+    history_mean = state.means if (centered and state.means is not None) else torch.zeros_like(centers)
     n_features = X.shape[1]
     u = local_coordinates(X, centers, rotations)  # R_k (x_b - C_k): (B, K, d)
     curved = bend(u, curvatures)  # f_k(x_b)
@@ -121,17 +134,19 @@ def incremental_step(
     safe_total = torch.where(total > 0, total, torch.ones_like(total))
     weights = total / total.sum()  # (5.2)
 
-    curved_mean = (resp[:, :, None] * curved).sum(dim=0) / safe_total[:, None]
+    curved_mean = (resp[:, :, None] * (curved - history_mean)).sum(dim=0) / safe_total[:, None]
     local = unbend(curved_mean, curvatures)
     new_centers = torch.bmm(local[:, None, :], rotations)[:, 0] + centers  # (5.3)
     delta = torch.bmm(rotations, (new_centers - centers)[:, :, None])[:, :, 0]  # R_k (C'_k - C_k)
     shift = bend(delta[None], curvatures)[0]  # f_k(C'_k)
     moved = curved - shift  # f'_k(x_b) = f_k(x_b) - f_k(C'_k)             (5.5)
     weighted = (resp[:, :, None] * moved).transpose(0, 1)  # (K, B, d)
+    cross = history_mean[:, :, None] * shift[:, None, :]
     covariances = (
-        omega[:, None, None] * (state.covariances + shift[:, :, None] * shift[:, None, :])
+        omega[:, None, None] * (state.covariances + shift[:, :, None] * shift[:, None, :] - cross - cross.mT)
         + torch.bmm(weighted.mT, moved.transpose(0, 1))
     ) / safe_total[:, None, None]  # (5.6)
+    new_means = (omega[:, None] * (history_mean - shift) + (resp[:, :, None] * moved).sum(dim=0)) / safe_total[:, None]
     if variance_update == "eigen":
         new_variances = sorted_eigh(covariances)[0]
     else:
@@ -161,8 +176,9 @@ def incremental_step(
         "variances": torch.where(active, new_variances, variances),
         "curvatures": torch.where(active, new_curvatures, curvatures),
     }
+    means = None if state.means is None else torch.where(active, new_means, state.means)
     new_state = IncrementalState(total, torch.where(active[:, :, None], covariances, state.covariances),
-                                 numerators, denominators)
+                                 numerators, denominators, means)
     return new_params, new_state
 
 

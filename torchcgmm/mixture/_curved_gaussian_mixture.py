@@ -88,6 +88,13 @@ class CurvedGaussianMixture(BaseMixture):
         Samples absorbed per step of :meth:`partial_fit`. 1 is the thesis's sequential Alg. 4;
         larger batches apply the same approximations to sums over the batch (memberships
         computed once per batch), vectorised for speed.
+    incremental_update : {"centered", "thesis"}, default="centered"
+        ``"thesis"``: Alg. 4 as printed, which takes the history's curved-space mean as 0.
+        ``"centered"``: the same update keeping that mean (``curved_means_``), which is 0 at a
+        fixed point of the thesis's batch update but not at the profile-likelihood optimum.
+        Measured (a synthetic arm skill, K = 4): absorbing the training demos again lowers the
+        mean log-likelihood by 2.47 nats per sample with "thesis" after a profile fit, and by
+        0.004 after a thesis fit (see tests/mixture/test_incremental.py).
     random_state, warm_start, device, dtype
         As in :class:`~torchcgmm.GaussianMixture`.
 
@@ -112,6 +119,8 @@ class CurvedGaussianMixture(BaseMixture):
     curvature_denominators_ : torch.Tensor of shape (n_components,)
         λ_k (Eq. 5.9). Computed from the training data at the end of ``fit``; O(K d²) whatever
         the number of samples seen.
+    curved_means_ : torch.Tensor of shape (n_components, n_features)
+        m_k = E_ψ[f_k(x)], used by ``incremental_update="centered"``.
     n_samples_seen_ : int
 
     Notes on partial_fit
@@ -135,13 +144,15 @@ class CurvedGaussianMixture(BaseMixture):
         "frame_steps": [Interval(Integral, 0, None, closed="left")],
         "init_covariance": [Options(frozenset({"cluster", "global"}))],
         "batch_size": [Interval(Integral, 1, None, closed="left")],
+        "incremental_update": [Options(frozenset({"centered", "thesis"}))],
         "fuzziness": [NONE, Interval(Real, 1.0, None, closed="neither")],
         "variance_update": [Options(frozenset({"diagonal", "eigen"}))],
         "monotone": [BOOLEAN],
         "n_iter_no_change": [NONE, Interval(Integral, 1, None, closed="left")],
     }
     _parameter_names = ("weights_", "centers_", "rotations_", "variances_", "curvatures_")
-    _statistic_names = ("memberships_sum_", "curved_covariances_", "curvature_numerators_", "curvature_denominators_")
+    _statistic_names = ("memberships_sum_", "curved_covariances_", "curvature_numerators_", "curvature_denominators_",
+                        "curved_means_")
 
     def __init__(
         self,
@@ -161,6 +172,7 @@ class CurvedGaussianMixture(BaseMixture):
         init_params="kmeans",
         init_covariance="cluster",
         batch_size=1,
+        incremental_update="centered",
         random_state=None,
         warm_start=False,
         device=None,
@@ -181,6 +193,7 @@ class CurvedGaussianMixture(BaseMixture):
         self.init_params = init_params
         self.init_covariance = init_covariance
         self.batch_size = batch_size
+        self.incremental_update = incremental_update
         self.random_state = random_state
         self.warm_start = warm_start
         self.device = device
@@ -302,10 +315,12 @@ class CurvedGaussianMixture(BaseMixture):
     def _set_state(self, state: IncrementalState) -> None:
         self.memberships_sum_, self.curved_covariances_ = state.memberships, state.covariances
         self.curvature_numerators_, self.curvature_denominators_ = state.numerators, state.denominators
+        self.curved_means_ = state.means
 
     def _partial_fit(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
         state = IncrementalState(
-            self.memberships_sum_, self.curved_covariances_, self.curvature_numerators_, self.curvature_denominators_
+            self.memberships_sum_, self.curved_covariances_, self.curvature_numerators_, self.curvature_denominators_,
+            self.curved_means_,
         )
         params = {"weights": self.weights_, "centers": self.centers_, "rotations": self.rotations_,
                   "variances": self.variances_, "curvatures": self.curvatures_}
@@ -315,6 +330,7 @@ class CurvedGaussianMixture(BaseMixture):
             params, state = incremental_step(
                 X[start:stop], sample_weight[start:stop], params, state, fuzziness=fuzziness,
                 reg_covar=self.reg_covar, variance_update=self.variance_update,
+                centered=self.incremental_update == "centered",
             )
         self.weights_, self.centers_, self.variances_ = params["weights"], params["centers"], params["variances"]
         self.curvatures_ = params["curvatures"]

@@ -237,6 +237,10 @@ class LifelongSkillLearner(BaseEstimator):
     mixture : estimator with partial_fit, default=CurvedGaussianMixture(3, random_state=0)
     aligner : DTWAligner, default=DTWAligner()
         Cloned per skill; each skill keeps its own reference demo.
+    batch_per_demo : bool, default=True
+        Absorb each demo as one batch (memberships computed once for the whole demo) when the
+        mixture has a ``batch_size`` parameter: a demo arrives whole, and feeding its time-ordered
+        samples one by one makes the sequential update drift.
 
     Attributes
     ----------
@@ -245,9 +249,10 @@ class LifelongSkillLearner(BaseEstimator):
         One entry per observed demo: its recognised label and its score per skill.
     """
 
-    def __init__(self, mixture=None, *, aligner=None):
+    def __init__(self, mixture=None, *, aligner=None, batch_per_demo=True):
         self.mixture = mixture
         self.aligner = aligner
+        self.batch_per_demo = batch_per_demo
 
     def fit(self, demos, y):
         """Batch phase: align each skill's demos to its reference and fit its mixture."""
@@ -284,7 +289,13 @@ class LifelongSkillLearner(BaseEstimator):
         scores = self.scores(demo)
         label = max(scores, key=scores.get)
         aligner, model = self.skills_[label]
-        model.partial_fit(aligner.transform([demo])[0])
+        aligned = aligner.transform([demo])[0]
+        if self.batch_per_demo and "batch_size" in model.get_params():
+            batch_size = model.batch_size
+            model.set_params(batch_size=len(aligned)).partial_fit(aligned)
+            model.set_params(batch_size=batch_size)
+        else:
+            model.partial_fit(aligned)
         self.history_.append({"label": label.item() if hasattr(label, "item") else label, "scores": {
             str(k): v for k, v in scores.items()}})
         return label

@@ -55,7 +55,8 @@ def test_singular_covariance_raises_with_the_fix():
 
 def test_pack_and_unpack_symmetric_round_trip():
     M = _random_covariances(3, 4, 2)
-    torch.testing.assert_close(unpack_symmetric(M[:, *torch.triu_indices(4, 4)], 4), M)
+    rows, cols = torch.triu_indices(4, 4)
+    torch.testing.assert_close(unpack_symmetric(M[:, rows, cols], 4), M)
     x = torch.randn(10, 4, dtype=torch.float64)
     phi = quadratic_features(x)[:, 4:]
     torch.testing.assert_close(phi @ pack_symmetric(M).T, torch.einsum("ni,kij,nj->nk", x, M, x))

@@ -1,6 +1,5 @@
 """Seeded k-means++ and k-means."""
 
-import numpy as np
 import torch
 from sklearn.cluster import KMeans
 from sklearn.metrics import adjusted_rand_score

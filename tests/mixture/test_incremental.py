@@ -2,13 +2,11 @@
 
 import copy
 import pickle
-import warnings
 
 import numpy as np
 import pytest
 import torch
 from sklearn.base import clone
-from sklearn.exceptions import ConvergenceWarning
 
 from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture, relative_log_likelihood
 from torchcgmm.datasets import load_density_dataset

@@ -120,7 +120,7 @@ def test_far_queries_give_finite_output_and_unconverged_ones_are_counted():
     model = CGMR(CurvedGaussianMixture(3, random_state=0)).fit(X)
     far = np.array([[-1e3], [0.5], [1e4]])
     prediction = model.predict(far)
-    assert np.isfinite(prediction).all() and model.n_unconverged_ >= 0
+    assert np.isfinite(prediction).all() and model.n_unconverged_ == 0  # the exact solver always converges
     hurried = CGMR(model.mixture_, prefit=True, solver="newton", max_iter=1).fit(None)
     assert np.isfinite(hurried.predict(far)).all()
     assert hurried.n_unconverged_ > 0

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..perception import HAND_TO_END_EFFECTOR, Recording, ViveConfig, demonstrations, matrix_to_quaternion
+from ..perception import Recording, ViveConfig, demonstrations, matrix_to_quaternion
 
 SKILLS = ("BO", "CU", "CI", "PP", "PI", "SA", "SC", "TE", "TH", "WA")
 SKILL_NAMES = {

@@ -31,15 +31,17 @@ def parabola_points(z: torch.Tensor, coefficients: torch.Tensor, offsets: torch.
 
     Parameters
     ----------
-    z : torch.Tensor of shape (N, K)
+    z : torch.Tensor of shape (N, K, ...)
+        Parameters; trailing axes (e.g. candidate roots) are allowed.
     coefficients, offsets : torch.Tensor of shape (K, d)
         ``c`` and ``b``; column 0 is ignored (the parameter axis).
 
     Returns
     -------
-    torch.Tensor of shape (N, K, d)
+    torch.Tensor of shape (N, K, ..., d)
     """
-    points = coefficients * z[..., None].square() + offsets
+    shape = (coefficients.shape[0],) + (1,) * (z.dim() - 2) + (coefficients.shape[1],)
+    points = coefficients.reshape(shape) * z[..., None].square() + offsets.reshape(shape)
     return torch.cat([z[..., None], points[..., 1:]], dim=-1)
 
 
@@ -57,20 +59,13 @@ def project_onto_parabola(y: torch.Tensor, coefficients: torch.Tensor, offsets: 
     torch.Tensor of shape (N, K)
         The real root of ``2 A z³ + B z - y_1 = 0`` nearest to the sample (``y_1 / B`` when A = 0).
     """
-    # (solved by kernels.polynomial.cubic_real_roots)
     c, b = coefficients[:, 1:], offsets[:, 1:]
     A = c.square().sum(dim=1)  # (K,)
     B = 1.0 + 2.0 * (c * (b - y[..., 1:])).sum(dim=-1)  # (N, K)
     y1 = y[..., 0]
     candidates = cubic_real_roots(2.0 * A, torch.zeros_like(B), B, -y1)  # (N, K, 3)
-    distances = (y[..., None, :] - _parabola_points_3(candidates, coefficients, offsets)).square().sum(dim=-1)
+    distances = (y[..., None, :] - parabola_points(candidates, coefficients, offsets)).square().sum(dim=-1)
     return torch.gather(candidates, -1, distances.argmin(dim=-1, keepdim=True)).squeeze(-1)
-
-
-def _parabola_points_3(z: torch.Tensor, coefficients: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
-    """``γ(z)`` for candidate roots ``z (N, K, 3)``; returns (N, K, 3, d)."""
-    points = coefficients[:, None, :] * z[..., None].square() + offsets[:, None, :]
-    return torch.cat([z[..., None], points[..., 1:]], dim=-1)
 
 
 def parabola_arc_length(z: torch.Tensor, coefficients: torch.Tensor) -> torch.Tensor:

@@ -210,7 +210,6 @@ def ridge_points(T, centers, rotations, variances, curvatures, input_dims) -> "R
     """
     n_features = centers.shape[1]
     inputs, outputs = split_dims(input_dims, n_features, centers.device)
-    d_out = len(outputs)
     D = 1.0 / variances  # (K, d)
     B = rotations[:, :, outputs]  # (K, d, d_out)
     M = B.mT @ (D[:, :, None] * B)  # (K, d_out, d_out)

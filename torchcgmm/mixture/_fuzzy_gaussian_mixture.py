@@ -198,7 +198,7 @@ class FuzzyGaussianMixture(BaseMixture):
             self.weights_ = weights
             self.means_ = torch.where(curved, old_means, means)
             self.rotations_ = torch.where(curved[:, :, None], old_rotations, rotations)
-            self.variances_ = torch.where(curved, curve_variances + 0.0, eigenvalues)
+            self.variances_ = torch.where(curved, curve_variances, eigenvalues)
             mean_log_likelihood = float((sample_weight * log_norm).sum() / sample_weight.sum())
             if previous is not None and abs(mean_log_likelihood - previous) < self.tol:
                 break

@@ -23,7 +23,7 @@ def _recipe(name):
 @pytest.mark.parametrize(
     "config_name",
     ["fit_mixtures", "benchmark_em", "density_benchmark", "online_learning", "benchmark_online", "regression_benchmark",
-     "benchmark_regression", "skill_recognition"],
+     "benchmark_regression", "skill_recognition", "robot_reproduction"],
 )
 def test_every_config_composes(config_name):
     with initialize_config_dir(config_dir=CONF, version_base=None):
@@ -149,3 +149,20 @@ def test_skill_recognition_lifelong_part(tmp_path):
         assert results["lifelong"][name]["recognition_accuracy"] == 1.0
     assert (tmp_path / "docs" / "figures" / "lifelong_skills.png").stat().st_size > 1000
     assert "Fig. 8.8" in (tmp_path / "docs" / "results" / "recognition.md").read_text()
+
+
+def test_robot_reproduction_on_two_skills(tmp_path):
+    pytest.importorskip("pytorch_kinematics")
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name="robot_reproduction", overrides=[
+            "skills=[CI,PP]", "n_demos=3", "n_components=2", "convergence_states=2",
+            "benchmark.n_trajectories=2", "benchmark.n_steps=6", "benchmark.with_pytorch_kinematics=false"])
+    results = _recipe("robot_reproduction").run(cfg, tmp_path / "out", tmp_path / "docs")
+    assert set(results["table"]) == {"CGMM-CGMR", "GMM-GMR"}
+    for per in results["table"].values():
+        assert set(per) == {"CI", "PP"} and all(0 < v["hand_mm"] < 200 for v in per.values())
+    assert all(v["converged"] > 0.9 for per in results["ik"].values() for v in per.values())
+    assert results["benchmark"]["rows"]["batched (trajectories and time)"]["max_position_error_mm"] < 0.1
+    assert (tmp_path / "docs" / "results" / "robot.md").read_text().count("\n| CI |") == 1  # Table 8.2 row
+    assert (tmp_path / "docs" / "figures" / "robot_convergence.png").is_file()
+    assert json.loads((tmp_path / "out" / "robot_results.json").read_text())["config"]["n_demos"] == 3

@@ -142,6 +142,20 @@ class _ArrayLikeConstraint:
         return "an array-like"
 
 
+@dataclass(frozen=True)
+class InstanceOf:
+    """An instance of a class (named in messages by its public path)."""
+
+    cls: type
+    name: str
+
+    def is_satisfied_by(self, value) -> bool:
+        return isinstance(value, self.cls)
+
+    def __str__(self) -> str:
+        return f"an instance of {self.name!r}"
+
+
 NONE = _NoneConstraint()
 BOOLEAN = _BooleanConstraint()
 RANDOM_STATE = _RandomStateConstraint()

@@ -36,7 +36,9 @@ def _registry() -> dict:
 def _encode_params(estimator) -> tuple[dict, dict]:
     plain, arrays = {}, {}
     for name, value in estimator.get_params(deep=False).items():
-        if value is None or isinstance(value, (bool, int, float, str)):
+        if name == "logger":  # a live logging stream is not part of the model
+            plain[name] = None
+        elif value is None or isinstance(value, (bool, int, float, str)):
             plain[name] = value
         elif isinstance(value, torch.dtype):
             plain[name] = str(value).replace("torch.", "")

@@ -127,3 +127,13 @@ def test_malformed_recordings_are_rejected_with_line_and_field(good_file, edit, 
     edit(good_file)
     with pytest.raises(ValueError, match=message):
         read_recording(good_file)
+
+
+def test_every_demo_starts_in_the_same_quaternion_hemisphere():
+    from torchcgmm.datasets import skill_recording
+
+    # Screwing turns the hand by ≈ π per demo, so the session's continuous sign alternates between demos.
+    demos = demonstrations(skill_recording("SC", 4, random_state=0))
+    assert all(demo[0, 3] >= 0 for demo in demos)
+    for demo in demos:  # still continuous within each demo
+        assert np.all(np.sum(demo[1:, 3:7] * demo[:-1, 3:7], axis=1) > 0)

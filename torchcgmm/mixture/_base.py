@@ -25,6 +25,7 @@ from .._validation import (
     BOOLEAN,
     DEVICE,
     DTYPE,
+    NONE,
     RANDOM_STATE,
     Interval,
     Options,
@@ -34,6 +35,17 @@ from .._validation import (
     validate_parameters,
 )
 from ..kernels.memberships import log_posterior, memberships
+
+
+class _LoggerConstraint:
+    """An object with the estimator hooks of :class:`torchcgmm.viz.RerunLogger`."""
+
+    def is_satisfied_by(self, value) -> bool:
+        return callable(getattr(value, "log_em_iteration", None)) and callable(getattr(value, "log_partial_fit", None))
+
+    def __str__(self) -> str:
+        return "an object with log_em_iteration and log_partial_fit methods (e.g. torchcgmm.viz.RerunLogger)"
+
 from ..kernels.quadratic import quadratic_features, use_quadratic_features
 
 
@@ -101,6 +113,8 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         "device": [DEVICE],
         "dtype": [DTYPE],
     }
+    #: Constraint of the optional ``logger`` parameter that the library's mixtures take.
+    _logger_constraint = [NONE, _LoggerConstraint()]
 
     #: Names of the fitted tensors, moved together by :meth:`to`.
     _parameter_names: tuple = ()
@@ -346,6 +360,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         if bool((weights > 0).any()):
             self._partial_fit(X, weights)
         self.n_samples_seen_ = getattr(self, "n_samples_seen_", 0) + int(X.shape[0])
+        logger = getattr(self, "logger", None)
+        if logger is not None:
+            logger.log_partial_fit(self, self.n_samples_seen_, float(self.score(X)))
         return self
 
     def _snapshot(self) -> dict:
@@ -369,6 +386,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         fuzziness = self._fuzziness()
         patience = self._n_iter_no_change()
         state = FitState(fresh_start=fresh_start)
+        logger = getattr(self, "logger", None)
         lower_bounds: list = []
         best_params, best_ll, best_iter = None, -math.inf, 0
         since_improvement = 0
@@ -380,6 +398,8 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             resp, log_prob_norm = memberships(weighted_log_prob, fuzziness, overwrite=True)
             log_likelihood = self._mean_log_likelihood(data, log_prob_norm)
             lower_bounds.append(log_likelihood)
+            if logger is not None:
+                logger.log_em_iteration(self, n_iter, log_likelihood)
             if log_likelihood > best_ll + self.tol or best_params is None:
                 since_improvement = 0
             else:

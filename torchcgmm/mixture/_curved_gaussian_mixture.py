@@ -92,10 +92,10 @@ class CurvedGaussianMixture(BaseMixture):
         ``"thesis"``: Alg. 4 as printed, which takes the history's curved-space mean as 0.
         ``"centered"``: the same update keeping that mean (``curved_means_``), which is 0 at a
         fixed point of the thesis's batch update but not at the profile-likelihood optimum.
-        Measured (a synthetic arm skill, K = 4): absorbing the training demos again lowers the
-        mean log-likelihood by 2.47 nats per sample with "thesis" after a profile fit, and by
-        0.004 after a thesis fit (see tests/mixture/test_incremental.py).
-    random_state, warm_start, device, dtype
+        Measured (the synthetic bouncing skill, K = 4, profile fit): absorbing the training demos
+        again in one batch lowers the mean log-likelihood by 0.75 nats per sample with "thesis"
+        and by < 0.001 with "centered" (see tests/mixture/test_incremental.py).
+    random_state, warm_start, device, dtype, logger
         As in :class:`~torchcgmm.GaussianMixture`.
 
     Attributes
@@ -139,6 +139,7 @@ class CurvedGaussianMixture(BaseMixture):
 
     _parameter_constraints = {
         **BaseMixture._parameter_constraints,
+        "logger": BaseMixture._logger_constraint,
         "algorithm": [Options(frozenset({"full_em", "em_opt"}))],
         "frame_update": [Options(frozenset({"profile", "thesis"}))],
         "frame_steps": [Interval(Integral, 0, None, closed="left")],
@@ -177,6 +178,7 @@ class CurvedGaussianMixture(BaseMixture):
         warm_start=False,
         device=None,
         dtype=None,
+        logger=None,
     ):
         self.n_components = n_components
         self.algorithm = algorithm
@@ -198,6 +200,7 @@ class CurvedGaussianMixture(BaseMixture):
         self.warm_start = warm_start
         self.device = device
         self.dtype = dtype
+        self.logger = logger
 
     # ------------------------------------------------------------------ hooks
 

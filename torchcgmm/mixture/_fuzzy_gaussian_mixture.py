@@ -50,7 +50,7 @@ class FuzzyGaussianMixture(BaseMixture):
         posterior.
     curvature_threshold : float, default=0.1
         Components with ``‖c‖ σ_1`` below it stay flat Gaussians.
-    tol, reg_covar, max_iter, n_iter_no_change, n_init, init_params, random_state, warm_start, device, dtype
+    tol, reg_covar, max_iter, n_iter_no_change, n_init, init_params, random_state, warm_start, device, dtype, logger
         As in :class:`~torchcgmm.CurvedGaussianMixture`.
 
     Attributes
@@ -78,6 +78,7 @@ class FuzzyGaussianMixture(BaseMixture):
 
     _parameter_constraints = {
         **BaseMixture._parameter_constraints,
+        "logger": BaseMixture._logger_constraint,
         "fuzziness": [NONE, Interval(Real, 1.0, None, closed="neither")],
         "curvature_threshold": [Interval(Real, 0.0, None, closed="left")],
         "n_iter_no_change": [NONE, Interval(Integral, 1, None, closed="left")],
@@ -101,6 +102,7 @@ class FuzzyGaussianMixture(BaseMixture):
         warm_start=False,
         device=None,
         dtype=None,
+        logger=None,
     ):
         self.n_components = n_components
         self.fuzziness = fuzziness
@@ -115,6 +117,7 @@ class FuzzyGaussianMixture(BaseMixture):
         self.warm_start = warm_start
         self.device = device
         self.dtype = dtype
+        self.logger = logger
 
     def _use_features(self, n_features: int) -> bool:
         return False

@@ -75,6 +75,9 @@ class GaussianMixture(BaseMixture):
         Compute device; None follows a tensor input, else the CPU.
     dtype : None, "float32" or "float64"
         Compute dtype; None is float64 on the CPU and float32 on an accelerator.
+    logger : None or torchcgmm.viz.RerunLogger
+        Receives the log-likelihood after every EM iteration and every ``partial_fit`` call
+        (nothing is computed for it when None).
 
     Attributes
     ----------
@@ -105,6 +108,7 @@ class GaussianMixture(BaseMixture):
 
     _parameter_constraints = {
         **BaseMixture._parameter_constraints,
+        "logger": BaseMixture._logger_constraint,
         "covariance_type": [Options(frozenset({"full", "diag"}))],
         "weights_init": [ARRAY_LIKE, NONE],
         "means_init": [ARRAY_LIKE, NONE],
@@ -130,6 +134,7 @@ class GaussianMixture(BaseMixture):
         warm_start=False,
         device=None,
         dtype=None,
+        logger=None,
     ):
         self.n_components = n_components
         self.covariance_type = covariance_type
@@ -145,6 +150,7 @@ class GaussianMixture(BaseMixture):
         self.warm_start = warm_start
         self.device = device
         self.dtype = dtype
+        self.logger = logger
 
     # ------------------------------------------------------------------ steps
 

@@ -244,6 +244,18 @@ def segment(recording: Recording) -> list[slice]:
 
 
 def demonstrations(recording: Recording, config: ViveConfig | None = None) -> list[np.ndarray]:
-    """The 10-D state trajectories ``(T_i, 10)`` of every trigger-delimited demonstration."""
+    """The 10-D state trajectories ``(T_i, 10)`` of every trigger-delimited demonstration.
+
+    Each demo's quaternions are continuous in time and signed so that its first one has
+    ``w ≥ 0``: demos of a skill then share a hemisphere, whatever came before them in the
+    session (without this, averaging or regressing quaternions across demos can cancel them:
+    measured on the screwing skill, a regressed quaternion of norm 0.002).
+    """
     states, _ = arm_states(recording, config)
-    return [states[s] for s in segment(recording)]
+    demos = []
+    for part in segment(recording):
+        demo = states[part].copy()
+        if demo[0, 3] < 0:
+            demo[:, 3:7] *= -1.0
+        demos.append(demo)
+    return demos

@@ -1,0 +1,2 @@
+# GMM-GPR baseline: a GP on the mixture's means.
+_target_: torchcgmm.GMMGPR

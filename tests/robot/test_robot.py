@@ -1,0 +1,395 @@
+"""Sawyer model, null-space IK, retargeting and trajectory export (thesis Alg. 6, Table 8.1)."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("pytorch_kinematics")
+
+from torchcgmm.kernels.kinematics import (  # noqa: E402
+    damped_pseudo_inverse,
+    interpolate_configurations,
+    null_space_projector,
+    quaternion_to_rotation,
+    rotation_error,
+    rotation_to_quaternion,
+)
+from torchcgmm.robot import (  # noqa: E402
+    DH_TABLE,
+    JOINT_NAMES,
+    ROBOT_LOWER,
+    ROBOT_UPPER,
+    URDF_PATH,
+    JointTrajectory,
+    NullSpaceIK,
+    Retargeting,
+    Sawyer,
+    UnreachableTargetWarning,
+    dh_to_robot,
+    robot_to_dh,
+    sawyer_urdf,
+)
+
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+def dh_reference(q):
+    """Independent forward kinematics: the DH product written out with numpy."""
+    T = np.eye(4)
+    frames = [T]
+    for (a, alpha, d, offset), angle in zip(DH_TABLE, q):
+        c, s = math.cos(angle + offset), math.sin(angle + offset)
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        T = T @ np.array([[c, -s * ca, s * sa, a * c], [s, c * ca, -c * sa, a * s], [0, sa, ca, d], [0, 0, 0, 1]])
+        frames.append(T)
+    return frames
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return Sawyer()
+
+
+def random_configurations(robot, n, seed=0, spread=1.0):
+    generator = torch.Generator().manual_seed(seed)
+    q = robot.neutral + spread * (torch.rand(n, 7, generator=generator, dtype=robot.dtype) - 0.5) * 2
+    return torch.minimum(torch.maximum(q, robot.lower + 0.05), robot.upper - 0.05)
+
+
+def targets_of(robot, q):
+    T, p_w = robot.fk(q)
+    return T[..., :3, 3], rotation_to_quaternion(T[..., :3, :3]), p_w
+
+
+# ---------------------------------------------------------------------------- model
+def test_shipped_urdf_is_the_generated_one():
+    assert URDF_PATH.read_text() == sawyer_urdf()
+    robot = Sawyer(urdf=URDF_PATH)
+    q = torch.tensor([0.1, -1.2, 0.3, 2.0, -0.4, 3.5, 0.7], dtype=torch.float64)
+    assert torch.allclose(robot.fk(q)[0], Sawyer().fk(q)[0])
+
+
+@pytest.mark.parametrize("q", [np.zeros(7), np.array([0.3, -1.0, 0.5, 2.2, -0.7, 3.0, 1.1]),
+                               np.array([-2.0, -2.5, 1.5, 1.0, 2.0, 1.0, -3.0])])
+def test_fk_matches_an_independent_dh_product(robot, q):
+    T_ee, p_elbow = robot.fk(torch.as_tensor(q))
+    frames = dh_reference(q)
+    np.testing.assert_allclose(T_ee.numpy(), frames[7], atol=1e-7)  # pytorch-kinematics: ~5e-9
+    np.testing.assert_allclose(p_elbow.numpy(), frames[3][:3, 3], atol=1e-7)
+
+
+def test_known_configuration_by_hand(robot):
+    # All DH angles zero: each Rx(-π/2) makes z_{i+1} = y_i and y_{i+1} = -z_i, so the z axes run
+    # Z, Y, -Z, -Y, Z, Y, -Z and d_{i+1} is laid along z_i; a_1 = 0.081 lies along X.
+    T_ee, p_elbow = robot.fk(torch.zeros(7, dtype=torch.float64))
+    np.testing.assert_allclose(p_elbow.numpy(), [0.081, 0.1925, -0.4], atol=1e-7)
+    np.testing.assert_allclose(T_ee[:3, 3].numpy(), [0.081, 0.1925 - 0.1685 + 0.1363, -0.4 + 0.4 - 0.13375],
+                               atol=1e-7)
+    np.testing.assert_allclose(T_ee[:3, 2].numpy(), [0.0, 0.0, -1.0], atol=1e-7)
+
+
+def test_elbow_depends_on_the_first_three_joints_only(robot):
+    q = random_configurations(robot, 5)
+    moved = q.clone()
+    moved[:, 3:] += 0.5
+    assert torch.allclose(robot.fk(q)[1], robot.fk(moved)[1])
+
+
+def test_jacobians_match_finite_differences(robot):
+    q = random_configurations(robot, 3, seed=1)
+    T, J_E, p_w, J_W = robot.jacobians(q)
+    assert J_E.shape == (3, 6, 7) and J_W.shape == (3, 3, 7)
+    assert torch.all(J_W[..., 3:] == 0)
+    h = 1e-6
+    for j in range(7):
+        dq = torch.zeros(7, dtype=q.dtype)
+        dq[j] = h
+        T_plus, p_plus = robot.fk(q + dq)
+        T_minus, p_minus = robot.fk(q - dq)
+        torch.testing.assert_close((T_plus[:, :3, 3] - T_minus[:, :3, 3]) / (2 * h), J_E[:, :3, j], atol=1e-7, rtol=0)
+        torch.testing.assert_close((p_plus - p_minus) / (2 * h), J_W[:, :, j], atol=1e-7, rtol=0)
+        omega = rotation_error(T_plus[:, :3, :3], T_minus[:, :3, :3]) / (2 * h)
+        torch.testing.assert_close(omega, J_E[:, 3:, j], atol=1e-6, rtol=0)
+
+
+def test_batch_shapes(robot):
+    q = random_configurations(robot, 6).reshape(2, 3, 7)
+    T, p = robot.fk(q)
+    assert T.shape == (2, 3, 4, 4) and p.shape == (2, 3, 3)
+    assert robot.joint_positions(q).shape == (2, 3, 9, 3)
+    np.testing.assert_allclose(robot.joint_positions(q)[..., -1, :].numpy(), T[..., :3, 3].numpy(), atol=1e-12)
+
+
+def test_joint_convention_round_trip_and_limits():
+    q = np.random.default_rng(0).uniform(-2, 2, (10, 7))
+    np.testing.assert_allclose(dh_to_robot(robot_to_dh(q)), q, atol=1e-12)
+    assert torch.allclose(dh_to_robot(robot_to_dh(torch.as_tensor(q))), torch.as_tensor(q))
+    robot = Sawyer()
+    # The mapped limits are the robot's own, e.g. DH joint 4 (robot right_j3) is π − q3.
+    assert robot.lower[3].item() == pytest.approx(math.pi - ROBOT_UPPER[3])
+    assert robot.upper[1].item() == pytest.approx(ROBOT_UPPER[1] - math.pi / 2)
+    assert bool(robot.within_limits(robot.neutral))
+    assert not bool(robot.within_limits(torch.zeros(7, dtype=torch.float64)))  # the thesis's φ = 0
+
+
+def test_bad_inputs(robot):
+    with pytest.raises(ValueError, match=r"shape \(\.\.\., 7\)"):
+        robot.fk(torch.zeros(6))
+    with pytest.raises(ValueError, match="NaN"):
+        robot.fk(torch.full((7,), float("nan")))
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        Sawyer(urdf="missing.urdf")
+    with pytest.raises(ValueError, match="dh_base"):
+        Sawyer(urdf='<robot name="x"><link name="a"/></robot>')
+    with pytest.raises(ValueError, match="zero θ offsets"):
+        sawyer_urdf([(0, 0, 0, 0.1)] * 7)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_dtype_and_device_parity(device):
+    q = random_configurations(Sawyer(), 4, seed=3)
+    T64, p64 = Sawyer(dtype=torch.float64, device=device).fk(q)
+    T32, p32 = Sawyer(dtype=torch.float32, device=device).fk(q)
+    assert T32.dtype == torch.float32 and T32.device.type == device
+    torch.testing.assert_close(T32.double().cpu(), T64.cpu(), atol=1e-5, rtol=0)
+    torch.testing.assert_close(p32.double().cpu(), p64.cpu(), atol=1e-5, rtol=0)
+
+
+# ---------------------------------------------------------------------------- kernels
+def test_quaternion_round_trip_including_half_turns():
+    generator = torch.Generator().manual_seed(0)
+    q = torch.randn(500, 4, generator=generator, dtype=torch.float64)
+    q = torch.cat([q, torch.tensor([[0.0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [1, 0, 0, 0]], dtype=torch.float64)])
+    q = q / q.norm(dim=-1, keepdim=True)
+    q = torch.where(q[:, :1] < 0, -q, q)
+    back = rotation_to_quaternion(quaternion_to_rotation(q))
+    assert torch.allclose(torch.minimum((back - q).abs().amax(-1), (back + q).abs().amax(-1)),
+                          torch.zeros(len(q), dtype=torch.float64), atol=1e-12)
+
+
+def test_rotation_error_is_the_axis_angle():
+    axis = torch.tensor([0.0, 0.6, 0.8], dtype=torch.float64)
+    for angle in (1e-9, 0.3, 3.0):
+        half = torch.tensor(angle / 2, dtype=torch.float64)
+        quat = torch.cat([half.cos()[None], half.sin() * axis])
+        error = rotation_error(quaternion_to_rotation(quat), torch.eye(3, dtype=torch.float64))
+        torch.testing.assert_close(error, angle * axis, atol=1e-12, rtol=0)
+
+
+def test_null_space_projector_is_exact_and_matches_svd():
+    generator = torch.Generator().manual_seed(0)
+    J = torch.randn(20, 6, 7, generator=generator, dtype=torch.float64)
+    P = null_space_projector(J)
+    assert torch.allclose(J @ P, torch.zeros_like(J @ P), atol=1e-12)
+    assert torch.allclose(P @ P, P, atol=1e-12)
+    pinv = torch.linalg.pinv(J)
+    assert torch.allclose(P, torch.eye(7, dtype=torch.float64) - pinv @ J, atol=1e-10)
+    # The SVD branch (two redundant directions) agrees with the pseudo-inverse too.
+    J5 = J[:, :5]
+    assert torch.allclose(null_space_projector(J5), torch.eye(7, dtype=torch.float64) - torch.linalg.pinv(J5) @ J5,
+                          atol=1e-10)
+    # A rank-deficient J has no defined redundant direction: projector 0, never NaN.
+    singular = J.clone()
+    singular[:, 5] = singular[:, 4]
+    assert torch.all(null_space_projector(singular).abs() < 1e-6)
+
+
+def test_damped_pseudo_inverse():
+    generator = torch.Generator().manual_seed(1)
+    J = torch.randn(8, 3, 7, generator=generator, dtype=torch.float64)
+    assert torch.allclose(damped_pseudo_inverse(J, 0.0), torch.linalg.pinv(J), atol=1e-9)
+    rank_one = J[:, :1].expand(8, 3, 7)
+    assert torch.isfinite(damped_pseudo_inverse(rank_one, 0.0)).all()
+
+
+def test_interpolation_hits_the_known_steps():
+    known = torch.arange(3 * 7, dtype=torch.float64).reshape(1, 3, 7)
+    index = torch.tensor([0, 4, 6])
+    full = interpolate_configurations(known, index, 7)
+    torch.testing.assert_close(full[:, index], known)
+    torch.testing.assert_close(full[0, 2], 0.5 * (known[0, 0] + known[0, 1]))
+
+
+# ---------------------------------------------------------------------------- IK
+def test_ik_reaches_fk_targets_from_the_neutral_pose(robot):
+    q_true = random_configurations(robot, 60, seed=4, spread=0.8)
+    position, quaternion, elbow = targets_of(robot, q_true)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UnreachableTargetWarning)
+        result = NullSpaceIK(robot).solve(position[:, None], quaternion[:, None], elbow[:, None])
+    assert result.position_error.max() <= 1e-4
+    assert result.orientation_error.norm(dim=-1).max() <= 1e-3
+    assert bool(result.converged.all())
+    # The elbow distance has local minima along the self-motion; from far away most reach 0.
+    assert (result.elbow_error <= 1e-3).float().mean() >= 0.8
+
+
+def test_ik_recovers_fk_targets_from_a_warm_start(robot):
+    q_true = random_configurations(robot, 60, seed=4, spread=0.8)
+    position, quaternion, elbow = targets_of(robot, q_true)
+    generator = torch.Generator().manual_seed(9)
+    start = q_true + 0.2 * (torch.rand(q_true.shape, generator=generator, dtype=q_true.dtype) - 0.5)
+    start = torch.minimum(torch.maximum(start, robot.lower), robot.upper)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UnreachableTargetWarning)
+        result = NullSpaceIK(robot).solve(position[:, None], quaternion[:, None], elbow[:, None], q0=start)
+    assert result.q.shape == (60, 1, 7) and result.orientation_error.shape == (60, 1, 3)
+    assert result.position_error.max() <= 1e-4
+    assert result.orientation_error.norm(dim=-1).max() <= 1e-3
+    assert result.elbow_error.max() <= 1e-3
+    assert bool(result.converged.all())
+
+
+def smooth_trajectories(robot, B=3, T=41, seed=0):
+    generator = torch.Generator().manual_seed(seed)
+    t = torch.linspace(0, 1, T, dtype=robot.dtype)
+    amplitude = 0.4 * torch.rand(B, 1, 7, generator=generator, dtype=robot.dtype)
+    phase = 6.28 * torch.rand(B, 1, 7, generator=generator, dtype=robot.dtype)
+    q = robot.neutral + amplitude * torch.sin(2 * math.pi * t[None, :, None] + phase)
+    return torch.minimum(torch.maximum(q, robot.lower), robot.upper)
+
+
+def test_parallel_time_steps_equal_the_sequential_algorithm(robot):
+    q_true = smooth_trajectories(robot)
+    targets = targets_of(robot, q_true)
+    parallel = NullSpaceIK(robot, coarse_stride=8).solve(*targets, q0=q_true[:, 0])
+    sequential = NullSpaceIK(robot, coarse_stride=1).solve(*targets, q0=q_true[:, 0])
+    assert torch.allclose(parallel.q, sequential.q, atol=1e-5)
+    assert torch.allclose(parallel.q, q_true, atol=1e-4)
+    true_step = (q_true[:, 1:] - q_true[:, :-1]).abs().amax(dim=(1, 2))
+    assert torch.all(parallel.max_joint_step <= true_step + 1e-4)  # a continuous joint path
+
+
+def test_null_space_term_lowers_the_elbow_error(robot):
+    q_true = random_configurations(robot, 40, seed=5, spread=0.8)
+    position, quaternion, elbow = targets_of(robot, q_true)
+    args = (position[:, None], quaternion[:, None], elbow[:, None])
+    plain = NullSpaceIK(robot, null_space=False).solve(*args)
+    human = NullSpaceIK(robot).solve(*args)
+    assert human.elbow_error.mean() < 0.1 * plain.elbow_error.mean()
+    assert human.position_error.max() <= 1e-4 and plain.position_error.max() <= 1e-4
+
+
+def test_joint_limits_are_respected(robot):
+    # Targets made with joint 2 beyond its limit: the solver must stay inside.
+    q = robot.neutral.clone().expand(8, 7).clone()
+    q[:, 1] = robot.upper[1] + torch.linspace(0.1, 0.8, 8, dtype=q.dtype)
+    position, quaternion, elbow = targets_of(robot, q)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnreachableTargetWarning)
+        result = NullSpaceIK(robot).solve(position[:, None], quaternion[:, None], elbow[:, None])
+        unlimited = NullSpaceIK(robot, joint_limits=False).solve(position[:, None], quaternion[:, None],
+                                                                 elbow[:, None])
+    assert bool(robot.within_limits(result.q).all())
+    assert not bool(robot.within_limits(unlimited.q).all())
+
+
+def test_unreachable_target_warns_and_stays_finite(robot):
+    position = torch.tensor([[[3.0, 0.0, 0.0], [0.5, 0.2, 0.0]]], dtype=torch.float64)
+    quaternion = torch.tensor([[[1.0, 0, 0, 0], [1.0, 0, 0, 0]]], dtype=torch.float64)
+    elbow = torch.zeros(1, 2, 3, dtype=torch.float64)
+    with pytest.warns(UnreachableTargetWarning, match="not reached"):
+        result = NullSpaceIK(robot, max_iter=30).solve(position, quaternion, elbow)
+    for tensor in (result.q, result.position_error, result.orientation_error, result.elbow_error):
+        assert torch.isfinite(tensor).all()
+    assert not bool(result.converged[0, 0])
+    assert bool(robot.within_limits(result.q).all())
+
+
+def test_float32_float64_parity():
+    robot64, robot32 = Sawyer(dtype=torch.float64), Sawyer(dtype=torch.float32)
+    q_true = smooth_trajectories(robot64, B=2, T=11)
+    targets = targets_of(robot64, q_true)
+    result64 = NullSpaceIK(robot64).solve(*targets, q0=q_true[:, 0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnreachableTargetWarning)
+        result32 = NullSpaceIK(robot32, tol=1e-5, position_tolerance=1e-3, orientation_tolerance=1e-2).solve(
+            *targets, q0=q_true[:, 0])
+    assert result32.q.dtype == torch.float32
+    # float32 stops earlier along the self-motion; the poses reached agree.
+    T32, p32 = robot64.fk(result32.q.double())
+    T64, p64 = robot64.fk(result64.q)
+    assert (T32[..., :3, 3] - T64[..., :3, 3]).norm(dim=-1).max() < 1e-4
+    assert (p32 - p64).norm(dim=-1).max() < 5e-3
+    assert torch.isfinite(result32.q).all()
+
+
+def test_trace_converges_like_fig_8_12(robot):
+    q_true = random_configurations(robot, 3, seed=6, spread=0.5)
+    trace = NullSpaceIK(robot, step_size=0.2).trace(*targets_of(robot, q_true), n_iter=120)
+    assert trace["position_error"].shape == (121, 3) and trace["orientation_error"].shape == (121, 3, 3)
+    assert torch.all(trace["position_error"][-1] < 1e-4)
+    assert torch.all(trace["position_error"][-1] < trace["position_error"][0])
+
+
+def test_ik_bad_inputs(robot):
+    ik = NullSpaceIK(robot)
+    good = (torch.zeros(1, 2, 3), torch.tensor([[[1.0, 0, 0, 0]] * 2]), torch.zeros(1, 2, 3))
+    with pytest.raises(ValueError, match=r"ee_pos must have shape \(B, T, 3\)"):
+        ik.solve(torch.zeros(2, 3), *good[1:])
+    with pytest.raises(ValueError, match="share"):
+        ik.solve(good[0], good[1], torch.zeros(1, 3, 3))
+    with pytest.raises(ValueError, match="NaN"):
+        ik.solve(torch.full((1, 2, 3), float("nan")), *good[1:])
+    with pytest.raises(ValueError, match="zero quaternion"):
+        ik.solve(good[0], torch.zeros(1, 2, 4), good[2])
+    with pytest.raises(ValueError, match="outside the joint limits"):
+        ik.solve(*good, q0=torch.zeros(7))
+    with pytest.raises(ValueError, match=r"q0 must have shape"):
+        ik.solve(*good, q0=torch.zeros(3))
+    with pytest.raises(ValueError, match="The 'null_damping' parameter of NullSpaceIK must be a float in the range"):
+        NullSpaceIK(robot, null_damping=0.0).solve(*good)
+    with pytest.raises(ValueError, match="The 'robot' parameter of NullSpaceIK must be None or an instance of"):
+        NullSpaceIK("sawyer").solve(*good)
+
+
+# ---------------------------------------------------------------------------- retargeting and export
+def test_retargeting_maps_openvr_axes_and_scale():
+    states = np.zeros((1, 2, 10))
+    states[..., 0:3] = [0.0, 0.1, -0.5]  # 0.5 m forward, 0.1 m up (OpenVR)
+    states[..., 3] = 1.0
+    states[..., 7:10] = [0.2, 0.0, 0.0]  # 0.2 m right
+    ee_pos, ee_quat, elbow = Retargeting(scale=2.0, offset=(0.0, 0.0, 0.1))(states)
+    np.testing.assert_allclose(ee_pos[0, 0].numpy(), [1.0, 0.0, 0.3])
+    np.testing.assert_allclose(elbow[0, 0].numpy(), [0.0, -0.4, 0.1])
+    np.testing.assert_allclose(quaternion_to_rotation(ee_quat[0, 0]).numpy(), np.array(Retargeting().rotation),
+                               atol=1e-12)
+    back = Retargeting(scale=2.0, offset=(0.0, 0.0, 0.1)).inverse_positions(ee_pos)
+    np.testing.assert_allclose(back.numpy(), states[..., :3], atol=1e-12)
+    with pytest.raises(ValueError, match=r"shape \(\.\.\., T, 10\)"):
+        Retargeting()(np.zeros((3, 9)))
+    with pytest.raises(ValueError, match="rotation matrix"):
+        Retargeting(rotation=np.eye(3) * 2)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".json"])
+def test_joint_trajectory_round_trip(tmp_path, suffix, robot):
+    q_dh = smooth_trajectories(robot, B=1, T=20)[0]
+    trajectory = JointTrajectory.from_dh(q_dh, np.arange(20) / 60)
+    assert trajectory.joint_names == JOINT_NAMES
+    assert np.all(trajectory.positions >= np.array(ROBOT_LOWER)) and np.all(trajectory.positions <= np.array(ROBOT_UPPER))
+    path = trajectory.save(tmp_path / f"trajectory{suffix}")
+    loaded = JointTrajectory.load(path)
+    np.testing.assert_array_equal(loaded.positions, trajectory.positions)
+    np.testing.assert_array_equal(loaded.times, trajectory.times)
+    np.testing.assert_allclose(loaded.to_dh(), q_dh.numpy(), atol=1e-12)
+
+
+def test_joint_trajectory_bad_files(tmp_path, robot):
+    with pytest.raises(ValueError, match="strictly increasing"):
+        JointTrajectory.from_dh(robot.neutral.expand(3, 7), [0.0, 0.0, 1.0])
+    with pytest.raises(ValueError, match="outside the robot's limits"):
+        JointTrajectory(np.arange(2.0), np.full((2, 7), 5.0)).validate()
+    (tmp_path / "bad.csv").write_text("time,right_j0\n0.0,abc\n")
+    with pytest.raises(ValueError, match="not a joint trajectory"):
+        JointTrajectory.load(tmp_path / "bad.csv")
+    (tmp_path / "names.json").write_text('{"joint_names": ["a"], "points": [{"positions": [0.0], "time_from_start": 0}]}')
+    with pytest.raises(ValueError, match="joint_names must be"):
+        JointTrajectory.load(tmp_path / "names.json")
+    with pytest.raises(ValueError, match="unknown trajectory format|Unknown trajectory format"):
+        JointTrajectory.from_dh(robot.neutral.expand(2, 7), [0.0, 1.0]).save(tmp_path / "t.txt")

@@ -1,0 +1,306 @@
+"""The Sawyer's kinematic model from the thesis's Denavit–Hartenberg table (Table 8.1; SPEC §8).
+
+The model is a URDF generated from the DH table by :func:`sawyer_urdf` (the copy shipped as
+``assets/sawyer_dh.urdf`` is this function's output, checked by the tests) and loaded with
+pytorch-kinematics, which gives the batched forward kinematics and Jacobians; nothing here
+multiplies DH matrices by hand.
+
+Frames. Standard DH: link ``i`` is ``Rz(θ_i) · Tz(d_i) · Tx(a_i) · Rx(α_i)``. The base frame has z
+up and its origin on joint 1's axis at the height of joint 2 (``d_1 = 0``: the thesis moves the
+world origin there, 0.317 m above the real robot's base). The URDF link ``dh_link{i}`` is the frame
+after joint ``i`` rotated; joint ``i + 1`` sits at ``dh_link{i}``'s DH offset. ``W``, the point the
+human elbow is mapped onto, is joint 4's origin (frame 3 of the DH chain; it depends on joints 1–3
+only), and ``dh_ee`` is the flange frame after link 7.
+
+Joint angles. The DH angles relate to the robot's own (``right_j0`` … ``right_j6``) as
+``q_dh = [q0, q1 − π/2, q2, π − q3, q4, q5 + π, q6]`` (measured against the kinematic joints of
+Rethink Robotics' ``sawyer_base.urdf.xacro``: over 200 random configurations the DH hand position
+is within 0.75 mm of the real arm's on average, and the hand frame differs by a constant rotation
+about the flange axis; every other offset/sign choice misses by ≥ 14 cm). The robot's joint
+limits are mapped into the DH convention with it, so some DH intervals exclude 0: the thesis's
+start ``φ = 0`` is outside the real robot's range, and :data:`NEUTRAL` (Intera's neutral pose)
+is the default start instead.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .._device import resolve_device, resolve_dtype
+
+#: Table 8.1: (a, α, d, θ-offset) per link, metres and radians.
+DH_TABLE = (
+    (0.081, -math.pi / 2, 0.0, 0.0),
+    (0.0, -math.pi / 2, 0.1925, 0.0),
+    (0.0, -math.pi / 2, 0.4, 0.0),
+    (0.0, -math.pi / 2, 0.1685, 0.0),
+    (0.0, -math.pi / 2, 0.4, 0.0),
+    (0.0, -math.pi / 2, 0.1363, 0.0),
+    (0.0, 0.0, 0.13375, 0.0),
+)
+JOINT_NAMES = tuple(f"right_j{i}" for i in range(7))
+#: The real robot's limits, robot convention (radians), from Rethink's sawyer_description.
+ROBOT_LOWER = (-3.0503, -3.8095, -3.0426, -3.0439, -2.9761, -2.9761, -4.7124)
+ROBOT_UPPER = (3.0503, 2.2736, 3.0426, 3.0439, 2.9761, 2.9761, 4.7124)
+#: Intera's neutral pose, robot convention.
+NEUTRAL_ROBOT = (0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161)
+_SIGN = np.array([1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0])
+_OFFSET = np.array([0.0, -math.pi / 2, 0.0, math.pi, 0.0, math.pi, 0.0])
+#: Shipped copy of :func:`sawyer_urdf`'s output.
+URDF_PATH = Path(__file__).resolve().parents[2] / "assets" / "sawyer_dh.urdf"
+
+
+def robot_to_dh(q_robot):
+    """DH joint angles from the robot's (``q_dh = sign · q_robot + offset``).
+
+    Parameters
+    ----------
+    q_robot : array-like or torch.Tensor of shape (..., 7)
+
+    Returns
+    -------
+    Same type and shape.
+    """
+    if isinstance(q_robot, torch.Tensor):
+        sign = torch.as_tensor(_SIGN, dtype=q_robot.dtype, device=q_robot.device)
+        return q_robot * sign + torch.as_tensor(_OFFSET, dtype=q_robot.dtype, device=q_robot.device)
+    return np.asarray(q_robot, dtype=float) * _SIGN + _OFFSET
+
+
+def dh_to_robot(q_dh):
+    """The robot's joint angles from DH ones (inverse of :func:`robot_to_dh`).
+
+    Parameters
+    ----------
+    q_dh : array-like or torch.Tensor of shape (..., 7)
+
+    Returns
+    -------
+    Same type and shape.
+    """
+    if isinstance(q_dh, torch.Tensor):
+        sign = torch.as_tensor(_SIGN, dtype=q_dh.dtype, device=q_dh.device)
+        return (q_dh - torch.as_tensor(_OFFSET, dtype=q_dh.dtype, device=q_dh.device)) * sign
+    return (np.asarray(q_dh, dtype=float) - _OFFSET) * _SIGN
+
+
+def dh_limits():
+    """Joint limits in the DH convention.
+
+    Returns
+    -------
+    lower, upper : ndarray of shape (7,)
+    """
+    a, b = robot_to_dh(np.array(ROBOT_LOWER)), robot_to_dh(np.array(ROBOT_UPPER))
+    return np.minimum(a, b), np.maximum(a, b)
+
+
+#: Intera's neutral pose in the DH convention: the default first configuration of the IK.
+NEUTRAL = tuple(float(v) for v in robot_to_dh(np.array(NEUTRAL_ROBOT)))
+
+
+def sawyer_urdf(dh_table=DH_TABLE) -> str:
+    """A URDF of the serial chain described by a standard DH table, with the mapped limits.
+
+    Parameters
+    ----------
+    dh_table : sequence of 7 tuples (a, α, d, θ-offset)
+
+    Returns
+    -------
+    str
+        Links ``dh_base``, ``dh_link1`` … ``dh_link7`` (after each joint's rotation) and ``dh_ee``;
+        revolute joints ``dh_j1`` … ``dh_j7`` about z.
+    """
+    if any(row[3] != 0 for row in dh_table):
+        raise ValueError("sawyer_urdf supports zero θ offsets only; fold the offsets into the joint angles.")
+    lower, upper = dh_limits()
+    lines = ['<?xml version="1.0"?>',
+             "<!-- Generated by torchcgmm.robot.sawyer_urdf from the thesis's Table 8.1; do not edit. -->",
+             '<robot name="sawyer_dh">', '  <link name="dh_base"/>']
+    previous = (0.0, 0.0, 0.0, 0.0)  # the base frame carries no offset
+    parent = "dh_base"
+    for i, row in enumerate(dh_table, start=1):
+        a, alpha, d, _ = previous
+        lines += [
+            f'  <link name="dh_link{i}"/>',
+            f'  <joint name="dh_j{i}" type="revolute">',
+            f'    <parent link="{parent}"/>',
+            f'    <child link="dh_link{i}"/>',
+            f'    <origin xyz="{a!r} 0 {d!r}" rpy="{alpha!r} 0 0"/>',
+            '    <axis xyz="0 0 1"/>',
+            f'    <limit lower="{float(lower[i - 1])!r}" upper="{float(upper[i - 1])!r}" effort="1" velocity="1"/>',
+            "  </joint>",
+        ]
+        previous, parent = row, f"dh_link{i}"
+    a, alpha, d, _ = previous
+    lines += ['  <link name="dh_ee"/>', '  <joint name="dh_flange" type="fixed">', f'    <parent link="{parent}"/>',
+              '    <child link="dh_ee"/>', f'    <origin xyz="{a!r} 0 {d!r}" rpy="{alpha!r} 0 0"/>', "  </joint>",
+              "</robot>", ""]
+    return "\n".join(lines)
+
+
+def _pytorch_kinematics():
+    try:
+        import pytorch_kinematics
+    except ImportError as exc:  # pragma: no cover - exercised only without the extra
+        raise ImportError(
+            "torchcgmm.robot needs pytorch-kinematics: pip install 'torchcgmm[robot]' "
+            "(or pip install pytorch-kinematics)."
+        ) from exc
+    return pytorch_kinematics
+
+
+class Sawyer:
+    """The Sawyer arm of Table 8.1 with batched kinematics from pytorch-kinematics.
+
+    Parameters
+    ----------
+    dtype : None, str or torch.dtype
+        ``None``: float64 on the CPU, float32 on an accelerator (the library's rule).
+    device : None, str or torch.device
+    urdf : None, str or path
+        ``None`` builds the model from :data:`DH_TABLE` (identical to ``assets/sawyer_dh.urdf``);
+        a path or URDF text must name the links ``dh_base``, ``dh_link4`` and ``dh_ee``.
+
+    Attributes
+    ----------
+    lower, upper : torch.Tensor of shape (7,)
+        Joint limits, DH convention.
+    neutral : torch.Tensor of shape (7,)
+        Intera's neutral pose, DH convention.
+    joint_names : tuple of str
+        The robot's names, ``right_j0`` … ``right_j6``.
+
+    Examples
+    --------
+    >>> robot = Sawyer()
+    >>> T_ee, p_elbow = robot.fk(robot.neutral)
+    >>> T_ee.shape, p_elbow.shape
+    (torch.Size([4, 4]), torch.Size([3]))
+    """
+
+    n_joints = 7
+    joint_names = JOINT_NAMES
+
+    def __init__(self, dtype=None, device=None, urdf=None):
+        pk = _pytorch_kinematics()
+        self.device = resolve_device(device)
+        self.dtype = resolve_dtype(dtype, self.device)
+        if urdf is None:
+            text = sawyer_urdf()
+        elif isinstance(urdf, (str, Path)) and Path(str(urdf)).suffix == ".urdf":
+            path = Path(urdf)
+            if not path.is_file():
+                raise FileNotFoundError(f"URDF file {str(path)!r} does not exist.")
+            text = path.read_text()
+        else:
+            text = str(urdf)
+        try:
+            self._ee_chain = pk.build_serial_chain_from_urdf(text, "dh_ee", "dh_base")
+            self._elbow_chain = pk.build_serial_chain_from_urdf(text, "dh_link4", "dh_base")
+        except Exception as exc:
+            raise ValueError(
+                "The URDF must describe a serial chain with links 'dh_base', 'dh_link4' and 'dh_ee' "
+                f"(as sawyer_urdf() writes): {exc}"
+            ) from exc
+        if len(self._ee_chain.get_joint_parameter_names()) != 7:
+            raise ValueError("The URDF's chain from 'dh_base' to 'dh_ee' must have 7 revolute joints.")
+        self._ee_chain = self._ee_chain.to(dtype=self.dtype, device=self.device)
+        self._elbow_chain = self._elbow_chain.to(dtype=self.dtype, device=self.device)
+        lower, upper = self._ee_chain.get_joint_limits()
+        self.lower = torch.as_tensor(lower, dtype=self.dtype, device=self.device)
+        self.upper = torch.as_tensor(upper, dtype=self.dtype, device=self.device)
+        self.neutral = torch.as_tensor(NEUTRAL, dtype=self.dtype, device=self.device)
+
+    def __repr__(self) -> str:
+        return f"Sawyer(dtype={self.dtype}, device={self.device})"
+
+    def to(self, dtype=None, device=None) -> "Sawyer":
+        """Move the model (a new object; this one is unchanged)."""
+        return Sawyer(dtype=self.dtype if dtype is None else dtype, device=self.device if device is None else device)
+
+    def _flatten(self, q) -> tuple[torch.Tensor, tuple]:
+        q = torch.as_tensor(q, dtype=self.dtype, device=self.device)
+        if q.ndim == 0 or q.shape[-1] != 7:
+            raise ValueError(f"Joint angles must have shape (..., 7); got {tuple(q.shape)}.")
+        if not torch.isfinite(q).all():
+            raise ValueError("Joint angles contain NaN or infinity.")
+        return q.reshape(-1, 7), q.shape[:-1]
+
+    def fk(self, q):
+        """Forward kinematics of the flange and of joint 4's origin (``f_E``, ``f_W`` of Eq. 7.15).
+
+        Parameters
+        ----------
+        q : array-like or torch.Tensor of shape (..., 7)
+            DH joint angles.
+
+        Returns
+        -------
+        T_ee : torch.Tensor of shape (..., 4, 4)
+        p_elbow : torch.Tensor of shape (..., 3)
+        """
+        flat, batch = self._flatten(q)
+        T_ee = self._ee_chain.forward_kinematics(flat).get_matrix()
+        p_elbow = self._elbow_chain.forward_kinematics(flat[:, :4]).get_matrix()[:, :3, 3]
+        return T_ee.reshape(*batch, 4, 4), p_elbow.reshape(*batch, 3)
+
+    def jacobians(self, q):
+        """Poses and geometric Jacobians (base frame) of the flange and of joint 4's origin.
+
+        Parameters
+        ----------
+        q : array-like or torch.Tensor of shape (..., 7)
+
+        Returns
+        -------
+        T_ee : torch.Tensor of shape (..., 4, 4)
+        J_E : torch.Tensor of shape (..., 6, 7)
+            Linear rows first (Eq. 7.16).
+        p_elbow : torch.Tensor of shape (..., 3)
+        J_W : torch.Tensor of shape (..., 3, 7)
+            Linear Jacobian of joint 4's origin; columns 4–7 are zero (Eq. 7.18).
+        """
+        flat, batch = self._flatten(q)
+        J_E, T_ee = self._ee_chain.jacobian(flat, ret_eef_pose=True)
+        J_W4, T_W = self._elbow_chain.jacobian(flat[:, :4], ret_eef_pose=True)
+        J_W = torch.cat([J_W4[:, :3], J_W4.new_zeros(flat.shape[0], 3, 3)], dim=-1)
+        return (T_ee.reshape(*batch, 4, 4), J_E.reshape(*batch, 6, 7),
+                T_W[:, :3, 3].reshape(*batch, 3), J_W.reshape(*batch, 3, 7))
+
+    def joint_positions(self, q) -> torch.Tensor:
+        """Origins of the base, of every joint frame and of the flange: the skeleton to draw.
+
+        Parameters
+        ----------
+        q : array-like or torch.Tensor of shape (..., 7)
+
+        Returns
+        -------
+        torch.Tensor of shape (..., 9, 3)
+            Base, joints 1–7 (after rotation) and the flange.
+        """
+        flat, batch = self._flatten(q)
+        frames = self._ee_chain.forward_kinematics(flat, end_only=False)
+        names = ["dh_base"] + [f"dh_link{i}" for i in range(1, 8)] + ["dh_ee"]
+        points = torch.stack([frames[name].get_matrix()[:, :3, 3] for name in names], dim=1)
+        return points.reshape(*batch, 9, 3)
+
+    def within_limits(self, q, tolerance: float = 1e-9) -> torch.Tensor:
+        """Whether each configuration lies inside the joint limits.
+
+        Parameters
+        ----------
+        q : torch.Tensor of shape (..., 7)
+
+        Returns
+        -------
+        torch.Tensor of shape (...), bool
+        """
+        q = torch.as_tensor(q, dtype=self.dtype, device=self.device)
+        return ((q >= self.lower - tolerance) & (q <= self.upper + tolerance)).all(dim=-1)

@@ -166,3 +166,10 @@ def test_robot_reproduction_on_two_skills(tmp_path):
     assert (tmp_path / "docs" / "results" / "robot.md").read_text().count("\n| CI |") == 1  # Table 8.2 row
     assert (tmp_path / "docs" / "figures" / "robot_convergence.png").is_file()
     assert json.loads((tmp_path / "out" / "robot_results.json").read_text())["config"]["n_demos"] == 3
+
+
+def test_api_reference_is_current():
+    spec = importlib.util.spec_from_file_location("make_api", ROOT / "docs" / "make_api.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert (ROOT / "docs" / "api.md").read_text() == module.render(), "run: python docs/make_api.py"

@@ -267,7 +267,11 @@ class LifelongSkillLearner(BaseEstimator):
             members = [demo for demo, l in zip(demos, labels) if l == label]
             skill_aligner = clone(aligner).fit(members)
             aligned = skill_aligner.transform(members)
-            model = clone(mixture).fit(aligned.reshape(-1, aligned.shape[-1]))
+            model = clone(mixture)
+            logger = model.get_params().get("logger")
+            if logger is not None and hasattr(logger, "scoped"):  # each skill logs under its own path
+                model.set_params(logger=logger.scoped(f"skills/{label}"))
+            model.fit(aligned.reshape(-1, aligned.shape[-1]))
             self.skills_[label] = (skill_aligner, model)
         self.history_ = []
         return self

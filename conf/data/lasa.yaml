@@ -1,0 +1,8 @@
+# LASA handwriting shapes drawn as skills (real human paths, 7 demos each; SPEC §9).
+kind: lasa
+names: [GShape, Angle, Sshape, CShape, Worm]
+n_batch: 4
+time_step: 0.016666666666666666
+skills: null
+n_demos: null
+directory: null

@@ -1,0 +1,9 @@
+# Your own Vive recordings: <directory>/<skill name>/*.csv in the torchcgmm.perception format.
+#   python recipes/skill_transfer.py data=recordings data.directory=/path/to/recordings
+kind: recordings
+directory: ???
+n_batch: 5
+time_step: 0.016666666666666666
+skills: null
+names: null
+n_demos: null

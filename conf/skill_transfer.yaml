@@ -1,0 +1,20 @@
+# The main job: demonstrations -> perception -> DTW -> CGMM per skill -> recognition and
+# incremental learning -> CGMR -> Sawyer null-space IK -> metrics, every stage on Rerun.
+#   python recipes/skill_transfer.py
+#   python recipes/skill_transfer.py -m model=cgmm,gmm model.n_components=2,3,4
+#   python recipes/skill_transfer.py data=lasa logger=none
+#   python recipes/skill_transfer.py data=recordings data.directory=/path/to/my/recordings
+defaults:
+  - model: cgmm
+  - regression: auto
+  - data: synthetic_skills
+  - robot: sawyer
+  - logger: rerun_file
+  - _self_
+  - experiment: null
+
+model:
+  n_components: 4
+  max_iter: 60
+random_state: 0
+figures: true

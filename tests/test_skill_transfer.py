@@ -1,0 +1,133 @@
+"""The main job (recipes/skill_transfer.py): configs compose, bad configs fail before work, a tiny run
+leaves the .rrd / metrics / library / trajectories and the .rrd holds every stage."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+hydra = pytest.importorskip("hydra")
+pytest.importorskip("rerun")
+pytest.importorskip("pytorch_kinematics")
+from hydra import compose, initialize_config_dir  # noqa: E402
+from hydra.errors import ConfigCompositionException  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = str(ROOT / "conf")
+TINY = ["data.skills=[CI,PP]", "data.n_demos=4", "data.n_batch=3", "model.n_components=2", "model.max_iter=10"]
+
+
+def _recipe():
+    spec = importlib.util.spec_from_file_location("skill_transfer", ROOT / "recipes" / "skill_transfer.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _compose(overrides, config_name="skill_transfer"):
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        return compose(config_name=config_name, overrides=overrides)
+
+
+@pytest.mark.parametrize("group,options", [
+    ("model", ["cgmm", "cgmm_eo", "gmm", "fgmm"]),
+    ("regression", ["auto", "cgmr", "gmr", "gpr"]),
+    ("data", ["synthetic_skills", "lasa", "recordings"]),
+    ("robot", ["sawyer"]),
+    ("logger", ["rerun_file", "rerun_viewer", "none"]),
+])
+def test_every_group_option_composes(group, options):
+    for option in options:
+        cfg = _compose([f"{group}={option}"])
+        assert cfg[group] is not None
+
+
+@pytest.mark.parametrize("config_name,preset", [("density_benchmark", "ch4_density"), ("online_learning", "ch5_online"),
+                                                ("skill_transfer", "ch8_skills")])
+def test_experiment_presets_drive_their_recipes(config_name, preset):
+    cfg = _compose([f"experiment={preset}"], config_name)
+    if preset == "ch8_skills":
+        assert cfg.data.n_demos == 20 and cfg.data.n_batch == 10
+    if preset == "ch4_density":
+        assert list(cfg.n_components) == list(range(1, 11))
+
+
+def test_unknown_group_option_fails_at_composition():
+    with pytest.raises(ConfigCompositionException, match="model"):
+        _compose(["model=bayesian"])
+
+
+@pytest.mark.parametrize("overrides,message", [
+    (["model.n_components=0"], "The 'n_components' parameter of CurvedGaussianMixture must be an int in the range"),
+    (["model=gmm", "regression=cgmr"], "regression=CGMR needs a CurvedGaussianMixture model"),
+    (["model=fgmm"], "has no regressor"),
+    (["robot.ik.null_damping=0"], "The 'null_damping' parameter of NullSpaceIK"),
+    (["data=recordings", "data.directory=/nonexistent/recordings"], "is not a directory"),
+    (["data.n_batch=1"], "at least 2 demos"),
+    (["logger.kind=tensorboard"], "logger.kind='tensorboard' is unknown"),
+])
+def test_bad_configs_fail_before_any_work(tmp_path, overrides, message):
+    recipe = _recipe()
+    with pytest.raises(recipe.ConfigError, match=message):
+        recipe.run(_compose(overrides), tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_tiny_run_leaves_every_output_and_logs_every_stage(tmp_path):
+    from torchcgmm.pipeline import LifelongSkillLearner
+    from torchcgmm.robot import JointTrajectory
+    from torchcgmm.viz import read_rrd_entities
+
+    metrics = _recipe().run(_compose(TINY), tmp_path)
+    assert metrics["n_skills"] == 2 and metrics["n_new_demos"] == 2
+    assert metrics["recognition_accuracy"] == 1.0
+    for entry in metrics["skills"].values():
+        assert entry["ik_reached"] > 0.95 and entry["robot_hand_mm"] < 60
+    assert json.loads((tmp_path / "metrics.json").read_text())["skills"].keys() == {"CI", "PP"}
+    for name in ("recognition_scores.png", "hand_paths.png", "ik_errors.png"):
+        assert (tmp_path / "figures" / name).is_file()
+    learner = LifelongSkillLearner.load(tmp_path / "library")
+    trajectory = JointTrajectory.load(tmp_path / "trajectories" / "CI.json")
+    assert len(trajectory.times) == metrics["skills"]["CI"]["n_steps"]
+
+    counts = read_rrd_entities(tmp_path / "skill_transfer.rrd")
+    for skill in ("CI", "PP"):
+        model = learner.skills_[skill][1]
+        steps = metrics["skills"][skill]["n_steps"]
+        assert counts[f"/skills/{skill}/em/log_likelihood"] == model.n_iter_
+        assert counts[f"/skills/{skill}/incremental/log_likelihood"] == 1  # one new demo absorbed
+        for i in range(3):
+            assert counts[f"/skills/{skill}/demos/raw/{i}"] == 1
+            assert counts[f"/skills/{skill}/demos/aligned/{i}"] == 1
+        assert counts[f"/skills/{skill}/model/axes"] == 1 and counts[f"/skills/{skill}/model/outlines"] == 1
+        assert counts[f"/skills/{skill}/reference/hand"] == 1
+        for entity in ("skeleton", "ee_target", "ee_achieved", "elbow_target", "elbow_achieved", "errors/position_mm",
+                       "errors/orientation_x", "errors/elbow_mm"):
+            assert counts[f"/skills/{skill}/robot/{entity}"] == steps
+    assert counts["/recognition/scores"] == 1
+
+
+def test_users_recordings_directory(tmp_path):
+    from torchcgmm.datasets import skill_recording
+    from torchcgmm.perception import write_recording
+
+    for skill in ("CI", "PP"):
+        (tmp_path / "data" / skill).mkdir(parents=True)
+        write_recording(tmp_path / "data" / skill / "session.csv", skill_recording(skill, 4, random_state=1))
+    overrides = ["data=recordings", f"data.directory={tmp_path / 'data'}", "data.n_batch=3", "model.n_components=2",
+                 "model.max_iter=10", "logger=none", "figures=false"]
+    metrics = _recipe().run(_compose(overrides), tmp_path / "run")
+    assert set(metrics["skills"]) == {"CI", "PP"} and metrics["recognition_accuracy"] == 1.0
+    assert not (tmp_path / "run" / "skill_transfer.rrd").exists()
+
+
+def test_command_line_reports_a_config_error(tmp_path):
+    result = subprocess.run([sys.executable, str(ROOT / "recipes" / "skill_transfer.py"), "model.n_components=0",
+                             f"hydra.run.dir={tmp_path}"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert "The 'n_components' parameter of CurvedGaussianMixture" in result.stderr + result.stdout

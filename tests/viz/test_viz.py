@@ -1,0 +1,64 @@
+"""Rerun logger: component curves, estimator hooks, the file read back with RrdReader."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("rerun")
+
+from torchcgmm import CurvedGaussianMixture, GaussianMixture, load, save  # noqa: E402
+from torchcgmm.kernels import curved_map  # noqa: E402
+from torchcgmm.viz import RerunLogger, component_curves, read_rrd_entities  # noqa: E402
+
+
+def test_gaussian_outlines_lie_on_the_two_sigma_ellipse(blobs):
+    X = blobs
+    model = GaussianMixture(3, random_state=0).fit(X)
+    axes, outlines = component_curves(model, n_points=16)
+    assert axes.shape == (3, 16, 3) and outlines.shape == (3, 16, 3)
+    precisions = np.linalg.inv(model.covariances_.numpy())
+    centred = outlines - model.means_.numpy()[:, None]
+    mahalanobis = np.einsum("kni,kij,knj->kn", centred, precisions, centred)
+    np.testing.assert_allclose(mahalanobis, 4.0, rtol=1e-8)
+
+
+def test_curved_axis_is_the_preimage_of_the_principal_coordinate(bent):
+    X, _ = bent
+    model = CurvedGaussianMixture(3, random_state=0).fit(X)
+    axes, _ = component_curves(model, n_points=9)
+    z = curved_map(torch.as_tensor(axes.reshape(-1, 2)), model.centers_, model.rotations_, model.curvatures_)
+    z = z.reshape(3, 9, 3, 2)[torch.arange(3), :, torch.arange(3)]  # each curve in its own component
+    assert torch.allclose(z[..., 1], torch.zeros_like(z[..., 1]), atol=1e-9)
+    assert model.curvatures_[:, 1].abs().max() > 0.01  # the curves really bend
+
+
+def test_estimator_hooks_write_em_and_incremental_timelines(tmp_path, bent):
+    X, _ = bent
+    logger = RerunLogger(tmp_path / "fit.rrd")
+    model = CurvedGaussianMixture(3, random_state=0, max_iter=15, logger=logger.scoped("skills/demo")).fit(X[:600])
+    model.partial_fit(X[600:700])
+    model.partial_fit(X[700:])
+    logger.close()
+    counts = read_rrd_entities(tmp_path / "fit.rrd")
+    assert counts["/skills/demo/em/log_likelihood"] == len(model.lower_bounds_)
+    assert counts["/skills/demo/incremental/log_likelihood"] == 2
+    # The logger is not part of the saved model, and a model without one logs nothing.
+    save(model, tmp_path / "model.tcgmm")
+    assert load(tmp_path / "model.tcgmm").logger is None
+
+
+def test_logger_is_shared_by_clone(tmp_path):
+    from sklearn.base import clone
+
+    logger = RerunLogger(tmp_path / "a.rrd")
+    assert clone(GaussianMixture(2, logger=logger)).logger is logger
+    logger.close()
+
+
+def test_a_logger_without_hooks_is_rejected(blobs):
+    X = blobs
+    with pytest.raises(ValueError, match="The 'logger' parameter of GaussianMixture must be None or an object with "
+                                         "log_em_iteration"):
+        GaussianMixture(2, logger="rerun").fit(X)

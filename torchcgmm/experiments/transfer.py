@@ -1,0 +1,188 @@
+"""End-to-end skill transfer (thesis Fig. 1.1, Chs. 6–8): recordings → perception → DTW → CGMM per
+skill → recognition and incremental learning → CGMR → Sawyer null-space IK → metrics.
+
+The stages are plain functions so that the Hydra recipe (``recipes/skill_transfer.py``), the tests
+and users' scripts share them; every stage logs to an optional :class:`torchcgmm.viz.RerunLogger`.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from sklearn.exceptions import ConvergenceWarning
+
+from ..datasets import SKILLS, lasa_names, lasa_recording, skill_recording
+from ..metrics import root_mean_squared_norm_error
+from ..perception import ViveConfig, demonstrations, read_recording, write_recording
+from ..pipeline import DTWAligner, LifelongSkillLearner
+from ..robot import JointTrajectory, NullSpaceIK, Retargeting, Sawyer, UnreachableTargetWarning
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SkillData:
+    """Demonstrations per skill: ``batch`` (labelled, for the batch phase) and ``new`` (unlabelled,
+    arriving one at a time), each a list of ``(T_i, 10)`` state arrays."""
+
+    batch: dict = field(default_factory=dict)
+    new: list = field(default_factory=list)  # (true label, demo)
+
+
+def load_recordings(kind: str, *, skills=None, names=None, directory=None, n_demos: int = 10,
+                    random_state: int = 0, write_to: Path | None = None, vive: ViveConfig | None = None) -> dict:
+    """``{label: [Recording, …]}`` from the bundled synthetic skills, LASA drawing skills, or a directory
+    ``directory/<label>/*.csv`` of the user's own recordings (the format of :mod:`torchcgmm.perception`)."""
+    recordings: dict = {}
+    if kind == "synthetic_skills":
+        for skill in skills or SKILLS:
+            recordings[skill] = [skill_recording(skill, n_demos, random_state=random_state, config=vive)]
+    elif kind == "lasa":
+        for name in names or lasa_names()[:5]:
+            recordings[name] = [lasa_recording(name, random_state=random_state, config=vive)]
+    elif kind == "recordings":
+        root = Path(directory)
+        for folder in sorted(p for p in root.iterdir() if p.is_dir()):
+            files = sorted(folder.glob("*.csv"))
+            if files:
+                recordings[folder.name] = [read_recording(f) for f in files]
+        if not recordings:
+            raise ValueError(f"{root} holds no recordings: put each skill's CSV files in {root}/<skill name>/.")
+    else:
+        raise ValueError(f"Unknown data kind {kind!r}; use synthetic_skills, lasa or recordings.")
+    if write_to is not None and kind != "recordings":
+        for label, items in recordings.items():
+            for i, recording in enumerate(items):
+                (write_to / label).mkdir(parents=True, exist_ok=True)
+                write_recording(write_to / label / f"session_{i}.csv", recording)
+    return recordings
+
+
+def split_demonstrations(recordings: dict, n_batch: int, random_state: int = 0, vive: ViveConfig | None = None) -> SkillData:
+    """Perception (Eqs. 6.1–6.9), then the first ``n_batch`` demos of each skill for the batch phase and
+    the rest, shuffled across skills, as the stream of new demos."""
+    data = SkillData()
+    for label, items in recordings.items():
+        demos = [demo for recording in items for demo in demonstrations(recording, vive)]
+        if len(demos) < max(2, n_batch):
+            raise ValueError(f"Skill {label!r} has {len(demos)} demonstrations; the batch phase needs at least "
+                             f"{max(2, n_batch)} (data.n_batch).")
+        data.batch[label] = demos[:n_batch]
+        data.new += [(label, demo) for demo in demos[n_batch:]]
+    order = np.random.default_rng(random_state).permutation(len(data.new))
+    data.new = [data.new[i] for i in order]
+    return data
+
+
+def learn(data: SkillData, mixture, aligner: DTWAligner, logger=None) -> tuple[LifelongSkillLearner, dict]:
+    """Batch phase, then recognise and absorb each new demo (Fig. 7.2). Returns the learner and
+    recognition results (score matrix over the new demos before absorbing, predictions, truth)."""
+    labels = [label for label, demos in data.batch.items() for _ in demos]
+    batch = [demo for demos in data.batch.values() for demo in demos]
+    if logger is not None and "logger" in mixture.get_params():
+        mixture = mixture.set_params(logger=logger)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        learner = LifelongSkillLearner(mixture, aligner=aligner).fit(batch, labels)
+    skills = list(learner.skills_)
+    if logger is not None:
+        for label, (skill_aligner, model) in learner.skills_.items():
+            view = logger.scoped(f"skills/{label}")
+            view.log_demos("raw", data.batch[label], dims=(0, 1, 2))
+            view.log_demos("aligned", skill_aligner.transform(data.batch[label]), dims=(1, 2, 3))
+            view.log_mixture(model, dims=(1, 2, 3))
+    scores = np.array([[learner.scores(demo)[s] for s in skills] for _, demo in data.new]).reshape(-1, len(skills))
+    truth = [label for label, _ in data.new]
+    predicted = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        for _, demo in data.new:
+            predicted.append(learner.observe(demo))
+    if logger is not None and len(truth):
+        logger.log_score_matrix(scores, truth, skills)
+    return learner, {"skills": skills, "scores": scores, "truth": truth, "predicted": predicted}
+
+
+def reproduce_skills(learner: LifelongSkillLearner, regressor, ik: NullSpaceIK, retargeting: Retargeting,
+                     all_demos: dict, logger=None, trajectory_dir: Path | None = None) -> dict:
+    """For every skill: CGMR reference from the (incrementally updated) model, IK on the Sawyer, joint
+    trajectory export, and the end-to-end errors (√Eq. 8.1) against all the skill's demos."""
+    from sklearn.base import clone
+
+    robot = ik.robot if ik.robot is not None else Sawyer()
+    results = {}
+    for label, (aligner, model) in learner.skills_.items():
+        times = aligner.time_[:, None]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            fitted = clone(regressor).set_params(mixture=model, prefit=True, standardize=False).fit(None)
+        states = np.asarray(fitted.predict(times), dtype=float)
+        states[:, 3:7] /= np.linalg.norm(states[:, 3:7], axis=1, keepdims=True)
+        ee_pos, ee_quat, elbow_pos = retargeting(states[None], dtype=robot.dtype, device=robot.device)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UnreachableTargetWarning)
+            result = ik.solve(ee_pos, ee_quat, elbow_pos)
+        for warning in caught:
+            log.warning("skill %s: %s", label, warning.message)
+        T_ee, p_elbow = robot.fk(result.q)
+        aligned = aligner.transform(all_demos[label])
+        demo_hand, _, demo_elbow = retargeting(aligned[:, :, 1:], dtype=robot.dtype)
+        hand, elbow = T_ee[0, :, :3, 3].cpu().numpy(), p_elbow[0].cpu().numpy()
+        entry = {
+            "reference_hand_mm": 1e3 * root_mean_squared_norm_error(ee_pos[0].cpu().numpy(), demo_hand.numpy()),
+            "robot_hand_mm": 1e3 * root_mean_squared_norm_error(hand, demo_hand.numpy()),
+            "robot_elbow_mm": 1e3 * root_mean_squared_norm_error(elbow, demo_elbow.numpy()),
+            "ik_reached": float(result.converged.float().mean()),
+            "ik_max_position_error_mm": 1e3 * float(result.position_error.max()),
+            "ik_max_orientation_error_rad": float(result.orientation_error.norm(dim=-1).max()),
+            "ik_mean_elbow_error_mm": 1e3 * float(result.elbow_error.mean()),
+            "max_joint_step_rad": float(result.max_joint_step.max()),
+            "n_steps": int(len(times)),
+        }
+        results[label] = {"metrics": entry, "time": aligner.time_, "states": states, "q": result.q[0].cpu().numpy(),
+                          "hand": hand, "elbow": elbow, "targets": (ee_pos[0].cpu().numpy(), elbow_pos[0].cpu().numpy()),
+                          "demo_hand": demo_hand.numpy(), "errors": result}
+        if trajectory_dir is not None:
+            trajectory_dir.mkdir(parents=True, exist_ok=True)
+            JointTrajectory.from_dh(result.q[0], aligner.time_).save(trajectory_dir / f"{label}.json")
+        if logger is not None:
+            view = logger.scoped(f"skills/{label}")
+            view.log_reference(ee_pos[0], elbow_pos[0])
+            view.log_robot(robot.joint_positions(result.q[0]), ee_pos[0], T_ee[0, :, :3, 3], elbow_pos[0], p_elbow[0],
+                           {"position_mm": 1e3 * result.position_error[0],
+                            "orientation_x": result.orientation_error[0, :, 0],
+                            "orientation_y": result.orientation_error[0, :, 1],
+                            "orientation_z": result.orientation_error[0, :, 2],
+                            "elbow_mm": 1e3 * result.elbow_error[0]})
+    return results
+
+
+def plot_references(results: dict, path: Path) -> Path:
+    """Robot hand paths (x–z) against the retargeted demos, one panel per skill."""
+    from .density import _pyplot
+
+    plt = _pyplot()
+    labels = list(results)
+    columns = min(5, len(labels))
+    rows = (len(labels) + columns - 1) // columns
+    fig, axes = plt.subplots(rows, columns, figsize=(3 * columns, 3 * rows), squeeze=False)
+    for ax, label in zip(axes.flat, labels):
+        entry = results[label]
+        for demo in entry["demo_hand"]:
+            ax.plot(demo[:, 0], demo[:, 2], color="0.7", lw=0.8)
+        ax.plot(entry["targets"][0][:, 0], entry["targets"][0][:, 2], "r--", lw=1.2, label="CGMR reference")
+        ax.plot(entry["hand"][:, 0], entry["hand"][:, 2], "g", lw=1.2, label="robot f_E(Φ)")
+        ax.set_title(label)
+        ax.set_aspect("equal", adjustable="datalim")
+    for ax in list(axes.flat)[len(labels):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=6)
+    fig.suptitle("Hand paths, robot frame x–z (m): demos (grey), reference, robot")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path

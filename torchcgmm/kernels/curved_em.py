@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import torch
 
+from .._distributed import active, reduce_sum, row_offset
+
 from .curved import curved_log_prob
 from .em import (
     Moments,
@@ -115,10 +117,14 @@ def optimize_frames(
     if max_steps == 0 or n_features == 1:
         return centers_shifted, rotations
     search_X, search_resp, search_moments = X_shifted, resp, moments
-    if max_samples is not None and X_shifted.shape[0] > max_samples:
-        stride = -(-X_shifted.shape[0] // max_samples)
-        search_X, search_resp = X_shifted[::stride], resp[::stride]
+    offset, n_total = row_offset(X_shifted.shape[0], X_shifted.device)
+    if max_samples is not None and n_total > max_samples:
+        stride = -(-n_total // max_samples)
+        # Every stride-th row of the (global) data set, whichever rank holds it.
+        keep = torch.arange(offset, offset + X_shifted.shape[0], device=X_shifted.device) % stride == 0
+        search_X, search_resp = X_shifted[keep], resp[keep]
         search_moments = weighted_moments(search_X, search_resp)
+    collective = active()
     scale = 1.0 / max(float(search_moments.counts.sum()), 1.0)
     with torch.enable_grad():
         generator = torch.zeros(n_components, n_features, n_features, dtype=X_shifted.dtype,
@@ -138,7 +144,11 @@ def optimize_frames(
             optimizer.zero_grad()
             objective = profile_log_likelihood(search_X, search_resp, search_moments, centers, rotated(), reg_covar)
             loss = -objective.sum() * scale
-            loss.backward()
+            if collective is None:
+                loss.backward()
+            else:  # identical loss on every rank: see Collective.sum
+                (loss / collective.world_size).backward()
+                collective.sum_gradients([generator, centers])
             return loss
 
         optimizer.step(closure)
@@ -235,7 +245,7 @@ def full_em_m_step(
     both = weighted_moments(X_shifted, stacked.T, features)
     soft = Moments(*(m[:n_components] for m in both))
     hard = Moments(*(m[n_components:] for m in both))
-    n_points = torch.bincount(labels[sample_weight > 0], minlength=n_components)
+    n_points = reduce_sum(torch.bincount(labels[sample_weight > 0], minlength=n_components))
     old_centers, old_rotations = params["centers"], params["rotations"]
     old_curvatures = params["curvatures"]
 
@@ -301,7 +311,7 @@ def optimization_step(
     centers = curved_center(frame, params["centers"], old_rotations, old_curvatures)
     rotations = old_rotations
     if rotation_update:
-        n_points = (hard_resp > 0).sum(dim=0)
+        n_points = reduce_sum((hard_resp > 0).sum(dim=0))
         rotations = partition_rotations(moments, n_points, old_rotations, n_features + 1)
     frame = curved_moments(X_shifted, hard_resp, moments, centers, rotations)
     variances = curved_variances(frame, old_curvatures, reg_covar, variance_update)

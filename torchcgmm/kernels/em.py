@@ -22,6 +22,8 @@ from typing import NamedTuple
 
 import torch
 
+from .._distributed import active, reduce_sum
+
 from .linalg import continuous_rotations, sorted_eigh
 from .quadratic import unpack_symmetric
 
@@ -69,12 +71,19 @@ def weighted_moments(X_shifted: torch.Tensor, resp: torch.Tensor, features: torc
     counts = resp.sum(dim=0)
     if features is not None:
         statistics = resp.T @ features
+        if active() is not None:  # one all-reduce for every statistic
+            packed = reduce_sum(torch.cat([counts[:, None], statistics], dim=1))
+            counts, statistics = packed[:, 0], packed[:, 1:]
         first = statistics[:, :n_features]
         second = unpack_symmetric(statistics[:, n_features:], n_features)
         return Moments(counts, first, second)
     first = resp.T @ X_shifted
     weighted = (resp[:, :, None] * X_shifted[:, None, :]).reshape(n_samples, n_components * n_features)
     second = (weighted.T @ X_shifted).reshape(n_components, n_features, n_features)
+    if active() is not None:
+        packed = reduce_sum(torch.cat([counts[:, None], first, second.reshape(n_components, -1)], dim=1))
+        counts, first = packed[:, 0], packed[:, 1:1 + n_features]
+        second = packed[:, 1 + n_features:].reshape(n_components, n_features, n_features)
     return Moments(counts, first, second)
 
 
@@ -192,11 +201,17 @@ def curved_moments(
         u1_squared = (principal @ X_shifted.T).sub_(offsets).square_()
         weights = resp.T * u1_squared
         quartic_weights = None
-    weighted_sum = weights @ X_shifted - weights.sum(dim=1)[:, None] * centers_shifted
-    cubic = torch.einsum("kij,kj->ki", rotations, weighted_sum) / counts[:, None]
+    weight_first, weight_total = weights @ X_shifted, weights.sum(dim=1)
     if quartic_weights is None:
         quartic_weights = weights.mul_(u1_squared)
-    quartic = quartic_weights.sum(dim=1) / counts
+    quartic_total = quartic_weights.sum(dim=1)
+    if active() is not None:
+        n_features = X_shifted.shape[1]
+        packed = reduce_sum(torch.cat([weight_first, weight_total[:, None], quartic_total[:, None]], dim=1))
+        weight_first, weight_total, quartic_total = packed[:, :n_features], packed[:, n_features], packed[:, -1]
+    weighted_sum = weight_first - weight_total[:, None] * centers_shifted
+    cubic = torch.einsum("kij,kj->ki", rotations, weighted_sum) / counts[:, None]
+    quartic = quartic_total / counts
     return CurvedMoments(mean, second, cubic, quartic)
 
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import torch
 
+from .._distributed import active, gather_values, global_rows, reduce_sum, row_offset
+
 
 def squared_distances(X: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:
     """Squared Euclidean distances, clamped at 0.
@@ -32,7 +34,8 @@ def squared_distances(X: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:
 
 def _draw(probabilities: torch.Tensor, generator: torch.Generator, n: int = 1) -> torch.Tensor:
     """Indices drawn with replacement from unnormalised ``probabilities (N,)`` on the CPU."""
-    weights = probabilities.detach().to("cpu", torch.float64)
+    # In a distributed fit every rank draws from the same generator over all the samples' weights.
+    weights = gather_values(probabilities.detach()).to("cpu", torch.float64)
     if not bool(weights.sum() > 0):
         weights = torch.ones_like(weights)
     return torch.multinomial(weights, n, replacement=True, generator=generator)
@@ -70,15 +73,19 @@ def kmeans_plusplus(
     indices = torch.empty(n_clusters, dtype=torch.long, device=X.device)
     first = _draw(weights, generator).to(X.device)
     indices[0] = first[0]
-    closest = squared_distances(X, X[first]).squeeze(1)
+    centers = X.new_empty(n_clusters, X.shape[1])
+    centers[0] = global_rows(X, first)[0]
+    closest = squared_distances(X, centers[:1]).squeeze(1)
     for c in range(1, n_clusters):
         candidates = _draw(weights * closest, generator, n_local_trials).to(X.device)
-        candidate_distances = torch.minimum(closest[:, None], squared_distances(X, X[candidates]))
-        candidate_potentials = (weights[:, None] * candidate_distances).sum(dim=0)
+        candidate_rows = global_rows(X, candidates)
+        candidate_distances = torch.minimum(closest[:, None], squared_distances(X, candidate_rows))
+        candidate_potentials = reduce_sum((weights[:, None] * candidate_distances).sum(dim=0))
         best = int(torch.argmin(candidate_potentials))
         indices[c] = candidates[best]
+        centers[c] = candidate_rows[best]
         closest = candidate_distances[:, best]
-    return X[indices].clone(), indices
+    return centers, indices
 
 
 def kmeans(
@@ -110,12 +117,17 @@ def kmeans(
     """
     weights = torch.ones(X.shape[0], dtype=X.dtype, device=X.device) if sample_weight is None else sample_weight
     centers, _ = kmeans_plusplus(X, n_clusters, generator, weights)
-    threshold = tol * X.var(dim=0, unbiased=False).mean()
+    if active() is None:
+        threshold = tol * X.var(dim=0, unbiased=False).mean()
+    else:  # the same two-pass variance over all the shards
+        _, n_total = row_offset(X.shape[0], X.device)
+        mean = reduce_sum(X.sum(dim=0)) / n_total
+        threshold = tol * (reduce_sum((X - mean).square().sum(dim=0)) / n_total).mean()
     labels = squared_distances(X, centers).argmin(dim=1)
     for _ in range(max_iter):
         one_hot = torch.nn.functional.one_hot(labels, n_clusters).to(X.dtype) * weights[:, None]
-        counts = one_hot.sum(dim=0)
-        sums = one_hot.T @ X
+        counts = reduce_sum(one_hot.sum(dim=0))
+        sums = reduce_sum(one_hot.T @ X)
         updated = torch.where(counts[:, None] > 0, sums / counts.clamp_min(1e-300)[:, None], centers)
         shift = (updated - centers).square().sum()
         centers = updated

@@ -21,6 +21,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.utils.validation import check_is_fitted
 
 from .._device import make_generator, resolve_device, resolve_dtype
+from .._distributed import active, agree, collective, distributed_requested, reduce_sum, row_offset
 from .._validation import (
     BOOLEAN,
     DEVICE,
@@ -113,6 +114,8 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         "device": [DEVICE],
         "dtype": [DTYPE],
     }
+    #: Whether :meth:`fit` may run data-parallel on torch.distributed.
+    _supports_distributed = True
     #: Constraint of the optional ``logger`` parameter that the library's mixtures take.
     _logger_constraint = [NONE, _LoggerConstraint()]
 
@@ -209,7 +212,10 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
 
     def _check_degenerate_features(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
         support = X if bool((sample_weight > 0).all()) else X[sample_weight > 0]
-        constant = (support.max(dim=0).values == support.min(dim=0).values).nonzero().flatten().tolist()
+        highest, lowest = support.max(dim=0).values, support.min(dim=0).values
+        if active() is not None:
+            highest, lowest = active().extreme(highest, "max"), active().extreme(lowest, "min")
+        constant = (highest == lowest).nonzero().flatten().tolist()
         if not constant:
             return
         message = (
@@ -260,24 +266,52 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         Returns
         -------
         labels : ndarray or torch.Tensor of shape (n_samples,)
+
+        Notes
+        -----
+        When a ``torch.distributed`` process group is initialised, each rank passes its shard of
+        the rows and the fit is that of the union of the shards (see :mod:`torchcgmm.distributed`);
+        ``with torchcgmm.distributed.local():`` fits the local rows only.
         """
+        if distributed_requested():
+            if not self._supports_distributed:
+                raise NotImplementedError(
+                    f"{type(self).__name__} does not support distributed fitting; fit it on one process "
+                    "(inside torchcgmm.distributed.local()) or use GaussianMixture / CurvedGaussianMixture."
+                )
+            with collective():
+                return self._fit_predict(X, sample_weight)
+        return self._fit_predict(X, sample_weight)
+
+    def _fit_predict(self, X, sample_weight):
         validate_parameters(self)
         name = type(self).__name__
-        device, dtype = self._compute_device_dtype(X)
-        X, info = check_data(X, estimator_name=name, device=device, dtype=dtype)
-        n_samples, n_features = X.shape
-        if n_samples < 2:
+        error = None
+        try:
+            device, dtype = self._compute_device_dtype(X)
+            X, info = check_data(X, estimator_name=name, device=device, dtype=dtype)
+            n_samples, n_features = X.shape
+            self._check_parameters(n_features)
+            sample_weight = check_sample_weight(sample_weight, n_samples, device, dtype)
+        except (ValueError, TypeError) as exc:
+            error = exc
+        agree(error)  # in a distributed fit every rank stops if one rank's data are invalid
+        if active() is not None:
+            widths = active().gather(torch.tensor([float(n_features)]))
+            if bool((widths != n_features).any()):
+                raise ValueError(f"The ranks' shards have different numbers of features {widths.int().tolist()}; "
+                                 "every rank must pass the same columns.")
+        _, n_total = row_offset(n_samples, X.device)
+        if n_total < 2:
             raise ValueError(
                 f"{name} needs at least 2 samples to estimate a covariance; got n_samples = "
-                f"{n_samples}. Provide more samples."
+                f"{n_total}. Provide more samples."
             )
-        if n_samples < self.n_components:
+        if n_total < self.n_components:
             raise ValueError(
                 f"Expected n_samples >= n_components but got n_components = {self.n_components}, "
-                f"n_samples = {n_samples}. Reduce n_components or provide more samples."
+                f"n_samples = {n_total}. Reduce n_components or provide more samples."
             )
-        self._check_parameters(n_features)
-        sample_weight = check_sample_weight(sample_weight, n_samples, device, dtype)
         self._check_degenerate_features(X, sample_weight)
 
         do_init = not (self.warm_start and hasattr(self, "converged_"))
@@ -289,8 +323,8 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                     "the same columns or set warm_start=False."
                 )
             self.to(device=device, dtype=dtype)
-        total_weight = float(sample_weight.sum())
-        shift = (sample_weight[:, None] * X).sum(dim=0) / total_weight
+        total_weight = float(reduce_sum(sample_weight.sum()))
+        shift = reduce_sum((sample_weight[:, None] * X).sum(dim=0)) / total_weight
         X_shifted = X - shift
         features = quadratic_features(X_shifted) if self._use_features(n_features) else None
         unit_weights = bool((sample_weight == 1).all())
@@ -313,7 +347,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         self.lower_bound_ = best.lower_bound
         self.lower_bounds_ = best.lower_bounds
         self.n_features_in_ = n_features
-        self.n_samples_seen_ = n_samples
+        self.n_samples_seen_ = n_total
         self._fitted_on_tensor = info.is_tensor
         if not best.converged and self.max_iter > 0:
             if best.stalled:
@@ -370,9 +404,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
 
     def _mean_log_likelihood(self, data: FitData, log_prob_norm: torch.Tensor) -> float:
         if data.unit_weights:
-            value = float(log_prob_norm.sum()) / data.total_weight
+            value = float(reduce_sum(log_prob_norm.sum())) / data.total_weight
         else:
-            value = float((data.sample_weight * log_prob_norm).sum()) / data.total_weight
+            value = float(reduce_sum((data.sample_weight * log_prob_norm).sum())) / data.total_weight
         if not math.isfinite(value):
             raise ValueError(
                 f"The log-likelihood of {type(self).__name__} became {value}: the data are "

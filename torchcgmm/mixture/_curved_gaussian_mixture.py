@@ -7,6 +7,7 @@ from numbers import Integral, Real
 import torch
 
 from .._validation import BOOLEAN, NONE, Interval, Options
+from .._distributed import reduce_sum
 from ..kernels.curved import curved_log_prob, curved_map_inverse
 from ..kernels.curved_em import full_em_m_step, optimization_step
 from ..kernels.em import (
@@ -266,7 +267,6 @@ class CurvedGaussianMixture(BaseMixture):
         }
         empty = EMPTY_FRACTION * data.total_weight
         phase = self._phase(state)
-        counts = resp.sum(dim=0)
         if phase == "flat":
             # Alg. 3, first phase: flat EM (Eqs. 4.5, 4.14–4.15), Σ_k = R_kᵀ S_k R_k.
             moments = weighted_moments(data.X_shifted, resp, data.features)
@@ -294,6 +294,7 @@ class CurvedGaussianMixture(BaseMixture):
                 variance_update=self.variance_update, empty_threshold=empty,
             )
         else:
+            counts = reduce_sum(resp.sum(dim=0))
             floored = counts + component_floor(counts.dtype)
             self.weights_ = floored / floored.sum()  # Eq. 4.5
             params = full_em_m_step(

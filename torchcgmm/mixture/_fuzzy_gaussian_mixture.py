@@ -76,6 +76,7 @@ class FuzzyGaussianMixture(BaseMixture):
     components keep their frame and parabola and cumulate ``Σ_1`` and ``Σ_2`` the same way.
     """
 
+    _supports_distributed = False
     _parameter_constraints = {
         **BaseMixture._parameter_constraints,
         "logger": BaseMixture._logger_constraint,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 
 from .._validation import ARRAY_LIKE, NONE, Options
+from .._distributed import reduce_sum, row_offset
 from ..kernels.em import gaussian_parameters, weighted_moments
 from ..kernels.gaussian import (
     covariances_from_precisions_cholesky,
@@ -27,20 +28,24 @@ def initial_memberships(data: FitData, n_components: int, init_params: str, gene
     """
     X = data.X
     n_samples = X.shape[0]
+    # In a distributed fit the draws are over the global rows; this rank keeps its own.
+    offset, n_total = row_offset(n_samples, X.device)
     resp = torch.zeros(n_samples, n_components, dtype=X.dtype, device=X.device)
     columns = torch.arange(n_components, device=X.device)
     if init_params == "kmeans":
         _, labels = kmeans(data.X_shifted, n_components, generator, data.sample_weight)
         resp[torch.arange(n_samples, device=X.device), labels] = 1.0
-    elif init_params == "k-means++":
+        return resp
+    if init_params == "random":
+        resp = torch.rand(n_total, n_components, generator=generator, dtype=torch.float64)[offset:offset + n_samples]
+        return (resp / resp.sum(dim=1, keepdim=True)).to(device=X.device, dtype=X.dtype)
+    if init_params == "k-means++":
         _, indices = kmeans_plusplus(data.X_shifted, n_components, generator, data.sample_weight)
-        resp[indices, columns] = 1.0
-    elif init_params == "random":
-        resp = torch.rand(n_samples, n_components, generator=generator, dtype=torch.float64)
-        resp = (resp / resp.sum(dim=1, keepdim=True)).to(device=X.device, dtype=X.dtype)
     else:
-        indices = torch.randperm(n_samples, generator=generator)[:n_components].to(X.device)
-        resp[indices, columns] = 1.0
+        indices = torch.randperm(n_total, generator=generator)[:n_components].to(X.device)
+    local = indices - offset
+    owned = (local >= 0) & (local < n_samples)
+    resp[local[owned], columns[owned]] = 1.0
     return resp
 
 
@@ -213,7 +218,7 @@ class GaussianMixture(BaseMixture):
 
     def _finalize(self, data: FitData, weighted_log_prob: torch.Tensor) -> None:
         resp, _ = memberships(weighted_log_prob.clone())
-        self.posterior_sums_ = (resp * data.sample_weight[:, None]).sum(dim=0)
+        self.posterior_sums_ = reduce_sum((resp * data.sample_weight[:, None]).sum(dim=0))
 
     def _partial_fit(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
         old_counts, old_means, old_covariances = self.posterior_sums_, self.means_, self.covariances_

@@ -1,0 +1,30 @@
+"""Models and data of the distributed-fit test (imported by the test and by its torchrun worker)."""
+
+import numpy as np
+
+from torchcgmm import CurvedGaussianMixture, GaussianMixture
+from torchcgmm.datasets import load_bent_clusters
+
+CASES = {
+    "gmm": lambda: GaussianMixture(3, random_state=0, max_iter=40, tol=0.0),
+    "gmm_kmeanspp_diag": lambda: GaussianMixture(3, covariance_type="diag", init_params="k-means++", random_state=1,
+                                                 max_iter=30),
+    "cgmm_profile": lambda: CurvedGaussianMixture(3, random_state=0, max_iter=25),
+    "cgmm_thesis": lambda: CurvedGaussianMixture(3, frame_update="thesis", init_covariance="global", random_state=0,
+                                                 max_iter=25),
+    "gmm_random_init": lambda: GaussianMixture(2, init_params="random", random_state=2, max_iter=20),
+    "cgmm_em_opt": lambda: CurvedGaussianMixture(3, algorithm="em_opt", random_state=0, max_iter=30),
+    "cgmm_subsampled": lambda: CurvedGaussianMixture(2, random_state=0, max_iter=8),
+}
+
+
+def case_data(name: str) -> np.ndarray:
+    X, _ = load_bent_clusters()
+    if name == "cgmm_subsampled":  # more rows than the profile search's 8192-sample cap
+        rng = np.random.default_rng(0)
+        return np.concatenate([X + rng.normal(scale=0.05, size=X.shape) for _ in range(10)])
+    if name.startswith("gmm"):
+        rng = np.random.default_rng(1)
+        centers = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 1.0], [0.0, 5.0, -1.0]])
+        return np.concatenate([c + rng.standard_normal((300, 3)) for c in centers])
+    return X

@@ -1,0 +1,51 @@
+"""A 2-process gloo fit under torchrun equals the single-process fit on the concatenated shards."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from .distributed_cases import CASES, case_data
+
+HERE = Path(__file__).resolve().parent
+
+pytestmark = [pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed is not available"),
+              pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")]
+
+
+@pytest.fixture(scope="module")
+def distributed_results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("distributed") / "results.npz"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]),
+               OMP_NUM_THREADS="1")
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29517",
+               str(HERE / "distributed_worker.py"), str(out)]
+    result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return dict(np.load(out))
+
+
+# Measured max |difference|: 1e-14 (GMM), 1e-13 (CGMM full EM, both frame updates, with and
+# without the profile search's subsample). em_opt's second phase runs 20 L-BFGS searches on hard
+# partitions, which amplify the summation-order rounding to 3e-8.
+TOLERANCE = {"cgmm_em_opt": 1e-6}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_two_ranks_equal_one_process(distributed_results, name):
+    model = CASES[name]().fit(case_data(name))
+    tolerance = TOLERANCE.get(name, 1e-10)
+    for attribute in model._parameter_names + ("lower_bound_", "n_iter_", "n_samples_seen_"):
+        expected = getattr(model, attribute)
+        expected = expected.numpy() if isinstance(expected, torch.Tensor) else np.asarray(expected)
+        np.testing.assert_allclose(distributed_results[f"{name}/{attribute}"], expected, rtol=0, atol=tolerance,
+                                   err_msg=f"{name}.{attribute}")
+
+
+def test_unsupported_estimator_and_local_fit(distributed_results):
+    assert "does not support distributed fitting" in str(distributed_results["fgmm_error"])
+    assert int(distributed_results["local/n_samples_seen_"]) == 100

@@ -15,11 +15,13 @@ from ._density import (
     make_spring,
     make_stacked_r,
 )
+from ._chunks import chunks
 from ._lasa import lasa_names, load_lasa, time_indexed
 from ._skills import SKILL_NAMES, SKILLS, lasa_recording, make_skill_demonstrations, skill_recording
 from ._synthetic import make_bent_clusters, rotation_2d, sample_curved_mixture
 
 __all__ = [
+    "chunks",
     "DENSITY_DATASETS",
     "SKILL_NAMES",
     "SKILLS",

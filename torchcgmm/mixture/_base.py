@@ -250,8 +250,59 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         Returns
         -------
         self
+
+        Notes
+        -----
+        ``X`` may also be a re-iterable of chunks (a list of arrays, or
+        :func:`torchcgmm.datasets.chunks` over an array or a ``.npy`` file read by memory map):
+        estimators that support it (:class:`~torchcgmm.GaussianMixture`) then hold one chunk at a
+        time and compute the same EM iterations as the in-memory fit.
         """
+        from ._chunked import is_chunk_source
+
+        if is_chunk_source(X):
+            return self._fit_chunks(X, sample_weight)
         self.fit_predict(X, y, sample_weight=sample_weight)
+        return self
+
+    #: Whether :meth:`fit` accepts a re-iterable of chunks (out-of-core EM).
+    _supports_chunks = False
+
+    def _fit_chunks(self, source, sample_weight=None):
+        """Out-of-core EM over a re-iterable of chunks (see :mod:`torchcgmm.mixture._chunked`)."""
+        from ._chunked import scan
+
+        name = type(self).__name__
+        if not self._supports_chunks:
+            raise NotImplementedError(
+                f"{name} cannot fit from chunks: its M-step makes several dependent passes over the data "
+                "(hard partition, frames, centres, curved moments). Fit GaussianMixture out of core, shard the "
+                "data across processes with torch.distributed (see torchcgmm.distributed), or stream chunks "
+                "through partial_fit."
+            )
+        if sample_weight is not None:
+            raise ValueError(f"{name}.fit on chunks does not take sample_weight; weight the samples in memory instead.")
+        if distributed_requested():
+            raise NotImplementedError("Out-of-core fitting inside a torch.distributed group is not supported; "
+                                      "give each rank its shard as one array.")
+        validate_parameters(self)
+        device, dtype = self._compute_device_dtype()
+        data = scan(source, name, device, dtype, self._use_features)
+        if data.n_samples < max(2, self.n_components):
+            raise ValueError(
+                f"Expected n_samples >= n_components (and >= 2) but got n_components = {self.n_components}, "
+                f"n_samples = {data.n_samples}. Reduce n_components or provide more samples.")
+        self._check_parameters(data.n_features)
+        if data.constant_features:
+            if self.reg_covar == 0:
+                raise ValueError(f"Feature(s) {data.constant_features} of X have zero variance: the likelihood of "
+                                 "a density model is unbounded along a constant feature. Drop them or set reg_covar > 0.")
+            warnings.warn(f"Feature(s) {data.constant_features} of X have zero variance; their density is a spike of "
+                          f"variance reg_covar={self.reg_covar}.", UserWarning, stacklevel=3)
+        self._fit_runs(data, make_generator(self.random_state), True, self._initialize_chunks, data.n_features,
+                       data.n_samples)
+        self._fitted_on_tensor = False
+        self._finalize_chunks(data)
         return self
 
     def fit_predict(self, X, y=None, sample_weight=None):
@@ -331,10 +382,20 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         data = FitData(X, X_shifted, shift, sample_weight, total_weight, features, unit_weights)
         generator = make_generator(self.random_state)
 
+        self._fit_runs(data, generator, do_init, self._initialize, n_features, n_total)
+        self._fitted_on_tensor = info.is_tensor
+        weighted_log_prob = self._estimate_weighted_log_prob(X, data.features, data.shift)
+        labels = weighted_log_prob.max(dim=1).indices
+        self._finalize(data, weighted_log_prob)
+        return to_output(labels, info)
+
+    def _fit_runs(self, data, generator, do_init, initialize, n_features, n_total) -> None:
+        """The ``n_init`` EM runs; keeps the best iterate and warns if it did not converge."""
+        name = type(self).__name__
         best: RunResult | None = None
         for _ in range(self.n_init if do_init else 1):
             if do_init:
-                self._initialize(data, generator)
+                initialize(data, generator)
             previous = -math.inf if do_init else self.lower_bound_
             result = self._run(data, previous, fresh_start=do_init)
             if best is None or result.lower_bound > best.lower_bound:
@@ -348,7 +409,6 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         self.lower_bounds_ = best.lower_bounds
         self.n_features_in_ = n_features
         self.n_samples_seen_ = n_total
-        self._fitted_on_tensor = info.is_tensor
         if not best.converged and self.max_iter > 0:
             if best.stalled:
                 detail = (
@@ -364,10 +424,6 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                     "init parameters, or check for degenerate data."
                 )
             warnings.warn(f"Best performing initialization of {name}: {detail}", ConvergenceWarning)
-        weighted_log_prob = self._estimate_weighted_log_prob(X, data.features, data.shift)
-        labels = weighted_log_prob.max(dim=1).indices
-        self._finalize(data, weighted_log_prob)
-        return to_output(labels, info)
 
     def partial_fit(self, X, y=None, sample_weight=None):
         """Update the fitted model with new samples only; the history is never needed.
@@ -415,6 +471,21 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             )
         return value
 
+    def _e_step(self, data, fuzziness):
+        """E-step: the mean log-likelihood at the current parameters and the M-step to apply
+        (a callable of the run state). Out-of-core subclasses override it to stream chunks."""
+        weighted_log_prob = self._estimate_weighted_log_prob(data.X, data.features, data.shift)
+        resp, log_prob_norm = memberships(weighted_log_prob, fuzziness, overwrite=True)
+        log_likelihood = self._mean_log_likelihood(data, log_prob_norm)
+        if not data.unit_weights:
+            resp = resp.mul_(data.sample_weight[:, None])
+        return log_likelihood, lambda state: self._m_step(data, resp, state)
+
+    def _final_log_likelihood(self, data) -> float:
+        weighted_log_prob = self._estimate_weighted_log_prob(data.X, data.features, data.shift)
+        _, log_prob_norm = log_posterior(weighted_log_prob)
+        return self._mean_log_likelihood(data, log_prob_norm)
+
     def _run(self, data: FitData, previous: float, fresh_start: bool = True) -> RunResult:
         """One EM run from the current parameters; returns its best iterate."""
         fuzziness = self._fuzziness()
@@ -428,9 +499,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         n_iter = 0
         for n_iter in range(1, self.max_iter + 1):
             state.iteration = n_iter
-            weighted_log_prob = self._estimate_weighted_log_prob(data.X, data.features, data.shift)
-            resp, log_prob_norm = memberships(weighted_log_prob, fuzziness, overwrite=True)
-            log_likelihood = self._mean_log_likelihood(data, log_prob_norm)
+            log_likelihood, m_step = self._e_step(data, fuzziness)
             lower_bounds.append(log_likelihood)
             if logger is not None:
                 logger.log_em_iteration(self, n_iter, log_likelihood)
@@ -440,9 +509,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                 since_improvement += 1
             if log_likelihood > best_ll or best_params is None:
                 best_params, best_ll, best_iter = self._snapshot(), log_likelihood, n_iter - 1
-            if not data.unit_weights:
-                resp = resp.mul_(data.sample_weight[:, None])
-            self._m_step(data, resp, state)
+            m_step(state)
             change = log_likelihood - previous
             previous = log_likelihood
             if abs(change) < self.tol:
@@ -453,9 +520,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             if patience is not None and since_improvement >= patience:
                 stalled = True
                 break
-        weighted_log_prob = self._estimate_weighted_log_prob(data.X, data.features, data.shift)
-        _, log_prob_norm = log_posterior(weighted_log_prob)
-        final_ll = self._mean_log_likelihood(data, log_prob_norm)
+        final_ll = self._final_log_likelihood(data)
         if final_ll >= best_ll or best_params is None:
             best_params, best_ll, best_iter = self._snapshot(), final_ll, n_iter
         return RunResult(best_params, best_ll, lower_bounds, n_iter, best_iter, converged, stalled)

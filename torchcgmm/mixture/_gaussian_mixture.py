@@ -6,7 +6,7 @@ import torch
 
 from .._validation import ARRAY_LIKE, NONE, Options
 from .._distributed import reduce_sum, row_offset
-from ..kernels.em import gaussian_parameters, weighted_moments
+from ..kernels.em import Moments, gaussian_parameters, weighted_moments
 from ..kernels.gaussian import (
     covariances_from_precisions_cholesky,
     gaussian_log_prob,
@@ -14,7 +14,7 @@ from ..kernels.gaussian import (
     precisions_cholesky_from_precisions,
 )
 from ..kernels.incremental import gaussian_direct_update
-from ..kernels.init import kmeans, kmeans_plusplus
+from ..kernels.init import kmeans, kmeans_plusplus, squared_distances
 from ..kernels.memberships import memberships
 from ._base import BaseMixture, FitData, FitState
 
@@ -111,6 +111,7 @@ class GaussianMixture(BaseMixture):
     the mean log-likelihood of the new data changes by less than ``tol``), then ``E⁰ += E``.
     """
 
+    _supports_chunks = True
     _parameter_constraints = {
         **BaseMixture._parameter_constraints,
         "logger": BaseMixture._logger_constraint,
@@ -170,23 +171,81 @@ class GaussianMixture(BaseMixture):
         return tensor
 
     def _initialize(self, data: FitData, generator: torch.Generator) -> None:
-        K, d = self.n_components, data.X.shape[1]
-        resp = initial_memberships(data, K, self.init_params, generator)
+        resp = initial_memberships(data, self.n_components, self.init_params, generator)
         moments = weighted_moments(data.X_shifted, resp * data.sample_weight[:, None], data.features)
-        counts, means, covariances = gaussian_parameters(moments, data.shift, self.reg_covar, self.covariance_type)
+        self._initialize_from_moments(moments, data.shift)
+
+    def _initialize_chunks(self, data, generator: torch.Generator) -> None:
+        """:meth:`_initialize` over chunks ("kmeans" and "k-means++" initialisations)."""
+        from ._chunked import kmeans_chunks
+
+        K = self.n_components
+        if self.init_params not in ("kmeans", "k-means++"):
+            raise ValueError(f"init_params={self.init_params!r} is not available out of core; use 'kmeans' or "
+                             "'k-means++'.")
+        centers, seeds = kmeans_chunks(data, K, generator, lloyd=self.init_params == "kmeans")
+        columns = torch.arange(K, device=data.device)
+        total, start = None, 0
+        for _, X_shifted, features in data.chunks():
+            resp = X_shifted.new_zeros(X_shifted.shape[0], K)
+            if self.init_params == "kmeans":
+                labels = squared_distances(X_shifted, centers).argmin(dim=1)
+                resp[torch.arange(X_shifted.shape[0], device=data.device), labels] = 1.0
+            else:
+                local = seeds - start
+                owned = (local >= 0) & (local < X_shifted.shape[0])
+                resp[local[owned], columns[owned]] = 1.0
+            moments = weighted_moments(X_shifted, resp, features)
+            total = moments if total is None else Moments(*(a + b for a, b in zip(total, moments)))
+            start += X_shifted.shape[0]
+        self._initialize_from_moments(total, data.shift)
+
+    def _e_step(self, data, fuzziness):
+        from ._chunked import ChunkedFitData
+
+        if not isinstance(data, ChunkedFitData):
+            return super()._e_step(data, fuzziness)
+        log_likelihood, total = 0.0, None
+        for X, X_shifted, features in data.chunks():
+            resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(X, features, data.shift), fuzziness,
+                                              overwrite=True)
+            log_likelihood += float(log_prob_norm.sum())
+            moments = weighted_moments(X_shifted, resp, features)
+            total = moments if total is None else Moments(*(a + b for a, b in zip(total, moments)))
+        return log_likelihood / data.total_weight, lambda state: self._m_step_from_moments(total, data.shift)
+
+    def _final_log_likelihood(self, data) -> float:
+        from ._chunked import ChunkedFitData
+
+        if not isinstance(data, ChunkedFitData):
+            return super()._final_log_likelihood(data)
+        total = sum(float(memberships(self._estimate_weighted_log_prob(X, features, data.shift))[1].sum())
+                    for X, _, features in data.chunks())
+        return total / data.total_weight
+
+    def _finalize_chunks(self, data) -> None:
+        sums = torch.zeros_like(self.weights_)
+        for X, _, features in data.chunks():
+            sums += memberships(self._estimate_weighted_log_prob(X, features, data.shift))[0].sum(dim=0)
+        self.posterior_sums_ = sums
+
+    def _initialize_from_moments(self, moments, shift) -> None:
+        K, d = self.n_components, shift.shape[0]
+        reference = shift
+        counts, means, covariances = gaussian_parameters(moments, shift, self.reg_covar, self.covariance_type)
         weights = counts / counts.sum()
         if self.weights_init is not None:
-            weights = self._check_init_array(self.weights_init, "weights_init", (K,), data.X)
+            weights = self._check_init_array(self.weights_init, "weights_init", (K,), reference)
             if bool((weights < 0).any()) or abs(float(weights.sum()) - 1.0) > 1e-6:
                 raise ValueError(
                     "The parameter 'weights_init' should be non-negative and sum to 1; got "
                     f"sum {float(weights.sum()):.6g}."
                 )
         if self.means_init is not None:
-            means = self._check_init_array(self.means_init, "means_init", (K, d), data.X)
+            means = self._check_init_array(self.means_init, "means_init", (K, d), reference)
         precision_shape = (K, d, d) if self.covariance_type == "full" else (K, d)
         if self.precisions_init is not None:
-            precisions = self._check_init_array(self.precisions_init, "precisions_init", precision_shape, data.X)
+            precisions = self._check_init_array(self.precisions_init, "precisions_init", precision_shape, reference)
             if self.covariance_type == "diag" and bool((precisions <= 0).any()):
                 raise ValueError("The parameter 'precisions_init' should be positive.")
             precisions_cholesky = precisions_cholesky_from_precisions(precisions, self.covariance_type)
@@ -209,8 +268,10 @@ class GaussianMixture(BaseMixture):
         return log_prob.add_(self.weights_.log())
 
     def _m_step(self, data: FitData, resp: torch.Tensor, state: FitState) -> None:
-        moments = weighted_moments(data.X_shifted, resp, data.features)
-        counts, means, covariances = gaussian_parameters(moments, data.shift, self.reg_covar, self.covariance_type)
+        self._m_step_from_moments(weighted_moments(data.X_shifted, resp, data.features), data.shift)
+
+    def _m_step_from_moments(self, moments, shift) -> None:
+        counts, means, covariances = gaussian_parameters(moments, shift, self.reg_covar, self.covariance_type)
         self.weights_ = counts / counts.sum()
         self.means_ = means
         self.covariances_ = covariances

@@ -1,0 +1,158 @@
+"""Out-of-core fitting: EM over a re-iterable of chunks, one chunk in memory at a time.
+
+Every pass reads the chunks in order and sums the same statistics the in-memory fit computes
+(membership sums and the moments about the data mean, the log-likelihood, k-means sums), so the
+iterations are those of the in-memory fit up to the order of floating-point summation. The
+k-means++ draws use the same generator over a vector holding one scalar per sample (the weighted
+distance to the nearest centre), so they pick the same rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .._validation import check_data
+from ..kernels.init import squared_distances
+from ..kernels.quadratic import quadratic_features
+
+
+def is_chunk_source(X) -> bool:
+    """Whether ``X`` is a collection of chunks rather than one array."""
+    import scipy.sparse
+
+    if isinstance(X, (np.ndarray, torch.Tensor)) or hasattr(X, "__array__") or scipy.sparse.issparse(X):
+        return False
+    if isinstance(X, ChunkSource):
+        return True
+    if isinstance(X, (list, tuple)):  # a list of 2-D arrays; a nested list of numbers is one array
+        return len(X) > 0 and all(isinstance(c, (np.ndarray, torch.Tensor)) and np.ndim(c) == 2 for c in X)
+    return hasattr(X, "__iter__") and not isinstance(X, (str, bytes, dict))
+
+
+class ChunkSource:
+    """Base of re-iterable chunk readers: ``__iter__`` yields ``(n_i, d)`` arrays, afresh every time."""
+
+    def __iter__(self):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+@dataclass
+class ChunkedFitData:
+    """The training data of an out-of-core fit (the chunk source and its global statistics)."""
+
+    source: object
+    estimator_name: str
+    device: torch.device
+    dtype: torch.dtype
+    n_samples: int
+    n_features: int
+    shift: torch.Tensor
+    total_weight: float
+    use_features: bool
+    unit_weights: bool = True
+
+    def chunks(self):
+        """Validated chunks, each ``(X, X_shifted, features or None)`` on the compute device."""
+        for index, chunk in enumerate(self.source):
+            X, _ = check_data(chunk, estimator_name=self.estimator_name, device=self.device, dtype=self.dtype,
+                              n_features=self.n_features, name=f"chunk {index}")
+            X_shifted = X - self.shift
+            yield X, X_shifted, (quadratic_features(X_shifted) if self.use_features else None)
+
+
+def scan(source, estimator_name: str, device, dtype, use_features) -> ChunkedFitData:
+    """First pass: validate every chunk, count the samples, find the mean and any constant feature."""
+    if iter(source) is source:
+        raise TypeError("Out-of-core fit needs a re-iterable source (a list of arrays, or torchcgmm.datasets.chunks(...)): "
+                        "a generator or iterator can be read only once, and EM reads the data once per iteration.")
+    n_samples, total, n_features, highest, lowest = 0, None, None, None, None
+    for index, chunk in enumerate(source):
+        X, _ = check_data(chunk, estimator_name=estimator_name, device=device, dtype=dtype, n_features=n_features,
+                          name=f"chunk {index}")
+        n_features = X.shape[1]
+        n_samples += X.shape[0]
+        total = X.sum(dim=0) if total is None else total + X.sum(dim=0)
+        high, low = X.max(dim=0).values, X.min(dim=0).values
+        highest = high if highest is None else torch.maximum(highest, high)
+        lowest = low if lowest is None else torch.minimum(lowest, low)
+    if n_features is None:
+        raise ValueError("The chunk source yielded no chunks; pass at least one (n, d) array.")
+    shift = total / n_samples
+    data = ChunkedFitData(source, estimator_name, torch.device(device), dtype, n_samples, n_features, shift,
+                          float(n_samples), use_features(n_features))
+    data.constant_features = (highest == lowest).nonzero().flatten().tolist()
+    return data
+
+
+def kmeans_chunks(data: ChunkedFitData, n_clusters: int, generator: torch.Generator, max_iter: int = 100,
+                  tol: float = 1e-4, lloyd: bool = True):
+    """:func:`torchcgmm.kernels.init.kmeans` (k-means++ seeding, then Lloyd) over chunks.
+
+    Returns
+    -------
+    centers : torch.Tensor of shape (K, d)
+        In the shifted coordinates, like the in-memory version on ``X - shift``.
+    seed_indices : torch.Tensor of shape (K,)
+        Global rows chosen by the seeding.
+    """
+    from ..kernels.init import _draw
+
+    n_local_trials = 2 + int(torch.log(torch.tensor(float(n_clusters))).item())
+
+    def rows(indices):
+        found = torch.empty(len(indices), data.n_features, dtype=data.dtype, device=data.device)
+        start = 0
+        for _, X_shifted, _ in data.chunks():
+            local = indices - start
+            inside = (local >= 0) & (local < X_shifted.shape[0])
+            found[inside] = X_shifted[local[inside]]
+            start += X_shifted.shape[0]
+        return found
+
+    weights = torch.ones(data.n_samples, dtype=data.dtype, device=data.device)
+    indices = torch.empty(n_clusters, dtype=torch.long, device=data.device)
+    first = _draw(weights, generator).to(data.device)
+    indices[0] = first[0]
+    centers = torch.empty(n_clusters, data.n_features, dtype=data.dtype, device=data.device)
+    centers[0] = rows(first)[0]
+    closest = torch.cat([squared_distances(X_shifted, centers[:1]).squeeze(1) for _, X_shifted, _ in data.chunks()])
+    for c in range(1, n_clusters):
+        candidates = _draw(weights * closest, generator, n_local_trials).to(data.device)
+        candidate_rows = rows(candidates)
+        distances = torch.cat([torch.minimum(closest[start:start + len(X_shifted), None],
+                                             squared_distances(X_shifted, candidate_rows))
+                               for start, X_shifted in _with_offsets(data)])
+        best = int(torch.argmin(distances.sum(dim=0)))
+        indices[c] = candidates[best]
+        centers[c] = candidate_rows[best]
+        closest = distances[:, best]
+    if not lloyd:
+        return centers, indices
+    # Two-pass variance as torch.var: the shifted data have mean 0 up to rounding; recentre exactly.
+    mean = sum((X_shifted.sum(dim=0) for _, X_shifted, _ in data.chunks()), torch.zeros_like(data.shift)) / data.n_samples
+    squares = sum(((X_shifted - mean).square().sum(dim=0) for _, X_shifted, _ in data.chunks()),
+                  torch.zeros_like(data.shift))
+    threshold = tol * (squares / data.n_samples).mean()
+    for _ in range(max_iter):
+        counts = torch.zeros(n_clusters, dtype=data.dtype, device=data.device)
+        sums = torch.zeros(n_clusters, data.n_features, dtype=data.dtype, device=data.device)
+        for _, X_shifted, _ in data.chunks():
+            one_hot = torch.nn.functional.one_hot(squared_distances(X_shifted, centers).argmin(dim=1), n_clusters).to(data.dtype)
+            counts += one_hot.sum(dim=0)
+            sums += one_hot.T @ X_shifted
+        updated = torch.where(counts[:, None] > 0, sums / counts.clamp_min(1e-300)[:, None], centers)
+        shift = (updated - centers).square().sum()
+        centers = updated
+        if bool(shift <= threshold):
+            break
+    return centers, indices
+
+
+def _with_offsets(data: ChunkedFitData):
+    start = 0
+    for _, X_shifted, _ in data.chunks():
+        yield start, X_shifted
+        start += X_shifted.shape[0]

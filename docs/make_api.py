@@ -14,6 +14,7 @@ MODULES = {
     "torchcgmm.robot": ["Sawyer", "NullSpaceIK", "IKResult", "Retargeting", "JointTrajectory", "UnreachableTargetWarning",
                         "robot_to_dh", "dh_to_robot", "dh_limits", "sawyer_urdf"],
     "torchcgmm.viz": None,
+    "torchcgmm.distributed": None,
     "torchcgmm.metrics": None,
     "torchcgmm.evaluation": None,
     "torchcgmm.datasets": None,

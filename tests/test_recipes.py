@@ -8,6 +8,7 @@ import pytest
 
 hydra = pytest.importorskip("hydra")
 from hydra import compose, initialize_config_dir  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "conf")
@@ -23,7 +24,7 @@ def _recipe(name):
 @pytest.mark.parametrize(
     "config_name",
     ["fit_mixtures", "benchmark_em", "density_benchmark", "online_learning", "benchmark_online", "regression_benchmark",
-     "benchmark_regression", "skill_recognition", "robot_reproduction"],
+     "benchmark_regression", "skill_recognition", "robot_reproduction", "skill_transfer", "benchmark"],
 )
 def test_every_config_composes(config_name):
     with initialize_config_dir(config_dir=CONF, version_base=None):
@@ -173,3 +174,26 @@ def test_api_reference_is_current():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     assert (ROOT / "docs" / "api.md").read_text() == module.render(), "run: python docs/make_api.py"
+
+
+def test_benchmark_recipe_on_a_tiny_grid(tmp_path):
+    pytest.importorskip("pytorch_kinematics")
+    pytest.importorskip("gmr")
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name="benchmark", overrides=[
+            "em.n_samples=[3000]", "em.n_features=[3]", "em.n_components=[4]", "em.cgmm_max_samples=3000",
+            "online.sequential_samples=100", "online.minibatch_samples=[5000]", "ik.n_trajectories=2", "ik.n_steps=6",
+            "ik.with_pytorch_kinematics=false", "regression.repeats=1"])
+    module = _recipe("benchmark")
+    results = module.run(cfg, tmp_path)
+    row = results["em"][0]
+    assert row["n_samples"] == 3000 and row["sklearn"] > 0 and row["gmm"] > 0 and "cgmm_profile" in row
+    assert 0 < row["flop_bound"] < row["gmm"] * 10
+    assert json.loads((tmp_path / "benchmark.json").read_text())["machine"]["peak_gemm_gflops"] > 0
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "performance.md").write_text("# Performance\n\n<!-- benchmark:start -->\nold\n<!-- benchmark:end -->\n\nanalysis\n")
+    text = module.write_docs(results, docs, "python recipes/benchmark.py").read_text()
+    assert "old" not in text and "| 3,000 | 3 | 4 |" in text and text.endswith("analysis\n")
+    with pytest.raises(ValueError, match="preset='huge' is unknown"):
+        module.run(OmegaConf.merge(cfg, {"preset": "huge"}), tmp_path)

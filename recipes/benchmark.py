@@ -1,0 +1,176 @@
+"""The performance benchmark: every speed claim measured side by side in one run.
+
+    python recipes/benchmark.py                  # full grid, writes docs/performance.md's table
+    python recipes/benchmark.py preset=quick     # small sizes, a minute
+
+Measures, on this machine and in this process: one EM iteration of torchcgmm's GaussianMixture
+against scikit-learn's at N ∈ {1e4, 1e5, 1e6}, d ∈ {3, 10}, K ∈ {6, 16}, next to the flop-bound
+and bandwidth-bound limits of the iteration (peak GEMM rate and copy bandwidth measured here);
+CGMM (both frame updates) against torchcgmm's GMM; CGMR against the gmr package; partial_fit
+throughput; batched IK against a per-pose loop. Writes ``benchmark.json`` to the run directory and
+the tables into ``docs/performance.md`` (between the ``benchmark`` markers).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import to_absolute_path
+from omegaconf import DictConfig, OmegaConf
+from sklearn.mixture import GaussianMixture as SklearnGaussianMixture
+from tqdm import tqdm
+
+from torchcgmm import CurvedGaussianMixture, GaussianMixture
+from torchcgmm.evaluation import em_flops_per_iteration, seconds_per_em_iteration
+
+log = logging.getLogger("benchmark")
+ROOT = Path(__file__).resolve().parent
+QUICK = {"em": {"n_samples": [10000, 50000], "n_features": [3, 10], "n_components": [6], "cgmm_max_samples": 50000,
+                "repeats": 1, "short_iterations": 1, "long_iterations": 3}, "ik": {"n_trajectories": 4, "n_steps": 60, "with_pytorch_kinematics": False},
+         "online": {"sequential_samples": 500, "minibatch_samples": [20000]}, "regression": {"repeats": 2}}
+
+
+def _recipe(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def machine_limits() -> dict:
+    """Peak float64 GEMM rate and copy bandwidth of this machine, measured now."""
+    a = torch.randn(1500, 1500, dtype=torch.float64)
+    a @ a
+    start = time.perf_counter()
+    for _ in range(3):
+        a @ a
+    gflops = 3 * 2 * 1500**3 / (time.perf_counter() - start) / 1e9
+    big = torch.empty(16_000_000, dtype=torch.float64).normal_()
+    out = torch.empty_like(big)
+    out.copy_(big)
+    start = time.perf_counter()
+    for _ in range(3):
+        out.copy_(big)
+    bandwidth = 3 * 2 * big.numel() * 8 / (time.perf_counter() - start) / 1e9  # read + write
+    return {"peak_gemm_gflops": gflops, "copy_bandwidth_gb_per_s": bandwidth}
+
+
+def em_bytes_per_iteration(n_samples: int, n_features: int, n_components: int) -> float:
+    """Memory traffic of one iteration on the quadratic features: the (N, width) features read
+    twice (E- and M-step GEMMs) and the (N, K) memberships written and read twice."""
+    width = n_features + n_features * (n_features + 1) // 2
+    return 8.0 * n_samples * (2 * width + 4 * n_components)
+
+
+def make_data(n_samples, n_features, n_components, seed):
+    rng = np.random.default_rng(seed)
+    centers = rng.normal(scale=4.0, size=(n_components, n_features))
+    return centers[rng.integers(0, n_components, size=n_samples)] + rng.normal(size=(n_samples, n_features))
+
+
+def em_grid(cfg, limits) -> list:
+    rows = []
+    grid = [(n, d, k) for n in cfg.n_samples for d in cfg.n_features for k in cfg.n_components]
+    for n, d, k in tqdm(grid, desc="EM grid"):
+        timing = dict(short=cfg.short_iterations, long=cfg.long_iterations,
+                      repeats=cfg.large_repeats if n >= cfg.large_samples else cfg.repeats)
+        X = make_data(n, d, k, 0)
+        row = {"n_samples": n, "n_features": d, "n_components": k,
+               "sklearn": seconds_per_em_iteration(SklearnGaussianMixture(k, random_state=0), X, **timing),
+               "gmm": seconds_per_em_iteration(GaussianMixture(k, random_state=0), X, **timing)}
+        if n <= cfg.cgmm_max_samples:
+            row["cgmm_thesis"] = seconds_per_em_iteration(
+                CurvedGaussianMixture(k, frame_update="thesis", n_iter_no_change=None, random_state=0), X, **timing)
+            row["cgmm_profile"] = seconds_per_em_iteration(
+                CurvedGaussianMixture(k, n_iter_no_change=None, random_state=0), X, **timing)
+        row["flop_bound"] = em_flops_per_iteration(n, d, k) / (limits["peak_gemm_gflops"] * 1e9)
+        row["bandwidth_bound"] = em_bytes_per_iteration(n, d, k) / (limits["copy_bandwidth_gb_per_s"] * 1e9)
+        rows.append(row)
+    return rows
+
+
+def run(cfg: DictConfig, output_dir: Path) -> dict:
+    if cfg.preset == "quick":
+        cfg = OmegaConf.merge(cfg, QUICK)
+    elif cfg.preset != "full":
+        raise ValueError(f"preset={cfg.preset!r} is unknown; use preset=full or preset=quick.")
+    results = {"machine": machine_limits(), "torch": torch.__version__, "threads": torch.get_num_threads()}
+    results["em"] = em_grid(cfg.em, results["machine"])
+    regression_cfg = OmegaConf.merge(OmegaConf.load(ROOT.parent / "conf" / "benchmark_regression.yaml"), cfg.regression)
+    results["regression"] = _recipe("benchmark_regression").run(regression_cfg)
+    online_cfg = OmegaConf.merge(OmegaConf.load(ROOT.parent / "conf" / "benchmark_online.yaml"), cfg.online)
+    results["online"] = _recipe("benchmark_online").run(online_cfg)
+    from torchcgmm.experiments.robot import ik_benchmark
+
+    results["ik"] = ik_benchmark(cfg.ik.n_trajectories, cfg.ik.n_steps, cfg.random_state, cfg.ik.with_pytorch_kinematics)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    (output_dir / "benchmark.json").write_text(json.dumps(results, indent=2, default=float))
+    return results
+
+
+def tables(results: dict, command: str) -> str:
+    m = results["machine"]
+    lines = [f"Produced by `{command}` (torch {results['torch']}, {results['threads']} threads; this machine: "
+             f"peak float64 GEMM {m['peak_gemm_gflops']:.1f} GFLOP/s, copy bandwidth {m['copy_bandwidth_gb_per_s']:.1f} GB/s).",
+             "", "One EM iteration (ms). *flop bound*: the iteration's GEMM flops at the peak GEMM rate; *bandwidth "
+             "bound*: its memory traffic (features read twice, memberships) at the copy bandwidth.", "",
+             "| N | d | K | scikit-learn | torchcgmm GMM | sk / GMM | flop bound | bandwidth bound | CGMM thesis / GMM | CGMM profile / GMM |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in results["em"]:
+        thesis = f"{r['cgmm_thesis'] / r['gmm']:.2f}×" if "cgmm_thesis" in r else "—"
+        profile = f"{r['cgmm_profile'] / r['gmm']:.2f}×" if "cgmm_profile" in r else "—"
+        lines.append(f"| {r['n_samples']:,} | {r['n_features']} | {r['n_components']} | {1e3 * r['sklearn']:.2f} | "
+                     f"{1e3 * r['gmm']:.2f} | **{r['sklearn'] / r['gmm']:.1f}×** | {1e3 * r['flop_bound']:.2f} | "
+                     f"{1e3 * r['bandwidth_bound']:.2f} | {thesis} | {profile} |")
+    seconds = results["regression"]["seconds"]
+    names = list(seconds)
+    lines += ["", "Regression, 1000 queries (ms): " + ", ".join(f"{n} {1e3 * seconds[n]:.2f}" for n in names)]
+    if "gmr package GMR" in seconds:
+        lines.append(", ".join(f"{n} / gmr package = {seconds[n] / seconds['gmr package GMR']:.2f}×"
+                               for n in names if n != "gmr package GMR"))
+    online = results["online"]
+    rates = ", ".join(f"{rate:,.0f} samples/s after {n:,} samples (peak RSS {peak:.0f} MiB)" for rate, n, peak in
+                      zip(online["minibatch_samples_per_second"], online["samples_streamed"], online["peak_rss_mib"]))
+    lines += ["", f"partial_fit (CGMM, d = {online['n_features']}, K = {online['n_components']}): sequential "
+              f"{online['sequential_samples_per_second']:,.0f} samples/s; mini-batch {online['minibatch_size']}: {rates}; "
+              f"state kept {online['state_bytes']:,} bytes."]
+    lines += ["", f"IK, {results['ik']['n_trajectories']} trajectories × {results['ik']['n_steps']} steps:", "",
+              "| solver | s | × per-pose loop | max p_E error (mm) |", "| --- | --- | --- | --- |"]
+    for name, row in results["ik"]["rows"].items():
+        lines.append(f"| {name} | {row['seconds']:.2f} | {row['speedup_vs_per_pose_loop']:.1f} | {row['max_position_error_mm']:.2g} |")
+    return "\n".join(lines)
+
+
+def write_docs(results: dict, docs_dir: Path, command: str) -> Path:
+    path = docs_dir / "performance.md"
+    text = path.read_text()
+    start, end = "<!-- benchmark:start -->", "<!-- benchmark:end -->"
+    block = f"{start}\n{tables(results, command)}\n{end}"
+    if start in text and end in text:
+        text = text[: text.index(start)] + block + text[text.index(end) + len(end):]
+    else:
+        text = text.rstrip() + "\n\n## The benchmark recipe\n\n" + block + "\n"
+    path.write_text(text)
+    return path
+
+
+@hydra.main(version_base=None, config_path="../conf", config_name="benchmark")
+def main(cfg: DictConfig) -> None:
+    command = ("python recipes/benchmark.py " + " ".join(sys.argv[1:])).strip()
+    results = run(cfg, Path(HydraConfig.get().runtime.output_dir))
+    print(tables(results, command))
+    if cfg.write_docs:
+        print(f"\nwrote {write_docs(results, Path(to_absolute_path(cfg.docs_dir)), command)}")
+
+
+if __name__ == "__main__":
+    main()

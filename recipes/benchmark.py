@@ -165,7 +165,7 @@ def write_docs(results: dict, docs_dir: Path, command: str) -> Path:
 
 @hydra.main(version_base=None, config_path="../conf", config_name="benchmark")
 def main(cfg: DictConfig) -> None:
-    command = ("python recipes/benchmark.py " + " ".join(sys.argv[1:])).strip()
+    command = ("python recipes/benchmark.py " + " ".join(a for a in sys.argv[1:] if not a.startswith("hydra."))).strip()
     results = run(cfg, Path(HydraConfig.get().runtime.output_dir))
     print(tables(results, command))
     if cfg.write_docs:

@@ -48,6 +48,9 @@ class Collective:
         self.group = group
         self.rank = dist.get_rank(group)
         self.world_size = dist.get_world_size(group)
+        # NCCL moves only CUDA tensors; gloo works on the CPU.
+        backend = str(dist.get_backend(group)).lower()
+        self.device = torch.device("cuda", torch.cuda.current_device()) if backend == "nccl" else torch.device("cpu")
 
     def sum(self, tensor: torch.Tensor) -> torch.Tensor:
         """Sum over ranks. Differentiable: a loss computed identically on every rank from sums
@@ -65,27 +68,26 @@ class Collective:
                 torch.distributed.all_reduce(parameter.grad, group=self.group)
 
     def extreme(self, tensor: torch.Tensor, op: str) -> torch.Tensor:
-        out = tensor.clone().contiguous()
+        out = tensor.detach().to(self.device, copy=True).contiguous()
         reduce_op = torch.distributed.ReduceOp.MAX if op == "max" else torch.distributed.ReduceOp.MIN
         torch.distributed.all_reduce(out, op=reduce_op, group=self.group)
-        return out
+        return out.to(tensor.device)
 
-    def sizes(self, n_local: int, device) -> list:
+    def sizes(self, n_local: int, device=None) -> list:
         """Row counts of every rank, in rank order."""
-        local = torch.tensor([n_local], dtype=torch.long, device=device)
+        local = torch.tensor([n_local], dtype=torch.long, device=self.device)
         gathered = [torch.zeros_like(local) for _ in range(self.world_size)]
         torch.distributed.all_gather(gathered, local, group=self.group)
         return [int(g.item()) for g in gathered]
 
     def gather(self, values: torch.Tensor) -> torch.Tensor:
         """Concatenate a per-row vector ``(n_local,)`` over ranks (rank order)."""
-        sizes = self.sizes(values.shape[0], values.device)
-        width = max(sizes)
-        padded = values.new_zeros(width)
-        padded[: values.shape[0]] = values
+        sizes = self.sizes(values.shape[0])
+        padded = torch.zeros(max(sizes), dtype=values.dtype, device=self.device)
+        padded[: values.shape[0]] = values.to(self.device)
         gathered = [torch.zeros_like(padded) for _ in range(self.world_size)]
         torch.distributed.all_gather(gathered, padded, group=self.group)
-        return torch.cat([g[:n] for g, n in zip(gathered, sizes)])
+        return torch.cat([g[:n] for g, n in zip(gathered, sizes)]).to(values.device)
 
 
 def active() -> Collective | None:

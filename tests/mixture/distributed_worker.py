@@ -6,7 +6,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
+from torchcgmm import FuzzyGaussianMixture, GaussianMixture
 from torchcgmm.distributed import local
 
 # Shared with the test: models and data.

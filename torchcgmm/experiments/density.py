@@ -156,6 +156,16 @@ def claims(rows: list[dict], fuzziness: dict, low_k: int = 4) -> dict:
     return {"bic": bic_claims, "fuzziness": fuzzy_claims}
 
 
+def save_figure(fig, path: Path, dpi: int = 90) -> Path:
+    """Lay out, write and close a figure; returns its path."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def _pyplot():
     try:
         import matplotlib

@@ -16,7 +16,7 @@ from ..kernels.kinematics import rotation_to_quaternion
 from ..metrics import root_mean_squared_norm_error
 from ..pipeline import DTWAligner
 from ..robot import NullSpaceIK, Retargeting, Sawyer, UnreachableTargetWarning
-from .density import _pyplot
+from .density import _pyplot, save_figure
 
 
 def aligned_skills(n_demos: int = 10, random_state: int = 0, skills=SKILLS) -> dict:
@@ -172,10 +172,7 @@ def plot_convergence(trace: dict, path: Path) -> Path:
     for ax in axes:
         ax.set_xlabel("iteration")
     fig.suptitle("Single-state approximation from the neutral pose (Fig. 8.12)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=90)
 
 
 def plot_skill_errors(per_step: dict, path: Path) -> Path:
@@ -194,7 +191,4 @@ def plot_skill_errors(per_step: dict, path: Path) -> Path:
     axes[1, 0].set_ylabel("R_E error x, y, z (rad)")
     axes[2, 0].set_ylabel("joint-4 distance (mm)")
     fig.suptitle("Per-step errors of the reproduced skills, CGMM-CGMR reference (Fig. 8.13)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=80)

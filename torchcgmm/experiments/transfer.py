@@ -163,7 +163,7 @@ def reproduce_skills(learner: LifelongSkillLearner, regressor, ik: NullSpaceIK, 
 
 def plot_references(results: dict, path: Path) -> Path:
     """Robot hand paths (x–z) against the retargeted demos, one panel per skill."""
-    from .density import _pyplot
+    from .density import _pyplot, save_figure
 
     plt = _pyplot()
     labels = list(results)
@@ -182,7 +182,4 @@ def plot_references(results: dict, path: Path) -> Path:
         ax.axis("off")
     axes.flat[0].legend(fontsize=6)
     fig.suptitle("Hand paths, robot frame x–z (m): demos (grey), reference, robot")
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=80)

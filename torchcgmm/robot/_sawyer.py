@@ -54,6 +54,13 @@ _OFFSET = np.array([0.0, -math.pi / 2, 0.0, math.pi, 0.0, math.pi, 0.0])
 URDF_PATH = Path(__file__).resolve().parents[2] / "assets" / "sawyer_dh.urdf"
 
 
+def _affine(q, scale, offset):
+    if isinstance(q, torch.Tensor):
+        return q * torch.as_tensor(scale, dtype=q.dtype, device=q.device) + torch.as_tensor(
+            offset, dtype=q.dtype, device=q.device)
+    return np.asarray(q, dtype=float) * scale + offset
+
+
 def robot_to_dh(q_robot):
     """DH joint angles from the robot's (``q_dh = sign · q_robot + offset``).
 
@@ -65,14 +72,11 @@ def robot_to_dh(q_robot):
     -------
     Same type and shape.
     """
-    if isinstance(q_robot, torch.Tensor):
-        sign = torch.as_tensor(_SIGN, dtype=q_robot.dtype, device=q_robot.device)
-        return q_robot * sign + torch.as_tensor(_OFFSET, dtype=q_robot.dtype, device=q_robot.device)
-    return np.asarray(q_robot, dtype=float) * _SIGN + _OFFSET
+    return _affine(q_robot, _SIGN, _OFFSET)
 
 
 def dh_to_robot(q_dh):
-    """The robot's joint angles from DH ones (inverse of :func:`robot_to_dh`).
+    """The robot's joint angles from DH ones (inverse of :func:`robot_to_dh`; the signs are ±1).
 
     Parameters
     ----------
@@ -82,10 +86,7 @@ def dh_to_robot(q_dh):
     -------
     Same type and shape.
     """
-    if isinstance(q_dh, torch.Tensor):
-        sign = torch.as_tensor(_SIGN, dtype=q_dh.dtype, device=q_dh.device)
-        return (q_dh - torch.as_tensor(_OFFSET, dtype=q_dh.dtype, device=q_dh.device)) * sign
-    return (np.asarray(q_dh, dtype=float) - _OFFSET) * _SIGN
+    return _affine(q_dh, _SIGN, -_OFFSET * _SIGN)
 
 
 def dh_limits():

@@ -393,3 +393,22 @@ def test_joint_trajectory_bad_files(tmp_path, robot):
         JointTrajectory.load(tmp_path / "names.json")
     with pytest.raises(ValueError, match="unknown trajectory format|Unknown trajectory format"):
         JointTrajectory.from_dh(robot.neutral.expand(2, 7), [0.0, 1.0]).save(tmp_path / "t.txt")
+
+
+def test_restarts_reach_targets_the_warm_start_misses(robot):
+    q_true = random_configurations(robot, 200, seed=1, spread=1.0)
+    position, quaternion, elbow = targets_of(robot, q_true)
+    args = (position[:, None], quaternion[:, None], elbow[:, None])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnreachableTargetWarning)
+        single = NullSpaceIK(robot, restarts=0).solve(*args)
+    assert not bool(single.converged.all())  # some targets are missed from the neutral pose alone
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UnreachableTargetWarning)
+        restarted = NullSpaceIK(robot).solve(*args)
+    assert restarted.position_error.max() <= 1e-4 and restarted.orientation_error.norm(dim=-1).max() <= 1e-3
+    # One target is reached but its elbow keeps creeping against a joint limit (no settled step).
+    assert restarted.converged.float().mean() >= 0.99
+    # Targets reached without a restart keep their solution.
+    kept = single.converged[:, 0]
+    assert torch.equal(restarted.q[kept], single.q[kept])

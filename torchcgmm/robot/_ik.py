@@ -105,7 +105,9 @@ class NullSpaceIK(BaseEstimator):
         one closest in joint space to the previous step's solution is kept. The trajectory-following
         solve can get stuck against a joint limit on targets that are reachable (measured: the
         synthetic throwing skill, 39 of 80 steps stuck at up to 12 cm; from 64 random starts every
-        one of them was reached). 0 disables.
+        one of them was reached). Candidates are ranked by joint distance to the previous step plus
+        10 rad/m times their elbow distance. The joint path may jump where a restart takes over
+        (see ``IKResult.max_joint_step``). 0 disables.
     random_state : int
         Seed of the restart configurations.
 
@@ -315,6 +317,7 @@ class NullSpaceIK(BaseEstimator):
         candidates, its, done = self._iterate(robot, starts.repeat(n_missed, 1), expand(position), expand(rotation),
                                               expand(elbow), 4 * self.max_iter)
         ok, error = self._reached(robot, candidates, expand(position), expand(rotation))
+        elbow_error = (robot.fk(candidates)[1] - expand(elbow)).norm(dim=-1).view(n_missed, -1)
         candidates, ok, error = candidates.view(n_missed, n_starts, 7), ok.view(n_missed, -1), error.view(n_missed, -1)
         its, done = its.view(n_missed, -1), done.view(n_missed, -1)
         current_error = self._reached(robot, q[b, t], position[b, t], rotation[b, t])[1]
@@ -323,7 +326,9 @@ class NullSpaceIK(BaseEstimator):
             if ok[row].any():
                 previous = q[bi, ti - 1] if ti > 0 else candidates[row, 0]
                 usable = ok[row] & done[row] if (ok[row] & done[row]).any() else ok[row]  # settled ones first
-                distance = (candidates[row] - previous).norm(dim=-1).masked_fill(~usable, float("inf"))
+                # Continuity first, then the elbow: 1 cm of elbow distance weighs like 0.1 rad.
+                cost = (candidates[row] - previous).norm(dim=-1) + 10.0 * elbow_error[row]
+                distance = cost.masked_fill(~usable, float("inf"))
                 pick = int(distance.argmin())
             else:
                 pick = int(error[row].argmin())

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import torch
 
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
 from torchcgmm.datasets import chunks
@@ -52,11 +53,62 @@ def test_bad_chunk_sources(tmp_path, data):
         GaussianMixture(2).fit([data[:100], data[100:]], sample_weight=np.ones(200))
     with pytest.raises(ValueError, match="not available out of core"):
         GaussianMixture(2, init_params="random").fit([data[:100], data[100:]])
-    with pytest.raises(NotImplementedError, match="CurvedGaussianMixture cannot fit from chunks"):
-        CurvedGaussianMixture(2).fit(chunks(data, 100))
+    with pytest.raises(NotImplementedError, match="supports algorithm='full_em'"):
+        CurvedGaussianMixture(2, algorithm="em_opt").fit(chunks(data, 100))
+    from torchcgmm import FuzzyGaussianMixture
+
+    with pytest.raises(NotImplementedError, match="FuzzyGaussianMixture cannot fit from chunks"):
+        FuzzyGaussianMixture(2).fit(chunks(data, 100))
     with pytest.raises(ValueError, match="not a .npy file"):
         chunks(tmp_path / "missing.npy")
     with pytest.raises(ValueError, match="chunk_size must be a positive int"):
         chunks(data, 0)
     with pytest.raises(ValueError, match="yielded no chunks"):
         GaussianMixture(2).fit(chunks(data[:0], 10))
+
+
+CURVED_CASES = {
+    "profile": {},
+    "thesis": {"frame_update": "thesis"},
+    "thesis-global-monotone": {"frame_update": "thesis", "init_covariance": "global", "monotone": True},
+    "fuzzy": {"fuzziness": 1.2},
+    "k-means++": {"init_params": "k-means++"},
+}
+
+
+@pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
+@pytest.mark.parametrize("name", list(CURVED_CASES))
+def test_chunked_cgmm_equals_the_in_memory_fit(bent, name):
+    X, _ = bent
+    memory = CurvedGaussianMixture(3, random_state=0, max_iter=25, **CURVED_CASES[name]).fit(X)
+    chunked = CurvedGaussianMixture(3, random_state=0, max_iter=25, **CURVED_CASES[name]).fit(chunks(X, 250))
+    assert chunked.n_iter_ == memory.n_iter_
+    # (rtol: a k-means++ start has one point per component, a first bound of about -1.5e6)
+    np.testing.assert_allclose(chunked.lower_bounds_, memory.lower_bounds_, rtol=1e-9, atol=1e-9)
+    # Measured: ≤ 1e-8 on the parameters (the statistics are sums over samples: relative 1e-11).
+    for attribute in memory._parameter_names:
+        np.testing.assert_allclose(getattr(chunked, attribute).numpy(), getattr(memory, attribute).numpy(), rtol=0,
+                                   atol=1e-7, err_msg=attribute)
+    for attribute in memory._statistic_names:
+        np.testing.assert_allclose(getattr(chunked, attribute).numpy(), getattr(memory, attribute).numpy(), rtol=1e-7,
+                                   atol=1e-7, err_msg=attribute)
+    # It continues incrementally like the in-memory model.
+    chunked.partial_fit(X[:50])
+    memory.partial_fit(X[:50])
+    np.testing.assert_allclose(chunked.centers_.numpy(), memory.centers_.numpy(), atol=1e-6)
+
+
+@pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
+def test_chunked_cgmm_with_the_profile_subsample_follows_the_same_path(bent):
+    # Above 8192 samples the profile search runs on every 2nd row, gathered chunk by chunk. With a
+    # single chunk the fit is bit-identical to the in-memory one; with several, summation-order
+    # rounding (1e-16) is amplified by the L-BFGS stopping rule to ~1e-11 per iteration (measured).
+    X, _ = bent
+    rng = np.random.default_rng(0)
+    big = np.concatenate([X + rng.normal(scale=0.05, size=X.shape) for _ in range(10)])
+    memory = CurvedGaussianMixture(3, random_state=0, max_iter=3).fit(big)
+    one_chunk = CurvedGaussianMixture(3, random_state=0, max_iter=3).fit(chunks(big, len(big)))
+    several = CurvedGaussianMixture(3, random_state=0, max_iter=3).fit(chunks(big, 2000))
+    for attribute in memory._parameter_names:
+        assert torch.equal(getattr(one_chunk, attribute), getattr(memory, attribute)), attribute
+        np.testing.assert_allclose(getattr(several, attribute).numpy(), getattr(memory, attribute).numpy(), atol=1e-8)

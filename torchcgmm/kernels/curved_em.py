@@ -20,6 +20,8 @@ from .._distributed import active, reduce_sum, row_offset
 from .curved import curved_log_prob
 from .em import (
     Moments,
+    Passes,
+    pass_moments,
     curved_center,
     curved_curvatures,
     curved_moments,
@@ -69,7 +71,7 @@ def profile_log_likelihood(
     explained = torch.where((quartic > 0)[:, None], frame.cubic.square() / safe_quartic[:, None], 0.0)
     explained = torch.cat([torch.zeros_like(explained[:, :1]), explained[:, 1:]], dim=1)
     variances = (second - explained).clamp_min(0.0) + reg_covar
-    counts = moments.counts + component_floor(X_shifted.dtype)
+    counts = moments.counts + component_floor(moments.counts.dtype)
     return -0.5 * counts * variances.log().sum(dim=1)
 
 
@@ -116,19 +118,32 @@ def optimize_frames(
         start = profile_log_likelihood(X_shifted, resp, moments, centers_shifted, rotations, reg_covar)
     if max_steps == 0 or n_features == 1:
         return centers_shifted, rotations
-    search_X, search_resp, search_moments = X_shifted, resp, moments
-    offset, n_total = row_offset(X_shifted.shape[0], X_shifted.device)
-    if max_samples is not None and n_total > max_samples:
-        stride = -(-n_total // max_samples)
-        # Every stride-th row of the (global) data set, whichever rank holds it.
-        keep = torch.arange(offset, offset + X_shifted.shape[0], device=X_shifted.device) % stride == 0
-        search_X, search_resp = X_shifted[keep], resp[keep]
-        search_moments = weighted_moments(search_X, search_resp)
+    if isinstance(X_shifted, Passes):
+        # Out of core: gather the search rows (every stride-th, at most max_samples) chunk by chunk.
+        n_total = X_shifted.n_samples
+        stride = -(-n_total // max_samples) if max_samples is not None and n_total > max_samples else 1
+        rows, memberships, offset = [], [], 0
+        for chunk in X_shifted:
+            keep = torch.arange(offset, offset + chunk.X_shifted.shape[0], device=chunk.X_shifted.device) % stride == 0
+            rows.append(chunk.X_shifted[keep])
+            memberships.append(chunk.resp[keep])
+            offset += chunk.X_shifted.shape[0]
+        search_X, search_resp = torch.cat(rows), torch.cat(memberships)
+        search_moments = moments if stride == 1 else weighted_moments(search_X, search_resp)
+    else:
+        search_X, search_resp, search_moments = X_shifted, resp, moments
+        offset, n_total = row_offset(X_shifted.shape[0], X_shifted.device)
+        if max_samples is not None and n_total > max_samples:
+            stride = -(-n_total // max_samples)
+            # Every stride-th row of the (global) data set, whichever rank holds it.
+            keep = torch.arange(offset, offset + X_shifted.shape[0], device=X_shifted.device) % stride == 0
+            search_X, search_resp = X_shifted[keep], resp[keep]
+            search_moments = weighted_moments(search_X, search_resp)
     collective = active()
     scale = 1.0 / max(float(search_moments.counts.sum()), 1.0)
     with torch.enable_grad():
-        generator = torch.zeros(n_components, n_features, n_features, dtype=X_shifted.dtype,
-                                device=X_shifted.device, requires_grad=True)
+        generator = torch.zeros(n_components, n_features, n_features, dtype=search_X.dtype,
+                                device=search_X.device, requires_grad=True)
         centers = centers_shifted.detach().clone().requires_grad_(True)
 
         def rotated():
@@ -218,8 +233,10 @@ def full_em_m_step(
         The updated parameters.
     """
     n_components, n_features = params["centers"].shape
+    passes = X_shifted if isinstance(X_shifted, Passes) else Passes.of(X_shifted, resp, sample_weight, features)
+    resp = None if isinstance(X_shifted, Passes) else resp
     if frame_update == "profile":
-        moments = weighted_moments(X_shifted, resp, features)
+        moments = pass_moments(passes)
         centers, rotations = params["centers"], params["rotations"]
         if not match_axes:
             # Frames shared by all components (fresh initialisation): start each component from
@@ -229,37 +246,31 @@ def full_em_m_step(
             covariance = scatter_about(moments, centers) / counts[:, None, None]
             rotations = continuous_rotations(covariance, rotations, match=False)[1]
         centers, rotations = optimize_frames(
-            X_shifted, resp, moments, centers, rotations, reg_covar=reg_covar, max_steps=frame_steps
+            passes if resp is None else X_shifted, resp, moments, centers, rotations, reg_covar=reg_covar,
+            max_steps=frame_steps,
         )
-        frame = curved_moments(X_shifted, resp, moments, centers, rotations)
+        frame = curved_moments(passes, None, moments, centers, rotations)
         curvatures = curved_curvatures(frame, params["curvatures"])
         variances = curved_variances(frame, curvatures, reg_covar, variance_update)
         new = {"centers": centers, "rotations": rotations, "variances": variances, "curvatures": curvatures}
         return freeze_components(moments.counts > empty_threshold, new, params)
     # Soft and hard moments from one pass over the data: one GEMM on the stacked memberships,
     # component-major (2K, N).
-    stacked = resp.new_zeros(2 * n_components, resp.shape[0])
-    stacked[:n_components].copy_(resp.T)
-    labels = resp.max(dim=1).indices
-    stacked[n_components:].scatter_(0, labels[None, :], sample_weight[None, :].to(resp.dtype))
-    both = weighted_moments(X_shifted, stacked.T, features)
-    soft = Moments(*(m[:n_components] for m in both))
-    hard = Moments(*(m[n_components:] for m in both))
-    n_points = reduce_sum(torch.bincount(labels[sample_weight > 0], minlength=n_components))
+    soft, hard, n_points = pass_moments(passes, hard=True)
     old_centers, old_rotations = params["centers"], params["rotations"]
     old_curvatures = params["curvatures"]
 
     rotations = partition_rotations(hard, n_points, old_rotations, n_features + 1, match_axes)
-    frame = curved_moments(X_shifted, resp, soft, old_centers, rotations, need_higher=False)
+    frame = curved_moments(passes, None, soft, old_centers, rotations, need_higher=False)
     centers = curved_center(frame, old_centers, rotations, old_curvatures)
-    frame = curved_moments(X_shifted, resp, soft, centers, rotations)
+    frame = curved_moments(passes, None, soft, centers, rotations)
     if not monotone:
         variances = curved_variances(frame, old_curvatures, reg_covar, variance_update)
         curvatures = curved_curvatures(frame, old_curvatures)
     else:
         curvatures = curved_curvatures(frame, old_curvatures)
         variances = curved_variances(frame, curvatures, reg_covar, variance_update)
-        old_frame = curved_moments(X_shifted, resp, soft, old_centers, old_rotations)
+        old_frame = curved_moments(passes, None, soft, old_centers, old_rotations)
         kept_curvatures = curved_curvatures(old_frame, old_curvatures)
         kept_variances = curved_variances(old_frame, kept_curvatures, reg_covar, variance_update)
         q_new = expected_complete_log_likelihood(frame, soft.counts, curvatures, variances)

@@ -23,6 +23,7 @@ from typing import NamedTuple
 import torch
 
 from .._distributed import active, reduce_sum
+from .._distributed import local as _local
 
 from .linalg import continuous_rotations, sorted_eigh
 from .quadratic import unpack_symmetric
@@ -155,8 +156,8 @@ class CurvedMoments(NamedTuple):
 
 
 def curved_moments(
-    X_shifted: torch.Tensor,
-    resp: torch.Tensor,
+    X_shifted,
+    resp,
     moments: Moments,
     centers_shifted: torch.Tensor,
     rotations: torch.Tensor,
@@ -166,16 +167,16 @@ def curved_moments(
 
     Parameters
     ----------
-    X_shifted : torch.Tensor of shape (N, d)
-    resp : torch.Tensor of shape (N, K)
+    X_shifted : torch.Tensor of shape (N, d), or a :class:`Passes` over chunks (then ``resp`` is None)
+    resp : torch.Tensor of shape (N, K) or None
     moments : Moments
         ``weighted_moments(X_shifted, resp)``.
     centers_shifted : torch.Tensor of shape (K, d)
         ``C_k - c``.
     rotations : torch.Tensor of shape (K, d, d)
     need_higher : bool
-        Compute ``E[u_1² u]`` and ``E[u_1⁴]`` (one ``(N, K)`` projection and one GEMM); when
-        False they are returned as zeros.
+        Compute ``E[u_1² u]`` and ``E[u_1⁴]`` (one ``(N, K)`` projection and one GEMM per pass);
+        when False they are returned as zeros and no pass over the data is made.
 
     Returns
     -------
@@ -189,6 +190,36 @@ def curved_moments(
     if not need_higher:
         zeros = torch.zeros_like(mean)
         return CurvedMoments(mean, second, zeros, zeros[:, 0])
+    passes = X_shifted if isinstance(X_shifted, Passes) else Passes.of(X_shifted, resp)
+    total = None
+    for chunk in passes:
+        sums = curved_sums(chunk.X_shifted, chunk.resp, centers_shifted, rotations)
+        total = sums if total is None else tuple(a + b for a, b in zip(total, sums))
+    weight_first, weight_total, quartic_total = total
+    if active() is not None:
+        n_features = weight_first.shape[1]
+        packed = reduce_sum(torch.cat([weight_first, weight_total[:, None], quartic_total[:, None]], dim=1))
+        weight_first, weight_total, quartic_total = packed[:, :n_features], packed[:, n_features], packed[:, -1]
+    weighted_sum = weight_first - weight_total[:, None] * centers_shifted
+    cubic = torch.einsum("kij,kj->ki", rotations, weighted_sum) / counts[:, None]
+    quartic = quartic_total / counts
+    return CurvedMoments(mean, second, cubic, quartic)
+
+
+def curved_sums(X_shifted: torch.Tensor, resp: torch.Tensor, centers_shifted: torch.Tensor, rotations: torch.Tensor):
+    """The sums over samples behind the higher curved moments: ``Σ r u_1² x``, ``Σ r u_1²`` and ``Σ r u_1⁴``.
+
+    Parameters
+    ----------
+    X_shifted : torch.Tensor of shape (N, d)
+    resp : torch.Tensor of shape (N, K)
+    centers_shifted : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+
+    Returns
+    -------
+    tuple of torch.Tensor of shapes (K, d), (K,), (K,)
+    """
     principal = rotations[:, 0, :]
     # Component-major (K, N): u_1 of every sample, then w = r u_1² and its moments. In place
     # (no temporaries of that size) unless gradients flow through the frame (the profile update).
@@ -204,15 +235,68 @@ def curved_moments(
     weight_first, weight_total = weights @ X_shifted, weights.sum(dim=1)
     if quartic_weights is None:
         quartic_weights = weights.mul_(u1_squared)
-    quartic_total = quartic_weights.sum(dim=1)
-    if active() is not None:
-        n_features = X_shifted.shape[1]
-        packed = reduce_sum(torch.cat([weight_first, weight_total[:, None], quartic_total[:, None]], dim=1))
-        weight_first, weight_total, quartic_total = packed[:, :n_features], packed[:, n_features], packed[:, -1]
-    weighted_sum = weight_first - weight_total[:, None] * centers_shifted
-    cubic = torch.einsum("kij,kj->ki", rotations, weighted_sum) / counts[:, None]
-    quartic = quartic_total / counts
-    return CurvedMoments(mean, second, cubic, quartic)
+    return weight_first, weight_total, quartic_weights.sum(dim=1)
+
+
+class Chunk(NamedTuple):
+    """One pass item: data, memberships (times sample weights), weights and optional features."""
+
+    X_shifted: torch.Tensor
+    resp: torch.Tensor
+    sample_weight: torch.Tensor | None = None
+    features: torch.Tensor | None = None
+
+
+class Passes:
+    """A re-iterable over :class:`Chunk`: the whole data set in memory (one chunk), or chunks read and
+    given memberships afresh on every pass (out-of-core fitting). ``n_samples`` is the total."""
+
+    def __init__(self, make_iterator, n_samples: int):
+        self._make_iterator = make_iterator
+        self.n_samples = n_samples
+
+    @classmethod
+    def of(cls, X_shifted, resp, sample_weight=None, features=None) -> "Passes":
+        chunk = Chunk(X_shifted, resp, sample_weight, features)
+        return cls(lambda: iter((chunk,)), X_shifted.shape[0])
+
+    def __iter__(self):
+        return self._make_iterator()
+
+
+def pass_moments(passes: Passes, hard: bool = False):
+    """:func:`weighted_moments` summed over the passes' chunks; with ``hard=True`` also the moments
+    of the hard partition (one GEMM on the stacked memberships per chunk) and its point counts.
+
+    Returns
+    -------
+    Moments, or (soft Moments, hard Moments, n_points (K,)) with ``hard=True``
+    """
+    total = None
+    for chunk in passes:
+        if hard:
+            n_components = chunk.resp.shape[1]
+            stacked = chunk.resp.new_zeros(2 * n_components, chunk.resp.shape[0])
+            stacked[:n_components].copy_(chunk.resp.T)
+            labels = chunk.resp.max(dim=1).indices
+            stacked[n_components:].scatter_(0, labels[None, :], chunk.sample_weight[None, :].to(chunk.resp.dtype))
+            with _local():
+                both = weighted_moments(chunk.X_shifted, stacked.T, chunk.features)
+            points = torch.bincount(labels[chunk.sample_weight > 0], minlength=n_components)
+            item = (*both, points)
+        else:
+            with _local():
+                item = tuple(weighted_moments(chunk.X_shifted, chunk.resp, chunk.features))
+        total = item if total is None else tuple(a + b for a, b in zip(total, item))
+    if active() is not None:  # in-memory data on a rank: all-reduce the per-rank totals
+        total = tuple(reduce_sum(t) for t in total)
+    if not hard:
+        return Moments(*total)
+    counts, first, second, points = total
+    n_components = points.shape[0]
+    soft = Moments(counts[:n_components], first[:n_components], second[:n_components])
+    hard_moments = Moments(counts[n_components:], first[n_components:], second[n_components:])
+    return soft, hard_moments, points
 
 
 def curved_center(frame: CurvedMoments, centers: torch.Tensor, rotations: torch.Tensor, curvatures: torch.Tensor):

@@ -255,8 +255,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         -----
         ``X`` may also be a re-iterable of chunks (a list of arrays, or
         :func:`torchcgmm.datasets.chunks` over an array or a ``.npy`` file read by memory map):
-        estimators that support it (:class:`~torchcgmm.GaussianMixture`) then hold one chunk at a
-        time and compute the same EM iterations as the in-memory fit.
+        :class:`~torchcgmm.GaussianMixture` and :class:`~torchcgmm.CurvedGaussianMixture`
+        (``algorithm="full_em"``) then hold one chunk at a time and compute the same EM iterations
+        as the in-memory fit.
         """
         from ._chunked import is_chunk_source
 
@@ -275,10 +276,8 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         name = type(self).__name__
         if not self._supports_chunks:
             raise NotImplementedError(
-                f"{name} cannot fit from chunks: its M-step makes several dependent passes over the data "
-                "(hard partition, frames, centres, curved moments). Fit GaussianMixture out of core, shard the "
-                "data across processes with torch.distributed (see torchcgmm.distributed), or stream chunks "
-                "through partial_fit."
+                f"{name} cannot fit from chunks. Fit GaussianMixture or CurvedGaussianMixture out of core, fit "
+                "in memory, or stream chunks through partial_fit."
             )
         if sample_weight is not None:
             raise ValueError(f"{name}.fit on chunks does not take sample_weight; weight the samples in memory instead.")
@@ -482,6 +481,12 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         return log_likelihood, lambda state: self._m_step(data, resp, state)
 
     def _final_log_likelihood(self, data) -> float:
+        from ._chunked import ChunkedFitData
+
+        if isinstance(data, ChunkedFitData):
+            total = sum(float(log_posterior(self._estimate_weighted_log_prob(X, features, data.shift))[1].sum())
+                        for X, _, features in data.chunks())
+            return total / data.total_weight
         weighted_log_prob = self._estimate_weighted_log_prob(data.X, data.features, data.shift)
         _, log_prob_norm = log_posterior(weighted_log_prob)
         return self._mean_log_likelihood(data, log_prob_norm)

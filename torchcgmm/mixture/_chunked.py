@@ -1,8 +1,11 @@
 """Out-of-core fitting: EM over a re-iterable of chunks, one chunk in memory at a time.
 
 Every pass reads the chunks in order and sums the same statistics the in-memory fit computes
-(membership sums and the moments about the data mean, the log-likelihood, k-means sums), so the
-iterations are those of the in-memory fit up to the order of floating-point summation. The
+(membership sums and the moments about the data mean, the log-likelihood, k-means sums; for the
+CGMM also the hard-partition moments and the curved-space sums, each M-step pass recomputing the
+memberships of its chunk under the E-step's parameters, and the profile frame search gathering
+its ≤ 8192-row subsample chunk by chunk), so the iterations are those of the in-memory fit up to
+the order of floating-point summation. The
 k-means++ draws use the same generator over a vector holding one scalar per sample (the weighted
 distance to the nearest centre), so they pick the same rows.
 """
@@ -156,3 +159,55 @@ def _with_offsets(data: ChunkedFitData):
     for _, X_shifted, _ in data.chunks():
         yield start, X_shifted
         start += X_shifted.shape[0]
+
+
+def initial_moments(data: ChunkedFitData, n_components: int, init_params: str, generator: torch.Generator):
+    """Moments of the initial hard memberships over chunks (``"kmeans"`` labels or the
+    ``"k-means++"`` seeds), as :func:`torchcgmm.mixture._gaussian_mixture.initial_memberships`
+    followed by ``weighted_moments``; also returns the k-means centres (shifted coordinates)."""
+    from ..kernels.em import Moments, weighted_moments
+
+    if init_params not in ("kmeans", "k-means++"):
+        raise ValueError(f"init_params={init_params!r} is not available out of core; use 'kmeans' or 'k-means++'.")
+    centers, seeds = kmeans_chunks(data, n_components, generator, lloyd=init_params == "kmeans")
+    columns = torch.arange(n_components, device=data.device)
+    total, start = None, 0
+    for _, X_shifted, features in data.chunks():
+        resp = X_shifted.new_zeros(X_shifted.shape[0], n_components)
+        if init_params == "kmeans":
+            labels = squared_distances(X_shifted, centers).argmin(dim=1)
+            resp[torch.arange(X_shifted.shape[0], device=data.device), labels] = 1.0
+        else:
+            local = seeds - start
+            owned = (local >= 0) & (local < X_shifted.shape[0])
+            resp[local[owned], columns[owned]] = 1.0
+        moments = weighted_moments(X_shifted, resp, features)
+        total = moments if total is None else Moments(*(a + b for a, b in zip(total, moments)))
+        start += X_shifted.shape[0]
+    return total, centers
+
+
+def data_moments(data: ChunkedFitData):
+    """Moments of all the samples (one component), over chunks."""
+    from ..kernels.em import Moments, weighted_moments
+
+    total = None
+    for _, X_shifted, features in data.chunks():
+        moments = weighted_moments(X_shifted, X_shifted.new_ones(X_shifted.shape[0], 1), features)
+        total = moments if total is None else Moments(*(a + b for a, b in zip(total, moments)))
+    return total
+
+
+def passes(data: ChunkedFitData, estimator, fuzziness):
+    """:class:`~torchcgmm.kernels.em.Passes` over the chunks with memberships under the estimator's
+    current parameters, recomputed on every pass (nothing of size N is kept)."""
+    from ..kernels.em import Chunk, Passes
+    from ..kernels.memberships import memberships
+
+    def iterate():
+        for X, X_shifted, features in data.chunks():
+            resp, _ = memberships(estimator._estimate_weighted_log_prob(X, features, data.shift), fuzziness,
+                                  overwrite=True)
+            yield Chunk(X_shifted, resp, X.new_ones(X.shape[0]), features)
+
+    return Passes(iterate, data.n_samples)

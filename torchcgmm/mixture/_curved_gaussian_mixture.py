@@ -17,7 +17,7 @@ from ..kernels.em import (
     hard_memberships,
     weighted_moments,
 )
-from ..kernels.em import curved_moments
+from ..kernels.em import curved_moments, pass_moments
 from ..kernels.incremental import IncrementalState, incremental_step, state_from_moments
 from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.memberships import memberships
@@ -235,6 +235,73 @@ class CurvedGaussianMixture(BaseMixture):
         self.rotations_ = rotations.clone()
         self.variances_ = eigenvalues.clamp_min(self.reg_covar).clone()
         self.curvatures_ = torch.zeros_like(self.centers_)
+
+    # ------------------------------------------------------------------ out of core
+    _supports_chunks = True
+
+    def _initialize_chunks(self, data, generator: torch.Generator) -> None:
+        """:meth:`_initialize` over chunks (``"kmeans"`` and ``"k-means++"`` initialisations)."""
+        from ._chunked import data_moments, initial_moments
+
+        if self.algorithm != "full_em":
+            raise NotImplementedError(
+                "Out-of-core fitting supports algorithm='full_em' (both frame updates); em_opt's first phase "
+                "would need a pass-structured flat EM. Fit in memory or use the distributed fit.")
+        K, zero = self.n_components, torch.zeros_like(data.shift)
+        moments, centers = initial_moments(data, K, self.init_params, generator)
+        if self.init_covariance == "cluster":
+            counts, centers, covariances = gaussian_parameters(moments, zero, self.reg_covar)
+            eigenvalues, rotations = sorted_eigh(covariances)
+            self.weights_ = counts / counts.sum()
+        else:
+            if self.init_params == "k-means++":
+                centers = gaussian_parameters(moments, zero, 0.0)[1]
+            eigenvalues, rotations = sorted_eigh(gaussian_parameters(data_moments(data), zero, self.reg_covar)[2])
+            d = data.n_features
+            eigenvalues, rotations = eigenvalues.expand(K, d), rotations.expand(K, d, d)
+            self.weights_ = torch.full((K,), 1.0 / K, dtype=data.dtype, device=data.device)
+        self.centers_ = centers + data.shift
+        self.rotations_ = rotations.clone()
+        self.variances_ = eigenvalues.clamp_min(self.reg_covar).clone()
+        self.curvatures_ = torch.zeros_like(self.centers_)
+
+    def _e_step(self, data, fuzziness):
+        from ._chunked import ChunkedFitData, passes
+
+        if not isinstance(data, ChunkedFitData):
+            return super()._e_step(data, fuzziness)
+        log_likelihood, counts = 0.0, torch.zeros_like(self.weights_)
+        for X, _, features in data.chunks():
+            resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(X, features, data.shift), fuzziness,
+                                              overwrite=True)
+            log_likelihood += float(log_prob_norm.sum())
+            counts += resp.sum(dim=0)
+
+        def m_step(state):
+            params = {"centers": self.centers_ - data.shift, "rotations": self.rotations_,
+                      "variances": self.variances_, "curvatures": self.curvatures_}
+            # Memberships are recomputed on every pass under the parameters of this E-step.
+            params = full_em_m_step(
+                passes(data, self, fuzziness), None, None, params, reg_covar=self.reg_covar,
+                variance_update=self.variance_update, monotone=self.monotone,
+                empty_threshold=EMPTY_FRACTION * data.total_weight,
+                match_axes=not (state.fresh_start and state.iteration == 1),
+                frame_update=self.frame_update, frame_steps=self.frame_steps,
+            )
+            floored = counts + component_floor(counts.dtype)
+            self.weights_ = floored / floored.sum()  # Eq. 4.5
+            self.centers_ = params["centers"] + data.shift
+            self.rotations_, self.variances_, self.curvatures_ = params["rotations"], params["variances"], params["curvatures"]
+
+        return log_likelihood / data.total_weight, m_step
+
+    def _finalize_chunks(self, data) -> None:
+        from ._chunked import passes
+
+        sweep = passes(data, self, self._fuzziness())
+        moments = pass_moments(sweep)
+        frame = curved_moments(sweep, None, moments, self.centers_ - data.shift, self.rotations_)
+        self._set_state(state_from_moments(moments.counts, frame, self.curvatures_))
 
     def _reference_shift(self) -> torch.Tensor:
         return self.weights_ @ self.centers_

@@ -14,7 +14,7 @@ from ..kernels.gaussian import (
     precisions_cholesky_from_precisions,
 )
 from ..kernels.incremental import gaussian_direct_update
-from ..kernels.init import kmeans, kmeans_plusplus, squared_distances
+from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.memberships import memberships
 from ._base import BaseMixture, FitData, FitState
 
@@ -177,28 +177,9 @@ class GaussianMixture(BaseMixture):
 
     def _initialize_chunks(self, data, generator: torch.Generator) -> None:
         """:meth:`_initialize` over chunks ("kmeans" and "k-means++" initialisations)."""
-        from ._chunked import kmeans_chunks
+        from ._chunked import initial_moments
 
-        K = self.n_components
-        if self.init_params not in ("kmeans", "k-means++"):
-            raise ValueError(f"init_params={self.init_params!r} is not available out of core; use 'kmeans' or "
-                             "'k-means++'.")
-        centers, seeds = kmeans_chunks(data, K, generator, lloyd=self.init_params == "kmeans")
-        columns = torch.arange(K, device=data.device)
-        total, start = None, 0
-        for _, X_shifted, features in data.chunks():
-            resp = X_shifted.new_zeros(X_shifted.shape[0], K)
-            if self.init_params == "kmeans":
-                labels = squared_distances(X_shifted, centers).argmin(dim=1)
-                resp[torch.arange(X_shifted.shape[0], device=data.device), labels] = 1.0
-            else:
-                local = seeds - start
-                owned = (local >= 0) & (local < X_shifted.shape[0])
-                resp[local[owned], columns[owned]] = 1.0
-            moments = weighted_moments(X_shifted, resp, features)
-            total = moments if total is None else Moments(*(a + b for a, b in zip(total, moments)))
-            start += X_shifted.shape[0]
-        self._initialize_from_moments(total, data.shift)
+        self._initialize_from_moments(initial_moments(data, self.n_components, self.init_params, generator)[0], data.shift)
 
     def _e_step(self, data, fuzziness):
         from ._chunked import ChunkedFitData
@@ -213,15 +194,6 @@ class GaussianMixture(BaseMixture):
             moments = weighted_moments(X_shifted, resp, features)
             total = moments if total is None else Moments(*(a + b for a, b in zip(total, moments)))
         return log_likelihood / data.total_weight, lambda state: self._m_step_from_moments(total, data.shift)
-
-    def _final_log_likelihood(self, data) -> float:
-        from ._chunked import ChunkedFitData
-
-        if not isinstance(data, ChunkedFitData):
-            return super()._final_log_likelihood(data)
-        total = sum(float(memberships(self._estimate_weighted_log_prob(X, features, data.shift))[1].sum())
-                    for X, _, features in data.chunks())
-        return total / data.total_weight
 
     def _finalize_chunks(self, data) -> None:
         sums = torch.zeros_like(self.weights_)

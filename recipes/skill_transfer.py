@@ -152,7 +152,7 @@ def main(cfg: DictConfig) -> None:
     output_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
         metrics = run(cfg, output_dir)
-    except ConfigError as exc:
+    except (ConfigError, ValueError, FileNotFoundError) as exc:  # bad config or bad recordings: say why
         log.error("%s", exc)
         sys.exit(2)
     accuracy = metrics["recognition_accuracy"]

@@ -1,3 +1,3 @@
-# Stream to a Rerun viewer started for the run (needs a display), and keep the file too.
+# Stream to a Rerun viewer started for the run and keep the file too (without a display: the file only).
 kind: viewer
 path: skill_transfer.rrd

@@ -62,3 +62,17 @@ def test_a_logger_without_hooks_is_rejected(blobs):
     with pytest.raises(ValueError, match="The 'logger' parameter of GaussianMixture must be None or an object with "
                                          "log_em_iteration"):
         GaussianMixture(2, logger="rerun").fit(X)
+
+
+def test_viewer_mode_without_a_display_keeps_the_file(tmp_path, monkeypatch, caplog):
+    import rerun as rr
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr("sys.platform", "linux")
+    with caplog.at_level("WARNING"):
+        logger = RerunLogger(tmp_path / "viewer.rrd", spawn=True)
+    assert "No display for a Rerun viewer" in caplog.text
+    logger.log("points", rr.Points3D([[0.0, 0.0, 0.0]]))
+    logger.close()
+    assert read_rrd_entities(tmp_path / "viewer.rrd")["/points"] == 1

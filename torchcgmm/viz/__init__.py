@@ -24,12 +24,17 @@ entity path                                 timeline               what
 
 from __future__ import annotations
 
+import logging
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
 __all__ = ["RerunLogger", "component_curves", "read_rrd_entities"]
+
+log = logging.getLogger(__name__)
 
 
 def _rerun():
@@ -114,9 +119,16 @@ class RerunLogger:
         self._stream = rr.RecordingStream(application_id)
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._stream.save(str(self.path))
+        if spawn and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            log.warning("No display for a Rerun viewer (DISPLAY is not set): logging to %s only.", self.path)
+            spawn = False
         if spawn:
-            self._stream.spawn(connect=self.path is None)
+            # Start a viewer, then stream to it and (when a path is given) to the file as well.
+            self._stream.spawn(connect=False)
+            sinks = [rr.GrpcSink()] + ([rr.FileSink(str(self.path))] if self.path is not None else [])
+            self._stream.set_sinks(*sinks)
+        elif self.path is not None:
+            self._stream.save(str(self.path))
         self._counters: dict = {}
 
     # Loggers are shared, never copied (sklearn.clone deep-copies parameters).
@@ -211,8 +223,11 @@ class RerunLogger:
         self._stream.flush()
 
     def close(self) -> None:
-        """Flush and finish the file."""
-        self._stream.flush()
+        """Flush and finish the file (a viewer that cannot be reached is reported, not raised)."""
+        try:
+            self._stream.flush()
+        except RuntimeError as exc:
+            log.warning("Rerun could not deliver to every sink (%s); the file sink is kept.", exc)
         self._stream.disconnect()
 
 

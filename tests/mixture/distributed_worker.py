@@ -30,6 +30,21 @@ def main(out_path: str) -> None:
         results["fgmm_error"] = np.asarray("")
     except NotImplementedError as exc:
         results["fgmm_error"] = np.asarray(str(exc))
+    bad = case_data("gmm")[:200].copy()
+    if rank == 1:
+        bad[3, 1] = np.nan
+    try:  # one rank's invalid shard stops every rank, none hangs
+        GaussianMixture(2, random_state=0).fit(bad)
+        results["bad_shard_error"] = np.asarray("")
+    except ValueError as exc:
+        results["bad_shard_error"] = np.asarray(str(exc))
+    try:
+        from torchcgmm.datasets import chunks
+
+        GaussianMixture(2).fit(chunks(case_data("gmm"), 100))
+        results["chunks_error"] = np.asarray("")
+    except NotImplementedError as exc:
+        results["chunks_error"] = np.asarray(str(exc))
     with local():  # a local fit while the group is up
         results["local/n_samples_seen_"] = np.asarray(GaussianMixture(2, random_state=0).fit(
             case_data("gmm")[:100]).n_samples_seen_)

@@ -49,3 +49,7 @@ def test_two_ranks_equal_one_process(distributed_results, name):
 def test_unsupported_estimator_and_local_fit(distributed_results):
     assert "does not support distributed fitting" in str(distributed_results["fgmm_error"])
     assert int(distributed_results["local/n_samples_seen_"]) == 100
+    # Rank 0's data were valid: it stops because rank 1's were not.
+    assert "the data on rank(s) [1] failed validation" in str(distributed_results["bad_shard_error"])
+    assert "Out-of-core fitting inside a torch.distributed group is not supported" in str(
+        distributed_results["chunks_error"])

@@ -342,6 +342,10 @@ def test_ik_bad_inputs(robot):
         ik.solve(*good, q0=torch.zeros(7))
     with pytest.raises(ValueError, match=r"q0 must have shape"):
         ik.solve(*good, q0=torch.zeros(3))
+    with pytest.raises(ValueError, match="q0 contains NaN"):
+        ik.solve(*good, q0=torch.full((7,), float("nan")))
+    with pytest.raises(ValueError, match="no time steps"):
+        ik.solve(torch.zeros(1, 0, 3), torch.zeros(1, 0, 4), torch.zeros(1, 0, 3))
     with pytest.raises(ValueError, match="The 'null_damping' parameter of NullSpaceIK must be a float in the range"):
         NullSpaceIK(robot, null_damping=0.0).solve(*good)
     with pytest.raises(ValueError, match="The 'robot' parameter of NullSpaceIK must be None or an instance of"):
@@ -365,6 +369,12 @@ def test_retargeting_maps_openvr_axes_and_scale():
         Retargeting()(np.zeros((3, 9)))
     with pytest.raises(ValueError, match="rotation matrix"):
         Retargeting(rotation=np.eye(3) * 2)
+    with pytest.raises(ValueError, match="scale must be a positive float"):
+        Retargeting(scale=0.0)
+    with pytest.raises(ValueError, match="offset must have 3 entries"):
+        Retargeting(offset=(0.0, 0.0))
+    with pytest.raises(ValueError, match="NaN or infinity"):
+        Retargeting()(np.full((2, 10), np.nan))
 
 
 @pytest.mark.parametrize("suffix", [".csv", ".json"])
@@ -385,6 +395,14 @@ def test_joint_trajectory_bad_files(tmp_path, robot):
         JointTrajectory.from_dh(robot.neutral.expand(3, 7), [0.0, 0.0, 1.0])
     with pytest.raises(ValueError, match="outside the robot's limits"):
         JointTrajectory(np.arange(2.0), np.full((2, 7), 5.0)).validate()
+    with pytest.raises(ValueError, match=r"positions must have shape \(T, 7\)"):
+        JointTrajectory(np.arange(2.0), np.zeros((2, 6))).validate()
+    with pytest.raises(ValueError, match=r"times must have shape \(2,\)"):
+        JointTrajectory(np.arange(3.0), np.zeros((2, 7))).validate()
+    with pytest.raises(ValueError, match="NaN or infinity"):
+        JointTrajectory(np.array([0.0, np.nan]), np.zeros((2, 7))).validate()
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        JointTrajectory.load(tmp_path / "missing.json")
     (tmp_path / "bad.csv").write_text("time,right_j0\n0.0,abc\n")
     with pytest.raises(ValueError, match="not a joint trajectory"):
         JointTrajectory.load(tmp_path / "bad.csv")

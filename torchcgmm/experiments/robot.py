@@ -165,7 +165,7 @@ def plot_convergence(trace: dict, path: Path) -> Path:
     axes[0].semilogy(iterations, 1e3 * trace["position_error"])
     axes[0].set_title("end-effector position error (mm)")
     for j, label in enumerate("xyz"):
-        axes[1].plot(iterations, trace["orientation_error"][:, :, j], label=f"R{label}" if j < 3 else None)
+        axes[1].plot(iterations, trace["orientation_error"][:, :, j], label=f"R{label}")
     axes[1].set_title("orientation error components (rad)")
     axes[2].plot(iterations, 1e3 * trace["elbow_error"])
     axes[2].set_title("joint-4 distance to the elbow target (mm)")

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning
 
 from ..datasets import SKILLS, lasa_names, lasa_recording, skill_recording
@@ -84,7 +85,7 @@ def learn(data: SkillData, mixture, aligner: DTWAligner, logger=None) -> tuple[L
     labels = [label for label, demos in data.batch.items() for _ in demos]
     batch = [demo for demos in data.batch.values() for demo in demos]
     if logger is not None and "logger" in mixture.get_params():
-        mixture = mixture.set_params(logger=logger)
+        mixture = clone(mixture).set_params(logger=logger)  # the caller's estimator stays untouched
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         learner = LifelongSkillLearner(mixture, aligner=aligner).fit(batch, labels)
@@ -111,8 +112,6 @@ def reproduce_skills(learner: LifelongSkillLearner, regressor, ik: NullSpaceIK, 
                      all_demos: dict, logger=None, trajectory_dir: Path | None = None) -> dict:
     """For every skill: CGMR reference from the (incrementally updated) model, IK on the Sawyer, joint
     trajectory export, and the end-to-end errors (√Eq. 8.1) against all the skill's demos."""
-    from sklearn.base import clone
-
     robot = ik.robot if ik.robot is not None else Sawyer()
     results = {}
     for label, (aligner, model) in learner.skills_.items():

@@ -97,8 +97,9 @@ def optimize_frames(
 
     Parameters
     ----------
-    X_shifted : torch.Tensor of shape (N, d)
-    resp : torch.Tensor of shape (N, K)
+    X_shifted : torch.Tensor of shape (N, d), or :class:`~torchcgmm.kernels.em.Passes`
+        With passes the subsample is gathered chunk by chunk and ``resp`` is None.
+    resp : torch.Tensor of shape (N, K) or None
     moments : Moments
     centers_shifted : torch.Tensor of shape (K, d)
     rotations : torch.Tensor of shape (K, d, d)
@@ -201,7 +202,9 @@ def full_em_m_step(
 
     Parameters
     ----------
-    X_shifted : torch.Tensor of shape (N, d)
+    X_shifted : torch.Tensor of shape (N, d), or :class:`~torchcgmm.kernels.em.Passes`
+        With passes (out-of-core fitting) every sum over samples is a pass over the chunks, and
+        ``resp``, ``sample_weight`` and ``features`` come from the chunks (pass None).
     resp : torch.Tensor of shape (N, K)
         Posterior or fuzzy memberships times sample weights.
     sample_weight : torch.Tensor of shape (N,)

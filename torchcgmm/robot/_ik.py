@@ -313,7 +313,10 @@ class NullSpaceIK(BaseEstimator):
         random = torch.rand(max(n_starts - 1, 0), 7, generator=generator, dtype=torch.float64).to(robot.device, robot.dtype)
         starts = torch.cat([robot.neutral[None], robot.lower + (robot.upper - robot.lower) * random])[:n_starts]
         b, t = missed[:, 0], missed[:, 1]
-        expand = lambda x: x[b, t].repeat_interleave(n_starts, dim=0)  # noqa: E731
+
+        def expand(x):  # one row per (missed step, start)
+            return x[b, t].repeat_interleave(n_starts, dim=0)
+
         candidates, its, done = self._iterate(robot, starts.repeat(n_missed, 1), expand(position), expand(rotation),
                                               expand(elbow), 4 * self.max_iter)
         ok, error = self._reached(robot, candidates, expand(position), expand(rotation))

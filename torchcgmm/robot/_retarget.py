@@ -68,8 +68,7 @@ class Retargeting:
         ee_quat : torch.Tensor of shape (..., T, 4)
         elbow_pos : torch.Tensor of shape (..., T, 3)
         """
-        s = torch.as_tensor(np.asarray(states) if not isinstance(states, torch.Tensor) else states,
-                            dtype=dtype, device=device)
+        s = torch.as_tensor(states, dtype=dtype, device=device)
         if s.ndim < 2 or s.shape[-1] != 10:
             raise ValueError(f"states must have shape (..., T, 10) = (p_E, q_E, p_W); got {tuple(s.shape)}.")
         if not torch.isfinite(s).all():

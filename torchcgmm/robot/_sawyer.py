@@ -201,6 +201,7 @@ class Sawyer:
             text = path.read_text()
         else:
             text = str(urdf)
+        self._urdf = text
         try:
             self._ee_chain = pk.build_serial_chain_from_urdf(text, "dh_ee", "dh_base")
             self._elbow_chain = pk.build_serial_chain_from_urdf(text, "dh_link4", "dh_base")
@@ -223,7 +224,8 @@ class Sawyer:
 
     def to(self, dtype=None, device=None) -> "Sawyer":
         """Move the model (a new object; this one is unchanged)."""
-        return Sawyer(dtype=self.dtype if dtype is None else dtype, device=self.device if device is None else device)
+        return Sawyer(dtype=self.dtype if dtype is None else dtype, device=self.device if device is None else device,
+                      urdf=self._urdf)
 
     def _flatten(self, q) -> tuple[torch.Tensor, tuple]:
         q = torch.as_tensor(q, dtype=self.dtype, device=self.device)

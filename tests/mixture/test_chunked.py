@@ -83,8 +83,9 @@ def test_chunked_cgmm_equals_the_in_memory_fit(bent, name):
     memory = CurvedGaussianMixture(3, random_state=0, max_iter=25, **CURVED_CASES[name]).fit(X)
     chunked = CurvedGaussianMixture(3, random_state=0, max_iter=25, **CURVED_CASES[name]).fit(chunks(X, 250))
     assert chunked.n_iter_ == memory.n_iter_
-    # (rtol: a k-means++ start has one point per component, a first bound of about -1.5e6)
-    np.testing.assert_allclose(chunked.lower_bounds_, memory.lower_bounds_, rtol=1e-9, atol=1e-9)
+    # The statistics agree to summation order (relative 1e-12); the frame search's choice among its
+    # candidates can amplify that to ~1e-8 relative on the bounds (measured 3e-9), never more.
+    np.testing.assert_allclose(chunked.lower_bounds_, memory.lower_bounds_, rtol=1e-7, atol=1e-9)
     # Measured: ≤ 1e-8 on the parameters (the statistics are sums over samples: relative 1e-11).
     for attribute in memory._parameter_names:
         np.testing.assert_allclose(getattr(chunked, attribute).numpy(), getattr(memory, attribute).numpy(), rtol=0,

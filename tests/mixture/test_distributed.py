@@ -29,10 +29,11 @@ def distributed_results(tmp_path_factory):
     return dict(np.load(out))
 
 
-# Measured max |difference|: 1e-14 (GMM), 1e-13 (CGMM full EM, both frame updates, with and
-# without the profile search's subsample). em_opt's second phase runs 20 L-BFGS searches on hard
-# partitions, which amplify the summation-order rounding to 3e-8.
-TOLERANCE = {"cgmm_em_opt": 1e-6}
+# Measured max |difference|: 1e-14 (GMM), 1e-13 (CGMM full EM with the thesis frame update). The
+# profile search on the all-reduced moment sums picks among candidate frames, which amplifies their
+# summation-order rounding (1e-16 relative) to 3e-9 on the parameters; em_opt's second phase
+# likewise (3e-8). 1e-6 bounds both with room for another machine's rounding.
+TOLERANCE = {"cgmm_em_opt": 1e-6, "cgmm_profile": 1e-6, "cgmm_subsampled": 1e-6}
 
 
 @pytest.mark.parametrize("name", list(CASES))

@@ -232,6 +232,10 @@ def test_standardisation_makes_cgmr_equivariant_to_column_scales():
     t = demos[0][:, :1]
     plain = CGMR(CurvedGaussianMixture(3, random_state=0)).fit(demos).predict(t)
     rescaled = CGMR(CurvedGaussianMixture(3, random_state=0)).fit(scaled).predict(t)
-    np.testing.assert_allclose(rescaled / np.array([1000.0, 0.01]), plain, rtol=1e-6, atol=1e-8)
+    # Scaling a column and standardising it back changes the data in their last bits, and the fit
+    # (discrete choices among frames, k-means ties) may amplify that. What is guaranteed is agreement
+    # on the outputs' own scale (measured here: 4e-10 on outputs of order 1; on another machine, 6e-8 before the moment
+    # M-step), not to the last digit of small entries.
+    np.testing.assert_allclose(rescaled / np.array([1000.0, 0.01]), plain, rtol=0, atol=1e-6 * np.abs(plain).max())
     raw = CGMR(CurvedGaussianMixture(3, random_state=0), standardize=False).fit(demos)
     assert raw.location_ is None and raw.predict(t).shape == plain.shape

@@ -18,10 +18,28 @@ curvatures ``a_k (d,)`` with ``a_k[0] = 0``.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 
 from .quadratic import quadratic_coefficients
+
+
+class CurvedParameters(NamedTuple):
+    """The per-component parameters of a curved mixture (all with leading dimension ``K``).
+
+    Attributes
+    ----------
+    centers : (K, d)        C_k (relative to whatever shift the caller works about)
+    rotations : (K, d, d)   R_k, rows are the axes, row 0 the principal (curved) one
+    variances : (K, d)      diag(S_k)
+    curvatures : (K, d)     a_k, column 0 is 0
+    """
+
+    centers: torch.Tensor
+    rotations: torch.Tensor
+    variances: torch.Tensor
+    curvatures: torch.Tensor
 
 
 def local_coordinates(X: torch.Tensor, centers: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:

@@ -13,11 +13,14 @@ rejected the same way, so no NaN or inf can reach a fitted attribute.
 
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
 import torch
 
 from .._distributed import active, reduce_sum, row_offset
 
-from .curved import curved_log_prob
+from .curved import CurvedParameters, curved_log_prob
 from .em import (
     Moments,
     Passes,
@@ -34,6 +37,7 @@ from .em import (
     weighted_moments,
 )
 from .linalg import continuous_rotations, sorted_eigh
+from .moments import RawMoments, frame_moments, moment_covariance, unpack_moments
 
 
 def profile_log_likelihood(
@@ -404,3 +408,267 @@ def fit_curved_gaussians(
         previous = current
     params = dict(params, centers=params["centers"] + shift)
     return params, previous, n_iter
+
+
+# ---------------------------------------------------------------------------------------------
+# The profile M-step on raw moments (exact, no pass over the samples).
+
+
+def profile_objective(frame: CurvedMoments, counts: torch.Tensor, reg_covar: float) -> torch.Tensor:
+    """``Q_k(R, C) = -½ n_k Σ_j log(s_j + reg_covar)`` with a_k and a diagonal S_k profiled out.
+
+    ``s_1 = E[u_1²]`` and ``s_j = E[u_j²] - E[u_1² u_j]² / E[u_1⁴]`` for ``j ≥ 2`` (the
+    variances at the maximising curvatures of Eq. 4.13), up to a constant.
+
+    Parameters
+    ----------
+    frame : CurvedMoments
+        Frame moments at ``(R, C)``.
+    counts : torch.Tensor of shape (K,)
+        ``n_k = Σ_i r_ik``.
+    reg_covar : float
+
+    Returns
+    -------
+    torch.Tensor of shape (K,)
+    """
+    second = torch.diagonal(frame.second, dim1=-2, dim2=-1)
+    quartic = frame.quartic
+    safe_quartic = torch.where(quartic > 0, quartic, torch.ones_like(quartic))
+    explained = torch.where((quartic > 0)[:, None], frame.cubic.square() / safe_quartic[:, None], 0.0)
+    explained = torch.cat([torch.zeros_like(explained[:, :1]), explained[:, 1:]], dim=1)
+    variances = (second - explained).clamp_min(0.0) + reg_covar
+    return -0.5 * (counts + component_floor(counts.dtype)) * variances.log().sum(dim=1)
+
+
+class ReducedProfile(NamedTuple):
+    """The profile objective of candidate frames with everything but ``(r_1, C ∥ r_1)`` solved.
+
+    Attributes
+    ----------
+    value : (K, S)      ``log s_1 + log det(B_⊥ + reg I)``, to be minimised (``inf`` where undefined)
+    compressed : (K, S, d-1, d-1)  ``B_⊥``, whose eigenvectors are the optimal axes 2..d
+    offsets : (K, S, d-1)  the optimal centre offset across ``r_1``, in the frame's axes 2..d
+    """
+
+    value: torch.Tensor
+    compressed: torch.Tensor
+    offsets: torch.Tensor
+
+
+def reduced_profile(frame: CurvedMoments, reg_covar: float) -> ReducedProfile:
+    """Minimise the profile objective over the axes 2..d and the centre across ``r_1`` in closed form.
+
+    In a frame with principal axis ``r_1`` and centre ``C``, with ``e = E[u_1²]``,
+    ``q = E[u_1⁴]``, ``g = E[u_1² u]``, ``m = E[u]`` and ``M = E[uuᵀ]``, a unit axis ``r ⊥ r_1`` and
+    a centre moved by ``δ ⊥ r_1`` give ``s = rᵀ[B₀ - hδᵀ - δhᵀ + c δδᵀ]r`` with ``B₀ = M - ggᵀ/q``,
+    ``h = m - e g/q`` and ``c = 1 - e²/q ≥ 0``. Completing the square, the optimum is
+    ``δ = P h / c`` and, by Hadamard's inequality, axes 2..d are the eigenvectors of
+    ``B_⊥ = P(B₀ - hhᵀ/c)P`` restricted to ``r_1^⊥``, so that
+    ``Σ_j log(s_j + reg) = log(e + reg) + log det(B_⊥ + reg I)``.
+
+    Parameters
+    ----------
+    frame : CurvedMoments with leading dimensions (K, S)
+    reg_covar : float
+
+    Returns
+    -------
+    ReducedProfile
+    """
+    tiny = torch.finfo(frame.quartic.dtype).tiny
+    e = frame.second[..., 0, 0]
+    q = frame.quartic.clamp_min(tiny ** 0.5)
+    g, m = frame.cubic, frame.mean
+    c = (1.0 - e.square() / q).clamp_min(torch.finfo(q.dtype).eps)
+    h = m - (e / q)[..., None] * g
+    B = frame.second - g[..., :, None] * g[..., None, :] / q[..., None, None] - h[..., :, None] * h[..., None, :] / c[..., None, None]
+    compressed = B[..., 1:, 1:]
+    eye = torch.eye(compressed.shape[-1], dtype=B.dtype, device=B.device)
+    factor, info = torch.linalg.cholesky_ex(compressed + reg_covar * eye)
+    log_det = 2.0 * torch.diagonal(factor, dim1=-2, dim2=-1).clamp_min(tiny).log().sum(dim=-1)
+    value = torch.log(e.clamp_min(0.0) + reg_covar) + log_det
+    value = torch.where((info == 0) & torch.isfinite(value), value, torch.full_like(value, math.inf))
+    return ReducedProfile(value, compressed, h[..., 1:] / c[..., None])
+
+
+def _plane_rotations(angles: torch.Tensor) -> torch.Tensor:
+    """``exp(A)`` for the generator turning axis 1 by ``angles (…, d-1)`` towards axes 2..d: the
+    rotation by ``φ = |θ|`` in the plane of ``e_1`` and ``n = θ/φ``."""
+    n_features = angles.shape[-1] + 1
+    phi = angles.norm(dim=-1, keepdim=True)
+    direction = torch.cat([torch.zeros_like(phi), angles / phi.clamp_min(torch.finfo(angles.dtype).tiny)], dim=-1)
+    e1 = torch.zeros_like(direction)
+    e1[..., 0] = 1.0
+    sin, cos = phi.sin()[..., None], phi.cos()[..., None]
+    eye = torch.eye(n_features, dtype=angles.dtype, device=angles.device)
+    skew = e1[..., :, None] * direction[..., None, :] - direction[..., :, None] * e1[..., None, :]
+    plane = e1[..., :, None] * e1[..., None, :] + direction[..., :, None] * direction[..., None, :]
+    return eye + sin * skew + (cos - 1.0) * plane
+
+
+def search_frames(
+    raw: RawMoments,
+    params: CurvedParameters,
+    *,
+    reg_covar: float,
+    newton_steps: int = 3,
+    stencil_step: float = 1e-3,
+    max_step: float = 0.5,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Maximise the profile objective over every component's frame ``(R_k, C_k)`` on moments.
+
+    After :func:`reduced_profile` only the principal axis (``d - 1`` angles) and the centre's
+    position along it remain: ``d`` numbers per component, measured in units of the component's
+    spreads (angle towards axis ``j`` in ``√(s_j/s_1)``, position in ``√s_1``), so the search does
+    not depend on the data's units. Each Newton step evaluates the reduced objective on a
+    finite-difference stencil (value, central second differences, mixed differences: all
+    candidates of all components in one batched call), solves for the step (a gradient step
+    where the Hessian is not positive definite, at most ``max_step`` long) and keeps the best of
+    steps ``{0, ¼, ½, 1}``, so the objective never decreases (a generalised-EM step).
+
+    Parameters
+    ----------
+    raw : RawMoments
+    params : CurvedParameters
+        Current parameters, centres relative to the moments' shift.
+    reg_covar : float
+    newton_steps : int
+    stencil_step : float
+        Finite-difference step in the scaled coordinates.
+    max_step : float
+        Trust radius of a Newton step in the scaled coordinates.
+
+    Returns
+    -------
+    centers_shifted : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+        Axes 2..d sorted by decreasing variance.
+    """
+    dtype = raw.counts.dtype
+    centers, rotations = params.centers.to(dtype), params.rotations.to(dtype)
+    n_components, n_features = centers.shape
+    if n_features == 1:
+        return centers, rotations
+    n_free = n_features
+    tiny = torch.finfo(dtype).tiny
+
+    def evaluate(steps, variances):
+        """Frames at scaled steps (K, S, n_free) from the current (centres, rotations), and their objective."""
+        ratio = (variances[:, 1:] / variances[:, :1]).sqrt()  # (K, d-1)
+        turned = _plane_rotations(steps[..., :-1] * ratio[:, None, :]) @ rotations[:, None]  # (K, S, d, d)
+        moved = centers[:, None] + (steps[..., -1:] * variances[:, None, :1].sqrt()) * rotations[:, None, 0, :]
+        return moved, turned, reduced_profile(frame_moments(raw, moved, turned), reg_covar)
+
+    eye = torch.eye(n_free, dtype=dtype, device=centers.device)
+    pairs = torch.triu_indices(n_free, n_free, offset=1, device=centers.device)
+    stencil = torch.cat([torch.zeros(1, n_free, dtype=dtype, device=centers.device), eye, -eye,
+                         eye[pairs[0]] + eye[pairs[1]]]) * stencil_step
+    fractions = torch.tensor([0.0, 0.25, 0.5, 1.0], dtype=dtype, device=centers.device)
+    # Which axis is the curved one: every current axis is tried as r_1 (one batched evaluation), since
+    # no local search turns r_1 by 90° across the barrier between the choices.
+    swaps = torch.arange(n_features, device=centers.device)
+    order = torch.stack([torch.cat([swaps[j:j + 1], swaps[:j], swaps[j + 1:]]) for j in range(n_features)])
+    swapped = rotations[:, order]  # (K, d, d, d): candidate j has axis j first
+    choice = reduced_profile(frame_moments(raw, centers[:, None].expand(-1, n_features, -1), swapped), reg_covar)
+    best = choice.value.argmin(dim=1)
+    pick = torch.arange(n_components, device=centers.device)
+    rotations = torch.where(torch.isfinite(choice.value[pick, best])[:, None, None], swapped[pick, best], rotations)
+    variances = torch.diagonal(frame_moments(raw, centers, rotations).second, dim1=-2, dim2=-1).clamp_min(tiny)
+    for _ in range(newton_steps):
+        values = evaluate(stencil.expand(n_components, -1, -1), variances)[2].value  # (K, S)
+        f0, plus, minus = values[:, 0], values[:, 1:1 + n_free], values[:, 1 + n_free:1 + 2 * n_free]
+        if not bool(torch.isfinite(values).all()):
+            values = torch.where(torch.isfinite(values), values, f0[:, None])
+            plus, minus = values[:, 1:1 + n_free], values[:, 1 + n_free:1 + 2 * n_free]
+        h2 = stencil_step ** 2
+        gradient = (plus - minus) / (2 * stencil_step)
+        hessian = torch.diag_embed((plus - 2 * f0[:, None] + minus) / h2)
+        mixed = (values[:, 1 + 2 * n_free:] - plus[:, pairs[0]] - plus[:, pairs[1]] + f0[:, None]) / h2
+        hessian[:, pairs[0], pairs[1]] = mixed
+        hessian[:, pairs[1], pairs[0]] = mixed
+        factor, info = torch.linalg.cholesky_ex(hessian)
+        newton = -torch.cholesky_solve(gradient[..., None], factor)[..., 0]
+        descent = -gradient / torch.diagonal(hessian, dim1=-2, dim2=-1).abs().clamp_min(1.0)
+        step = torch.where((info == 0)[:, None] & torch.isfinite(newton).all(dim=1, keepdim=True), newton, descent)
+        length = step.norm(dim=1, keepdim=True)
+        step = step * (max_step / length.clamp_min(max_step))
+        moved, turned, profile = evaluate(fractions[None, :, None] * step[:, None, :], variances)
+        best = profile.value.argmin(dim=1)
+        pick = torch.arange(n_components, device=centers.device)
+        compressed, offsets = profile.compressed[pick, best], profile.offsets[pick, best]
+        frame_rotations, frame_centers = turned[pick, best], moved[pick, best]
+        # Closed-form axes 2..d (decreasing variance) and centre offset across r_1.
+        _, vectors = torch.linalg.eigh(compressed)
+        vectors = vectors.flip(-1)
+        others = vectors.mT @ frame_rotations[:, 1:, :]
+        new_rotations = torch.cat([frame_rotations[:, :1, :], others], dim=1)
+        new_centers = frame_centers + torch.einsum("kj,kjd->kd", offsets, frame_rotations[:, 1:, :])
+        ok = torch.isfinite(profile.value[pick, best]) & torch.isfinite(new_rotations).flatten(1).all(dim=1) \
+            & torch.isfinite(new_centers).all(dim=1)
+        centers = torch.where(ok[:, None], new_centers, centers)
+        rotations = torch.where(ok[:, None, None], new_rotations, rotations)
+    return centers, rotations
+
+
+def moment_m_step(
+    packed_sums: torch.Tensor,
+    params: CurvedParameters,
+    *,
+    reg_covar: float,
+    variance_update: str = "diagonal",
+    empty_threshold: float = 0.0,
+    match_axes: bool = True,
+    frame_steps: int = 15,
+    scale: float = 1.0,
+) -> CurvedParameters:
+    """The profile M-step of the full EM from raw moment sums alone (the compute step).
+
+    The frame ``(R_k, C_k)`` maximises the EM objective with ``a_k`` and ``S_k`` profiled out
+    (:func:`search_frames`), then ``a_k`` (Eq. 4.13, bounded) and ``S_k`` (Eq. 4.10)
+    follow in closed form. With posterior memberships and ``"diagonal"`` variances every block is
+    maximised or improved, so the log-likelihood never decreases.
+
+    Parameters
+    ----------
+    packed_sums : torch.Tensor of shape (K, C(d+4, 4))
+        :func:`~torchcgmm.kernels.moments.raw_moment_sums` of the memberships, about a shift
+        ``c`` and divided by ``scale`` (``y = (x - c) / scale``).
+    params : CurvedParameters
+        Current parameters with centres relative to ``c`` (original units).
+    reg_covar : float
+        In original units (squared).
+    variance_update : {"diagonal", "eigen"}
+    empty_threshold : float
+        Components with ``Σ r < empty_threshold`` are frozen.
+    match_axes : bool
+        False right after an initialisation whose frames all components share: each component
+        then starts from its own weighted mean and principal axes.
+    frame_steps : int
+    scale : float
+        The isotropic scale the sums were taken in (an exact change of units for a curved
+        Gaussian: ``C → C / scale``, ``s → s / scale²``, ``a → a · scale``).
+
+    Returns
+    -------
+    CurvedParameters
+        Centres relative to ``c``, in original units.
+    """
+    n_features = params.centers.shape[1]
+    raw = unpack_moments(packed_sums, n_features)
+    dtype = packed_sums.dtype
+    reg = reg_covar / scale ** 2
+    scaled = CurvedParameters(params.centers.to(dtype) / scale, params.rotations.to(dtype),
+                              params.variances.to(dtype) / scale ** 2, params.curvatures.to(dtype) * scale)
+    if not match_axes:
+        means, covariances = moment_covariance(raw)
+        variances, rotations = continuous_rotations(covariances, scaled.rotations, match=False)
+        scaled = scaled._replace(centers=means, rotations=rotations, variances=variances.clamp_min(0.0) + reg)
+    centers, rotations = search_frames(raw, scaled, reg_covar=reg, newton_steps=frame_steps)
+    frame = frame_moments(raw, centers, rotations)
+    curvatures = curved_curvatures(frame, scaled.curvatures)
+    variances = curved_variances(frame, curvatures, reg, variance_update)
+    out = params.centers.dtype
+    new = CurvedParameters((centers * scale).to(out), rotations.to(out), (variances * scale ** 2).to(out),
+                           (curvatures / scale).to(out))
+    return freeze_components(raw.counts > empty_threshold, new, params)

@@ -363,16 +363,26 @@ def curved_variances(
     return variances.clamp_min(0.0) + reg_covar
 
 
-def curved_curvatures(frame: CurvedMoments, previous: torch.Tensor) -> torch.Tensor:
-    """Curvatures ``a_kt = -E_r[u_1² u_{t+1}] / E_r[u_1⁴]`` (Eqs. 3.26, 4.13, 4.26).
+#: Largest bend of a component, in units of its spread along the principal axis: ``|a_j| σ_1 ≤ MAX_BEND``
+#: with ``σ_1² = E[u_1²]`` (a parabola bent by 5σ₁ at u₁ = σ₁ is already a hairpin). It bounds the
+#: 0/0 of components holding one to three points, whose unbounded estimate reaches 1e14–1e17.
+MAX_BEND = 5.0
 
-    Exact maximiser of the EM objective in ``a`` for fixed ``(R, C)``, whatever ``S``. Where
-    ``E[u_1⁴]`` vanishes (an emptied component: the thesis's 0/0) the previous curvature is kept.
+
+def curved_curvatures(frame: CurvedMoments, previous: torch.Tensor, max_bend: float = MAX_BEND) -> torch.Tensor:
+    """Curvatures ``a_kt = -E_r[u_1² u_{t+1}] / E_r[u_1⁴]`` (Eqs. 3.26, 4.13, 4.26), bounded.
+
+    Exact maximiser of the EM objective in ``a`` for fixed ``(R, C)``, whatever ``S``, clipped to
+    ``|a_j| ≤ max_bend / σ_1`` (``σ_1² = E[u_1²]``, see :data:`MAX_BEND`; the objective is unimodal
+    in each ``a_j``, so the clipped value is the constrained maximiser). Where ``E[u_1⁴]``
+    vanishes (an emptied component: the thesis's 0/0) the previous curvature is kept.
 
     Parameters
     ----------
     frame : CurvedMoments
     previous : torch.Tensor of shape (K, d)
+    max_bend : float
+        The bound on ``|a_j| σ_1``; ``math.inf`` disables it.
 
     Returns
     -------
@@ -382,6 +392,9 @@ def curved_curvatures(frame: CurvedMoments, previous: torch.Tensor) -> torch.Ten
     tiny = torch.finfo(frame.quartic.dtype).tiny
     defined = frame.quartic > tiny ** 0.5
     curvatures = -frame.cubic / torch.where(defined, frame.quartic, torch.ones_like(frame.quartic))[:, None]
+    spread = frame.second[:, 0, 0].clamp_min(tiny).sqrt()
+    bound = (max_bend / spread)[:, None]
+    curvatures = torch.maximum(torch.minimum(curvatures, bound), -bound)
     curvatures[:, 0] = 0.0
     return torch.where(defined[:, None], curvatures, previous)
 
@@ -455,22 +468,24 @@ def partition_rotations(
     return continuous_rotations(covariance, previous, keep, match)[1]
 
 
-def freeze_components(active: torch.Tensor, new: dict, old: dict) -> dict:
+def freeze_components(active: torch.Tensor, new, old):
     """Keep the old parameters of inactive components and of any non-finite update.
 
     Parameters
     ----------
     active : torch.Tensor of shape (K,), bool
-    new, old : dict of str to torch.Tensor with leading dimension K
+    new, old : CurvedParameters (or any NamedTuple), or dict of str to torch.Tensor, with
+        leading dimension K
 
     Returns
     -------
-    dict
+    The type of ``new``.
     """
-    merged = {}
-    for name, value in new.items():
-        previous = old[name]
+    def merge(value, previous):
         finite = torch.isfinite(value).reshape(value.shape[0], -1).all(dim=1)
         keep = (active & finite).reshape((-1,) + (1,) * (value.dim() - 1))
-        merged[name] = torch.where(keep, value, previous)
-    return merged
+        return torch.where(keep, value, previous)
+
+    if isinstance(new, dict):
+        return {name: merge(value, old[name]) for name, value in new.items()}
+    return type(new)(*(merge(value, previous) for value, previous in zip(new, old)))

@@ -63,6 +63,11 @@ class FitData:
     total_weight : float, ``Σ sample_weight``
     features : (N, d + d(d+1)/2) tensor or None, ``quadratic_features(X_shifted)`` when the
         estimator uses the one-GEMM path
+    unit_weights : bool, every sample weight is 1
+    scale : float, the root-mean-square of ``X_shifted`` (1 if it is 0): moment statistics are
+        taken of ``X_shifted / scale``, so their magnitudes do not depend on the data's units
+    monomials : (C(d+4, 4), N) float64 tensor or None, the monomial features of
+        ``X_shifted / scale``, kept by estimators whose M-step runs on raw moments
     """
 
     X: torch.Tensor
@@ -72,6 +77,8 @@ class FitData:
     total_weight: float
     features: torch.Tensor | None = None
     unit_weights: bool = False
+    scale: float = 1.0
+    monomials: torch.Tensor | None = None
 
 
 @dataclass
@@ -123,6 +130,8 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
     _parameter_names: tuple = ()
     #: Names of the incremental statistics kept for :meth:`partial_fit` (also moved by :meth:`to`).
     _statistic_names: tuple = ()
+    #: Statistics that stay float64 whatever the estimator's dtype (moved by :meth:`to`, never cast).
+    _float64_statistic_names: tuple = ()
 
     # ------------------------------------------------------------------ hooks for subclasses
 
@@ -378,7 +387,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         X_shifted = X - shift
         features = quadratic_features(X_shifted) if self._use_features(n_features) else None
         unit_weights = bool((sample_weight == 1).all())
-        data = FitData(X, X_shifted, shift, sample_weight, total_weight, features, unit_weights)
+        mean_square = float(reduce_sum((sample_weight[:, None] * X_shifted.square()).sum())) / total_weight
+        scale = math.sqrt(mean_square) if math.isfinite(mean_square) and mean_square > 0 else 1.0
+        data = FitData(X, X_shifted, shift, sample_weight, total_weight, features, unit_weights, scale)
         generator = make_generator(self.random_state)
 
         self._fit_runs(data, generator, do_init, self._initialize, n_features, n_total)
@@ -670,6 +681,8 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                 continue
             value = getattr(self, name)
             dtype_of = target_dtype if value.is_floating_point() else value.dtype
+            if name in self._float64_statistic_names:
+                dtype_of = value.dtype
             setattr(self, name, value.to(device=target_device, dtype=dtype_of))
         return self
 

@@ -56,6 +56,7 @@ class ChunkedFitData:
     total_weight: float
     use_features: bool
     unit_weights: bool = True
+    scale: float = 1.0
 
     def chunks(self):
         """Validated chunks, each ``(X, X_shifted, features or None)`` on the compute device."""
@@ -84,8 +85,13 @@ def scan(source, estimator_name: str, device, dtype, use_features) -> ChunkedFit
     if n_features is None:
         raise ValueError("The chunk source yielded no chunks; pass at least one (n, d) array.")
     shift = total / n_samples
+    squares = sum(float((check_data(chunk, estimator_name=estimator_name, device=device, dtype=dtype,
+                                    n_features=n_features, name=f"chunk {index}")[0] - shift).square().sum())
+                  for index, chunk in enumerate(source))
+    mean_square = squares / n_samples
+    scale = mean_square ** 0.5 if np.isfinite(mean_square) and mean_square > 0 else 1.0
     data = ChunkedFitData(source, estimator_name, torch.device(device), dtype, n_samples, n_features, shift,
-                          float(n_samples), use_features(n_features))
+                          float(n_samples), use_features(n_features), scale=scale)
     data.constant_features = (highest == lowest).nonzero().flatten().tolist()
     return data
 

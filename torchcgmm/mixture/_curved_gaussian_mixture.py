@@ -8,8 +8,8 @@ import torch
 
 from .._validation import BOOLEAN, NONE, Interval, Options
 from .._distributed import reduce_sum
-from ..kernels.curved import curved_log_prob, curved_map_inverse
-from ..kernels.curved_em import full_em_m_step, optimization_step
+from ..kernels.curved import CurvedParameters, curved_log_prob, curved_map_inverse
+from ..kernels.curved_em import full_em_m_step, moment_m_step, optimization_step
 from ..kernels.em import (
     component_floor,
     freeze_components,
@@ -21,6 +21,7 @@ from ..kernels.em import curved_moments, pass_moments
 from ..kernels.incremental import IncrementalState, incremental_step, state_from_moments
 from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.memberships import memberships
+from ..kernels.moments import STATISTICS_DTYPE, monomial_features, n_monomials, raw_moment_sums
 from ..kernels.linalg import continuous_rotations, sorted_eigh
 from ._base import BaseMixture, FitData, FitState
 from ._gaussian_mixture import initial_memberships
@@ -28,6 +29,20 @@ from ._gaussian_mixture import initial_memberships
 #: A component whose summed membership falls below this fraction of the total weight is
 #: "empty": it keeps its previous parameters (frozen) until it gathers mass again.
 EMPTY_FRACTION = 1e-6
+
+#: The moment statistics (``C(d+4, 4)`` per component) are used while there are at most this many
+#: monomials (d ≤ 30); beyond, the profile frame search runs on a subsample of the data in ``fit``
+#: and ``partial_fit`` falls back to ``incremental_update="centered"``.
+MAX_MONOMIALS = 50_000
+
+#: ``fit`` uses the moment statistics while its monomial features ``N · C(d+4, 4)`` take at most this
+#: many numbers (1 GiB in float64; kept for the whole fit). Beyond that, one GEMM on the monomials
+#: costs more than the frame search on a subsample of the samples, which larger fits use instead.
+MOMENT_FIT_ELEMENTS = 1 << 27
+
+#: EM rounds that ``partial_fit`` runs on each batch at most (the history's statistics fixed; it
+#: stops earlier once the batch's mean log-likelihood changes by less than ``tol``).
+INCREMENTAL_ROUNDS = 5
 
 
 class CurvedGaussianMixture(BaseMixture):
@@ -54,8 +69,12 @@ class CurvedGaussianMixture(BaseMixture):
         clusters the PCA's eigenvalues are nearly equal and its axes swing far from the curve, so
         "thesis" stalls far from the optimum (measured on the bundled bent clusters, K = 3:
         BIC ≈ 3640 with "profile" from every seed, 6100–6900 with "thesis", 6650–6730 for a GMM).
-    frame_steps : int, default=15
-        L-BFGS iterations of the profile frame update per M-step.
+    frame_steps : int, default=1
+        Newton steps of the profile frame search per M-step (each tries every axis as the curved
+        one, then a line search keeps the objective from falling: a generalised-EM step, and the
+        EM iterations carry the search on). With more than ``2**27`` monomial numbers
+        (``N · C(d+4, 4)``) the search runs as L-BFGS on a subsample of the samples instead, with
+        this many iterations times 15.
     fuzziness : None or float > 1, default=None
         ``None``: posterior memberships; ``m > 1``: fuzzy memberships ψ = softmax(ℓ/(m − 1))
         (Eq. 4.17, SPEC §2) in the M-step. ``m = 2`` equals the posterior.
@@ -146,7 +165,7 @@ class CurvedGaussianMixture(BaseMixture):
         "frame_steps": [Interval(Integral, 0, None, closed="left")],
         "init_covariance": [Options(frozenset({"cluster", "global"}))],
         "batch_size": [Interval(Integral, 1, None, closed="left")],
-        "incremental_update": [Options(frozenset({"centered", "thesis"}))],
+        "incremental_update": [Options(frozenset({"em", "centered", "thesis"}))],
         "fuzziness": [NONE, Interval(Real, 1.0, None, closed="neither")],
         "variance_update": [Options(frozenset({"diagonal", "eigen"}))],
         "monotone": [BOOLEAN],
@@ -154,7 +173,8 @@ class CurvedGaussianMixture(BaseMixture):
     }
     _parameter_names = ("weights_", "centers_", "rotations_", "variances_", "curvatures_")
     _statistic_names = ("memberships_sum_", "curved_covariances_", "curvature_numerators_", "curvature_denominators_",
-                        "curved_means_")
+                        "curved_means_", "moment_sums_", "moment_shift_", "moment_scale_")
+    _float64_statistic_names = ("moment_sums_", "moment_shift_", "moment_scale_")
 
     def __init__(
         self,
@@ -162,7 +182,7 @@ class CurvedGaussianMixture(BaseMixture):
         *,
         algorithm="full_em",
         frame_update="profile",
-        frame_steps=15,
+        frame_steps=1,
         fuzziness=None,
         variance_update="diagonal",
         monotone=False,
@@ -174,7 +194,7 @@ class CurvedGaussianMixture(BaseMixture):
         init_params="kmeans",
         init_covariance="cluster",
         batch_size=1,
-        incremental_update="centered",
+        incremental_update="em",
         random_state=None,
         warm_start=False,
         device=None,
@@ -265,28 +285,66 @@ class CurvedGaussianMixture(BaseMixture):
         self.variances_ = eigenvalues.clamp_min(self.reg_covar).clone()
         self.curvatures_ = torch.zeros_like(self.centers_)
 
+    def _uses_moments(self, n_samples: int, n_features: int) -> bool:
+        """Whether ``fit``'s profile M-step runs on the moment statistics (see :data:`MOMENT_FIT_ELEMENTS`)."""
+        width = n_monomials(n_features)
+        return (self.frame_update == "profile" and width <= MAX_MONOMIALS
+                and n_samples * width <= MOMENT_FIT_ELEMENTS)
+
+    def _parameters_shifted(self, shift: torch.Tensor) -> CurvedParameters:
+        return CurvedParameters(self.centers_ - shift, self.rotations_, self.variances_, self.curvatures_)
+
+    def _set_parameters_shifted(self, params: CurvedParameters, shift: torch.Tensor) -> None:
+        self.centers_ = params.centers + shift
+        self.rotations_, self.variances_, self.curvatures_ = params.rotations, params.variances, params.curvatures
+
+    def _moment_sums(self, data, resp: torch.Tensor) -> torch.Tensor:
+        """The (K, C(d+4, 4)) raw moment sums of in-memory data under memberships ``resp``."""
+        if data.monomials is None:
+            data.monomials = monomial_features((data.X_shifted / data.scale).to(STATISTICS_DTYPE))
+        return raw_moment_sums(data.X_shifted / data.scale, resp, data.monomials)
+
+    def _moment_step(self, sums: torch.Tensor, shift: torch.Tensor, scale: float, empty: float,
+                     match_axes: bool) -> None:
+        """The M-step from moment sums: weights (Eq. 4.5) and the profile frame, a, S."""
+        counts = sums[:, 0].to(self.weights_.dtype)
+        floored = counts + component_floor(counts.dtype)
+        params = moment_m_step(
+            sums, self._parameters_shifted(shift), reg_covar=self.reg_covar, variance_update=self.variance_update,
+            empty_threshold=empty, match_axes=match_axes, frame_steps=self.frame_steps, scale=scale,
+        )
+        self.weights_ = floored / floored.sum()
+        self._set_parameters_shifted(params, shift)
+
     def _e_step(self, data, fuzziness):
         from ._chunked import ChunkedFitData, passes
 
         if not isinstance(data, ChunkedFitData):
             return super()._e_step(data, fuzziness)
-        log_likelihood, counts = 0.0, torch.zeros_like(self.weights_)
-        for X, _, features in data.chunks():
+        moments = self._uses_moments(data.n_samples, data.n_features) and self.algorithm == "full_em"
+        log_likelihood, counts, sums = 0.0, torch.zeros_like(self.weights_), None
+        for X, X_shifted, features in data.chunks():
             resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(X, features, data.shift), fuzziness,
                                               overwrite=True)
             log_likelihood += float(log_prob_norm.sum())
             counts += resp.sum(dim=0)
+            if moments:  # one pass per iteration: the M-step needs nothing else
+                chunk_sums = raw_moment_sums(X_shifted / data.scale, resp)
+                sums = chunk_sums if sums is None else sums.add_(chunk_sums)
 
         def m_step(state):
+            match_axes = not (state.fresh_start and state.iteration == 1)
+            empty = EMPTY_FRACTION * data.total_weight
+            if moments:
+                self._moment_step(sums, data.shift, data.scale, empty, match_axes)
+                return
             params = {"centers": self.centers_ - data.shift, "rotations": self.rotations_,
                       "variances": self.variances_, "curvatures": self.curvatures_}
             # Memberships are recomputed on every pass under the parameters of this E-step.
             params = full_em_m_step(
                 passes(data, self, fuzziness), None, None, params, reg_covar=self.reg_covar,
-                variance_update=self.variance_update, monotone=self.monotone,
-                empty_threshold=EMPTY_FRACTION * data.total_weight,
-                match_axes=not (state.fresh_start and state.iteration == 1),
-                frame_update=self.frame_update, frame_steps=self.frame_steps,
+                variance_update=self.variance_update, monotone=self.monotone, empty_threshold=empty,
+                match_axes=match_axes, frame_update=self.frame_update, frame_steps=15 * self.frame_steps,
             )
             floored = counts + component_floor(counts.dtype)
             self.weights_ = floored / floored.sum()  # Eq. 4.5
@@ -302,6 +360,12 @@ class CurvedGaussianMixture(BaseMixture):
         moments = pass_moments(sweep)
         frame = curved_moments(sweep, None, moments, self.centers_ - data.shift, self.rotations_)
         self._set_state(state_from_moments(moments.counts, frame, self.curvatures_))
+        if n_monomials(data.n_features) <= MAX_MONOMIALS:
+            sums = None
+            for chunk in sweep:
+                chunk_sums = raw_moment_sums(chunk.X_shifted / data.scale, chunk.resp)
+                sums = chunk_sums if sums is None else sums.add_(chunk_sums)
+            self._set_moment_state(sums, data.shift, data.scale)
 
     def _reference_shift(self) -> torch.Tensor:
         return self.weights_ @ self.centers_
@@ -344,6 +408,17 @@ class CurvedGaussianMixture(BaseMixture):
                    "curvatures": torch.zeros_like(means)}
             params = freeze_components(moments.counts > empty, new, params)
             self.weights_ = counts / counts.sum()
+        elif self.frame_update == "profile" and self._uses_moments(*data.X.shape):
+            match_axes = not (state.fresh_start and state.iteration == 1)
+            if self.algorithm == "em_opt":
+                # Alg. 3's second phase: fit each component to its hard partition X_k (π kept).
+                weights = self.weights_
+                _, hard = hard_memberships(resp, data.sample_weight)
+                self._moment_step(reduce_sum(self._moment_sums(data, hard)), data.shift, data.scale, empty, match_axes)
+                self.weights_ = weights
+            else:
+                self._moment_step(reduce_sum(self._moment_sums(data, resp)), data.shift, data.scale, empty, match_axes)
+            return
         elif self.algorithm == "em_opt" and self.frame_update == "profile":
             # Alg. 3's second phase with the profile frame update: fit each component to its hard
             # partition X_k (π kept from the first phase).
@@ -351,7 +426,7 @@ class CurvedGaussianMixture(BaseMixture):
             params = full_em_m_step(
                 data.X_shifted, hard, data.sample_weight, params, features=data.features,
                 reg_covar=self.reg_covar, variance_update=self.variance_update, empty_threshold=empty,
-                frame_update="profile", frame_steps=self.frame_steps,
+                frame_update="profile", frame_steps=15 * self.frame_steps,
             )
         elif self.algorithm == "em_opt":
             _, hard = hard_memberships(resp, data.sample_weight)
@@ -369,7 +444,7 @@ class CurvedGaussianMixture(BaseMixture):
                 reg_covar=self.reg_covar,
                 variance_update=self.variance_update, monotone=self.monotone, empty_threshold=empty,
                 match_axes=not (state.fresh_start and state.iteration == 1),
-                frame_update=self.frame_update, frame_steps=self.frame_steps,
+                frame_update=self.frame_update, frame_steps=15 * self.frame_steps,
             )
         self.centers_ = params["centers"] + data.shift
         self.rotations_ = params["rotations"]
@@ -382,6 +457,14 @@ class CurvedGaussianMixture(BaseMixture):
         moments = weighted_moments(data.X_shifted, resp, data.features)
         frame = curved_moments(data.X_shifted, resp, moments, self.centers_ - data.shift, self.rotations_)
         self._set_state(state_from_moments(moments.counts, frame, self.curvatures_))
+        if n_monomials(data.X.shape[1]) <= MAX_MONOMIALS:
+            self._set_moment_state(reduce_sum(self._moment_sums(data, resp)), data.shift, data.scale)
+        data.monomials = None
+
+    def _set_moment_state(self, sums: torch.Tensor, shift: torch.Tensor, scale: float) -> None:
+        self.moment_sums_ = sums
+        self.moment_shift_ = shift.to(STATISTICS_DTYPE)
+        self.moment_scale_ = torch.tensor(float(scale), dtype=STATISTICS_DTYPE, device=sums.device)
 
     def _set_state(self, state: IncrementalState) -> None:
         self.memberships_sum_, self.curved_covariances_ = state.memberships, state.covariances
@@ -389,6 +472,9 @@ class CurvedGaussianMixture(BaseMixture):
         self.curved_means_ = state.means
 
     def _partial_fit(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
+        if self.incremental_update == "em" and hasattr(self, "moment_sums_"):
+            self._partial_fit_em(X, sample_weight)
+            return
         state = IncrementalState(
             self.memberships_sum_, self.curved_covariances_, self.curvature_numerators_, self.curvature_denominators_,
             self.curved_means_,
@@ -406,6 +492,51 @@ class CurvedGaussianMixture(BaseMixture):
         self.weights_, self.centers_, self.variances_ = params["weights"], params["centers"], params["variances"]
         self.curvatures_ = params["curvatures"]
         self._set_state(state)
+
+    def _partial_fit_em(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
+        """Incremental EM on the kept moment sums (Neal & Hinton, 1998).
+
+        For each batch: EM rounds with the history's statistics fixed, each round the batch's
+        memberships under the current parameters added to the kept sums and the full profile
+        M-step (rotations included) run on the total; then the batch's sums join the kept ones.
+        """
+        fuzziness = self._fuzziness()
+        shift = self.moment_shift_.to(X.dtype)
+        scale = float(self.moment_scale_)
+        kept = self.moment_sums_
+        for start in range(0, X.shape[0], self.batch_size):
+            batch, weights = X[start:start + self.batch_size], sample_weight[start:start + self.batch_size]
+            if not bool((weights > 0).any()):
+                continue  # a zero weight is an absent sample
+            monomials = monomial_features(((batch - shift) / scale).to(STATISTICS_DTYPE))
+            previous = None
+            for _ in range(INCREMENTAL_ROUNDS):
+                resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)
+                batch_sums = raw_moment_sums(batch, resp * weights[:, None], monomials)
+                score = float((weights * log_prob_norm).sum() / weights.sum())
+                if previous is not None and abs(score - previous) < self.tol:
+                    break
+                previous = score
+                total = kept + batch_sums
+                self._moment_step(total, shift, scale, EMPTY_FRACTION * float(total[:, 0].sum()), True)
+            resp, _ = memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)
+            kept = kept + raw_moment_sums(batch, resp * weights[:, None], monomials)
+        self.moment_sums_ = kept
+        self._refresh_legacy_state(kept, shift, scale)
+
+    def _refresh_legacy_state(self, sums: torch.Tensor, shift: torch.Tensor, scale: float) -> None:
+        """Alg. 4's statistics (ω, Σ, γ, λ, m) at the current frames, from the moment sums, so that
+        switching ``incremental_update`` later continues from the same history."""
+        from ..kernels.moments import frame_moments, unpack_moments
+
+        raw = unpack_moments(sums, self.n_features_in_)
+        dtype = self.weights_.dtype
+        frame = frame_moments(raw, ((self.centers_ - shift) / scale).to(sums.dtype), self.rotations_.to(sums.dtype))
+        # back to original units: u scales by `scale`
+        frame = type(frame)(frame.mean * scale, frame.second * scale ** 2, frame.cubic * scale ** 3,
+                            frame.quartic * scale ** 4)
+        frame = type(frame)(*(value.to(dtype) for value in frame))
+        self._set_state(state_from_moments(raw.counts.to(dtype), frame, self.curvatures_))
 
     def _n_parameters(self) -> int:
         K, d = self.centers_.shape

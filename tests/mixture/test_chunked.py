@@ -100,10 +100,10 @@ def test_chunked_cgmm_equals_the_in_memory_fit(bent, name):
 
 
 @pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
-def test_chunked_cgmm_with_the_profile_subsample_follows_the_same_path(bent):
-    # Above 8192 samples the profile search runs on every 2nd row, gathered chunk by chunk. With a
-    # single chunk the fit is bit-identical to the in-memory one; with several, summation-order
-    # rounding (1e-16) is amplified by the L-BFGS stopping rule to ~1e-11 per iteration (measured).
+def test_chunked_cgmm_one_chunk_is_the_in_memory_fit(bent):
+    # One chunk is the in-memory case: the same moment GEMMs, bit for bit. With several chunks the
+    # sums differ in summation order (1e-16), which the frame search's choices amplify (measured
+    # ≤ 1e-9 on the parameters).
     X, _ = bent
     rng = np.random.default_rng(0)
     big = np.concatenate([X + rng.normal(scale=0.05, size=X.shape) for _ in range(10)])

@@ -14,6 +14,7 @@ rejected the same way, so no NaN or inf can reach a fitted attribute.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import NamedTuple
 
 import torch
@@ -22,6 +23,7 @@ from .._distributed import active, reduce_sum, row_offset
 
 from .curved import CurvedParameters, curved_log_prob
 from .em import (
+    CurvedMoments,
     Moments,
     Passes,
     pass_moments,
@@ -507,6 +509,31 @@ def _plane_rotations(angles: torch.Tensor) -> torch.Tensor:
     return eye + sin * skew + (cos - 1.0) * plane
 
 
+#: Largest number of free frame parameters (``d``) for which :func:`search_frames` forms the full
+#: finite-difference Hessian.
+FULL_HESSIAN_FREE = 12
+
+
+@lru_cache(maxsize=64)
+def _search_constants(n_features: int, dtype: torch.dtype, device: torch.device, stencil_step: float):
+    """The finite-difference stencil (value, ±e_i, e_i + e_j), its index pairs, the axis orders that
+    put each other axis first, and the line-search fractions (cached: they depend on d alone)."""
+    n_free = n_features
+    eye = torch.eye(n_free, dtype=dtype, device=device)
+    # The mixed differences take n_free²/2 candidates: beyond FULL_HESSIAN_FREE numbers the step uses
+    # the Hessian's diagonal only (a scaled gradient step, still checked by the line search).
+    if n_free <= FULL_HESSIAN_FREE:
+        pairs = torch.triu_indices(n_free, n_free, offset=1, device=device)
+    else:
+        pairs = torch.zeros(2, 0, dtype=torch.long, device=device)
+    stencil = torch.cat([torch.zeros(1, n_free, dtype=dtype, device=device), eye, -eye,
+                         eye[pairs[0]] + eye[pairs[1]]]) * stencil_step
+    axes = list(range(n_features))
+    order = torch.tensor([[j] + axes[:j] + axes[j + 1:] for j in range(1, n_features)], device=device)
+    fractions = torch.tensor([0.0, 0.25, 0.5, 1.0], dtype=dtype, device=device)
+    return stencil, pairs, order, fractions
+
+
 def search_frames(
     raw: RawMoments,
     params: CurvedParameters,
@@ -544,40 +571,45 @@ def search_frames(
     centers_shifted : torch.Tensor of shape (K, d)
     rotations : torch.Tensor of shape (K, d, d)
         Axes 2..d sorted by decreasing variance.
+    frame : CurvedMoments
+        The frame moments at the returned frames.
     """
     dtype = raw.counts.dtype
     centers, rotations = params.centers.to(dtype), params.rotations.to(dtype)
     n_components, n_features = centers.shape
     if n_features == 1:
-        return centers, rotations
+        return centers, rotations, frame_moments(raw, centers, rotations)
     n_free = n_features
     tiny = torch.finfo(dtype).tiny
 
-    def evaluate(steps, variances):
-        """Frames at scaled steps (K, S, n_free) from the current (centres, rotations), and their objective."""
+    def frames_at(steps, variances):
+        """Frames at scaled steps (K, S, n_free) from the current (centres, rotations)."""
         ratio = (variances[:, 1:] / variances[:, :1]).sqrt()  # (K, d-1)
         turned = _plane_rotations(steps[..., :-1] * ratio[:, None, :]) @ rotations[:, None]  # (K, S, d, d)
         moved = centers[:, None] + (steps[..., -1:] * variances[:, None, :1].sqrt()) * rotations[:, None, 0, :]
-        return moved, turned, reduced_profile(frame_moments(raw, moved, turned), reg_covar)
+        return moved, turned
 
-    eye = torch.eye(n_free, dtype=dtype, device=centers.device)
-    pairs = torch.triu_indices(n_free, n_free, offset=1, device=centers.device)
-    stencil = torch.cat([torch.zeros(1, n_free, dtype=dtype, device=centers.device), eye, -eye,
-                         eye[pairs[0]] + eye[pairs[1]]]) * stencil_step
-    fractions = torch.tensor([0.0, 0.25, 0.5, 1.0], dtype=dtype, device=centers.device)
-    # Which axis is the curved one: every current axis is tried as r_1 (one batched evaluation), since
-    # no local search turns r_1 by 90° across the barrier between the choices.
-    swaps = torch.arange(n_features, device=centers.device)
-    order = torch.stack([torch.cat([swaps[j:j + 1], swaps[:j], swaps[j + 1:]]) for j in range(n_features)])
-    swapped = rotations[:, order]  # (K, d, d, d): candidate j has axis j first
-    choice = reduced_profile(frame_moments(raw, centers[:, None].expand(-1, n_features, -1), swapped), reg_covar)
-    best = choice.value.argmin(dim=1)
+    stencil, pairs, order, fractions = _search_constants(n_features, dtype, centers.device, stencil_step)
+    variances = params.variances.to(dtype).clamp_min(tiny)
+    # Which axis is the curved one: every other current axis is tried as r_1 in the stencil's batch,
+    # since no local search turns r_1 by 90° across the barrier between the choices.
     pick = torch.arange(n_components, device=centers.device)
-    rotations = torch.where(torch.isfinite(choice.value[pick, best])[:, None, None], swapped[pick, best], rotations)
-    variances = torch.diagonal(frame_moments(raw, centers, rotations).second, dim1=-2, dim2=-1).clamp_min(tiny)
-    for _ in range(newton_steps):
-        values = evaluate(stencil.expand(n_components, -1, -1), variances)[2].value  # (K, S)
+    frame = None if newton_steps > 0 else frame_moments(raw, centers, rotations)
+    for iteration in range(newton_steps):
+        moved, turned = frames_at(stencil.expand(n_components, -1, -1), variances)
+        if iteration == 0:
+            moved = torch.cat([moved, centers[:, None].expand(-1, n_features - 1, -1)], dim=1)
+            turned = torch.cat([turned, rotations[:, order]], dim=1)
+        values = reduced_profile(frame_moments(raw, moved, turned), reg_covar).value  # (K, S)
         f0, plus, minus = values[:, 0], values[:, 1:1 + n_free], values[:, 1 + n_free:1 + 2 * n_free]
+        swap = torch.zeros(n_components, dtype=torch.bool, device=centers.device)
+        if iteration == 0:
+            swap_values = values[:, len(stencil):]
+            values = values[:, :len(stencil)]
+            best_swap = swap_values.argmin(dim=1)
+            swap = swap_values[pick, best_swap] < f0
+            rotations = torch.where(swap[:, None, None], rotations[pick[:, None], order[best_swap]], rotations)
+            variances = torch.where(swap[:, None], variances.gather(1, order[best_swap]), variances)
         if not bool(torch.isfinite(values).all()):
             values = torch.where(torch.isfinite(values), values, f0[:, None])
             plus, minus = values[:, 1:1 + n_free], values[:, 1 + n_free:1 + 2 * n_free]
@@ -593,22 +625,37 @@ def search_frames(
         step = torch.where((info == 0)[:, None] & torch.isfinite(newton).all(dim=1, keepdim=True), newton, descent)
         length = step.norm(dim=1, keepdim=True)
         step = step * (max_step / length.clamp_min(max_step))
-        moved, turned, profile = evaluate(fractions[None, :, None] * step[:, None, :], variances)
+        step = torch.where(swap[:, None], torch.zeros_like(step), step)  # a swapped axis: its closed forms only
+        moved, turned = frames_at(fractions[None, :, None] * step[:, None, :], variances)
+        frames = frame_moments(raw, moved, turned)
+        profile = reduced_profile(frames, reg_covar)
         best = profile.value.argmin(dim=1)
-        pick = torch.arange(n_components, device=centers.device)
         compressed, offsets = profile.compressed[pick, best], profile.offsets[pick, best]
         frame_rotations, frame_centers = turned[pick, best], moved[pick, best]
-        # Closed-form axes 2..d (decreasing variance) and centre offset across r_1.
+        chosen = CurvedMoments(*(value[pick, best] for value in frames))
+        # Closed-form axes 2..d (decreasing variance) and centre offset across r_1; the frame moments
+        # follow by the same change of frame, u' = Q(u - (0, δ)) with Q = diag(1, Vᵀ).
         _, vectors = torch.linalg.eigh(compressed)
         vectors = vectors.flip(-1)
-        others = vectors.mT @ frame_rotations[:, 1:, :]
-        new_rotations = torch.cat([frame_rotations[:, :1, :], others], dim=1)
-        new_centers = frame_centers + torch.einsum("kj,kjd->kd", offsets, frame_rotations[:, 1:, :])
+        Q = torch.zeros_like(frame_rotations)
+        Q[:, 0, 0] = 1.0
+        Q[:, 1:, 1:] = vectors.mT
+        new_rotations = Q @ frame_rotations
+        new_centers = frame_centers + (offsets[:, None, :] @ frame_rotations[:, 1:, :])[:, 0]
+        delta = torch.cat([torch.zeros_like(offsets[:, :1]), offsets], dim=1)
+        moved_mean = chosen.mean - delta
+        outer = chosen.mean[:, :, None] * delta[:, None, :]
+        moved_second = chosen.second - outer - outer.mT + delta[:, :, None] * delta[:, None, :]
+        moved_cubic = chosen.cubic - chosen.second[:, :1, 0] * delta
+        new_frame = CurvedMoments((Q @ moved_mean[..., None])[..., 0], Q @ moved_second @ Q.mT,
+                                  (Q @ moved_cubic[..., None])[..., 0], chosen.quartic)
         ok = torch.isfinite(profile.value[pick, best]) & torch.isfinite(new_rotations).flatten(1).all(dim=1) \
             & torch.isfinite(new_centers).all(dim=1)
         centers = torch.where(ok[:, None], new_centers, centers)
         rotations = torch.where(ok[:, None, None], new_rotations, rotations)
-    return centers, rotations
+        frame = new_frame if bool(ok.all()) else frame_moments(raw, centers, rotations)
+        variances = torch.diagonal(frame.second, dim1=-2, dim2=-1).clamp_min(tiny)
+    return centers, rotations, frame
 
 
 def moment_m_step(
@@ -664,8 +711,7 @@ def moment_m_step(
         means, covariances = moment_covariance(raw)
         variances, rotations = continuous_rotations(covariances, scaled.rotations, match=False)
         scaled = scaled._replace(centers=means, rotations=rotations, variances=variances.clamp_min(0.0) + reg)
-    centers, rotations = search_frames(raw, scaled, reg_covar=reg, newton_steps=frame_steps)
-    frame = frame_moments(raw, centers, rotations)
+    centers, rotations, frame = search_frames(raw, scaled, reg_covar=reg, newton_steps=frame_steps)
     curvatures = curved_curvatures(frame, scaled.curvatures)
     variances = curved_variances(frame, curvatures, reg, variance_update)
     out = params.centers.dtype

@@ -139,7 +139,7 @@ def raw_moment_sums(
     resp: torch.Tensor,
     features: torch.Tensor | None = None,
     *,
-    block_elements: int = 1 << 23,
+    block_elements: int = 1 << 19,
 ) -> torch.Tensor:
     """Weighted sums of every monomial of degree ≤ 4: ``Σ_i r_ik y_i^α`` (the update step).
 
@@ -161,7 +161,7 @@ def raw_moment_sums(
     """
     resp64 = resp.to(STATISTICS_DTYPE)
     if features is not None:
-        return resp64.T @ features.T
+        return (features @ resp64).T
     Y64 = Y.to(STATISTICS_DTYPE)
     basis = monomial_basis(Y.shape[1], Y.device)
     width = basis.offsets[-1]
@@ -169,7 +169,7 @@ def raw_moment_sums(
     total = None
     for start in range(0, Y.shape[0], rows):
         block = monomial_features(Y64[start:start + rows], basis)
-        sums = resp64[start:start + rows].T @ block.T
+        sums = (block @ resp64[start:start + rows]).T  # the layout of the kept-features GEMM
         total = sums if total is None else total.add_(sums)
     if total is None:
         total = resp64.new_zeros(resp.shape[1], width)
@@ -234,19 +234,20 @@ def frame_moments(raw: RawMoments, centers_shifted: torch.Tensor, rotations: tor
     single = centers_shifted.dim() == 2
     centers = centers_shifted.to(dtype)[:, None] if single else centers_shifted.to(dtype)
     rotations = rotations.to(dtype)[:, None] if single else rotations.to(dtype)
+    n_components, n_features = raw.first.shape
     counts = (raw.counts + component_floor(dtype))[:, None]
     principal = rotations[:, :, 0, :]  # (K, S, d)
-    # Moments of v = R y, normalised.
-    mean_v = torch.einsum("ksij,kj->ksi", rotations, raw.first) / counts[..., None]
-    second_v = torch.einsum("ksia,kab,ksjb->ksij", rotations, raw.second, rotations) / counts[..., None, None]
-    third_1 = torch.einsum("kabc,ksc->ksab", raw.third, principal)
-    third_11 = torch.einsum("ksab,ksb->ksa", third_1, principal)  # Σ r (r_1·y)² y
-    cubic_v = torch.einsum("ksij,ksj->ksi", rotations, third_11) / counts[..., None]  # E[v_1² v]
-    fourth_1 = torch.einsum("kabcd,ksd->ksabc", raw.fourth, principal)
-    fourth_11 = torch.einsum("ksabc,ksc->ksab", fourth_1, principal)
-    quartic_v = torch.einsum("ksab,ksa,ksb->ks", fourth_11, principal, principal) / counts  # E[v_1⁴]
+    # Moments of v = R y, normalised; contractions with r_1 ⊗ r_1 as batched GEMMs on flattened
+    # index pairs (K S d⁴ flops, nothing larger than (K, S, d²) in memory).
+    mean_v = (rotations @ (raw.first / counts)[:, None, :, None])[..., 0]
+    second_v = rotations @ (raw.second / counts[..., None])[:, None] @ rotations.mT
+    pairs = (principal[..., :, None] * principal[..., None, :]).reshape(n_components, -1, n_features * n_features)
+    third_11 = pairs @ raw.third.reshape(n_components, n_features * n_features, n_features)  # Σ r (r_1·y)² y
+    cubic_v = (rotations @ third_11[..., None])[..., 0] / counts[..., None]  # E[v_1² v]
+    fourth = raw.fourth.reshape(n_components, n_features * n_features, n_features * n_features)
+    quartic_v = ((pairs @ fourth) * pairs).sum(dim=-1) / counts  # E[v_1⁴]
     # Shift by w = R (C - c): u = v - w.
-    w = torch.einsum("ksij,ksj->ksi", rotations, centers)
+    w = (rotations @ centers[..., None])[..., 0]
     w1 = w[..., :1]
     mean = mean_v - w
     outer = mean_v[..., :, None] * w[..., None, :]

@@ -36,9 +36,10 @@ EMPTY_FRACTION = 1e-6
 MAX_MONOMIALS = 50_000
 
 #: ``fit`` uses the moment statistics while its monomial features ``N · C(d+4, 4)`` take at most this
-#: many numbers (1 GiB in float64; kept for the whole fit). Beyond that, one GEMM on the monomials
-#: costs more than the frame search on a subsample of the samples, which larger fits use instead.
-MOMENT_FIT_ELEMENTS = 1 << 27
+#: many numbers (256 MiB in float64, kept for the whole fit). Beyond that the one GEMM on the
+#: monomials per iteration costs more than the profile search on a subsample of the samples, which
+#: larger fits use instead (see docs/performance.md); ``partial_fit`` always uses the moments.
+MOMENT_FIT_ELEMENTS = 1 << 25
 
 #: EM rounds that ``partial_fit`` runs on each batch at most (the history's statistics fixed; it
 #: stops earlier once the batch's mean log-likelihood changes by less than ``tol``).
@@ -300,7 +301,8 @@ class CurvedGaussianMixture(BaseMixture):
 
     def _moment_sums(self, data, resp: torch.Tensor) -> torch.Tensor:
         """The (K, C(d+4, 4)) raw moment sums of in-memory data under memberships ``resp``."""
-        if data.monomials is None:
+        n_samples, n_features = data.X.shape
+        if data.monomials is None and n_samples * n_monomials(n_features) <= MOMENT_FIT_ELEMENTS:
             data.monomials = monomial_features((data.X_shifted / data.scale).to(STATISTICS_DTYPE))
         return raw_moment_sums(data.X_shifted / data.scale, resp, data.monomials)
 

@@ -28,10 +28,13 @@ def _transcription(model, X_new, fuzziness):
     S = model.variances_.numpy().copy()
     a = model.curvatures_.numpy().copy()
     pi = model.weights_.numpy().copy()
+    # The kept statistics are in standardised units (x - statistics_shift_) / statistics_scale_;
+    # the equations are written in the data's units.
+    unit = float(model.statistics_scale_)
     omega = model.memberships_sum_.numpy().copy()
-    Sigma = model.curved_covariances_.numpy().copy()
-    gamma = model.curvature_numerators_.numpy().copy()
-    lam = model.curvature_denominators_.numpy().copy()
+    Sigma = model.curved_covariances_.numpy().copy() * unit ** 2
+    gamma = model.curvature_numerators_.numpy().copy() * unit ** 3
+    lam = model.curvature_denominators_.numpy().copy() * unit ** 4
     K, d = C.shape
 
     def f(k, x, center):
@@ -199,3 +202,98 @@ def test_centered_and_thesis_updates_agree_when_the_history_mean_is_zero(glyph):
     b = copy.deepcopy(base).set_params(incremental_update="centered").partial_fit(new[:30])
     for name in ("weights_", "centers_", "variances_", "curvatures_"):
         torch.testing.assert_close(getattr(a, name), getattr(b, name))
+
+
+def _bent_extension(seed=2024, n_per=400):
+    """Three bent clusters; history: the first 70 % of each curve's arc, new: the rest, shuffled."""
+    rng = np.random.default_rng(seed)
+    parts, arcs = [], []
+    for _ in range(3):
+        u = rng.uniform(-1.5, 1.5, n_per)
+        curvature = rng.uniform(0.5, 0.9) * rng.choice([-1, 1])
+        Y = np.stack([u, curvature * u ** 2 + rng.normal(0, 0.08, n_per)], axis=1)
+        Q, _ = np.linalg.qr(rng.normal(size=(2, 2)))
+        parts.append(Y @ Q.T + rng.uniform(-4, 4, 2))
+        arcs.append(u)
+    X, u = np.concatenate(parts), np.concatenate(arcs)
+    new = X[u > 0.7]
+    return X[u <= 0.7], new[np.random.default_rng(0).permutation(len(new))]
+
+
+@pytest.mark.parametrize("batch_size", [1, 100])
+def test_partial_fit_learns_data_that_extend_the_curves(batch_size):
+    # Trained on part of each curve, the model absorbs the rest (the case lifelong learning is for):
+    # the new data are learnt as well as by a batch refit, and the history is kept as well as it.
+    history, new = _bent_extension()
+    full = CurvedGaussianMixture(3, random_state=0).fit(np.concatenate([history, new]))
+    base = CurvedGaussianMixture(3, random_state=0).fit(history)
+    online = copy.deepcopy(base).set_params(batch_size=batch_size).partial_fit(new)
+    assert relative_log_likelihood(online, base, full, new) >= 0.9
+    batch_drop = full.score(history) - base.score(history)
+    assert online.score(history) - base.score(history) >= batch_drop - 0.05
+    # The thesis's Alg. 4 keeps the rotations and loses the history on this case (measured: RL 0.6,
+    # history -1.1 → -5.6 nats per sample).
+    thesis = copy.deepcopy(base).set_params(batch_size=batch_size, incremental_update="centered").partial_fit(new)
+    assert thesis.score(history) < online.score(history) - 1.0
+
+
+def test_kept_moment_sums_are_those_of_everything_absorbed():
+    # After fit: the sums of the training data under the final memberships; partial_fit adds the
+    # batch's under the memberships of its last round (all in the standardised units).
+    from torchcgmm.kernels.moments import raw_moment_sums
+
+    history, new = _bent_extension()
+    model = CurvedGaussianMixture(3, random_state=0).fit(history)
+    shift, scale = model.statistics_shift_, float(model.statistics_scale_)
+    X = torch.tensor(history)
+    resp = torch.tensor(model.predict_proba(history))
+    torch.testing.assert_close(model.moment_sums_, raw_moment_sums((X - shift) / scale, resp), rtol=1e-9, atol=1e-9)
+    kept = model.moment_sums_.clone()
+    model.set_params(batch_size=len(new)).partial_fit(new)
+    resp_new = torch.tensor(model.predict_proba(new))
+    torch.testing.assert_close(model.moment_sums_, kept + raw_moment_sums((torch.tensor(new) - shift) / scale, resp_new),
+                               rtol=1e-9, atol=1e-9)
+    assert float(model.moment_sums_[:, 0].sum()) == pytest.approx(len(history) + len(new))
+
+
+def test_partial_fit_falls_back_to_alg4_with_a_warning_when_no_moments_are_kept(glyph):
+    history, new, _ = glyph
+    model = CurvedGaussianMixture(3, random_state=0).fit(history)
+    model.set_params(incremental_update="centered").partial_fit(new[:5])
+    assert not hasattr(model, "moment_sums_")  # they no longer describe what was absorbed
+    with pytest.warns(UserWarning, match="uses incremental_update='centered': the kept moment statistics were not"):
+        model.set_params(incremental_update="em").partial_fit(new[5:10])
+    wide = np.random.default_rng(0).normal(size=(200, 31))
+    model = CurvedGaussianMixture(1, random_state=0, max_iter=2).fit(wide)
+    with pytest.warns(UserWarning, match=r"C\(d\+4, 4\) = 52,360 numbers per component"):
+        model.partial_fit(wide[:3])
+
+
+@pytest.mark.parametrize("scale", [1e150, 1e-150])
+def test_no_kept_statistic_overflows_and_partial_fit_still_moves_the_frames(scale):
+    # The statistics are kept in standardised units: data × 1e150 would put u⁴ at 1e600.
+    history, new = _bent_extension()
+    for update in ("em", "centered"):
+        model = CurvedGaussianMixture(3, random_state=0, incremental_update=update).fit(history * scale)
+        for name in model._statistic_names:
+            assert bool(torch.isfinite(getattr(model, name)).all()), (update, name)
+        centers = model.centers_.clone()
+        model.partial_fit(new[:50] * scale)
+        assert float((model.centers_ - centers).abs().max()) > 1e-3 * scale, update
+        kept = [name for name in model._statistic_names if hasattr(model, name)]
+        assert len(kept) == len(model._statistic_names) - (update == "centered")  # Alg. 4 drops the sums
+        for name in model._parameter_names + tuple(kept):
+            assert bool(torch.isfinite(getattr(model, name)).all()), (update, name)
+
+
+def test_components_of_a_few_points_sample_within_the_data():
+    # 12 points, 5 components: before the bound, 1–3 points per component gave curvatures of
+    # 1e14–1e17 and samples 1e12 away from data within |x| ≤ 5.
+    rng = np.random.default_rng(0)
+    for seed in range(5):
+        X = rng.uniform(-5, 5, size=(12, 2))
+        model = CurvedGaussianMixture(5, random_state=seed).fit(X)
+        samples, _ = model.sample(2000)
+        assert np.abs(samples).max() < 15.0
+        for name in model._parameter_names + model._statistic_names:
+            assert bool(torch.isfinite(getattr(model, name)).all()), name

@@ -672,8 +672,8 @@ def moment_m_step(
     """The profile M-step of the full EM from raw moment sums alone (the compute step).
 
     The frame ``(R_k, C_k)`` maximises the EM objective with ``a_k`` and ``S_k`` profiled out
-    (:func:`search_frames`), then ``a_k`` (Eq. 4.13, bounded) and ``S_k`` (Eq. 4.10)
-    follow in closed form. With posterior memberships and ``"diagonal"`` variances every block is
+    (:func:`search_frames`), then ``a_k`` (Eq. 4.13, bounded, and 0 for a component of fewer than
+    ``2(d + 1)`` points) and ``S_k`` (Eq. 4.10) follow in closed form. With posterior memberships and ``"diagonal"`` variances every block is
     maximised or improved, so the log-likelihood never decreases.
 
     Parameters
@@ -713,6 +713,10 @@ def moment_m_step(
         scaled = scaled._replace(centers=means, rotations=rotations, variances=variances.clamp_min(0.0) + reg)
     centers, rotations, frame = search_frames(raw, scaled, reg_covar=reg, newton_steps=frame_steps)
     curvatures = curved_curvatures(frame, scaled.curvatures)
+    # Fewer than 2(d + 1) points: a parabola through them interpolates rather than estimates, so the
+    # component stays flat (as a rotation needs d + 1 points).
+    curved = raw.counts >= 2 * (n_features + 1)
+    curvatures = torch.where(curved[:, None], curvatures, torch.zeros_like(curvatures))
     variances = curved_variances(frame, curvatures, reg, variance_update)
     out = params.centers.dtype
     new = CurvedParameters((centers * scale).to(out), rotations.to(out), (variances * scale ** 2).to(out),

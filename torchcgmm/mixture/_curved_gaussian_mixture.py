@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from numbers import Integral, Real
 
 import torch
@@ -44,6 +45,12 @@ MOMENT_FIT_ELEMENTS = 1 << 25
 #: EM rounds that ``partial_fit`` runs on each batch at most (the history's statistics fixed; it
 #: stops earlier once the batch's mean log-likelihood changes by less than ``tol``).
 INCREMENTAL_ROUNDS = 5
+
+
+def _standardised_frame(frame, scale: float):
+    """Frame moments of ``u / scale`` from those of ``u`` (E[u], E[uuᵀ], E[u_1² u], E[u_1⁴])."""
+    return type(frame)(frame.mean / scale, frame.second / scale ** 2, frame.cubic / scale ** 3,
+                       frame.quartic / scale ** 4)
 
 
 class CurvedGaussianMixture(BaseMixture):
@@ -174,8 +181,8 @@ class CurvedGaussianMixture(BaseMixture):
     }
     _parameter_names = ("weights_", "centers_", "rotations_", "variances_", "curvatures_")
     _statistic_names = ("memberships_sum_", "curved_covariances_", "curvature_numerators_", "curvature_denominators_",
-                        "curved_means_", "moment_sums_", "moment_shift_", "moment_scale_")
-    _float64_statistic_names = ("moment_sums_", "moment_shift_", "moment_scale_")
+                        "curved_means_", "moment_sums_", "statistics_shift_", "statistics_scale_")
+    _float64_statistic_names = ("moment_sums_", "statistics_shift_", "statistics_scale_")
 
     def __init__(
         self,
@@ -359,15 +366,16 @@ class CurvedGaussianMixture(BaseMixture):
         from ._chunked import passes
 
         sweep = passes(data, self, self._fuzziness())
-        moments = pass_moments(sweep)
-        frame = curved_moments(sweep, None, moments, self.centers_ - data.shift, self.rotations_)
-        self._set_state(state_from_moments(moments.counts, frame, self.curvatures_))
         if n_monomials(data.n_features) <= MAX_MONOMIALS:
             sums = None
             for chunk in sweep:
                 chunk_sums = raw_moment_sums(chunk.X_shifted / data.scale, chunk.resp)
                 sums = chunk_sums if sums is None else sums.add_(chunk_sums)
-            self._set_moment_state(sums, data.shift, data.scale)
+            self._set_kept_statistics(data.shift, data.scale, sums)
+            return
+        moments = pass_moments(sweep)
+        frame = curved_moments(sweep, None, moments, self.centers_ - data.shift, self.rotations_)
+        self._set_kept_statistics(data.shift, data.scale, None, _standardised_frame(frame, data.scale), moments.counts)
 
     def _reference_shift(self) -> torch.Tensor:
         return self.weights_ @ self.centers_
@@ -456,17 +464,54 @@ class CurvedGaussianMixture(BaseMixture):
     def _finalize(self, data: FitData, weighted_log_prob: torch.Tensor) -> None:
         resp, _ = memberships(weighted_log_prob.clone(), self._fuzziness())
         resp = resp * data.sample_weight[:, None]
-        moments = weighted_moments(data.X_shifted, resp, data.features)
-        frame = curved_moments(data.X_shifted, resp, moments, self.centers_ - data.shift, self.rotations_)
-        self._set_state(state_from_moments(moments.counts, frame, self.curvatures_))
         if n_monomials(data.X.shape[1]) <= MAX_MONOMIALS:
-            self._set_moment_state(reduce_sum(self._moment_sums(data, resp)), data.shift, data.scale)
+            self._set_kept_statistics(data.shift, data.scale, reduce_sum(self._moment_sums(data, resp)))
+        else:
+            Y = data.X_shifted / data.scale
+            moments = weighted_moments(Y, resp)
+            frame = curved_moments(Y, resp, moments, (self.centers_ - data.shift) / data.scale, self.rotations_)
+            self._set_kept_statistics(data.shift, data.scale, None, frame, moments.counts)
         data.monomials = None
 
-    def _set_moment_state(self, sums: torch.Tensor, shift: torch.Tensor, scale: float) -> None:
-        self.moment_sums_ = sums
-        self.moment_shift_ = shift.to(STATISTICS_DTYPE)
-        self.moment_scale_ = torch.tensor(float(scale), dtype=STATISTICS_DTYPE, device=sums.device)
+    # ------------------------------------------------------------------ kept statistics
+    # Every kept statistic is in the standardised units y = (x - statistics_shift_) / statistics_scale_
+    # (an exact change of units for a curved Gaussian), so that no data scale overflows u⁴.
+
+    def _statistics_units(self) -> tuple[torch.Tensor, float]:
+        if not hasattr(self, "statistics_scale_"):  # a model saved before the units were kept
+            return torch.zeros_like(self.centers_), 1.0
+        return self.statistics_shift_.to(self.centers_.dtype), float(self.statistics_scale_)
+
+    def _standardised(self, shift: torch.Tensor, scale: float) -> CurvedParameters:
+        return CurvedParameters((self.centers_ - shift) / scale, self.rotations_, self.variances_ / scale ** 2,
+                                self.curvatures_ * scale)
+
+    def _set_standardised(self, params: CurvedParameters, shift: torch.Tensor, scale: float) -> None:
+        self.centers_ = params.centers * scale + shift
+        self.rotations_, self.variances_ = params.rotations, params.variances * scale ** 2
+        self.curvatures_ = params.curvatures / scale
+
+    def _set_kept_statistics(self, shift, scale, sums=None, frame=None, counts=None) -> None:
+        """Keep the moment sums (when there are) and Alg. 4's statistics, in standardised units.
+
+        With ``sums`` Alg. 4's statistics follow from them; else from ``frame`` (CurvedMoments of
+        the standardised data at the standardised frames) and ``counts``.
+        """
+        self.statistics_shift_ = shift.to(STATISTICS_DTYPE)
+        self.statistics_scale_ = torch.tensor(float(scale), dtype=STATISTICS_DTYPE, device=shift.device)
+        dtype = self.weights_.dtype
+        standardised = self._standardised(shift, scale)
+        if sums is not None:
+            from ..kernels.moments import frame_moments, unpack_moments
+
+            self.moment_sums_ = sums
+            raw = unpack_moments(sums, self.centers_.shape[1])
+            frame = frame_moments(raw, standardised.centers, standardised.rotations)
+            counts = raw.counts
+        elif hasattr(self, "moment_sums_"):
+            del self.moment_sums_
+        frame = type(frame)(*(value.to(dtype) for value in frame))
+        self._set_state(state_from_moments(counts.to(dtype), frame, standardised.curvatures))
 
     def _set_state(self, state: IncrementalState) -> None:
         self.memberships_sum_, self.curved_covariances_ = state.memberships, state.covariances
@@ -474,26 +519,42 @@ class CurvedGaussianMixture(BaseMixture):
         self.curved_means_ = state.means
 
     def _partial_fit(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
-        if self.incremental_update == "em" and hasattr(self, "moment_sums_"):
-            self._partial_fit_em(X, sample_weight)
-            return
+        if self.incremental_update == "em":
+            if hasattr(self, "moment_sums_"):
+                self._partial_fit_em(X, sample_weight)
+                return
+            warnings.warn(
+                "CurvedGaussianMixture.partial_fit uses incremental_update='centered': "
+                + (f"the moment statistics of d = {self.n_features_in_} features would hold C(d+4, 4) = "
+                   f"{n_monomials(self.n_features_in_):,} numbers per component (more than {MAX_MONOMIALS:,})."
+                   if n_monomials(self.n_features_in_) > MAX_MONOMIALS else
+                   "the kept moment statistics were not updated by an earlier partial_fit with another "
+                   "incremental_update (or the model was saved without them). Refit to use 'em' again."),
+                UserWarning, stacklevel=3,
+            )
+        shift, scale = self._statistics_units()
         state = IncrementalState(
             self.memberships_sum_, self.curved_covariances_, self.curvature_numerators_, self.curvature_denominators_,
             self.curved_means_,
         )
-        params = {"weights": self.weights_, "centers": self.centers_, "rotations": self.rotations_,
-                  "variances": self.variances_, "curvatures": self.curvatures_}
+        standardised = self._standardised(shift, scale)
+        params = {"weights": self.weights_, "centers": standardised.centers, "rotations": standardised.rotations,
+                  "variances": standardised.variances, "curvatures": standardised.curvatures}
+        Y = (X - shift) / scale
         fuzziness = self._fuzziness()
         for start in range(0, X.shape[0], self.batch_size):
             stop = start + self.batch_size
             params, state = incremental_step(
-                X[start:stop], sample_weight[start:stop], params, state, fuzziness=fuzziness,
-                reg_covar=self.reg_covar, variance_update=self.variance_update,
+                Y[start:stop], sample_weight[start:stop], params, state, fuzziness=fuzziness,
+                reg_covar=self.reg_covar / scale ** 2, variance_update=self.variance_update,
                 centered=self.incremental_update == "centered",
             )
-        self.weights_, self.centers_, self.variances_ = params["weights"], params["centers"], params["variances"]
-        self.curvatures_ = params["curvatures"]
+        self.weights_ = params["weights"]
+        self._set_standardised(CurvedParameters(params["centers"], params["rotations"], params["variances"],
+                                                params["curvatures"]), shift, scale)
         self._set_state(state)
+        if hasattr(self, "moment_sums_"):  # no longer the statistics of what was absorbed
+            del self.moment_sums_
 
     def _partial_fit_em(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
         """Incremental EM on the kept moment sums (Neal & Hinton, 1998).
@@ -503,8 +564,7 @@ class CurvedGaussianMixture(BaseMixture):
         M-step (rotations included) run on the total; then the batch's sums join the kept ones.
         """
         fuzziness = self._fuzziness()
-        shift = self.moment_shift_.to(X.dtype)
-        scale = float(self.moment_scale_)
+        shift, scale = self._statistics_units()
         kept = self.moment_sums_
         for start in range(0, X.shape[0], self.batch_size):
             batch, weights = X[start:start + self.batch_size], sample_weight[start:start + self.batch_size]
@@ -523,22 +583,7 @@ class CurvedGaussianMixture(BaseMixture):
                 self._moment_step(total, shift, scale, EMPTY_FRACTION * float(total[:, 0].sum()), True)
             resp, _ = memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)
             kept = kept + raw_moment_sums(batch, resp * weights[:, None], monomials)
-        self.moment_sums_ = kept
-        self._refresh_legacy_state(kept, shift, scale)
-
-    def _refresh_legacy_state(self, sums: torch.Tensor, shift: torch.Tensor, scale: float) -> None:
-        """Alg. 4's statistics (ω, Σ, γ, λ, m) at the current frames, from the moment sums, so that
-        switching ``incremental_update`` later continues from the same history."""
-        from ..kernels.moments import frame_moments, unpack_moments
-
-        raw = unpack_moments(sums, self.n_features_in_)
-        dtype = self.weights_.dtype
-        frame = frame_moments(raw, ((self.centers_ - shift) / scale).to(sums.dtype), self.rotations_.to(sums.dtype))
-        # back to original units: u scales by `scale`
-        frame = type(frame)(frame.mean * scale, frame.second * scale ** 2, frame.cubic * scale ** 3,
-                            frame.quartic * scale ** 4)
-        frame = type(frame)(*(value.to(dtype) for value in frame))
-        self._set_state(state_from_moments(raw.counts.to(dtype), frame, self.curvatures_))
+        self._set_kept_statistics(shift, scale, kept)
 
     def _n_parameters(self) -> int:
         K, d = self.centers_.shape

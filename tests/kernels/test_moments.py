@@ -1,0 +1,178 @@
+"""Raw moments up to order four and the profile M-step on them (kernels/moments.py, curved_em.py)."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchcgmm.kernels.curved import CurvedParameters, curved_log_prob
+from torchcgmm.kernels.curved_em import (
+    moment_m_step,
+    profile_objective,
+    reduced_profile,
+    search_frames,
+)
+from torchcgmm.kernels.em import MAX_BEND, curved_curvatures, curved_moments, curved_variances, weighted_moments
+from torchcgmm.kernels.moments import (
+    frame_moments,
+    monomial_features,
+    n_monomials,
+    raw_moment_sums,
+    unpack_moments,
+)
+
+
+def _random_frames(n_components, n_features, generator):
+    rotations = torch.linalg.qr(torch.randn(n_components, n_features, n_features, dtype=torch.float64,
+                                            generator=generator))[0]
+    centers = torch.randn(n_components, n_features, dtype=torch.float64, generator=generator)
+    return centers, rotations
+
+
+def _bent(n=600, curvature=0.6, angle=0.3, seed=0):
+    """One bent cluster: u ~ U(-1.5, 1.5), v = curvature u² + noise, rotated by ``angle``."""
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(-1.5, 1.5, n)
+    Y = np.stack([u, -curvature * u ** 2 + rng.normal(0, 0.05, n)], axis=1)
+    Q = np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
+    return torch.tensor(Y @ Q + np.array([0.4, -0.2])), torch.tensor(Q)
+
+
+@pytest.mark.parametrize("n_features", [1, 2, 3, 5])
+def test_monomial_features_are_every_monomial_of_degree_at_most_four(n_features):
+    generator = torch.Generator().manual_seed(0)
+    Y = torch.randn(7, n_features, dtype=torch.float64, generator=generator)
+    features = monomial_features(Y)
+    assert features.shape == (n_monomials(n_features), 7) == (math.comb(n_features + 4, 4), 7)
+    expected = [torch.ones(7, dtype=torch.float64)]
+    for degree in range(1, 5):
+        for index in itertools.combinations_with_replacement(range(n_features), degree):
+            expected.append(torch.prod(Y[:, list(index)], dim=1))
+    torch.testing.assert_close(features, torch.stack(expected), rtol=1e-14, atol=0)
+
+
+@pytest.mark.parametrize("n_features", [1, 2, 4])
+def test_raw_moments_unpack_to_the_symmetric_tensors_of_an_einsum_oracle(n_features):
+    generator = torch.Generator().manual_seed(1)
+    Y = torch.randn(50, n_features, dtype=torch.float64, generator=generator)
+    resp = torch.rand(50, 3, dtype=torch.float64, generator=generator)
+    sums = raw_moment_sums(Y, resp)
+    # Blocks of a few rows, or the kept features, give the same sums.
+    torch.testing.assert_close(raw_moment_sums(Y, resp, block_elements=3 * sums.shape[1]), sums)
+    torch.testing.assert_close(raw_moment_sums(Y, resp, monomial_features(Y)), sums)
+    raw = unpack_moments(sums, n_features)
+    e = torch.einsum
+    oracle = (resp.sum(0), e("nk,na->ka", resp, Y), e("nk,na,nb->kab", resp, Y, Y),
+              e("nk,na,nb,nc->kabc", resp, Y, Y, Y), e("nk,na,nb,nc,nd->kabcd", resp, Y, Y, Y, Y))
+    for value, expected in zip(raw, oracle):
+        torch.testing.assert_close(value, expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("n_features", [1, 2, 3, 6])
+def test_frame_moments_from_raw_moments_equal_the_sums_over_samples(n_features):
+    generator = torch.Generator().manual_seed(2)
+    Y = 2.0 * torch.randn(400, n_features, dtype=torch.float64, generator=generator) + 1.0
+    resp = torch.rand(400, 4, dtype=torch.float64, generator=generator)
+    centers, rotations = _random_frames(4, n_features, generator)
+    raw = unpack_moments(raw_moment_sums(Y, resp), n_features)
+    expected = curved_moments(Y, resp, weighted_moments(Y, resp), centers, rotations)
+    for value, oracle in zip(frame_moments(raw, centers, rotations), expected):
+        torch.testing.assert_close(value, oracle, rtol=1e-11, atol=1e-11)
+    # A candidate dimension evaluates several frames per component at once.
+    stacked = frame_moments(raw, centers[:, None].expand(-1, 3, -1), rotations[:, None].expand(-1, 3, -1, -1))
+    for value, oracle in zip(stacked, expected):
+        torch.testing.assert_close(value[:, 1], oracle, rtol=1e-11, atol=1e-11)
+
+
+def test_reduced_profile_is_the_profile_objective_at_its_closed_form_frame():
+    # Hadamard: the closed-form axes 2..d and centre offset never do worse than the frame given,
+    # and the objective they reach is the reduced value.
+    generator = torch.Generator().manual_seed(3)
+    n_features = 3
+    Y = torch.randn(500, n_features, dtype=torch.float64, generator=generator) @ torch.diag(
+        torch.tensor([2.0, 1.0, 0.5], dtype=torch.float64))
+    resp = torch.rand(500, 2, dtype=torch.float64, generator=generator)
+    raw = unpack_moments(raw_moment_sums(Y, resp), n_features)
+    centers, rotations = _random_frames(2, n_features, generator)
+    frame = frame_moments(raw, centers, rotations)
+    reduced = reduced_profile(type(frame)(*(v[:, None] for v in frame)), 1e-6)
+    vectors = torch.linalg.eigh(reduced.compressed[:, 0])[1].flip(-1)
+    best_rotations = torch.cat([rotations[:, :1], vectors.mT @ rotations[:, 1:]], dim=1)
+    best_centers = centers + (reduced.offsets[:, 0, None, :] @ rotations[:, 1:])[:, 0]
+    reached = profile_objective(frame_moments(raw, best_centers, best_rotations), raw.counts, 1e-6)
+    torch.testing.assert_close(reached, -0.5 * (raw.counts + 10 * torch.finfo(torch.float64).eps)
+                               * reduced.value[:, 0], rtol=1e-10, atol=1e-8)
+    assert bool((reached >= profile_objective(frame, raw.counts, 1e-6) - 1e-9).all())
+
+
+@pytest.mark.parametrize("start_angle", [0.5, 0.5 + math.pi / 2])
+def test_search_frames_finds_the_curved_axis_and_never_lowers_the_objective(start_angle):
+    # From 0.5 rad off, or with the axes swapped (the curved axis second): back on the true axis.
+    X, Q = _bent()
+    resp = torch.ones(len(X), 1, dtype=torch.float64)
+    raw = unpack_moments(raw_moment_sums(X, resp), 2)
+    c, s = math.cos(start_angle), math.sin(start_angle)
+    start = CurvedParameters(X.mean(0, keepdim=True), torch.tensor([[[c, s], [-s, c]]], dtype=torch.float64) @ Q,
+                             torch.ones(1, 2, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64))
+    before = profile_objective(frame_moments(raw, start.centers, start.rotations), raw.counts, 1e-6)
+    params = start
+    for _ in range(8):
+        centers, rotations, frame = search_frames(raw, params, reg_covar=1e-6)
+        after = profile_objective(frame, raw.counts, 1e-6)
+        assert bool((after >= before - 1e-9).all())
+        before = after
+        params = params._replace(centers=centers, rotations=rotations,
+                                 variances=torch.diagonal(frame.second, dim1=-2, dim2=-1))
+    assert abs(float(params.rotations[0, 0] @ Q[0])) == pytest.approx(1.0, abs=1e-3)
+    torch.testing.assert_close(params.rotations @ params.rotations.mT, torch.eye(2, dtype=torch.float64)[None])
+
+
+def test_moment_m_step_recovers_a_bent_cluster_and_matches_the_sample_objective():
+    X, Q = _bent(curvature=0.6)
+    resp = torch.ones(len(X), 1, dtype=torch.float64)
+    params = CurvedParameters(X.mean(0, keepdim=True), Q[None].clone(), torch.ones(1, 2, dtype=torch.float64),
+                              torch.zeros(1, 2, dtype=torch.float64))
+    sums = raw_moment_sums(X, resp)
+    for _ in range(6):
+        params = moment_m_step(sums, params, reg_covar=1e-6)
+    assert abs(float(params.curvatures[0, 1])) == pytest.approx(0.6, abs=0.03)
+    # The parameters are the closed forms of Eqs. 4.10 and 4.13 at the frame found, on the samples.
+    frame = curved_moments(X, resp, weighted_moments(X, resp), params.centers, params.rotations)
+    a = curved_curvatures(frame, torch.zeros(1, 2, dtype=torch.float64))
+    torch.testing.assert_close(params.curvatures, a, rtol=1e-8, atol=1e-10)
+    torch.testing.assert_close(params.variances, curved_variances(frame, a, 1e-6), rtol=1e-8, atol=1e-12)
+    assert bool(torch.isfinite(curved_log_prob(X, *params[:2], params.variances, params.curvatures)).all())
+
+
+def test_moment_m_step_is_equivariant_to_the_units():
+    # An isotropic change of units is exact for a curved Gaussian: sums taken in other units give
+    # the same parameters, mapped.
+    X, Q = _bent()
+    resp = torch.ones(len(X), 1, dtype=torch.float64)
+    params = CurvedParameters(X.mean(0, keepdim=True), Q[None].clone(), torch.ones(1, 2, dtype=torch.float64),
+                              torch.zeros(1, 2, dtype=torch.float64))
+    plain = moment_m_step(raw_moment_sums(X, resp), params, reg_covar=1e-6)
+    scale = 1000.0
+    scaled = moment_m_step(raw_moment_sums(X / scale, resp), params, reg_covar=1e-6, scale=scale)
+    for value, expected in zip(scaled, plain):
+        torch.testing.assert_close(value, expected, rtol=1e-7, atol=1e-9)
+
+
+def test_curvatures_are_bounded_and_tiny_components_stay_flat():
+    frame = type(curved_moments(torch.zeros(1, 2, dtype=torch.float64), torch.ones(1, 1, dtype=torch.float64),
+                                weighted_moments(torch.zeros(1, 2, dtype=torch.float64),
+                                                 torch.ones(1, 1, dtype=torch.float64)),
+                                torch.zeros(1, 2, dtype=torch.float64), torch.eye(2, dtype=torch.float64)[None]))
+    # E[u_1²] = 1e-8, E[u_1⁴] = 1e-15, E[u_1² u_2] = 1e-3: unbounded, a = 1e12.
+    moments = frame(torch.zeros(1, 2, dtype=torch.float64), torch.diag(torch.tensor([1e-8, 1.0]))[None].double(),
+                    torch.tensor([[0.0, 1e-3]], dtype=torch.float64), torch.tensor([1e-15], dtype=torch.float64))
+    a = curved_curvatures(moments, torch.zeros(1, 2, dtype=torch.float64))
+    assert float(a[0, 1].abs()) * 1e-4 == pytest.approx(MAX_BEND)
+    # Three points: the moment M-step keeps the component flat.
+    X = torch.tensor([[0.0, 0.0], [1.0, 1.0], [2.0, 0.5]], dtype=torch.float64)
+    params = CurvedParameters(X.mean(0, keepdim=True), torch.eye(2, dtype=torch.float64)[None],
+                              torch.ones(1, 2, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64))
+    new = moment_m_step(raw_moment_sums(X, torch.ones(3, 1, dtype=torch.float64)), params, reg_covar=1e-6)
+    assert bool((new.curvatures == 0).all()) and all(bool(torch.isfinite(v).all()) for v in new)

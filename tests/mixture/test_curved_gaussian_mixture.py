@@ -180,3 +180,24 @@ def test_initial_covariances_global_or_per_cluster(bent):
     assert not bool((cluster.rotations_ == cluster.rotations_[0]).all())
     # Per-cluster starting Gaussians score the data better than copies of the global one.
     assert cluster.score(X) > thesis.score(X)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_frame_search_on_moments_and_on_samples_reach_the_same_optimum(bent, seed):
+    # The moment search (the default within its budget) against the L-BFGS search on samples, on
+    # the bundled bent clusters: the same optimum from every seed (BIC 3638; a GMM: ≈ 6730).
+    X, _ = bent
+    moments = _fit(X, n_components=3, random_state=seed, frame_statistics="moments")
+    samples = _fit(X, n_components=3, random_state=seed, frame_statistics="samples")
+    assert moments.bic(X) < 3700 and samples.bic(X) < 3700
+    assert moments.score(X) == pytest.approx(samples.score(X), abs=2e-3)
+
+
+def test_columns_of_very_different_spread_get_a_warning_naming_the_fix(bent):
+    # A rotation mixes the columns, so they cannot be standardised internally and mapped back.
+    X, _ = bent
+    with pytest.warns(UserWarning, match=r"differ in spread by a factor of 8.69e\+05.*StandardScaler"):
+        _fit(X * np.array([1e6, 1.0]), n_components=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        _fit(X * np.array([100.0, 1.0]), n_components=3)

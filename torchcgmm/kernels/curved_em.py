@@ -509,6 +509,11 @@ def _plane_rotations(angles: torch.Tensor) -> torch.Tensor:
     return eye + sin * skew + (cos - 1.0) * plane
 
 
+#: The axis-choice candidates of :func:`search_frames` make an axis the curved one only if its
+#: variance is at least this fraction of the current principal axis's (``SWAP_VARIANCE_RATIO = 0``
+#: tries every axis).
+SWAP_VARIANCE_RATIO = 0.25
+
 #: Largest number of free frame parameters (``d``) for which :func:`search_frames` forms the full
 #: finite-difference Hessian.
 FULL_HESSIAN_FREE = 12
@@ -604,7 +609,10 @@ def search_frames(
         f0, plus, minus = values[:, 0], values[:, 1:1 + n_free], values[:, 1 + n_free:1 + 2 * n_free]
         swap = torch.zeros(n_components, dtype=torch.bool, device=centers.device)
         if iteration == 0:
-            swap_values = values[:, len(stencil):]
+            # Only an axis of comparable spread may become the curved one: a parabola bent along
+            # its thin axis folds onto a few samples and does not generalise (measured on LASA).
+            comparable = variances[:, 1:] >= SWAP_VARIANCE_RATIO * variances[:, :1]
+            swap_values = torch.where(comparable, values[:, len(stencil):], math.inf)
             values = values[:, :len(stencil)]
             best_swap = swap_values.argmin(dim=1)
             swap = swap_values[pick, best_swap] < f0

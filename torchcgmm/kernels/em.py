@@ -364,9 +364,10 @@ def curved_variances(
 
 
 #: Largest bend of a component, in units of its spread along the principal axis: ``|a_j| σ_1 ≤ MAX_BEND``
-#: with ``σ_1² = E[u_1²]`` (a parabola bent by 5σ₁ at u₁ = σ₁ is already a hairpin). It bounds the
-#: 0/0 of components holding one to three points, whose unbounded estimate reaches 1e14–1e17.
-MAX_BEND = 5.0
+#: with ``σ_1² = E[u_1²]``. It bounds the 0/0 of components holding a few points (whose unbounded
+#: estimate reaches 1e14–1e17) and the folds of a parabola bent along a thin axis, while admitting
+#: the strongest bends of the thesis's synthetic sets (``a σ_1`` up to 2.4).
+MAX_BEND = 3.0
 
 
 def curved_curvatures(frame: CurvedMoments, previous: torch.Tensor, max_bend: float = MAX_BEND) -> torch.Tensor:

@@ -42,6 +42,10 @@ MAX_MONOMIALS = 50_000
 #: larger fits use instead (see docs/performance.md); ``partial_fit`` always uses the moments.
 MOMENT_FIT_ELEMENTS = 1 << 25
 
+#: ``fit`` warns when the columns' spreads differ by more than this factor (see ``_warn_mixed_scales``;
+#: the ten synthetic arm skills' states differ by up to 70×).
+MIXED_SCALE_RATIO = 1000.0
+
 #: EM rounds that ``partial_fit`` runs on each batch at most (the history's statistics fixed; it
 #: stops earlier once the batch's mean log-likelihood changes by less than ``tol``).
 INCREMENTAL_ROUNDS = 5
@@ -83,6 +87,13 @@ class CurvedGaussianMixture(BaseMixture):
         EM iterations carry the search on). With more than ``2**27`` monomial numbers
         (``N · C(d+4, 4)``) the search runs as L-BFGS on a subsample of the samples instead, with
         this many iterations times 15.
+    frame_statistics : {"auto", "moments", "samples"}, default="auto"
+        What the profile frame search of ``fit`` runs on. ``"moments"``: each component's raw
+        moments up to order 4 (exact; one GEMM on the ``C(d+4, 4)`` monomial features per
+        iteration, the features kept while they take at most ``2**25`` numbers and rebuilt in
+        blocks beyond). ``"samples"``: L-BFGS on an evenly strided subsample of at most 8192
+        samples, its step checked on all of them. ``"auto"``: moments up to ``2**25`` monomial
+        numbers, samples beyond. ``partial_fit`` always uses the moments (d ≤ 30).
     fuzziness : None or float > 1, default=None
         ``None``: posterior memberships; ``m > 1``: fuzzy memberships ψ = softmax(ℓ/(m − 1))
         (Eq. 4.17, SPEC §2) in the M-step. ``m = 2`` equals the posterior.
@@ -116,13 +127,15 @@ class CurvedGaussianMixture(BaseMixture):
         Samples absorbed per step of :meth:`partial_fit`. 1 is the thesis's sequential Alg. 4;
         larger batches apply the same approximations to sums over the batch (memberships
         computed once per batch), vectorised for speed.
-    incremental_update : {"centered", "thesis"}, default="centered"
-        ``"thesis"``: Alg. 4 as printed, which takes the history's curved-space mean as 0.
-        ``"centered"``: the same update keeping that mean (``curved_means_``), which is 0 at a
-        fixed point of the thesis's batch update but not at the profile-likelihood optimum.
-        Measured (the synthetic bouncing skill, K = 4, profile fit): absorbing the training demos
-        again in one batch lowers the mean log-likelihood by 0.75 nats per sample with "thesis"
-        and by < 0.001 with "centered" (see tests/mixture/test_incremental.py).
+    incremental_update : {"em", "centered", "thesis"}, default="em"
+        How :meth:`partial_fit` learns from new samples. ``"em"``: an incremental EM on the kept
+        moment sums (``moment_sums_``): for each batch, EM rounds with the history's statistics
+        fixed and the full profile M-step, rotations included, then the batch's sums join the kept
+        ones (see docs/concepts.md, "Incremental learning"). ``"thesis"``: Alg. 4 as printed (R_k
+        fixed), which takes the history's curved-space mean as 0. ``"centered"``: Alg. 4 keeping
+        that mean (``curved_means_``), which is 0 at a fixed point of the thesis's batch update but
+        not at the profile-likelihood optimum. ``"em"`` falls back to ``"centered"`` with a warning
+        where no moment sums are kept (d > 30).
     random_state, warm_start, device, dtype, logger
         As in :class:`~torchcgmm.GaussianMixture`.
 
@@ -138,31 +151,37 @@ class CurvedGaussianMixture(BaseMixture):
     converged_, n_iter_, best_iter_, lower_bound_, lower_bounds_, n_features_in_
         As in :class:`~torchcgmm.GaussianMixture`; the returned parameters are those of the
         best iterate, and ``lower_bound_`` is their mean log-likelihood.
+    moment_sums_ : torch.Tensor of shape (n_components, C(d+4, 4)), float64
+        The raw moment sums of everything absorbed (``incremental_update="em"``; d ≤ 30).
+    statistics_shift_ : torch.Tensor of shape (n_features,), float64
+    statistics_scale_ : torch.Tensor of shape (), float64
+        The units of every kept statistic: ``y = (x - statistics_shift_) / statistics_scale_``.
     memberships_sum_ : torch.Tensor of shape (n_components,)
-        ω_k (Eq. 5.1), the incremental statistics kept for :meth:`partial_fit` together with
+        ω_k (Eq. 5.1), Alg. 4's statistics (standardised units) together with
     curved_covariances_ : torch.Tensor of shape (n_components, n_features, n_features)
         Σ_k (Eq. 5.4),
     curvature_numerators_ : torch.Tensor of shape (n_components, n_features)
         γ_k (Eq. 5.8), and
     curvature_denominators_ : torch.Tensor of shape (n_components,)
-        λ_k (Eq. 5.9). Computed from the training data at the end of ``fit``; O(K d²) whatever
-        the number of samples seen.
+        λ_k (Eq. 5.9). Computed from the training data at the end of ``fit``.
     curved_means_ : torch.Tensor of shape (n_components, n_features)
         m_k = E_ψ[f_k(x)], used by ``incremental_update="centered"``.
     n_samples_seen_ : int
 
     Notes on partial_fit
     --------------------
-    Alg. 4 / Eqs. 5.1–5.10 (SPEC §4): the rotations R_k stay fixed; π, C_k, S_k and a_k follow
-    from the kept statistics and the new samples only (see :mod:`torchcgmm.kernels.incremental`).
+    The kept state is O(K d⁴) with the default update (``C(d+4, 4)`` float64 numbers per
+    component: 64 KB at d = 10, K = 8) and O(K d²) with Alg. 4; both are independent of the number
+    of samples seen.
 
     Notes
     -----
     Empty components: a component whose summed membership falls below ``1e-6`` of the total
     weight keeps its previous parameters (it is frozen, its weight tiny but positive); a
-    component with fewer than ``d + 1`` points in its hard partition keeps its rotation; a
-    curvature whose denominator ``Σ r u_1⁴`` vanishes keeps its previous value. No NaN or inf
-    reaches a fitted attribute.
+    component with fewer than ``d + 1`` points in its hard partition keeps its rotation; one with
+    fewer than ``2(d + 1)`` points stays flat in the moment M-step; every curvature is bounded by
+    ``|a_j| √E[u_1²] ≤ 3``; a curvature whose denominator ``Σ r u_1⁴`` vanishes keeps its previous
+    value. No NaN or inf reaches a fitted attribute.
     """
 
     _parameter_constraints = {
@@ -171,6 +190,7 @@ class CurvedGaussianMixture(BaseMixture):
         "algorithm": [Options(frozenset({"full_em", "em_opt"}))],
         "frame_update": [Options(frozenset({"profile", "thesis"}))],
         "frame_steps": [Interval(Integral, 0, None, closed="left")],
+        "frame_statistics": [Options(frozenset({"auto", "moments", "samples"}))],
         "init_covariance": [Options(frozenset({"cluster", "global"}))],
         "batch_size": [Interval(Integral, 1, None, closed="left")],
         "incremental_update": [Options(frozenset({"em", "centered", "thesis"}))],
@@ -191,6 +211,7 @@ class CurvedGaussianMixture(BaseMixture):
         algorithm="full_em",
         frame_update="profile",
         frame_steps=1,
+        frame_statistics="auto",
         fuzziness=None,
         variance_update="diagonal",
         monotone=False,
@@ -213,6 +234,7 @@ class CurvedGaussianMixture(BaseMixture):
         self.algorithm = algorithm
         self.frame_update = frame_update
         self.frame_steps = frame_steps
+        self.frame_statistics = frame_statistics
         self.fuzziness = fuzziness
         self.variance_update = variance_update
         self.monotone = monotone
@@ -233,7 +255,25 @@ class CurvedGaussianMixture(BaseMixture):
 
     # ------------------------------------------------------------------ hooks
 
+    def _warn_mixed_scales(self, spreads: torch.Tensor) -> None:
+        """A curved Gaussian's units are isotropic (a rotation mixes the columns), so columns whose
+        spreads differ by orders of magnitude cannot be whitened internally and map back exactly."""
+        spreads = spreads[spreads > 0]
+        if spreads.numel() < 2:
+            return
+        ratio = float(spreads.max() / spreads.min())
+        if ratio > MIXED_SCALE_RATIO:
+            warnings.warn(
+                f"The columns of X differ in spread by a factor of {ratio:.3g}: {type(self).__name__} cannot "
+                "standardise them internally (a rotation mixes the columns), and on such data the fit may stop "
+                "below a flat GaussianMixture's likelihood (measured on bent clusters with one column × 1e6: "
+                "0.22 nats per sample below). Standardise the columns first, e.g. with "
+                "sklearn.preprocessing.StandardScaler (torchcgmm.CGMR does so itself).",
+                UserWarning, stacklevel=5,
+            )
+
     def _initialize(self, data: FitData, generator: torch.Generator) -> None:
+        self._warn_mixed_scales((data.sample_weight[:, None] * data.X_shifted.square()).sum(0).sqrt())
         K = self.n_components
         X_shifted, weights = data.X_shifted, data.sample_weight
         zero = torch.zeros_like(data.shift)
@@ -296,8 +336,9 @@ class CurvedGaussianMixture(BaseMixture):
     def _uses_moments(self, n_samples: int, n_features: int) -> bool:
         """Whether ``fit``'s profile M-step runs on the moment statistics (see :data:`MOMENT_FIT_ELEMENTS`)."""
         width = n_monomials(n_features)
-        return (self.frame_update == "profile" and width <= MAX_MONOMIALS
-                and n_samples * width <= MOMENT_FIT_ELEMENTS)
+        if self.frame_update != "profile" or self.frame_statistics == "samples" or width > MAX_MONOMIALS:
+            return False
+        return self.frame_statistics == "moments" or n_samples * width <= MOMENT_FIT_ELEMENTS
 
     def _parameters_shifted(self, shift: torch.Tensor) -> CurvedParameters:
         return CurvedParameters(self.centers_ - shift, self.rotations_, self.variances_, self.curvatures_)

@@ -71,14 +71,7 @@ def profile_log_likelihood(
     torch.Tensor of shape (K,)
     """
     frame = curved_moments(X_shifted, resp, moments, centers_shifted, rotations)
-    second = torch.diagonal(frame.second, dim1=-2, dim2=-1)
-    quartic = frame.quartic
-    safe_quartic = torch.where(quartic > 0, quartic, torch.ones_like(quartic))
-    explained = torch.where((quartic > 0)[:, None], frame.cubic.square() / safe_quartic[:, None], 0.0)
-    explained = torch.cat([torch.zeros_like(explained[:, :1]), explained[:, 1:]], dim=1)
-    variances = (second - explained).clamp_min(0.0) + reg_covar
-    counts = moments.counts + component_floor(moments.counts.dtype)
-    return -0.5 * counts * variances.log().sum(dim=1)
+    return profile_objective(frame, moments.counts, reg_covar)
 
 
 def optimize_frames(
@@ -674,7 +667,7 @@ def moment_m_step(
     variance_update: str = "diagonal",
     empty_threshold: float = 0.0,
     match_axes: bool = True,
-    frame_steps: int = 15,
+    frame_steps: int = 1,
     scale: float = 1.0,
 ) -> CurvedParameters:
     """The profile M-step of the full EM from raw moment sums alone (the compute step).

@@ -387,8 +387,12 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         X_shifted = X - shift
         features = quadratic_features(X_shifted) if self._use_features(n_features) else None
         unit_weights = bool((sample_weight == 1).all())
-        mean_square = float(reduce_sum((sample_weight[:, None] * X_shifted.square()).sum())) / total_weight
-        scale = math.sqrt(mean_square) if math.isfinite(mean_square) and mean_square > 0 else 1.0
+        # Root-mean-square of X_shifted, taken relative to its largest entry so that no scale overflows.
+        peak = X_shifted.abs().max() if X_shifted.numel() else X_shifted.new_zeros(())
+        peak = float(active().extreme(peak.reshape(1), "max")) if active() is not None else float(peak)
+        relative = float(reduce_sum((sample_weight[:, None] * (X_shifted / peak).square()).sum())) / total_weight \
+            if peak > 0 else 0.0
+        scale = peak * math.sqrt(relative) if math.isfinite(peak) and relative > 0 else 1.0
         data = FitData(X, X_shifted, shift, sample_weight, total_weight, features, unit_weights, scale)
         generator = make_generator(self.random_state)
 

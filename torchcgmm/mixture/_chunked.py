@@ -85,11 +85,12 @@ def scan(source, estimator_name: str, device, dtype, use_features) -> ChunkedFit
     if n_features is None:
         raise ValueError("The chunk source yielded no chunks; pass at least one (n, d) array.")
     shift = total / n_samples
-    squares = sum(float((check_data(chunk, estimator_name=estimator_name, device=device, dtype=dtype,
-                                    n_features=n_features, name=f"chunk {index}")[0] - shift).square().sum())
-                  for index, chunk in enumerate(source))
-    mean_square = squares / n_samples
-    scale = mean_square ** 0.5 if np.isfinite(mean_square) and mean_square > 0 else 1.0
+    # Root-mean-square about the mean, relative to the largest deviation so that no scale overflows.
+    peak = float(torch.maximum((highest - shift).abs(), (lowest - shift).abs()).max())
+    squares = sum(float(((check_data(chunk, estimator_name=estimator_name, device=device, dtype=dtype,
+                                     n_features=n_features, name=f"chunk {index}")[0] - shift) / peak).square().sum())
+                  for index, chunk in enumerate(source)) if peak > 0 else 0.0
+    scale = peak * (squares / n_samples) ** 0.5 if np.isfinite(peak) and squares > 0 else 1.0
     data = ChunkedFitData(source, estimator_name, torch.device(device), dtype, n_samples, n_features, shift,
                           float(n_samples), use_features(n_features), scale=scale)
     data.constant_features = (highest == lowest).nonzero().flatten().tolist()

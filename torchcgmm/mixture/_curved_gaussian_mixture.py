@@ -46,9 +46,14 @@ MOMENT_FIT_ELEMENTS = 1 << 25
 #: the ten synthetic arm skills' states differ by up to 70×).
 MIXED_SCALE_RATIO = 1000.0
 
+#: ``partial_fit`` runs the frame search once the mass absorbed since the last one reaches this
+#: fraction of the kept mass (smaller batches update a, S and π at the current frame in closed form).
+FRAME_SEARCH_FRACTION = 0.01
+
 #: EM rounds that ``partial_fit`` runs on each batch at most (the history's statistics fixed; it
-#: stops earlier once the batch's mean log-likelihood changes by less than ``tol``).
+#: stops earlier once the batch's memberships move by less than ``MEMBERSHIP_TOL`` per unit weight).
 INCREMENTAL_ROUNDS = 5
+MEMBERSHIP_TOL = 1e-3
 
 
 def _standardised_frame(frame, scale: float):
@@ -355,13 +360,14 @@ class CurvedGaussianMixture(BaseMixture):
         return raw_moment_sums(data.X_shifted / data.scale, resp, data.monomials)
 
     def _moment_step(self, sums: torch.Tensor, shift: torch.Tensor, scale: float, empty: float,
-                     match_axes: bool) -> None:
+                     match_axes: bool, frame_steps: int | None = None) -> None:
         """The M-step from moment sums: weights (Eq. 4.5) and the profile frame, a, S."""
         counts = sums[:, 0].to(self.weights_.dtype)
         floored = counts + component_floor(counts.dtype)
         params = moment_m_step(
             sums, self._parameters_shifted(shift), reg_covar=self.reg_covar, variance_update=self.variance_update,
-            empty_threshold=empty, match_axes=match_axes, frame_steps=self.frame_steps, scale=scale,
+            empty_threshold=empty, match_axes=match_axes, scale=scale,
+            frame_steps=self.frame_steps if frame_steps is None else frame_steps,
         )
         self.weights_ = floored / floored.sum()
         self._set_parameters_shifted(params, shift)
@@ -607,23 +613,34 @@ class CurvedGaussianMixture(BaseMixture):
         fuzziness = self._fuzziness()
         shift, scale = self._statistics_units()
         kept = self.moment_sums_
+        since_search = 0.0  # mass absorbed since the last frame search
         for start in range(0, X.shape[0], self.batch_size):
             batch, weights = X[start:start + self.batch_size], sample_weight[start:start + self.batch_size]
             if not bool((weights > 0).any()):
                 continue  # a zero weight is an absent sample
+            # A batch of under FRAME_SEARCH_FRACTION of the kept mass moves the optimal frame by as
+            # little: it updates a, S and π in closed form at the current frame, and the frame search
+            # runs once that much mass has arrived (and at the end of the call).
+            since_search += float(weights.sum())
+            search = since_search >= FRAME_SEARCH_FRACTION * float(kept[:, 0].sum())
+            steps = None if search else 0
+            since_search = 0.0 if search else since_search
             monomials = monomial_features(((batch - shift) / scale).to(STATISTICS_DTYPE))
-            previous = None
+            resp = memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)[0] * weights[:, None]
             for _ in range(INCREMENTAL_ROUNDS):
-                resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)
-                batch_sums = raw_moment_sums(batch, resp * weights[:, None], monomials)
-                score = float((weights * log_prob_norm).sum() / weights.sum())
-                if previous is not None and abs(score - previous) < self.tol:
+                total = kept + raw_moment_sums(batch, resp, monomials)
+                self._moment_step(total, shift, scale, EMPTY_FRACTION * float(total[:, 0].sum()), True, steps)
+                updated = memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)[0]
+                updated = updated * weights[:, None]
+                # The rounds stop once the batch's memberships settle (what they exist for); the
+                # M-step itself keeps improving the whole objective, so no score settles.
+                settled = float((updated - resp).abs().sum()) < MEMBERSHIP_TOL * float(weights.sum())
+                resp = updated
+                if settled:
                     break
-                previous = score
-                total = kept + batch_sums
-                self._moment_step(total, shift, scale, EMPTY_FRACTION * float(total[:, 0].sum()), True)
-            resp, _ = memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)
-            kept = kept + raw_moment_sums(batch, resp * weights[:, None], monomials)
+            kept = kept + raw_moment_sums(batch, resp, monomials)
+        if since_search > 0:
+            self._moment_step(kept, shift, scale, EMPTY_FRACTION * float(kept[:, 0].sum()), True)
         self._set_kept_statistics(shift, scale, kept)
 
     def _n_parameters(self) -> int:

@@ -119,7 +119,7 @@ def test_search_frames_finds_the_curved_axis_and_never_lowers_the_objective(star
     before = profile_objective(frame_moments(raw, start.centers, start.rotations), raw.counts, 1e-6)
     params = start
     for _ in range(8):
-        centers, rotations, frame = search_frames(raw, params, reg_covar=1e-6)
+        centers, rotations, frame = search_frames(raw, params, reg_covar=1e-6, newton_steps=3)
         after = profile_objective(frame, raw.counts, 1e-6)
         assert bool((after >= before - 1e-9).all())
         before = after

@@ -537,11 +537,15 @@ def search_frames(
     params: CurvedParameters,
     *,
     reg_covar: float,
-    newton_steps: int = 3,
+    newton_steps: int = 1,
     stencil_step: float = 1e-3,
     max_step: float = 0.5,
-) -> tuple[torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, CurvedMoments]:
     """Maximise the profile objective over every component's frame ``(R_k, C_k)`` on moments.
+
+    The first step also tries, as the curved axis, every current axis whose variance is at least
+    :data:`SWAP_VARIANCE_RATIO` of the principal one (in the same batched evaluation); a component
+    whose best such choice beats its current frame takes it, with its closed forms, for that step.
 
     After :func:`reduced_profile` only the principal axis (``d - 1`` angles) and the centre's
     position along it remain: ``d`` numbers per component, measured in units of the component's
@@ -559,6 +563,7 @@ def search_frames(
         Current parameters, centres relative to the moments' shift.
     reg_covar : float
     newton_steps : int
+        Newton steps (0: the frame moments at the current frames only).
     stencil_step : float
         Finite-difference step in the scaled coordinates.
     max_step : float

@@ -209,3 +209,15 @@ def test_sparse_and_complex_input(Estimator, X):
         Estimator(2).fit(scipy.sparse.csr_matrix(X))
     with pytest.raises(ValueError, match="Complex data not supported"):
         Estimator(2).fit(torch.tensor(X, dtype=torch.complex128))
+
+
+def test_frame_statistics_that_cannot_apply_are_refused():
+    X = np.random.default_rng(0).normal(size=(60, 2))
+    with pytest.raises(ValueError, match=re.escape(
+            "frame_statistics='moments' applies to the profile frame update, but frame_update='thesis'. "
+            "Set frame_update='profile' or frame_statistics='auto'.")):
+        CurvedGaussianMixture(2, frame_update="thesis", frame_statistics="moments").fit(X)
+    wide = np.random.default_rng(0).normal(size=(60, 31))
+    with pytest.raises(ValueError, match=re.escape(
+            "frame_statistics='moments' needs C(d+4, 4) = 52,360 moments per component for d = 31 features")):
+        CurvedGaussianMixture(1, frame_statistics="moments").fit(wide)

@@ -679,8 +679,9 @@ def moment_m_step(
 
     The frame ``(R_k, C_k)`` maximises the EM objective with ``a_k`` and ``S_k`` profiled out
     (:func:`search_frames`), then ``a_k`` (Eq. 4.13, bounded, and 0 for a component of fewer than
-    ``2(d + 1)`` points) and ``S_k`` (Eq. 4.10) follow in closed form. With posterior memberships and ``"diagonal"`` variances every block is
-    maximised or improved, so the log-likelihood never decreases.
+    ``2(d + 1)`` points) and ``S_k`` (Eq. 4.10) follow in closed form. With posterior memberships
+    and ``"diagonal"`` variances every block is maximised or improved, so the log-likelihood never
+    decreases.
 
     Parameters
     ----------

@@ -100,8 +100,9 @@ def _basis_arrays(n_features: int):
 @lru_cache(maxsize=None)
 def _basis(n_features: int, device: str) -> MonomialBasis:
     parents, variables, offsets, full = _basis_arrays(n_features)
-    as_tensor = lambda arrays: tuple(torch.as_tensor(a, device=device) for a in arrays)  # noqa: E731
-    return MonomialBasis(n_features, as_tensor(parents), as_tensor(variables), offsets, as_tensor(full))
+    parents, variables, full = (tuple(torch.as_tensor(a, device=device) for a in arrays)
+                                for arrays in (parents, variables, full))
+    return MonomialBasis(n_features, parents, variables, offsets, full)
 
 
 def monomial_basis(n_features: int, device=None) -> MonomialBasis:

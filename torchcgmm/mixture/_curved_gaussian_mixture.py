@@ -274,7 +274,7 @@ class CurvedGaussianMixture(BaseMixture):
                 "below a flat GaussianMixture's likelihood (measured on bent clusters with one column × 1e6: "
                 "0.22 nats per sample below). Standardise the columns first, e.g. with "
                 "sklearn.preprocessing.StandardScaler (torchcgmm.CGMR does so itself).",
-                UserWarning, stacklevel=5,
+                UserWarning, stacklevel=7,  # _initialize ← _fit_runs ← _fit_predict ← fit_predict ← fit ← caller
             )
 
     def _initialize(self, data: FitData, generator: torch.Generator) -> None:
@@ -337,6 +337,17 @@ class CurvedGaussianMixture(BaseMixture):
         self.rotations_ = rotations.clone()
         self.variances_ = eigenvalues.clamp_min(self.reg_covar).clone()
         self.curvatures_ = torch.zeros_like(self.centers_)
+
+    def _check_parameters(self, n_features: int) -> None:
+        if self.frame_statistics != "auto" and self.frame_update != "profile":
+            raise ValueError(
+                f"frame_statistics={self.frame_statistics!r} applies to the profile frame update, but "
+                f"frame_update={self.frame_update!r}. Set frame_update='profile' or frame_statistics='auto'.")
+        if self.frame_statistics == "moments" and n_monomials(n_features) > MAX_MONOMIALS:
+            raise ValueError(
+                f"frame_statistics='moments' needs C(d+4, 4) = {n_monomials(n_features):,} moments per component "
+                f"for d = {n_features} features (at most {MAX_MONOMIALS:,}, d ≤ 30). Use frame_statistics='auto' "
+                "or 'samples', or reduce the features (e.g. sklearn.decomposition.PCA).")
 
     def _uses_moments(self, n_samples: int, n_features: int) -> bool:
         """Whether ``fit``'s profile M-step runs on the moment statistics (see :data:`MOMENT_FIT_ELEMENTS`)."""

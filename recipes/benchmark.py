@@ -92,10 +92,13 @@ def em_grid(cfg, limits) -> list:
                 CurvedGaussianMixture(k, frame_update="thesis", n_iter_no_change=None, random_state=0), X, **timing)
             row["cgmm_profile"] = seconds_per_em_iteration(
                 CurvedGaussianMixture(k, n_iter_no_change=None, random_state=0), X, **timing)
-            # The update before the moment statistics: L-BFGS on a ≤ 8192-row subsample, side by side.
-            row["cgmm_profile_samples"] = seconds_per_em_iteration(
-                CurvedGaussianMixture(k, n_iter_no_change=None, frame_statistics="samples", random_state=0), X,
-                **timing)
+            # The Newton search on both statistics, and the update before them (L-BFGS on a ≤ 8192-row
+            # subsample), side by side.
+            for key, statistics in (("cgmm_moments", "moments"), ("cgmm_samples", "samples"),
+                                    ("cgmm_subsample", "subsample")):
+                row[key] = seconds_per_em_iteration(
+                    CurvedGaussianMixture(k, n_iter_no_change=None, frame_statistics=statistics, random_state=0), X,
+                    **timing)
         row["flop_bound"] = em_flops_per_iteration(n, d, k) / (limits["peak_gemm_gflops"] * 1e9)
         row["bandwidth_bound"] = em_bytes_per_iteration(n, d, k) / (limits["copy_bandwidth_gb_per_s"] * 1e9)
         rows.append(row)
@@ -127,14 +130,16 @@ def tables(results: dict, command: str) -> str:
              f"peak float64 GEMM {m['peak_gemm_gflops']:.1f} GFLOP/s, copy bandwidth {m['copy_bandwidth_gb_per_s']:.1f} GB/s).",
              "", "One EM iteration (ms). *flop bound*: the iteration's GEMM flops at the peak GEMM rate; *bandwidth "
              "bound*: its memory traffic (features read twice, memberships) at the copy bandwidth.", "",
-             "| N | d | K | scikit-learn | torchcgmm GMM | sk / GMM | flop bound | bandwidth bound | CGMM thesis / GMM | CGMM profile (default) / GMM | CGMM profile on samples / GMM |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| N | d | K | scikit-learn | torchcgmm GMM | sk / GMM | flop bound | bandwidth bound | CGMM thesis / GMM "
+             "| CGMM profile (default) / GMM | profile on moments / GMM | profile on samples / GMM "
+             "| before: L-BFGS on a subsample / GMM |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in results["em"]:
         ratio = lambda key: f"{r[key] / r['gmm']:.2f}×" if key in r else "—"  # noqa: E731
         lines.append(f"| {r['n_samples']:,} | {r['n_features']} | {r['n_components']} | {1e3 * r['sklearn']:.2f} | "
                      f"{1e3 * r['gmm']:.2f} | **{r['sklearn'] / r['gmm']:.1f}×** | {1e3 * r['flop_bound']:.2f} | "
-                     f"{1e3 * r['bandwidth_bound']:.2f} | {ratio('cgmm_thesis')} | {ratio('cgmm_profile')} | "
-                     f"{ratio('cgmm_profile_samples')} |")
+                     f"{1e3 * r['bandwidth_bound']:.2f} | {ratio('cgmm_thesis')} | **{ratio('cgmm_profile')}** | "
+                     f"{ratio('cgmm_moments')} | {ratio('cgmm_samples')} | {ratio('cgmm_subsample')} |")
     seconds = results["regression"]["seconds"]
     names = list(seconds)
     lines += ["", "Regression, 1000 queries (ms): " + ", ".join(f"{n} {1e3 * seconds[n]:.2f}" for n in names)]

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from torchcgmm.kernels.curved import CurvedParameters, curved_log_prob
+from torchcgmm.kernels.frame_statistics import MomentFrameStatistics
 from torchcgmm.kernels.curved_em import (
     moment_m_step,
     profile_objective,
@@ -122,7 +123,7 @@ def test_search_frames_finds_the_curved_axis_and_never_lowers_the_objective(star
     before = profile_objective(frame_moments(raw, start.centers, start.rotations), raw.counts, 1e-6)
     params = start
     for _ in range(8):
-        centers, rotations, frame = search_frames(raw, params, reg_covar=1e-6, newton_steps=3)
+        centers, rotations, frame = search_frames(MomentFrameStatistics(raw), params, reg_covar=1e-6, newton_steps=3)
         after = profile_objective(frame, raw.counts, 1e-6)
         assert bool((after >= before - 1e-9).all())
         before = after

@@ -86,13 +86,16 @@ def test_chunked_cgmm_equals_the_in_memory_fit(bent, name):
     # The statistics agree to summation order (relative 1e-12); the frame search's choice among its
     # candidates can amplify that to ~1e-8 relative on the bounds (measured 3e-9), never more.
     np.testing.assert_allclose(chunked.lower_bounds_, memory.lower_bounds_, rtol=1e-7, atol=1e-9)
-    # Measured: ≤ 1e-8 on the parameters (the statistics are sums over samples: relative 1e-11).
+    # The statistics of one pass agree to summation order (relative 1e-16), and 25 EM iterations
+    # amplify that (measured: 1e-10 after the first M-step, up to 7e-8 on the parameters and 2e-7
+    # relative on the kept moment sums after 25, before and after the Newton frame search): the
+    # bound is 10x the measured amplification, far below any statistical difference.
     for attribute in memory._parameter_names:
         np.testing.assert_allclose(getattr(chunked, attribute).numpy(), getattr(memory, attribute).numpy(), rtol=0,
-                                   atol=1e-7, err_msg=attribute)
+                                   atol=1e-6, err_msg=attribute)
     for attribute in memory._statistic_names:
-        np.testing.assert_allclose(getattr(chunked, attribute).numpy(), getattr(memory, attribute).numpy(), rtol=1e-7,
-                                   atol=1e-7, err_msg=attribute)
+        np.testing.assert_allclose(getattr(chunked, attribute).numpy(), getattr(memory, attribute).numpy(), rtol=2e-6,
+                                   atol=1e-6, err_msg=attribute)
     # It continues incrementally like the in-memory model.
     chunked.partial_fit(X[:50])
     memory.partial_fit(X[:50])

@@ -184,13 +184,16 @@ def test_initial_covariances_global_or_per_cluster(bent):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_the_frame_search_on_moments_and_on_samples_reach_the_same_optimum(bent, seed):
-    # The moment search (the default within its budget) against the L-BFGS search on samples, on
-    # the bundled bent clusters: the same optimum from every seed (BIC 3638; a GMM: ≈ 6730).
+    # The Newton search on moments (the default within its budget), on samples, and the previous
+    # L-BFGS search on a subsample, on the bundled bent clusters: the same optimum from every seed
+    # (BIC 3638; a GMM: ≈ 6730).
     X, _ = bent
     moments = _fit(X, n_components=3, random_state=seed, frame_statistics="moments")
     samples = _fit(X, n_components=3, random_state=seed, frame_statistics="samples")
-    assert moments.bic(X) < 3700 and samples.bic(X) < 3700
+    subsample = _fit(X, n_components=3, random_state=seed, frame_statistics="subsample")
+    assert max(moments.bic(X), samples.bic(X), subsample.bic(X)) < 3700
     assert moments.score(X) == pytest.approx(samples.score(X), abs=2e-3)
+    assert moments.score(X) == pytest.approx(subsample.score(X), abs=2e-3)
 
 
 def test_columns_of_very_different_spread_get_a_warning_naming_the_fix(bent):

@@ -180,6 +180,10 @@ def curved_log_prob(
     return -0.5 * (mahalanobis + log_det + n_features * math.log(2.0 * math.pi))
 
 
+#: Largest number of (2K, rows) projections one block of :func:`curved_log_prob_expanded` holds.
+PROJECTION_BLOCK_ELEMENTS = 1 << 19
+
+
 def curved_log_prob_expanded(
     X: torch.Tensor,
     centers: torch.Tensor,
@@ -210,7 +214,7 @@ def curved_log_prob_expanded(
     torch.Tensor of shape (N, K)
         A view of component-major memory.
     """
-    X_shifted, centers_shifted = X - shift, centers - shift
+    centers_shifted = centers - shift
     n_components, n_features = centers_shifted.shape
     log_det = variances.log().sum(dim=1)
     constant = -0.5 * (log_det + n_features * math.log(2.0 * math.pi))
@@ -222,10 +226,15 @@ def curved_log_prob_expanded(
     directions = torch.cat(
         [rotations[:, 0, :], -torch.einsum("kj,kji->ki", curvatures / variances, rotations)], dim=0
     )
-    projection_offsets = (directions * torch.cat([centers_shifted, centers_shifted], dim=0)).sum(dim=1)
-    projections = (directions @ X_shifted.T).sub_(projection_offsets[:, None])
-    u1_squared = projections[:n_components].square_()
-    bend_weight = (curvatures.square() / variances).sum(dim=1)
-    # -½ [2 u_1² v + u_1⁴ Σ a²/s] = u_1² (-v - ½ u_1² Σ a²/s)
-    bend_term = projections[n_components:].addcmul_(u1_squared, -0.5 * bend_weight[:, None])
-    return log_prob.addcmul_(u1_squared, bend_term).T
+    projection_offsets = (directions * torch.cat([centers_shifted, centers_shifted], dim=0)).sum(dim=1)[:, None]
+    bend_weight = -0.5 * (curvatures.square() / variances).sum(dim=1)[:, None]
+    # In blocks of rows: the (2K, rows) projections stay small enough to be reused from the heap.
+    block = max(1, PROJECTION_BLOCK_ELEMENTS // (2 * n_components))
+    for start in range(0, X.shape[0], block):
+        rows = slice(start, start + block)
+        projections = (directions @ (X[rows] - shift).T).sub_(projection_offsets)
+        u1_squared = projections[:n_components].square_()
+        # -½ [2 u_1² v + u_1⁴ Σ a²/s] = u_1² (-v - ½ u_1² Σ a²/s)
+        bend_term = projections[n_components:].addcmul_(u1_squared, bend_weight)
+        log_prob[:, rows].addcmul_(u1_squared, bend_term)
+    return log_prob.T

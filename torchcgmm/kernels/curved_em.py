@@ -39,7 +39,8 @@ from .em import (
     weighted_moments,
 )
 from .linalg import continuous_rotations, sorted_eigh
-from .moments import RawMoments, frame_moments, moment_covariance, unpack_moments
+from .frame_statistics import MomentFrameStatistics, SampleFrameStatistics
+from .moments import moment_covariance, unpack_moments
 
 
 def profile_log_likelihood(
@@ -189,7 +190,8 @@ def full_em_m_step(
     empty_threshold: float = 0.0,
     match_axes: bool = True,
     frame_update: str = "profile",
-    frame_steps: int = 15,
+    frame_steps: int = 1,
+    frame_search: str = "newton",
 ) -> dict:
     """One M-step of the full EM (Alg. 2).
 
@@ -227,7 +229,12 @@ def full_em_m_step(
         eigenvalue).
     frame_update : {"profile", "thesis"}
     frame_steps : int
-        L-BFGS iterations of the profile frame update.
+        Newton steps of the profile frame search (``frame_search="newton"``), or 15 times as many
+        L-BFGS iterations (``"lbfgs"``).
+    frame_search : {"newton", "lbfgs"}
+        ``"newton"``: :func:`search_frames` on :class:`~torchcgmm.kernels.frame_statistics.SampleFrameStatistics`
+        (exact objective, all samples); ``"lbfgs"``: :func:`optimize_frames` (L-BFGS on a strided
+        subsample, the step checked on all samples), the update before the Newton search.
 
     Returns
     -------
@@ -238,20 +245,28 @@ def full_em_m_step(
     passes = X_shifted if isinstance(X_shifted, Passes) else Passes.of(X_shifted, resp, sample_weight, features)
     resp = None if isinstance(X_shifted, Passes) else resp
     if frame_update == "profile":
-        moments = pass_moments(passes)
-        centers, rotations = params["centers"], params["rotations"]
+        statistics = SampleFrameStatistics(passes, params["centers"].dtype)
+        centers, rotations, variances = params["centers"], params["rotations"], params["variances"]
+        if not match_axes or frame_search != "newton":
+            moments = statistics.moments
         if not match_axes:
             # Frames shared by all components (fresh initialisation): start each component from
             # its own weighted mean and principal axes.
             counts = moments.counts + component_floor(moments.counts.dtype)
             centers = moments.first / counts[:, None]
             covariance = scatter_about(moments, centers) / counts[:, None, None]
-            rotations = continuous_rotations(covariance, rotations, match=False)[1]
-        centers, rotations = optimize_frames(
-            passes if resp is None else X_shifted, resp, moments, centers, rotations, reg_covar=reg_covar,
-            max_steps=frame_steps,
-        )
-        frame = curved_moments(passes, None, moments, centers, rotations)
+            variances, rotations = continuous_rotations(covariance, rotations, match=False)
+            variances = variances.clamp_min(0.0) + reg_covar
+        if frame_search == "newton":
+            current = CurvedParameters(centers, rotations, variances, params["curvatures"])
+            centers, rotations, frame = search_frames(statistics, current, reg_covar=reg_covar, newton_steps=frame_steps)
+            moments = statistics.moments
+        else:
+            centers, rotations = optimize_frames(
+                passes if resp is None else X_shifted, resp, moments, centers, rotations, reg_covar=reg_covar,
+                max_steps=15 * frame_steps,
+            )
+            frame = curved_moments(passes, None, moments, centers, rotations)
         curvatures = curved_curvatures(frame, params["curvatures"])
         variances = curved_variances(frame, curvatures, reg_covar, variance_update)
         new = {"centers": centers, "rotations": rotations, "variances": variances, "curvatures": curvatures}
@@ -507,6 +522,10 @@ def _plane_rotations(angles: torch.Tensor) -> torch.Tensor:
 #: tries every axis).
 SWAP_VARIANCE_RATIO = 0.25
 
+#: A Newton step of :func:`search_frames` whose predicted decrease of the reduced objective
+#: (``Σ_j log s_j``, twice the nats per sample) is below this is not line-searched: the frame stays.
+NEGLIGIBLE_GAIN = 1e-12
+
 #: Largest number of free frame parameters (``d``) for which :func:`search_frames` forms the full
 #: finite-difference Hessian.
 FULL_HESSIAN_FREE = 12
@@ -515,7 +534,7 @@ FULL_HESSIAN_FREE = 12
 @lru_cache(maxsize=64)
 def _search_constants(n_features: int, dtype: torch.dtype, device: torch.device, stencil_step: float):
     """The finite-difference stencil (value, ±e_i, e_i + e_j), its index pairs, the axis orders that
-    put each other axis first, and the line-search fractions (cached: they depend on d alone)."""
+    put each other axis first (cached: they depend on d alone)."""
     n_free = n_features
     eye = torch.eye(n_free, dtype=dtype, device=device)
     # The mixed differences take n_free²/2 candidates: beyond FULL_HESSIAN_FREE numbers the step uses
@@ -528,12 +547,11 @@ def _search_constants(n_features: int, dtype: torch.dtype, device: torch.device,
                          eye[pairs[0]] + eye[pairs[1]]]) * stencil_step
     axes = list(range(n_features))
     order = torch.tensor([[j] + axes[:j] + axes[j + 1:] for j in range(1, n_features)], device=device)
-    fractions = torch.tensor([0.0, 0.25, 0.5, 1.0], dtype=dtype, device=device)
-    return stencil, pairs, order, fractions
+    return stencil, pairs, order
 
 
 def search_frames(
-    raw: RawMoments,
+    statistics,
     params: CurvedParameters,
     *,
     reg_covar: float,
@@ -541,26 +559,27 @@ def search_frames(
     stencil_step: float = 1e-3,
     max_step: float = 0.5,
 ) -> tuple[torch.Tensor, torch.Tensor, CurvedMoments]:
-    """Maximise the profile objective over every component's frame ``(R_k, C_k)`` on moments.
-
-    The first step also tries, as the curved axis, every current axis whose variance is at least
-    :data:`SWAP_VARIANCE_RATIO` of the principal one (in the same batched evaluation); a component
-    whose best such choice beats its current frame takes it, with its closed forms, for that step.
+    """Maximise the profile objective over every component's frame ``(R_k, C_k)``.
 
     After :func:`reduced_profile` only the principal axis (``d - 1`` angles) and the centre's
     position along it remain: ``d`` numbers per component, measured in units of the component's
     spreads (angle towards axis ``j`` in ``√(s_j/s_1)``, position in ``√s_1``), so the search does
-    not depend on the data's units. Each Newton step evaluates the reduced objective on a
-    finite-difference stencil (value, central second differences, mixed differences: all
-    candidates of all components in one batched call), solves for the step (a gradient step
-    where the Hessian is not positive definite, at most ``max_step`` long) and keeps the best of
-    steps ``{0, ¼, ½, 1}``, so the objective never decreases (a generalised-EM step).
+    not depend on the data's units. Each Newton step evaluates the reduced objective of the
+    statistics' local model on a finite-difference stencil (value, central second differences,
+    mixed differences: all candidates of all components in one batched call) and solves for the
+    step (a gradient step where the Hessian is not positive definite, at most ``max_step`` long).
+    The line search then evaluates the exact objective at the steps ``{0, ¼, ½, 1}`` and, in the
+    first step, at the best axis-choice proposal: every current axis whose variance is at least
+    :data:`SWAP_VARIANCE_RATIO` of the principal one is proposed as the curved one (no local search
+    turns ``r_1`` by 90° across the barrier between the choices). The best candidate is kept, so
+    the objective never decreases (a generalised-EM step).
 
     Parameters
     ----------
-    raw : RawMoments
+    statistics : MomentFrameStatistics or SampleFrameStatistics
+        What the objective is evaluated on (:mod:`torchcgmm.kernels.frame_statistics`).
     params : CurvedParameters
-        Current parameters, centres relative to the moments' shift.
+        Current parameters, centres relative to the statistics' shift.
     reg_covar : float
     newton_steps : int
         Newton steps (0: the frame moments at the current frames only).
@@ -575,13 +594,13 @@ def search_frames(
     rotations : torch.Tensor of shape (K, d, d)
         Axes 2..d sorted by decreasing variance.
     frame : CurvedMoments
-        The frame moments at the returned frames.
+        The exact frame moments at the returned frames.
     """
-    dtype = raw.counts.dtype
+    dtype = statistics.dtype
     centers, rotations = params.centers.to(dtype), params.rotations.to(dtype)
     n_components, n_features = centers.shape
-    if n_features == 1:
-        return centers, rotations, frame_moments(raw, centers, rotations)
+    if n_features == 1 or newton_steps == 0:
+        return centers, rotations, statistics.exact(centers, rotations)
     n_free = n_features
     tiny = torch.finfo(dtype).tiny
 
@@ -592,30 +611,16 @@ def search_frames(
         moved = centers[:, None] + (steps[..., -1:] * variances[:, None, :1].sqrt()) * rotations[:, None, 0, :]
         return moved, turned
 
-    stencil, pairs, order, fractions = _search_constants(n_features, dtype, centers.device, stencil_step)
+    stencil, pairs, order = _search_constants(n_features, dtype, centers.device, stencil_step)
     variances = params.variances.to(dtype).clamp_min(tiny)
-    # Which axis is the curved one: every other current axis is tried as r_1 in the stencil's batch,
-    # since no local search turns r_1 by 90° across the barrier between the choices.
     pick = torch.arange(n_components, device=centers.device)
-    frame = None if newton_steps > 0 else frame_moments(raw, centers, rotations)
     for iteration in range(newton_steps):
-        moved, turned = frames_at(stencil.expand(n_components, -1, -1), variances)
-        if iteration == 0:
-            moved = torch.cat([moved, centers[:, None].expand(-1, n_features - 1, -1)], dim=1)
-            turned = torch.cat([turned, rotations[:, order]], dim=1)
-        values = reduced_profile(frame_moments(raw, moved, turned), reg_covar).value  # (K, S)
+        model = statistics.local_model(centers, rotations, reg_covar)
+        local, correction = model(*frames_at(stencil.expand(n_components, -1, -1), variances))
+        values = reduced_profile(local, reg_covar).value
+        if correction is not None:
+            values = values + correction
         f0, plus, minus = values[:, 0], values[:, 1:1 + n_free], values[:, 1 + n_free:1 + 2 * n_free]
-        swap = torch.zeros(n_components, dtype=torch.bool, device=centers.device)
-        if iteration == 0:
-            # Only an axis of comparable spread may become the curved one: a parabola bent along
-            # its thin axis folds onto a few samples and does not generalise (measured on LASA).
-            comparable = variances[:, 1:] >= SWAP_VARIANCE_RATIO * variances[:, :1]
-            swap_values = torch.where(comparable, values[:, len(stencil):], math.inf)
-            values = values[:, :len(stencil)]
-            best_swap = swap_values.argmin(dim=1)
-            swap = swap_values[pick, best_swap] < f0
-            rotations = torch.where(swap[:, None, None], rotations[pick[:, None], order[best_swap]], rotations)
-            variances = torch.where(swap[:, None], variances.gather(1, order[best_swap]), variances)
         if not bool(torch.isfinite(values).all()):
             values = torch.where(torch.isfinite(values), values, f0[:, None])
             plus, minus = values[:, 1:1 + n_free], values[:, 1 + n_free:1 + 2 * n_free]
@@ -631,11 +636,62 @@ def search_frames(
         step = torch.where((info == 0)[:, None] & torch.isfinite(newton).all(dim=1, keepdim=True), newton, descent)
         length = step.norm(dim=1, keepdim=True)
         step = step * (max_step / length.clamp_min(max_step))
-        step = torch.where(swap[:, None], torch.zeros_like(step), step)  # a swapped axis: its closed forms only
-        moved, turned = frames_at(fractions[None, :, None] * step[:, None, :], variances)
-        frames = frame_moments(raw, moved, turned)
+        propose = iteration == 0
+        if propose:
+            # Which axis is the curved one: only an axis of comparable spread may become it (a
+            # parabola bent along its thin axis folds onto a few samples and does not generalise,
+            # measured on LASA).
+            swapped = rotations[:, order]  # (K, d-1, d, d)
+            proposed = reduced_profile(statistics.proposals(
+                centers[:, None].expand(-1, n_features, -1), torch.cat([rotations[:, None], swapped], dim=1)),
+                reg_covar).value
+            proposed_current, proposed = proposed[:, 0], proposed[:, 1:]
+            comparable = variances[:, 1:] >= SWAP_VARIANCE_RATIO * variances[:, :1]
+            best_swap = torch.where(comparable & torch.isfinite(proposed), proposed, math.inf).argmin(dim=1)
+            # A proposal is checked on the exact statistics only where it beats the current frame
+            # on the proposals' statistics.
+            eligible = comparable[pick, best_swap] & (
+                proposed[pick, best_swap] < proposed_current - statistics.proposal_margin)
+            propose = bool(eligible.any())
+        # The line search on the exact statistics, in rounds of step fractions; a round only
+        # evaluates the components that no earlier round improved. Fraction 0, the current frame,
+        # is the model's first stencil point, where the model is exact.
+        current = CurvedMoments(*(value[:, :1] for value in local))
+        candidates = [(centers[:, None], rotations[:, None], current, f0[:, None])]
+        # A step whose predicted gain is negligible is not worth a pass (near convergence, rounding
+        # alone decides whether it is kept).
+        predicted = -(gradient * step).sum(dim=1) - 0.5 * (step[:, None, :] @ hessian @ step[:, :, None])[:, 0, 0]
+        pending = predicted > NEGLIGIBLE_GAIN
+        if propose:
+            pending = pending | eligible
+        for round_index, round_fractions in enumerate(statistics.line_search_rounds):
+            fractions = torch.tensor(round_fractions, dtype=dtype, device=centers.device)
+            moved, turned = frames_at(fractions[None, :, None] * step[:, None, :], variances)
+            valid = pending[:, None].expand(-1, len(round_fractions))
+            if round_index == 0 and propose:
+                moved = torch.cat([moved, centers[:, None]], dim=1)
+                turned = torch.cat([turned, swapped[pick, best_swap][:, None]], dim=1)
+                valid = torch.cat([valid, eligible[:, None]], dim=1)
+            if not bool(pending.any()):
+                break
+            components = None if bool(pending.all()) else pending.nonzero()[:, 0]
+            if components is None:
+                frames = statistics.exact(moved, turned)
+            else:
+                evaluated = statistics.exact(moved[components], turned[components], components)
+                frames = CurvedMoments(*(
+                    base.expand(-1, moved.shape[1], *base.shape[2:]).clone().index_copy_(0, components, value)
+                    for base, value in zip(current, evaluated)))
+            values = reduced_profile(frames, reg_covar).value
+            values = torch.where(valid & torch.isfinite(values), values, math.inf)
+            candidates.append((moved, turned, frames, values))
+            pending = pending & ~(values < f0[:, None]).any(dim=1)
+        moved, turned = (torch.cat([c[i] for c in candidates], dim=1) for i in (0, 1))
+        frames = CurvedMoments(*(torch.cat(parts, dim=1) for parts in zip(*(c[2] for c in candidates))))
         profile = reduced_profile(frames, reg_covar)
-        best = profile.value.argmin(dim=1)
+        scores = torch.cat([c[3] for c in candidates], dim=1)
+        scores = torch.where(torch.isfinite(scores), scores, math.inf)
+        best = scores.argmin(dim=1)
         compressed, offsets = profile.compressed[pick, best], profile.offsets[pick, best]
         frame_rotations, frame_centers = turned[pick, best], moved[pick, best]
         chosen = CurvedMoments(*(value[pick, best] for value in frames))
@@ -655,11 +711,11 @@ def search_frames(
         moved_cubic = chosen.cubic - chosen.second[:, :1, 0] * delta
         new_frame = CurvedMoments((Q @ moved_mean[..., None])[..., 0], Q @ moved_second @ Q.mT,
                                   (Q @ moved_cubic[..., None])[..., 0], chosen.quartic)
-        ok = torch.isfinite(profile.value[pick, best]) & torch.isfinite(new_rotations).flatten(1).all(dim=1) \
+        ok = torch.isfinite(scores[pick, best]) & torch.isfinite(new_rotations).flatten(1).all(dim=1) \
             & torch.isfinite(new_centers).all(dim=1)
         centers = torch.where(ok[:, None], new_centers, centers)
         rotations = torch.where(ok[:, None, None], new_rotations, rotations)
-        frame = new_frame if bool(ok.all()) else frame_moments(raw, centers, rotations)
+        frame = new_frame if bool(ok.all()) else statistics.exact(centers, rotations)
         variances = torch.diagonal(frame.second, dim1=-2, dim2=-1).clamp_min(tiny)
     return centers, rotations, frame
 
@@ -718,7 +774,7 @@ def moment_m_step(
         means, covariances = moment_covariance(raw)
         variances, rotations = continuous_rotations(covariances, scaled.rotations, match=False)
         scaled = scaled._replace(centers=means, rotations=rotations, variances=variances.clamp_min(0.0) + reg)
-    centers, rotations, frame = search_frames(raw, scaled, reg_covar=reg, newton_steps=frame_steps)
+    centers, rotations, frame = search_frames(MomentFrameStatistics(raw), scaled, reg_covar=reg, newton_steps=frame_steps)
     curvatures = curved_curvatures(frame, scaled.curvatures)
     # Fewer than 2(d + 1) points: a parabola through them interpolates rather than estimates, so the
     # component stays flat (as a rotation needs d + 1 points).

@@ -249,16 +249,18 @@ class Chunk(NamedTuple):
 
 class Passes:
     """A re-iterable over :class:`Chunk`: the whole data set in memory (one chunk), or chunks read and
-    given memberships afresh on every pass (out-of-core fitting). ``n_samples`` is the total."""
+    given memberships afresh on every pass (out-of-core fitting). ``n_samples`` is this process's
+    total; ``in_memory`` says whether the passes are the one chunk of :meth:`of`."""
 
-    def __init__(self, make_iterator, n_samples: int):
+    def __init__(self, make_iterator, n_samples: int, in_memory: bool = False):
         self._make_iterator = make_iterator
         self.n_samples = n_samples
+        self.in_memory = in_memory
 
     @classmethod
     def of(cls, X_shifted, resp, sample_weight=None, features=None) -> "Passes":
         chunk = Chunk(X_shifted, resp, sample_weight, features)
-        return cls(lambda: iter((chunk,)), X_shifted.shape[0])
+        return cls(lambda: iter((chunk,)), X_shifted.shape[0], in_memory=True)
 
     def __iter__(self):
         return self._make_iterator()

@@ -49,6 +49,10 @@ class _LoggerConstraint:
 
 from ..kernels.quadratic import quadratic_features, use_quadratic_features
 
+#: ``n_init``: a later run replaces the best so far only if its lower bound is higher by more than
+#: this fraction of the bound's magnitude (at least 1): a tie is decided by order, not by rounding.
+RUN_TIE_TOLERANCE = 1e-12
+
 
 @dataclass
 class FitData:
@@ -412,7 +416,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                 initialize(data, generator)
             previous = -math.inf if do_init else self.lower_bound_
             result = self._run(data, previous, fresh_start=do_init)
-            if best is None or result.lower_bound > best.lower_bound:
+            # A later run must win by more than rounding: runs that reach the same optimum (often
+            # with the components permuted) then give the first, whatever the summation order.
+            if best is None or result.lower_bound > best.lower_bound + RUN_TIE_TOLERANCE * max(1.0, abs(best.lower_bound)):
                 best = result
 
         self._set_parameters(best.params)

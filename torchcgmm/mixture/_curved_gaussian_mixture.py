@@ -32,13 +32,13 @@ from ._gaussian_mixture import initial_memberships
 EMPTY_FRACTION = 1e-6
 
 #: The moment statistics (``C(d+4, 4)`` per component) are used while there are at most this many
-#: monomials (d ≤ 30); beyond, the profile frame search runs on a subsample of the data in ``fit``
+#: monomials (d ≤ 30); beyond, the profile frame search of ``fit`` runs on passes over the samples
 #: and ``partial_fit`` falls back to ``incremental_update="centered"``.
 MAX_MONOMIALS = 50_000
 
 #: ``fit`` uses the moment statistics while its monomial features ``N · C(d+4, 4)`` take at most this
 #: many numbers (256 MiB in float64, kept for the whole fit). Beyond that the one GEMM on the
-#: monomials per iteration costs more than the profile search on a subsample of the samples, which
+#: monomials per iteration costs more than the same Newton search on passes over the samples, which
 #: larger fits use instead (see docs/performance.md); ``partial_fit`` always uses the moments.
 MOMENT_FIT_ELEMENTS = 1 << 25
 
@@ -79,26 +79,30 @@ class CurvedGaussianMixture(BaseMixture):
     frame_update : {"profile", "thesis"}, default="profile"
         How each component's frame (rotation R_k, centre C_k) is re-estimated in the M-step.
         ``"profile"``: maximise the EM objective over (R_k, C_k) with a_k and S_k profiled out in
-        closed form (a few L-BFGS steps on the rotation's exponential map and the centre, a step
-        kept only if it does not lower the objective): a generalised EM whose log-likelihood
-        never decreases under posterior memberships. ``"thesis"``: R_k from the PCA of the hard
+        closed form (Newton steps on the principal axis and the centre, each kept only if it does
+        not lower the objective, see ``frame_statistics``): a generalised EM whose
+        log-likelihood never decreases under posterior memberships. ``"thesis"``: R_k from the PCA of the hard
         partition (4.6–4.7) and C_k = f⁻¹(E[f(x)]) (4.8), as in Alg. 2. On strongly bent
         clusters the PCA's eigenvalues are nearly equal and its axes swing far from the curve, so
         "thesis" stalls far from the optimum (measured on the bundled bent clusters, K = 3:
         BIC ≈ 3640 with "profile" from every seed, 6100–6900 with "thesis", 6650–6730 for a GMM).
     frame_steps : int, default=1
-        Newton steps of the profile frame search per M-step (each tries every axis as the curved
-        one, then a line search keeps the objective from falling: a generalised-EM step, and the
-        EM iterations carry the search on). With more than ``2**27`` monomial numbers
-        (``N · C(d+4, 4)``) the search runs as L-BFGS on a subsample of the samples instead, with
-        this many iterations times 15.
-    frame_statistics : {"auto", "moments", "samples"}, default="auto"
-        What the profile frame search of ``fit`` runs on. ``"moments"``: each component's raw
-        moments up to order 4 (exact; one GEMM on the ``C(d+4, 4)`` monomial features per
-        iteration, the features kept while they take at most ``2**25`` numbers and rebuilt in
-        blocks beyond). ``"samples"``: L-BFGS on an evenly strided subsample of at most 8192
-        samples, its step checked on all of them. ``"auto"``: moments up to ``2**25`` monomial
-        numbers, samples beyond. ``partial_fit`` always uses the moments (d ≤ 30).
+        Newton steps of the profile frame search per M-step (the first also proposes every
+        comparable axis as the curved one; a line search keeps the objective from falling: a
+        generalised-EM step, and the EM iterations carry the search on). With
+        ``frame_statistics="subsample"``, 15 times this many L-BFGS iterations.
+    frame_statistics : {"auto", "moments", "samples", "subsample"}, default="auto"
+        What the profile frame search of ``fit`` runs on; the first two give the same steps (the
+        same objective, value, gradient and Hessian). ``"moments"``: each component's raw
+        moments up to order 4 (one GEMM on the ``C(d+4, 4)`` monomial features per iteration, the
+        features kept while they take at most ``2**25`` numbers and rebuilt in blocks beyond).
+        ``"samples"``: passes over all samples: one GEMM on the quadratic features for the Newton
+        model's value and gradient, its curvature term and the axis proposals on an evenly
+        strided subsample of at most 8192 samples, and one projection per line-search round,
+        which checks every step on all samples. ``"auto"``: moments up to ``2**25`` monomial
+        numbers, samples beyond. ``"subsample"``: the previous search, L-BFGS on the strided
+        subsample with its step checked on all samples (kept for comparison, see
+        ``docs/performance.md``). ``partial_fit`` always uses the moments (d ≤ 30).
     fuzziness : None or float > 1, default=None
         ``None``: posterior memberships; ``m > 1``: fuzzy memberships ψ = softmax(ℓ/(m − 1))
         (Eq. 4.17, SPEC §2) in the M-step. ``m = 2`` equals the posterior.
@@ -195,7 +199,7 @@ class CurvedGaussianMixture(BaseMixture):
         "algorithm": [Options(frozenset({"full_em", "em_opt"}))],
         "frame_update": [Options(frozenset({"profile", "thesis"}))],
         "frame_steps": [Interval(Integral, 0, None, closed="left")],
-        "frame_statistics": [Options(frozenset({"auto", "moments", "samples"}))],
+        "frame_statistics": [Options(frozenset({"auto", "moments", "samples", "subsample"}))],
         "init_covariance": [Options(frozenset({"cluster", "global"}))],
         "batch_size": [Interval(Integral, 1, None, closed="left")],
         "incremental_update": [Options(frozenset({"em", "centered", "thesis"}))],
@@ -349,10 +353,13 @@ class CurvedGaussianMixture(BaseMixture):
                 f"for d = {n_features} features (at most {MAX_MONOMIALS:,}, d ≤ 30). Use frame_statistics='auto' "
                 "or 'samples', or reduce the features (e.g. sklearn.decomposition.PCA).")
 
+    def _frame_search(self) -> str:
+        return "lbfgs" if self.frame_statistics == "subsample" else "newton"
+
     def _uses_moments(self, n_samples: int, n_features: int) -> bool:
         """Whether ``fit``'s profile M-step runs on the moment statistics (see :data:`MOMENT_FIT_ELEMENTS`)."""
         width = n_monomials(n_features)
-        if self.frame_update != "profile" or self.frame_statistics == "samples" or width > MAX_MONOMIALS:
+        if self.frame_update != "profile" or self.frame_statistics in ("samples", "subsample") or width > MAX_MONOMIALS:
             return False
         return self.frame_statistics == "moments" or n_samples * width <= MOMENT_FIT_ELEMENTS
 
@@ -411,7 +418,7 @@ class CurvedGaussianMixture(BaseMixture):
             params = full_em_m_step(
                 passes(data, self, fuzziness), None, None, params, reg_covar=self.reg_covar,
                 variance_update=self.variance_update, monotone=self.monotone, empty_threshold=empty,
-                match_axes=match_axes, frame_update=self.frame_update, frame_steps=15 * self.frame_steps,
+                match_axes=match_axes, frame_update=self.frame_update, frame_steps=self.frame_steps, frame_search=self._frame_search(),
             )
             floored = counts + component_floor(counts.dtype)
             self.weights_ = floored / floored.sum()  # Eq. 4.5
@@ -494,7 +501,7 @@ class CurvedGaussianMixture(BaseMixture):
             params = full_em_m_step(
                 data.X_shifted, hard, data.sample_weight, params, features=data.features,
                 reg_covar=self.reg_covar, variance_update=self.variance_update, empty_threshold=empty,
-                frame_update="profile", frame_steps=15 * self.frame_steps,
+                frame_update="profile", frame_steps=self.frame_steps, frame_search=self._frame_search(),
             )
         elif self.algorithm == "em_opt":
             _, hard = hard_memberships(resp, data.sample_weight)
@@ -512,7 +519,7 @@ class CurvedGaussianMixture(BaseMixture):
                 reg_covar=self.reg_covar,
                 variance_update=self.variance_update, monotone=self.monotone, empty_threshold=empty,
                 match_axes=not (state.fresh_start and state.iteration == 1),
-                frame_update=self.frame_update, frame_steps=15 * self.frame_steps,
+                frame_update=self.frame_update, frame_steps=self.frame_steps, frame_search=self._frame_search(),
             )
         self.centers_ = params["centers"] + data.shift
         self.rotations_ = params["rotations"]

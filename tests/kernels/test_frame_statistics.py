@@ -1,0 +1,164 @@
+"""The frame search's statistics on samples: the local Newton model, exact frames, subsets, subsamples."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchcgmm.datasets import chunks
+from torchcgmm.kernels.curved import CurvedParameters
+from torchcgmm.kernels.curved_em import _plane_rotations, profile_objective, reduced_profile, search_frames
+from torchcgmm.kernels.em import Chunk, Passes, pass_moments
+from torchcgmm.kernels.frame_statistics import (
+    MomentFrameStatistics,
+    SampleFrameStatistics,
+    _strided_subsample,
+    sample_frame_moments,
+)
+from torchcgmm.kernels.moments import frame_moments, raw_moment_sums, unpack_moments
+from torchcgmm.kernels.quadratic import quadratic_features
+
+
+def _bent_components(n=3000, n_features=4, n_components=3, seed=0):
+    """Points with one bent direction, soft memberships, and frames near (not at) the data's axes."""
+    generator = torch.Generator().manual_seed(seed)
+    X = torch.randn(n, n_features, dtype=torch.float64, generator=generator)
+    X[:, 1] += 0.4 * X[:, 0] ** 2
+    X[:, 2] *= 0.5
+    resp = torch.rand(n, n_components, dtype=torch.float64, generator=generator)
+    resp /= resp.sum(dim=1, keepdim=True)
+    noise = torch.randn(n_components, n_features, n_features, dtype=torch.float64, generator=generator)
+    rotations = torch.linalg.qr(torch.eye(n_features, dtype=torch.float64) + 0.1 * noise)[0].mT.contiguous()
+    centers = 0.1 * torch.randn(n_components, n_features, dtype=torch.float64, generator=generator)
+    return X, resp, centers, rotations
+
+
+def _passes(X, resp):
+    return Passes.of(X, resp, None, quadratic_features(X))
+
+
+def test_exact_frames_on_samples_equal_the_frames_from_raw_moments():
+    X, resp, centers, rotations = _bent_components()
+    generator = torch.Generator().manual_seed(1)
+    moved = centers[:, None] + 0.3 * torch.randn(3, 5, 4, dtype=torch.float64, generator=generator)
+    turned = _plane_rotations(0.5 * torch.randn(3, 5, 3, dtype=torch.float64, generator=generator)) @ rotations[:, None]
+    passes = _passes(X, resp)
+    on_samples = sample_frame_moments(passes, pass_moments(passes), moved, turned)
+    on_moments = frame_moments(unpack_moments(raw_moment_sums(X, resp), 4), moved, turned)
+    # Sums of 3000 products up to |x|⁴ ≈ 1e2 in two orders (and through a binomial shift).
+    for a, b in zip(on_samples, on_moments):
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-10)
+
+
+def test_the_local_model_has_the_objective_s_value_gradient_and_hessian():
+    # Exact to second order: the model's error at a step of length ε falls as ε³ (a model exact to
+    # first order only would fall as ε²).
+    X, resp, centers, rotations = _bent_components()
+    statistics = SampleFrameStatistics(_passes(X, resp), torch.float64)
+    model = statistics.local_model(centers, rotations, 1e-6)
+    generator = torch.Generator().manual_seed(2)
+    direction = torch.randn(3, 6, 4, dtype=torch.float64, generator=generator)
+    errors = []
+    for epsilon in (1e-2, 1e-3):
+        steps = epsilon * direction
+        turned = _plane_rotations(steps[..., :-1]) @ rotations[:, None]
+        moved = centers[:, None] + steps[..., -1:] * rotations[:, None, 0, :] + 0.5 * steps[..., :1] * rotations[:, None, 2, :]
+        local, correction = model(moved, turned)
+        value = reduced_profile(local, 1e-6).value + correction
+        exact = reduced_profile(statistics.exact(moved, turned), 1e-6).value
+        errors.append(float((value - exact).abs().max()))
+    assert errors[1] < errors[0] / 300, errors
+    # At the current frames the model is the exact objective.
+    local, correction = model(centers[:, None], rotations[:, None])
+    torch.testing.assert_close(reduced_profile(local, 1e-6).value + correction,
+                               reduced_profile(statistics.exact(centers[:, None], rotations[:, None]), 1e-6).value,
+                               rtol=1e-12, atol=1e-12)
+
+
+def test_exact_frames_of_some_components_equal_those_of_all():
+    X, resp, centers, rotations = _bent_components()
+    statistics = SampleFrameStatistics(_passes(X, resp), torch.float64)
+    moved, turned = centers[:, None].expand(-1, 2, -1), torch.stack([rotations, rotations.flip(1)], dim=1)
+    full = statistics.exact(moved, turned)
+    components = torch.tensor([0, 2])
+    some = statistics.exact(moved[components], turned[components], components)
+    for a, b in zip(some, full):
+        torch.testing.assert_close(a, b[components], rtol=1e-12, atol=1e-14)
+
+
+def test_the_subsample_is_every_stride_th_row_in_memory_and_over_chunks():
+    X, resp, _, _ = _bent_components(n=1000)
+    passes = _passes(X, resp)
+    in_memory, _ = _strided_subsample(passes, pass_moments(passes), 300)
+    pieces = [slice(0, 333), slice(333, 700), slice(700, 1000)]
+    chunked = Passes(lambda: (Chunk(X[p], resp[p]) for p in pieces), 1000)
+    over_chunks, _ = _strided_subsample(chunked, pass_moments(chunked), 300)
+    (a,), (b,) = list(in_memory), list(over_chunks)
+    torch.testing.assert_close(a.X_shifted, X[::4])
+    torch.testing.assert_close(b.X_shifted, X[::4])
+    torch.testing.assert_close(a.resp, resp[::4])
+    torch.testing.assert_close(a.features, quadratic_features(X[::4]))
+
+
+def test_the_newton_search_on_samples_takes_the_step_of_the_search_on_moments():
+    # Same objective, same model to second order, same line search: the same frames, up to the
+    # finite-difference Hessians of the two (equal to second order) objectives, whose one-sided
+    # mixed differences err by O(h · third derivative) ~ 1e-3 relative at h = 1e-3: at most 1e-3 of a step of at
+    # most 0.5 spreads (measured 1.7e-5 after two steps).
+    X, resp, centers, rotations = _bent_components()
+    params = CurvedParameters(centers, rotations, torch.ones(3, 4, dtype=torch.float64), torch.zeros(3, 4, dtype=torch.float64))
+    on_moments = MomentFrameStatistics(unpack_moments(raw_moment_sums(X, resp), 4))
+    on_samples = SampleFrameStatistics(_passes(X, resp), torch.float64)
+    on_samples.line_search_rounds, on_samples.proposal_margin = on_moments.line_search_rounds, 0.0
+    a = search_frames(on_moments, params, reg_covar=1e-6, newton_steps=2)
+    b = search_frames(on_samples, params, reg_covar=1e-6, newton_steps=2)
+    assert not torch.allclose(a[0], centers, atol=1e-3)  # the search moved
+    torch.testing.assert_close(a[0], b[0], rtol=0, atol=2e-4)
+    # Axes 2..d are eigenvectors (each up to its sign).
+    signs = torch.sign((a[1] * b[1]).sum(dim=-1, keepdim=True))
+    torch.testing.assert_close(a[1], signs * b[1], rtol=0, atol=2e-4)
+
+
+@pytest.mark.parametrize("start_angle", [0.5, 0.5 + math.pi / 2])
+def test_the_search_on_samples_beyond_the_subsample_finds_the_axis_and_never_lowers_the_objective(start_angle):
+    # 20,000 samples: the proposals and the second-order term come from a 8,192-row subsample, the
+    # value, gradient and line search from all samples.
+    rng = np.random.default_rng(0)
+    u = rng.uniform(-1.5, 1.5, 20_000)
+    Q = torch.tensor([[math.cos(0.3), math.sin(0.3)], [-math.sin(0.3), math.cos(0.3)]], dtype=torch.float64)
+    X = torch.tensor(np.stack([u, -0.6 * u ** 2 + rng.normal(0, 0.05, u.size)], axis=1)) @ Q
+    resp = torch.ones(len(X), 1, dtype=torch.float64)
+    raw = unpack_moments(raw_moment_sums(X, resp), 2)
+    c, s = math.cos(start_angle), math.sin(start_angle)
+    params = CurvedParameters(X.mean(0, keepdim=True), torch.tensor([[[c, s], [-s, c]]], dtype=torch.float64) @ Q,
+                              torch.ones(1, 2, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64))
+    before = profile_objective(frame_moments(raw, params.centers, params.rotations), raw.counts, 1e-6)
+    for _ in range(8):
+        statistics = SampleFrameStatistics(_passes(X, resp), torch.float64)
+        centers, rotations, frame = search_frames(statistics, params, reg_covar=1e-6)
+        after = profile_objective(frame_moments(raw, centers, rotations), raw.counts, 1e-6)
+        assert bool((after >= before - 1e-9).all())
+        # The returned frame moments are the exact ones.
+        for a, b in zip(frame, frame_moments(raw, centers, rotations)):
+            torch.testing.assert_close(a, b, rtol=1e-8, atol=1e-10)
+        before = after
+        params = params._replace(centers=centers, rotations=rotations,
+                                 variances=torch.diagonal(frame.second, dim1=-2, dim2=-1))
+    assert abs(float(params.rotations[0, 0] @ Q[0])) == pytest.approx(1.0, abs=1e-3)
+
+
+def test_chunked_samples_give_the_in_memory_frame_search(bent):
+    # The out-of-core fit runs the same statistics chunk by chunk (the data module's chunks).
+    X = torch.tensor(bent[0])
+    resp = torch.rand(len(X), 2, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    pieces = [torch.tensor(piece) for piece in chunks(bent[0], 250)]
+    offsets = np.cumsum([0] + [len(p) for p in pieces])
+    chunked = Passes(lambda: (Chunk(p, resp[a:b]) for p, a, b in zip(pieces, offsets[:-1], offsets[1:])), len(X))
+    frames = torch.linalg.qr(torch.randn(2, 2, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(4)))[0]
+    params = CurvedParameters(X.mean(0).expand(2, -1).clone(), frames, torch.ones(2, 2, dtype=torch.float64),
+                              torch.zeros(2, 2, dtype=torch.float64))
+    a = search_frames(SampleFrameStatistics(_passes(X, resp), torch.float64), params, reg_covar=1e-6)
+    b = search_frames(SampleFrameStatistics(chunked, torch.float64), params, reg_covar=1e-6)
+    for x, y in zip(a, b):
+        torch.testing.assert_close(x, y) if isinstance(x, torch.Tensor) else [torch.testing.assert_close(p, q) for p, q in zip(x, y)]

@@ -616,8 +616,18 @@ def search_frames(
     pick = torch.arange(n_components, device=centers.device)
     for iteration in range(newton_steps):
         model = statistics.local_model(centers, rotations, reg_covar)
-        local, correction = model(*frames_at(stencil.expand(n_components, -1, -1), variances))
-        values = reduced_profile(local, reg_covar).value
+        moved, turned = frames_at(stencil.expand(n_components, -1, -1), variances)
+        propose = iteration == 0
+        if propose:
+            swapped = rotations[:, order]  # (K, d-1, d, d): each other axis as the curved one
+            if statistics.exact_model:  # the proposals in the stencil's batch
+                moved = torch.cat([moved, centers[:, None].expand(-1, n_features - 1, -1)], dim=1)
+                turned = torch.cat([turned, swapped], dim=1)
+        local, correction = model(moved, turned)
+        stencil_profile = reduced_profile(local, reg_covar)
+        values = stencil_profile.value
+        if propose and statistics.exact_model:
+            proposed, values = values[:, len(stencil):], values[:, :len(stencil)]
         if correction is not None:
             values = values + correction
         f0, plus, minus = values[:, 0], values[:, 1:1 + n_free], values[:, 1 + n_free:1 + 2 * n_free]
@@ -636,16 +646,17 @@ def search_frames(
         step = torch.where((info == 0)[:, None] & torch.isfinite(newton).all(dim=1, keepdim=True), newton, descent)
         length = step.norm(dim=1, keepdim=True)
         step = step * (max_step / length.clamp_min(max_step))
-        propose = iteration == 0
         if propose:
             # Which axis is the curved one: only an axis of comparable spread may become it (a
             # parabola bent along its thin axis folds onto a few samples and does not generalise,
             # measured on LASA).
-            swapped = rotations[:, order]  # (K, d-1, d, d)
-            proposed = reduced_profile(statistics.proposals(
-                centers[:, None].expand(-1, n_features, -1), torch.cat([rotations[:, None], swapped], dim=1)),
-                reg_covar).value
-            proposed_current, proposed = proposed[:, 0], proposed[:, 1:]
+            if statistics.exact_model:
+                proposed_current = f0
+            else:
+                proposed = reduced_profile(statistics.proposals(
+                    centers[:, None].expand(-1, n_features, -1), torch.cat([rotations[:, None], swapped], dim=1)),
+                    reg_covar).value
+                proposed_current, proposed = proposed[:, 0], proposed[:, 1:]
             comparable = variances[:, 1:] >= SWAP_VARIANCE_RATIO * variances[:, :1]
             best_swap = torch.where(comparable & torch.isfinite(proposed), proposed, math.inf).argmin(dim=1)
             # A proposal is checked on the exact statistics only where it beats the current frame
@@ -657,7 +668,8 @@ def search_frames(
         # evaluates the components that no earlier round improved. Fraction 0, the current frame,
         # is the model's first stencil point, where the model is exact.
         current = CurvedMoments(*(value[:, :1] for value in local))
-        candidates = [(centers[:, None], rotations[:, None], current, f0[:, None])]
+        candidates = [(centers[:, None], rotations[:, None], current, f0[:, None],
+                       stencil_profile.compressed[:, :1], stencil_profile.offsets[:, :1])]
         # A step whose predicted gain is negligible is not worth a pass (near convergence, rounding
         # alone decides whether it is kept).
         predicted = -(gradient * step).sum(dim=1) - 0.5 * (step[:, None, :] @ hessian @ step[:, :, None])[:, 0, 0]
@@ -682,17 +694,16 @@ def search_frames(
                 frames = CurvedMoments(*(
                     base.expand(-1, moved.shape[1], *base.shape[2:]).clone().index_copy_(0, components, value)
                     for base, value in zip(current, evaluated)))
-            values = reduced_profile(frames, reg_covar).value
-            values = torch.where(valid & torch.isfinite(values), values, math.inf)
-            candidates.append((moved, turned, frames, values))
+            profile = reduced_profile(frames, reg_covar)
+            values = torch.where(valid & torch.isfinite(profile.value), profile.value, math.inf)
+            candidates.append((moved, turned, frames, values, profile.compressed, profile.offsets))
             pending = pending & ~(values < f0[:, None]).any(dim=1)
         moved, turned = (torch.cat([c[i] for c in candidates], dim=1) for i in (0, 1))
         frames = CurvedMoments(*(torch.cat(parts, dim=1) for parts in zip(*(c[2] for c in candidates))))
-        profile = reduced_profile(frames, reg_covar)
-        scores = torch.cat([c[3] for c in candidates], dim=1)
+        scores, compressed, offsets = (torch.cat([c[i] for c in candidates], dim=1) for i in (3, 4, 5))
         scores = torch.where(torch.isfinite(scores), scores, math.inf)
         best = scores.argmin(dim=1)
-        compressed, offsets = profile.compressed[pick, best], profile.offsets[pick, best]
+        compressed, offsets = compressed[pick, best], offsets[pick, best]
         frame_rotations, frame_centers = turned[pick, best], moved[pick, best]
         chosen = CurvedMoments(*(value[pick, best] for value in frames))
         # Closed-form axes 2..d (decreasing variance) and centre offset across r_1; the frame moments

@@ -342,6 +342,9 @@ class MomentFrameStatistics:
     #: Proposals are exact: any improvement is checked.
     proposal_margin = 0.0
 
+    #: The local model is the exact objective: the proposals join the stencil's evaluation.
+    exact_model = True
+
     def __init__(self, raw: RawMoments):
         self.raw = raw
         self.dtype = raw.counts.dtype
@@ -383,6 +386,9 @@ class SampleFrameStatistics:
     #: samples for the components that no earlier round improved. The local model is exact to
     #: second order, so the full step is the one usually kept.
     line_search_rounds = ((1.0,), (0.5,), (0.25,))
+
+    #: The local model is exact to second order only: proposals are evaluated on their own.
+    exact_model = False
 
     def __init__(self, passes: Passes, dtype: torch.dtype, moments: Moments | None = None,
                  proposal_samples: int = PROPOSAL_SAMPLES):

@@ -89,6 +89,18 @@ def test_expanded_density_equals_direct(curvature):
     torch.testing.assert_close(expanded, direct, rtol=1e-9, atol=1e-8)
 
 
+@pytest.mark.parametrize("scale", [1e-100, 1e150])
+def test_expanded_density_does_not_depend_on_the_units(scale):
+    # In units × 1e150 a direct u_1⁴ Σ a²/s would be 1e600 · 1e-600: whitened, nothing leaves float64.
+    centers, rotations, variances, curvatures = random_curved_params(K=5, d=3, seed=7, curvature=0.5)
+    X = torch.randn(300, 3, dtype=torch.float64) * 3 + 1.0
+    reference = curved_log_prob(X, centers, rotations, variances, curvatures)
+    Y, shift = X * scale, X.mean(dim=0) * scale
+    expanded = curved_log_prob_expanded(Y, centers * scale, rotations, variances * scale ** 2, curvatures / scale,
+                                        quadratic_features(Y - shift), shift)
+    torch.testing.assert_close(expanded + 3 * math.log(scale), reference, rtol=1e-9, atol=1e-8)
+
+
 def test_density_follows_input_dtype_and_device(device):
     centers, rotations, variances, curvatures = (
         t.to(device=device, dtype=torch.float32) for t in random_curved_params(K=2, d=3, seed=2)

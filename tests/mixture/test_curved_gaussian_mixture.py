@@ -204,3 +204,40 @@ def test_columns_of_very_different_spread_get_a_warning_naming_the_fix(bent):
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         _fit(X * np.array([100.0, 1.0]), n_components=3)
+
+
+@pytest.mark.parametrize("source", ["memory", "chunks"])
+@pytest.mark.parametrize("frame_statistics", ["moments", "samples"])
+@pytest.mark.parametrize("scale", [1e-100, 1e150])
+def test_the_fit_does_not_depend_on_the_data_s_units(bent, source, frame_statistics, scale):
+    # A change of units is exact for a curved Gaussian. Data × 1e150 used to put u_1⁴ at 1e600 in
+    # the E-step and the sample-based M-step (the fit stayed flat: 1.9 nats per sample lower).
+    from torchcgmm.datasets import chunks
+
+    X, _ = bent
+    reference = _fit(X, n_components=3, random_state=0, frame_statistics=frame_statistics)
+    scaled = X * scale
+    model = CurvedGaussianMixture(3, random_state=0, frame_statistics=frame_statistics, reg_covar=1e-6 * scale ** 2)
+    model.fit(scaled if source == "memory" else chunks(scaled, 250))
+    # Summation in other units: rounding only (measured 1e-12), amplified by the EM iterations.
+    assert model.score(scaled) + 2 * np.log(scale) == pytest.approx(reference.score(X), abs=1e-6)
+    np.testing.assert_allclose(model.centers_.numpy() / scale, reference.centers_.numpy(), atol=1e-6)
+    np.testing.assert_allclose(model.curvatures_.numpy() * scale, reference.curvatures_.numpy(), atol=1e-5)
+    for name in model._parameter_names + model._statistic_names:
+        assert bool(torch.isfinite(getattr(model, name)).all()), name
+
+
+def test_a_reg_covar_that_dominates_the_data_s_variance_gets_a_warning_naming_the_fix(bent):
+    from torchcgmm.datasets import chunks
+
+    X, _ = bent
+    message = (r"The data's variance \(8.78e-12 per feature, on average\) is less than 100 times reg_covar=1e-06, "
+               r"which is added to every covariance: the regularisation dominates what CurvedGaussianMixture "
+               r"learns\. Scale the data \(e\.g\. sklearn\.preprocessing\.StandardScaler\) or lower reg_covar\.")
+    with pytest.warns(UserWarning, match=message):
+        _fit(X * 1e-6, n_components=3, max_iter=2)
+    with pytest.warns(UserWarning, match=message):
+        _fit(chunks(X * 1e-6, 300), n_components=3, max_iter=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _fit(X * 1e-6, n_components=3, max_iter=2, reg_covar=1e-16)  # the fix: no warning

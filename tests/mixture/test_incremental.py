@@ -274,7 +274,8 @@ def test_no_kept_statistic_overflows_and_partial_fit_still_moves_the_frames(scal
     # The statistics are kept in standardised units: data × 1e150 would put u⁴ at 1e600.
     history, new = _bent_extension()
     for update in ("em", "centered"):
-        model = CurvedGaussianMixture(3, random_state=0, incremental_update=update).fit(history * scale)
+        model = CurvedGaussianMixture(3, random_state=0, incremental_update=update,
+                                      reg_covar=1e-6 * scale ** 2).fit(history * scale)
         for name in model._statistic_names:
             assert bool(torch.isfinite(getattr(model, name)).all()), (update, name)
         centers = model.centers_.clone()

@@ -197,8 +197,9 @@ def curved_log_prob_expanded(
 
     With ``u = R(x - C)`` and ``z = u + a u_1²``:
     ``Σ_j z_j²/s_j = (x-C)ᵀRᵀS⁻¹R(x-C) + 2 u_1² Σ_j a_j u_j/s_j + u_1⁴ Σ_j a_j²/s_j``; the first
-    term is one GEMM on the quadratic features, the two projections another, and the rest three
-    in-place passes over ``(N, K)``. Round-off: see :mod:`torchcgmm.kernels.quadratic`.
+    term is one GEMM on the quadratic features, the two projections another (in whitened units,
+    so that no intermediate depends on the data's scale), and the rest three in-place passes
+    over ``(N, K)``. Round-off: see :mod:`torchcgmm.kernels.quadratic`.
 
     Parameters
     ----------
@@ -222,19 +223,24 @@ def curved_log_prob_expanded(
     flat_precision = rotations.mT @ (rotations / variances[:, :, None])
     weights, offsets = quadratic_coefficients(flat_precision, centers_shifted)
     log_prob = (weights.T @ features.T).mul_(-0.5).add_((constant - 0.5 * offsets)[:, None])
-    # u_1 = R_0 · (x - C) and -v = -Σ_j (a_j / s_j) u_j, in one GEMM.
+    # In whitened units, free of the data's scale: û_1 = u_1 / √s_1, ũ_j = u_j / √s_j and the
+    # dimensionless b_j = a_j s_1 / √s_j give 2 u_1² Σ_j a_j u_j / s_j = 2 û_1² v with v = Σ_j b_j ũ_j,
+    # and u_1⁴ Σ_j a_j² / s_j = û_1⁴ Σ_j b_j² (no u_1⁴ or a_j² / s_j that could overflow or vanish).
+    inv_std = variances.rsqrt()
+    bend = curvatures * inv_std * variances[:, :1]  # b (K, d)
+    # û_1 = (R_0 / √s_1) · (x - C) and -v = -Σ_j (b_j / √s_j) R_j · (x - C), in one GEMM.
     directions = torch.cat(
-        [rotations[:, 0, :], -torch.einsum("kj,kji->ki", curvatures / variances, rotations)], dim=0
+        [rotations[:, 0, :] * inv_std[:, :1], -torch.einsum("kj,kji->ki", bend * inv_std, rotations)], dim=0
     )
     projection_offsets = (directions * torch.cat([centers_shifted, centers_shifted], dim=0)).sum(dim=1)[:, None]
-    bend_weight = -0.5 * (curvatures.square() / variances).sum(dim=1)[:, None]
+    bend_weight = -0.5 * bend.square().sum(dim=1)[:, None]
     # In blocks of rows: the (2K, rows) projections stay small enough to be reused from the heap.
     block = max(1, PROJECTION_BLOCK_ELEMENTS // (2 * n_components))
     for start in range(0, X.shape[0], block):
         rows = slice(start, start + block)
         projections = (directions @ (X[rows] - shift).T).sub_(projection_offsets)
-        u1_squared = projections[:n_components].square_()
-        # -½ [2 u_1² v + u_1⁴ Σ a²/s] = u_1² (-v - ½ u_1² Σ a²/s)
+        u1_squared = projections[:n_components].square_()  # û_1²
+        # -½ [2 û_1² v + û_1⁴ Σ b²] = û_1² (-v - ½ û_1² Σ b²)
         bend_term = projections[n_components:].addcmul_(u1_squared, bend_weight)
         log_prob[:, rows].addcmul_(u1_squared, bend_term)
     return log_prob.T

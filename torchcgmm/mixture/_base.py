@@ -49,6 +49,9 @@ class _LoggerConstraint:
 
 from ..kernels.quadratic import quadratic_features, use_quadratic_features
 
+#: ``fit`` warns when the data's mean variance per feature is below this many times ``reg_covar``.
+REGULARISATION_RATIO = 100.0
+
 #: ``n_init``: a later run replaces the best so far only if its lower bound is higher by more than
 #: this fraction of the bound's magnitude (at least 1): a tie is decided by order, not by rounding.
 RUN_TIE_TOLERANCE = 1e-12
@@ -72,6 +75,7 @@ class FitData:
         taken of ``X_shifted / scale``, so their magnitudes do not depend on the data's units
     monomials : (C(d+4, 4), N) float64 tensor or None, the monomial features of
         ``X_shifted / scale``, kept by estimators whose M-step runs on raw moments
+    standardised : ``(X_shifted / scale, its features)`` once :meth:`in_standard_units` made them
     """
 
     X: torch.Tensor
@@ -83,6 +87,14 @@ class FitData:
     unit_weights: bool = False
     scale: float = 1.0
     monomials: torch.Tensor | None = None
+    standardised: tuple | None = None
+
+    def in_standard_units(self) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``X_shifted / scale`` and its quadratic features (if the data has features), made once."""
+        if self.standardised is None:
+            Y = self.X_shifted / self.scale
+            self.standardised = (Y, None if self.features is None else quadratic_features(Y))
+        return self.standardised
 
 
 @dataclass
@@ -223,6 +235,16 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             n_features=self.n_features_in_,
         )
 
+    def _check_regularisation(self, scale: float, stacklevel: int) -> None:
+        """Warn when ``reg_covar`` (absolute, as in scikit-learn) is not small against the data's variance."""
+        if self.reg_covar > 0 and scale ** 2 < REGULARISATION_RATIO * self.reg_covar:
+            warnings.warn(
+                f"The data's variance ({scale ** 2:.3g} per feature, on average) is less than "
+                f"{REGULARISATION_RATIO:g} times reg_covar={self.reg_covar:g}, which is added to every "
+                f"covariance: the regularisation dominates what {type(self).__name__} learns. Scale the data "
+                "(e.g. sklearn.preprocessing.StandardScaler) or lower reg_covar.",
+                UserWarning, stacklevel=stacklevel)
+
     def _check_degenerate_features(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
         support = X if bool((sample_weight > 0).all()) else X[sample_weight > 0]
         highest, lowest = support.max(dim=0).values, support.min(dim=0).values
@@ -305,6 +327,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                 f"Expected n_samples >= n_components (and >= 2) but got n_components = {self.n_components}, "
                 f"n_samples = {data.n_samples}. Reduce n_components or provide more samples.")
         self._check_parameters(data.n_features)
+        self._check_regularisation(data.scale, stacklevel=3)
         if data.constant_features:
             if self.reg_covar == 0:
                 raise ValueError(f"Feature(s) {data.constant_features} of X have zero variance: the likelihood of "
@@ -398,6 +421,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             if peak > 0 else 0.0
         scale = peak * math.sqrt(relative) if math.isfinite(peak) and relative > 0 else 1.0
         data = FitData(X, X_shifted, shift, sample_weight, total_weight, features, unit_weights, scale)
+        self._check_regularisation(scale, stacklevel=5)  # ← _fit_predict ← fit_predict ← fit ← caller
         generator = make_generator(self.random_state)
 
         self._fit_runs(data, generator, do_init, self._initialize, n_features, n_total)

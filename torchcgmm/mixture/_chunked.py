@@ -205,16 +205,21 @@ def data_moments(data: ChunkedFitData):
     return total
 
 
-def passes(data: ChunkedFitData, estimator, fuzziness):
+def passes(data: ChunkedFitData, estimator, fuzziness, unit: float = 1.0):
     """:class:`~torchcgmm.kernels.em.Passes` over the chunks with memberships under the estimator's
-    current parameters, recomputed on every pass (nothing of size N is kept)."""
+    current parameters, recomputed on every pass (nothing of size N is kept); the chunks' data in
+    units of ``unit`` (``(x - shift) / unit`` and its features) when it is not 1."""
     from ..kernels.em import Chunk, Passes
     from ..kernels.memberships import memberships
+    from ..kernels.quadratic import quadratic_features
 
     def iterate():
         for X, X_shifted, features in data.chunks():
             resp, _ = memberships(estimator._estimate_weighted_log_prob(X, features, data.shift), fuzziness,
                                   overwrite=True)
+            if unit != 1.0:
+                X_shifted = X_shifted / unit
+                features = None if features is None else quadratic_features(X_shifted)
             yield Chunk(X_shifted, resp, X.new_ones(X.shape[0]), features)
 
     return Passes(iterate, data.n_samples)

@@ -42,6 +42,10 @@ MAX_MONOMIALS = 50_000
 #: larger fits use instead (see docs/performance.md); ``partial_fit`` always uses the moments.
 MOMENT_FIT_ELEMENTS = 1 << 25
 
+#: Data scales (root-mean-square about the mean) outside this range run the sample-based M-steps in
+#: standard units (``u_1⁴`` of data at 1e100 would overflow, of data at 1e-100 underflow).
+SAFE_SCALES = (1e-30, 1e30)
+
 #: ``fit`` warns when the columns' spreads differ by more than this factor (see ``_warn_mixed_scales``;
 #: the ten synthetic arm skills' states differ by up to 70×).
 MIXED_SCALE_RATIO = 1000.0
@@ -274,10 +278,11 @@ class CurvedGaussianMixture(BaseMixture):
         if ratio > MIXED_SCALE_RATIO:
             warnings.warn(
                 f"The columns of X differ in spread by a factor of {ratio:.3g}: {type(self).__name__} cannot "
-                "standardise them internally (a rotation mixes the columns), and on such data the fit may stop "
-                "below a flat GaussianMixture's likelihood (measured on bent clusters with one column × 1e6: "
-                "0.22 nats per sample below). Standardise the columns first, e.g. with "
-                "sklearn.preprocessing.StandardScaler (torchcgmm.CGMR does so itself).",
+                "standardise them internally (a rotation mixes the columns), and on such data its EM can pass "
+                "through long plateaus where the default tol stops it, below a flat GaussianMixture's likelihood "
+                "(measured on bent clusters with one column × 10 to × 1e6: 0.22 nats per sample below with "
+                "tol=1e-3, 0.54 above with tol=1e-7). Standardise the columns first, e.g. with "
+                "sklearn.preprocessing.StandardScaler (torchcgmm.CGMR does so itself), or lower tol.",
                 UserWarning, stacklevel=7,  # _initialize ← _fit_runs ← _fit_predict ← fit_predict ← fit ← caller
             )
 
@@ -412,14 +417,19 @@ class CurvedGaussianMixture(BaseMixture):
             if moments:
                 self._moment_step(sums, data.shift, data.scale, empty, match_axes)
                 return
-            params = {"centers": self.centers_ - data.shift, "rotations": self.rotations_,
-                      "variances": self.variances_, "curvatures": self.curvatures_}
+            # At extreme data scales the curved updates run in standard units (see SAFE_SCALES).
+            unit = 1.0 if SAFE_SCALES[0] < data.scale < SAFE_SCALES[1] else data.scale
+            params = {"centers": (self.centers_ - data.shift) / unit, "rotations": self.rotations_,
+                      "variances": self.variances_ / unit ** 2, "curvatures": self.curvatures_ * unit}
             # Memberships are recomputed on every pass under the parameters of this E-step.
             params = full_em_m_step(
-                passes(data, self, fuzziness), None, None, params, reg_covar=self.reg_covar,
+                passes(data, self, fuzziness, unit), None, None, params, reg_covar=self.reg_covar / unit ** 2,
                 variance_update=self.variance_update, monotone=self.monotone, empty_threshold=empty,
-                match_axes=match_axes, frame_update=self.frame_update, frame_steps=self.frame_steps, frame_search=self._frame_search(),
+                match_axes=match_axes, frame_update=self.frame_update, frame_steps=self.frame_steps,
+                frame_search=self._frame_search(),
             )
+            params = {"centers": params["centers"] * unit, "rotations": params["rotations"],
+                      "variances": params["variances"] * unit ** 2, "curvatures": params["curvatures"] / unit}
             floored = counts + component_floor(counts.dtype)
             self.weights_ = floored / floored.sum()  # Eq. 4.5
             self.centers_ = params["centers"] + data.shift
@@ -494,33 +504,44 @@ class CurvedGaussianMixture(BaseMixture):
             else:
                 self._moment_step(reduce_sum(self._moment_sums(data, resp)), data.shift, data.scale, empty, match_axes)
             return
-        elif self.algorithm == "em_opt" and self.frame_update == "profile":
-            # Alg. 3's second phase with the profile frame update: fit each component to its hard
-            # partition X_k (π kept from the first phase).
-            _, hard = hard_memberships(resp, data.sample_weight)
-            params = full_em_m_step(
-                data.X_shifted, hard, data.sample_weight, params, features=data.features,
-                reg_covar=self.reg_covar, variance_update=self.variance_update, empty_threshold=empty,
-                frame_update="profile", frame_steps=self.frame_steps, frame_search=self._frame_search(),
-            )
-        elif self.algorithm == "em_opt":
-            _, hard = hard_memberships(resp, data.sample_weight)
-            params = optimization_step(
-                data.X_shifted, hard, params, features=data.features,
-                reg_covar=self.reg_covar,
-                variance_update=self.variance_update, empty_threshold=empty,
-            )
         else:
-            counts = reduce_sum(resp.sum(dim=0))
-            floored = counts + component_floor(counts.dtype)
-            self.weights_ = floored / floored.sum()  # Eq. 4.5
-            params = full_em_m_step(
-                data.X_shifted, resp, data.sample_weight, params, features=data.features,
-                reg_covar=self.reg_covar,
-                variance_update=self.variance_update, monotone=self.monotone, empty_threshold=empty,
-                match_axes=not (state.fresh_start and state.iteration == 1),
-                frame_update=self.frame_update, frame_steps=self.frame_steps, frame_search=self._frame_search(),
-            )
+            # The curved updates take moments up to u_1⁴: at extreme data scales they run in the
+            # standard units y = (x - c) / scale (an exact change of units for a curved Gaussian).
+            X_shifted, features, unit = data.X_shifted, data.features, 1.0
+            if not SAFE_SCALES[0] < data.scale < SAFE_SCALES[1]:
+                X_shifted, features = data.in_standard_units()
+                unit = data.scale
+                params = {"centers": params["centers"] / unit, "rotations": params["rotations"],
+                          "variances": params["variances"] / unit ** 2, "curvatures": params["curvatures"] * unit}
+            reg_covar = self.reg_covar / unit ** 2
+            if self.algorithm == "em_opt" and self.frame_update == "profile":
+                # Alg. 3's second phase with the profile frame update: fit each component to its hard
+                # partition X_k (π kept from the first phase).
+                _, hard = hard_memberships(resp, data.sample_weight)
+                params = full_em_m_step(
+                    X_shifted, hard, data.sample_weight, params, features=features,
+                    reg_covar=reg_covar, variance_update=self.variance_update, empty_threshold=empty,
+                    frame_update="profile", frame_steps=self.frame_steps, frame_search=self._frame_search(),
+                )
+            elif self.algorithm == "em_opt":
+                _, hard = hard_memberships(resp, data.sample_weight)
+                params = optimization_step(
+                    X_shifted, hard, params, features=features, reg_covar=reg_covar,
+                    variance_update=self.variance_update, empty_threshold=empty,
+                )
+            else:
+                counts = reduce_sum(resp.sum(dim=0))
+                floored = counts + component_floor(counts.dtype)
+                self.weights_ = floored / floored.sum()  # Eq. 4.5
+                params = full_em_m_step(
+                    X_shifted, resp, data.sample_weight, params, features=features, reg_covar=reg_covar,
+                    variance_update=self.variance_update, monotone=self.monotone, empty_threshold=empty,
+                    match_axes=not (state.fresh_start and state.iteration == 1),
+                    frame_update=self.frame_update, frame_steps=self.frame_steps, frame_search=self._frame_search(),
+                )
+            if unit != 1.0:
+                params = {"centers": params["centers"] * unit, "rotations": params["rotations"],
+                          "variances": params["variances"] * unit ** 2, "curvatures": params["curvatures"] / unit}
         self.centers_ = params["centers"] + data.shift
         self.rotations_ = params["rotations"]
         self.variances_ = params["variances"]

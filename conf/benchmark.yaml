@@ -13,6 +13,8 @@ em:
   repeats: 3               # best of; N >= large_samples uses large_repeats
   short_iterations: 2      # one iteration = (time of long - time of short) / (long - short)
   long_iterations: 7
+  small_samples: 10000     # N <= small_samples times small_long_iterations instead (a fit of a few ms)
+  small_long_iterations: 22
   large_samples: 1000000
   large_repeats: 1
 regression: {n_queries: 1000, n_components: 10, n_features: 10, repeats: 5}

@@ -35,7 +35,7 @@ from torchcgmm.evaluation import em_flops_per_iteration, seconds_per_em_iteratio
 log = logging.getLogger("benchmark")
 ROOT = Path(__file__).resolve().parent
 QUICK = {"em": {"n_samples": [10000, 50000], "n_features": [3, 10], "n_components": [6], "cgmm_max_samples": 50000,
-                "repeats": 1, "short_iterations": 1, "long_iterations": 3}, "ik": {"n_trajectories": 4, "n_steps": 60, "with_pytorch_kinematics": False},
+                "repeats": 1, "short_iterations": 1, "long_iterations": 3, "small_long_iterations": 6}, "ik": {"n_trajectories": 4, "n_steps": 60, "with_pytorch_kinematics": False},
          "online": {"sequential_samples": 500, "minibatch_samples": [20000]}, "regression": {"repeats": 2}}
 
 
@@ -80,8 +80,12 @@ def make_data(n_samples, n_features, n_components, seed):
 def em_grid(cfg, limits) -> list:
     rows = []
     grid = [(n, d, k) for n in cfg.n_samples for d in cfg.n_features for k in cfg.n_components]
+    # Warm up the thread pool and allocator, so that the first timed row is not the slowest.
+    GaussianMixture(2, random_state=0, max_iter=5).fit(make_data(20000, 3, 2, 1))
     for n, d, k in tqdm(grid, desc="EM grid"):
-        timing = dict(short=cfg.short_iterations, long=cfg.long_iterations,
+        # Small fits take a few ms: more iterations, so that their difference is far above the timer's noise.
+        long = cfg.small_long_iterations if n <= cfg.small_samples else cfg.long_iterations
+        timing = dict(short=cfg.short_iterations, long=long,
                       repeats=cfg.large_repeats if n >= cfg.large_samples else cfg.repeats)
         X = make_data(n, d, k, 0)
         row = {"n_samples": n, "n_features": d, "n_components": k,

@@ -4,6 +4,9 @@ import numpy as np
 import pytest
 import torch
 
+from torchcgmm.kernels.curved import CurvedParameters
+from torchcgmm.kernels.em import Passes
+
 from tests.conftest import TRUE_BENT
 from torchcgmm.datasets import sample_curved_mixture
 from torchcgmm.kernels import (
@@ -27,8 +30,8 @@ def _one_component(n=4000, curvature=0.5, seed=0):
 def test_algorithm_1_recovers_a_mildly_curved_gaussian():
     X = _one_component(curvature=0.3)
     params, log_likelihood, n_iter = fit_curved_gaussians(X, variance_update="diagonal")
-    assert params["curvatures"][0, 1].item() == pytest.approx(0.3, abs=0.03)
-    assert params["variances"][0, 0].item() == pytest.approx(1.0, rel=0.1)
+    assert params.curvatures[0, 1].item() == pytest.approx(0.3, abs=0.03)
+    assert params.variances[0, 0].item() == pytest.approx(1.0, rel=0.1)
     assert bool(torch.isfinite(log_likelihood).all()) and n_iter >= 1
 
 
@@ -42,7 +45,7 @@ def test_profile_objective_equals_the_refitted_expected_log_likelihood():
     # Refit a and S for this frame through the full-EM formulas, then evaluate Σ log N_c.
     from torchcgmm.kernels import curved_curvatures, curved_moments, curved_variances
 
-    frame = curved_moments(X, resp, moments, centers, rotations)
+    frame = curved_moments(Passes.of(X, resp), moments, centers, rotations)
     a = curved_curvatures(frame, torch.zeros(1, 2, dtype=torch.float64))
     s = curved_variances(frame, a, 0.0)
     exact = curved_log_prob(X, centers, rotations, s, a).sum()
@@ -58,7 +61,8 @@ def test_optimize_frames_never_lowers_the_objective():
     start = torch.tensor([[[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]]])
     centers = torch.tensor([[0.3, -0.2]], dtype=torch.float64)
     before = profile_log_likelihood(X, resp, moments, centers, start, 1e-6)
-    new_centers, new_rotations = optimize_frames(X, resp, moments, centers, start, reg_covar=1e-6, max_steps=30)
+    new_centers, new_rotations = optimize_frames(Passes.of(X, resp), moments, centers, start, reg_covar=1e-6,
+                                                 max_steps=30)
     after = profile_log_likelihood(X, resp, moments, new_centers, new_rotations, 1e-6)
     assert after.item() > before.item()
     assert abs(new_rotations[0, 0, 0].item()) == pytest.approx(1.0, abs=1e-2)  # back on the x axis
@@ -70,16 +74,14 @@ def test_empty_component_is_frozen_without_nan(frame_update):
     X = _one_component(n=200)
     resp = torch.zeros(len(X), 2, dtype=torch.float64)
     resp[:, 0] = 1.0  # component 1 holds no membership at all
-    params = {
-        "centers": torch.tensor([[0.0, 0.0], [50.0, 50.0]], dtype=torch.float64),
-        "rotations": torch.eye(2, dtype=torch.float64).expand(2, 2, 2).clone(),
-        "variances": torch.ones(2, 2, dtype=torch.float64),
-        "curvatures": torch.zeros(2, 2, dtype=torch.float64),
-    }
+    params = CurvedParameters(torch.tensor([[0.0, 0.0], [50.0, 50.0]], dtype=torch.float64),
+                              torch.eye(2, dtype=torch.float64).expand(2, 2, 2).clone(),
+                              torch.ones(2, 2, dtype=torch.float64), torch.zeros(2, 2, dtype=torch.float64))
     new = full_em_m_step(
-        X, resp, torch.ones(len(X), dtype=torch.float64), params, reg_covar=1e-6,
+        Passes.of(X, resp, torch.ones(len(X), dtype=torch.float64)), params, reg_covar=1e-6,
         frame_update=frame_update, empty_threshold=1e-6,
     )
-    for name, value in new.items():
+    assert isinstance(new, CurvedParameters)
+    for name, value, old in zip(new._fields, new, params):
         assert bool(torch.isfinite(value).all()), name
-        torch.testing.assert_close(value[1], params[name][1])
+        torch.testing.assert_close(value[1], old[1])

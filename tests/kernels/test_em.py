@@ -6,6 +6,7 @@ import torch
 from sklearn.mixture._gaussian_mixture import _estimate_gaussian_parameters
 
 from tests.conftest import random_curved_params
+from torchcgmm.kernels.em import Passes
 from torchcgmm.kernels import (
     curved_center,
     curved_curvatures,
@@ -54,7 +55,7 @@ def test_curved_moments_match_brute_force(problem):
     _, X_shifted, _, resp = problem
     centers, rotations, _, _ = random_curved_params(K=4, d=3, seed=1)
     moments = weighted_moments(X_shifted, resp)
-    frame = curved_moments(X_shifted, resp, moments, centers, rotations)
+    frame = curved_moments(Passes.of(X_shifted, resp), moments, centers, rotations)
     u = local_coordinates(X_shifted, centers, rotations)
     n = resp.sum(0)[:, None]
     torch.testing.assert_close(frame.mean, torch.einsum("nk,nkd->kd", resp, u) / n)
@@ -68,7 +69,7 @@ def test_curved_updates_match_their_definitions(problem):
     X, X_shifted, _, resp = problem
     centers, rotations, _, curvatures = random_curved_params(K=4, d=3, seed=2)
     moments = weighted_moments(X_shifted, resp)
-    frame = curved_moments(X_shifted, resp, moments, centers, rotations)
+    frame = curved_moments(Passes.of(X_shifted, resp), moments, centers, rotations)
     n = resp.sum(0)
     # Eq. 4.8: C := f⁻¹(E_r[f(x)]).
     z = curved_map(X_shifted, centers, rotations, curvatures)
@@ -92,7 +93,7 @@ def test_curvature_update_maximises_the_objective(problem):
     _, X_shifted, _, resp = problem
     centers, rotations, variances, curvatures = random_curved_params(K=4, d=3, seed=3)
     moments = weighted_moments(X_shifted, resp)
-    frame = curved_moments(X_shifted, resp, moments, centers, rotations)
+    frame = curved_moments(Passes.of(X_shifted, resp), moments, centers, rotations)
     best = curved_curvatures(frame, curvatures)
     assert bool((best[:, 0] == 0).all())
 
@@ -114,7 +115,7 @@ def test_vanishing_denominator_keeps_previous_curvature():
     rotations = torch.eye(2, dtype=torch.float64)[None]
     centers = torch.zeros(1, 2, dtype=torch.float64)
     previous = torch.tensor([[0.0, 0.7]], dtype=torch.float64)
-    frame = curved_moments(X_shifted, resp, weighted_moments(X_shifted, resp), centers, rotations)
+    frame = curved_moments(Passes.of(X_shifted, resp), weighted_moments(X_shifted, resp), centers, rotations)
     torch.testing.assert_close(curved_curvatures(frame, previous), previous)
 
 

@@ -13,7 +13,7 @@ from torchcgmm.kernels.em import Chunk, Passes, pass_moments
 from torchcgmm.kernels.frame_statistics import (
     MomentFrameStatistics,
     SampleFrameStatistics,
-    _strided_subsample,
+    strided_subsample,
     sample_frame_moments,
 )
 from torchcgmm.kernels.moments import frame_moments, raw_moment_sums, unpack_moments
@@ -90,10 +90,10 @@ def test_exact_frames_of_some_components_equal_those_of_all():
 def test_the_subsample_is_every_stride_th_row_in_memory_and_over_chunks():
     X, resp, _, _ = _bent_components(n=1000)
     passes = _passes(X, resp)
-    in_memory, _ = _strided_subsample(passes, pass_moments(passes), 300)
+    in_memory, _ = strided_subsample(passes, pass_moments(passes), 300)
     pieces = [slice(0, 333), slice(333, 700), slice(700, 1000)]
     chunked = Passes(lambda: (Chunk(X[p], resp[p]) for p in pieces), 1000)
-    over_chunks, _ = _strided_subsample(chunked, pass_moments(chunked), 300)
+    over_chunks, _ = strided_subsample(chunked, pass_moments(chunked), 300)
     (a,), (b,) = list(in_memory), list(over_chunks)
     torch.testing.assert_close(a.X_shifted, X[::4])
     torch.testing.assert_close(b.X_shifted, X[::4])

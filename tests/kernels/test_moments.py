@@ -15,7 +15,15 @@ from torchcgmm.kernels.curved_em import (
     reduced_profile,
     search_frames,
 )
-from torchcgmm.kernels.em import MAX_BEND, curved_curvatures, curved_moments, curved_variances, weighted_moments
+from torchcgmm.kernels.em import (
+    MAX_BEND,
+    CurvedMoments,
+    Passes,
+    curved_curvatures,
+    curved_moments,
+    curved_variances,
+    weighted_moments,
+)
 from torchcgmm.kernels.moments import (
     frame_moments,
     monomial_features,
@@ -79,7 +87,7 @@ def test_frame_moments_from_raw_moments_equal_the_sums_over_samples(n_features):
     resp = torch.rand(400, 4, dtype=torch.float64, generator=generator)
     centers, rotations = _random_frames(4, n_features, generator)
     raw = unpack_moments(raw_moment_sums(Y, resp), n_features)
-    expected = curved_moments(Y, resp, weighted_moments(Y, resp), centers, rotations)
+    expected = curved_moments(Passes.of(Y, resp), weighted_moments(Y, resp), centers, rotations)
     # The binomial expansion about a point |w| ≈ 3 away cancels digits: measured 1e-13 on moments of
     # order 1–600; 1e-9 bounds it on any machine's summation order.
     for value, oracle in zip(frame_moments(raw, centers, rotations), expected):
@@ -143,7 +151,7 @@ def test_moment_m_step_recovers_a_bent_cluster_and_matches_the_sample_objective(
         params = moment_m_step(sums, params, reg_covar=1e-6)
     assert abs(float(params.curvatures[0, 1])) == pytest.approx(0.6, abs=0.03)
     # The parameters are the closed forms of Eqs. 4.10 and 4.13 at the frame found, on the samples.
-    frame = curved_moments(X, resp, weighted_moments(X, resp), params.centers, params.rotations)
+    frame = curved_moments(Passes.of(X, resp), weighted_moments(X, resp), params.centers, params.rotations)
     a = curved_curvatures(frame, torch.zeros(1, 2, dtype=torch.float64))
     torch.testing.assert_close(params.curvatures, a, rtol=1e-8, atol=1e-10)
     torch.testing.assert_close(params.variances, curved_variances(frame, a, 1e-6), rtol=1e-8, atol=1e-12)
@@ -165,10 +173,7 @@ def test_moment_m_step_is_equivariant_to_the_units():
 
 
 def test_curvatures_are_bounded_and_tiny_components_stay_flat():
-    frame = type(curved_moments(torch.zeros(1, 2, dtype=torch.float64), torch.ones(1, 1, dtype=torch.float64),
-                                weighted_moments(torch.zeros(1, 2, dtype=torch.float64),
-                                                 torch.ones(1, 1, dtype=torch.float64)),
-                                torch.zeros(1, 2, dtype=torch.float64), torch.eye(2, dtype=torch.float64)[None]))
+    frame = CurvedMoments
     # E[u_1²] = 1e-8, E[u_1⁴] = 1e-15, E[u_1² u_2] = 1e-3: unbounded, a = 1e12.
     moments = frame(torch.zeros(1, 2, dtype=torch.float64), torch.diag(torch.tensor([1e-8, 1.0]))[None].double(),
                     torch.tensor([[0.0, 1e-3]], dtype=torch.float64), torch.tensor([1e-15], dtype=torch.float64))

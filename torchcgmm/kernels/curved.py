@@ -41,6 +41,11 @@ class CurvedParameters(NamedTuple):
     variances: torch.Tensor
     curvatures: torch.Tensor
 
+    def in_units(self, unit: float) -> "CurvedParameters":
+        """The same curved Gaussians for data measured in units of ``unit`` (``y = x / unit``):
+        ``C / unit``, ``R``, ``s / unit²``, ``a · unit`` (an exact change of units)."""
+        return CurvedParameters(self.centers / unit, self.rotations, self.variances / unit ** 2, self.curvatures * unit)
+
 
 def local_coordinates(X: torch.Tensor, centers: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
     """Rotated coordinates ``u_nk = R_k (x_n - C_k)`` of every sample in every component frame.

@@ -1,9 +1,10 @@
 """Curved-Gaussian estimation steps: Alg. 1 (one CGM), the full-EM M-step of Alg. 2 and the
 optimisation step of Alg. 3, batched over components.
 
-Parameters travel as a dict of tensors with leading dimension ``K``: ``centers`` (relative to the
-common shift ``c`` of the data, see :func:`~torchcgmm.kernels.em.weighted_moments`), ``rotations``
-(rows are axes), ``variances`` and ``curvatures``.
+Parameters travel as :class:`~torchcgmm.kernels.curved.CurvedParameters` with leading dimension
+``K``: ``centers`` (relative to the common shift ``c`` of the data, see
+:func:`~torchcgmm.kernels.em.weighted_moments`), ``rotations`` (rows are axes), ``variances`` and
+``curvatures``.
 
 Empty components (SPEC §3): a component whose summed membership falls below
 ``empty_threshold`` keeps its previous parameters (it is *frozen*); its weight π_k stays tiny
@@ -39,7 +40,7 @@ from .em import (
     weighted_moments,
 )
 from .linalg import continuous_rotations, sorted_eigh
-from .frame_statistics import MomentFrameStatistics, SampleFrameStatistics
+from .frame_statistics import MomentFrameStatistics, SampleFrameStatistics, strided_subsample
 from .moments import moment_covariance, unpack_moments
 
 
@@ -71,13 +72,12 @@ def profile_log_likelihood(
     -------
     torch.Tensor of shape (K,)
     """
-    frame = curved_moments(X_shifted, resp, moments, centers_shifted, rotations)
+    frame = curved_moments(Passes.of(X_shifted, resp), moments, centers_shifted, rotations)
     return profile_objective(frame, moments.counts, reg_covar)
 
 
 def optimize_frames(
-    X_shifted: torch.Tensor,
-    resp: torch.Tensor,
+    passes: Passes,
     moments: Moments,
     centers_shifted: torch.Tensor,
     rotations: torch.Tensor,
@@ -86,21 +86,21 @@ def optimize_frames(
     max_steps: int = 15,
     max_samples: int | None = 8192,
 ):
-    """Maximise :func:`profile_log_likelihood` over every component's frame (R_k, C_k).
+    """Maximise :func:`profile_log_likelihood` over every component's frame (R_k, C_k) by L-BFGS.
 
-    L-BFGS on the centre and the exponential-map coordinates of the rotation
-    (``R = R₀ exp(Ω)``, Ω skew-symmetric), all components in one objective; a component's new
-    frame is kept only if its objective on **all** the data did not decrease (a generalised-EM
-    step). The search itself runs on an evenly strided subsample of at most ``max_samples``
-    samples: a frame has only ``d(d+1)/2`` parameters per component, and the guard on the full
-    data keeps the step monotone whatever the subsample.
+    The update before :func:`search_frames` (``frame_statistics="subsample"``): L-BFGS on the
+    centre and the exponential-map coordinates of the rotation (``R = R₀ exp(Ω)``, Ω
+    skew-symmetric), all components in one objective; a component's new frame is kept only if its
+    objective on **all** the data did not decrease (a generalised-EM step). The search itself runs
+    on an evenly strided subsample of at most ``max_samples`` samples: a frame has only
+    ``d(d+1)/2`` parameters per component, and the guard on the full data keeps the step
+    monotone whatever the subsample.
 
     Parameters
     ----------
-    X_shifted : torch.Tensor of shape (N, d), or :class:`~torchcgmm.kernels.em.Passes`
-        With passes the subsample is gathered chunk by chunk and ``resp`` is None.
-    resp : torch.Tensor of shape (N, K) or None
+    passes : Passes
     moments : Moments
+        ``pass_moments(passes)``.
     centers_shifted : torch.Tensor of shape (K, d)
     rotations : torch.Tensor of shape (K, d, d)
     reg_covar : float
@@ -116,35 +116,16 @@ def optimize_frames(
     """
     n_components, n_features = centers_shifted.shape
     with torch.no_grad():
-        start = profile_log_likelihood(X_shifted, resp, moments, centers_shifted, rotations, reg_covar)
+        start = profile_objective(curved_moments(passes, moments, centers_shifted, rotations),
+                                  moments.counts, reg_covar)
     if max_steps == 0 or n_features == 1:
         return centers_shifted, rotations
-    if isinstance(X_shifted, Passes):
-        # Out of core: gather the search rows (every stride-th, at most max_samples) chunk by chunk.
-        n_total = X_shifted.n_samples
-        stride = -(-n_total // max_samples) if max_samples is not None and n_total > max_samples else 1
-        rows, memberships, offset = [], [], 0
-        for chunk in X_shifted:
-            keep = torch.arange(offset, offset + chunk.X_shifted.shape[0], device=chunk.X_shifted.device) % stride == 0
-            rows.append(chunk.X_shifted[keep])
-            memberships.append(chunk.resp[keep])
-            offset += chunk.X_shifted.shape[0]
-        search_X, search_resp = torch.cat(rows), torch.cat(memberships)
-        search_moments = moments if stride == 1 else weighted_moments(search_X, search_resp)
-    else:
-        search_X, search_resp, search_moments = X_shifted, resp, moments
-        offset, n_total = row_offset(X_shifted.shape[0], X_shifted.device)
-        if max_samples is not None and n_total > max_samples:
-            stride = -(-n_total // max_samples)
-            # Every stride-th row of the (global) data set, whichever rank holds it.
-            keep = torch.arange(offset, offset + X_shifted.shape[0], device=X_shifted.device) % stride == 0
-            search_X, search_resp = X_shifted[keep], resp[keep]
-            search_moments = weighted_moments(search_X, search_resp)
+    subsample, search_moments = strided_subsample(passes, moments, max_samples or passes.n_samples)
     collective = active()
     scale = 1.0 / max(float(search_moments.counts.sum()), 1.0)
     with torch.enable_grad():
-        generator = torch.zeros(n_components, n_features, n_features, dtype=search_X.dtype,
-                                device=search_X.device, requires_grad=True)
+        generator = torch.zeros(n_components, n_features, n_features, dtype=centers_shifted.dtype,
+                                device=centers_shifted.device, requires_grad=True)
         centers = centers_shifted.detach().clone().requires_grad_(True)
 
         def rotated():
@@ -158,8 +139,8 @@ def optimize_frames(
 
         def closure():
             optimizer.zero_grad()
-            objective = profile_log_likelihood(search_X, search_resp, search_moments, centers, rotated(), reg_covar)
-            loss = -objective.sum() * scale
+            frame = curved_moments(subsample, search_moments, centers, rotated())
+            loss = -profile_objective(frame, search_moments.counts, reg_covar).sum() * scale
             if collective is None:
                 loss.backward()
             else:  # identical loss on every rank: see Collective.sum
@@ -170,7 +151,8 @@ def optimize_frames(
         optimizer.step(closure)
     with torch.no_grad():
         new_rotations, new_centers = rotated().detach(), centers.detach()
-        end = profile_log_likelihood(X_shifted, resp, moments, new_centers, new_rotations, reg_covar)
+        end = profile_objective(curved_moments(passes, moments, new_centers, new_rotations),
+                                moments.counts, reg_covar)
         accept = torch.isfinite(end) & (end >= start)
         new_centers = torch.where(accept[:, None], new_centers, centers_shifted)
         new_rotations = torch.where(accept[:, None, None], new_rotations, rotations)
@@ -178,12 +160,9 @@ def optimize_frames(
 
 
 def full_em_m_step(
-    X_shifted: torch.Tensor,
-    resp: torch.Tensor,
-    sample_weight: torch.Tensor,
-    params: dict,
+    passes: Passes,
+    params: CurvedParameters,
     *,
-    features: torch.Tensor | None = None,
     reg_covar: float,
     variance_update: str = "diagonal",
     monotone: bool = False,
@@ -192,7 +171,7 @@ def full_em_m_step(
     frame_update: str = "profile",
     frame_steps: int = 1,
     frame_search: str = "newton",
-) -> dict:
+) -> CurvedParameters:
     """One M-step of the full EM (Alg. 2).
 
     ``frame_update="thesis"``: SPEC §3's order R_k (4.6–4.7) → C_k (4.8) → S_k (4.9–4.10) →
@@ -203,17 +182,14 @@ def full_em_m_step(
 
     Parameters
     ----------
-    X_shifted : torch.Tensor of shape (N, d), or :class:`~torchcgmm.kernels.em.Passes`
-        With passes (out-of-core fitting) every sum over samples is a pass over the chunks, and
-        ``resp``, ``sample_weight`` and ``features`` come from the chunks (pass None).
-    resp : torch.Tensor of shape (N, K)
-        Posterior or fuzzy memberships times sample weights.
-    sample_weight : torch.Tensor of shape (N,)
-        Weights of the hard partition X_k = {x_i | r_ik ≥ r_ij} (Eq. 4.6).
-    params : dict
-        Current ``centers``, ``rotations``, ``variances``, ``curvatures``.
-    features : torch.Tensor of shape (N, d + d(d+1)/2), optional
-        ``quadratic_features(X_shifted)`` for the one-GEMM moments.
+    passes : Passes
+        The data about a shift, with the memberships (times sample weights), the sample weights
+        (of the hard partition X_k = {x_i | r_ik ≥ r_ij}, Eq. 4.6) and optionally the quadratic
+        features of each chunk: ``Passes.of(X_shifted, resp, sample_weight, features)`` for
+        in-memory data (one chunk), or chunks given memberships afresh on every pass (out of
+        core). Every sum over samples is a pass over the chunks.
+    params : CurvedParameters
+        Current parameters, centres relative to the data's shift.
     reg_covar : float
     variance_update : {"diagonal", "eigen"}
     monotone : bool
@@ -238,15 +214,13 @@ def full_em_m_step(
 
     Returns
     -------
-    dict
+    CurvedParameters
         The updated parameters.
     """
-    n_components, n_features = params["centers"].shape
-    passes = X_shifted if isinstance(X_shifted, Passes) else Passes.of(X_shifted, resp, sample_weight, features)
-    resp = None if isinstance(X_shifted, Passes) else resp
+    n_components, n_features = params.centers.shape
     if frame_update == "profile":
-        statistics = SampleFrameStatistics(passes, params["centers"].dtype)
-        centers, rotations, variances = params["centers"], params["rotations"], params["variances"]
+        statistics = SampleFrameStatistics(passes, params.centers.dtype)
+        centers, rotations, variances = params.centers, params.rotations, params.variances
         if not match_axes or frame_search != "newton":
             moments = statistics.moments
         if not match_axes:
@@ -258,36 +232,33 @@ def full_em_m_step(
             variances, rotations = continuous_rotations(covariance, rotations, match=False)
             variances = variances.clamp_min(0.0) + reg_covar
         if frame_search == "newton":
-            current = CurvedParameters(centers, rotations, variances, params["curvatures"])
+            current = CurvedParameters(centers, rotations, variances, params.curvatures)
             centers, rotations, frame = search_frames(statistics, current, reg_covar=reg_covar, newton_steps=frame_steps)
             moments = statistics.moments
         else:
-            centers, rotations = optimize_frames(
-                passes if resp is None else X_shifted, resp, moments, centers, rotations, reg_covar=reg_covar,
-                max_steps=15 * frame_steps,
-            )
-            frame = curved_moments(passes, None, moments, centers, rotations)
-        curvatures = curved_curvatures(frame, params["curvatures"])
+            centers, rotations = optimize_frames(passes, moments, centers, rotations, reg_covar=reg_covar,
+                                                 max_steps=15 * frame_steps)
+            frame = curved_moments(passes, moments, centers, rotations)
+        curvatures = curved_curvatures(frame, params.curvatures)
         variances = curved_variances(frame, curvatures, reg_covar, variance_update)
-        new = {"centers": centers, "rotations": rotations, "variances": variances, "curvatures": curvatures}
+        new = CurvedParameters(centers, rotations, variances, curvatures)
         return freeze_components(moments.counts > empty_threshold, new, params)
     # Soft and hard moments from one pass over the data: one GEMM on the stacked memberships,
     # component-major (2K, N).
     soft, hard, n_points = pass_moments(passes, hard=True)
-    old_centers, old_rotations = params["centers"], params["rotations"]
-    old_curvatures = params["curvatures"]
+    old_centers, old_rotations, old_curvatures = params.centers, params.rotations, params.curvatures
 
     rotations = partition_rotations(hard, n_points, old_rotations, n_features + 1, match_axes)
-    frame = curved_moments(passes, None, soft, old_centers, rotations, need_higher=False)
+    frame = curved_moments(passes, soft, old_centers, rotations, need_higher=False)
     centers = curved_center(frame, old_centers, rotations, old_curvatures)
-    frame = curved_moments(passes, None, soft, centers, rotations)
+    frame = curved_moments(passes, soft, centers, rotations)
     if not monotone:
         variances = curved_variances(frame, old_curvatures, reg_covar, variance_update)
         curvatures = curved_curvatures(frame, old_curvatures)
     else:
         curvatures = curved_curvatures(frame, old_curvatures)
         variances = curved_variances(frame, curvatures, reg_covar, variance_update)
-        old_frame = curved_moments(passes, None, soft, old_centers, old_rotations)
+        old_frame = curved_moments(passes, soft, old_centers, old_rotations)
         kept_curvatures = curved_curvatures(old_frame, old_curvatures)
         kept_variances = curved_variances(old_frame, kept_curvatures, reg_covar, variance_update)
         q_new = expected_complete_log_likelihood(frame, soft.counts, curvatures, variances)
@@ -297,21 +268,21 @@ def full_em_m_step(
         rotations = torch.where(accept[:, None, None], rotations, old_rotations)
         curvatures = torch.where(accept[:, None], curvatures, kept_curvatures)
         variances = torch.where(accept[:, None], variances, kept_variances)
-    new = {"centers": centers, "rotations": rotations, "variances": variances, "curvatures": curvatures}
+    new = CurvedParameters(centers, rotations, variances, curvatures)
     return freeze_components(soft.counts > empty_threshold, new, params)
 
 
 def optimization_step(
     X_shifted: torch.Tensor,
     hard_resp: torch.Tensor,
-    params: dict,
+    params: CurvedParameters,
     *,
     features: torch.Tensor | None = None,
     reg_covar: float,
     variance_update: str = "diagonal",
     rotation_update: bool = True,
     empty_threshold: float = 0.0,
-) -> dict:
+) -> CurvedParameters:
     """One optimisation step of Alg. 3 (one pass of Alg. 1 on every hard partition X_k):
     C_k (3.10–3.11) → R_k (4.7) → S_k (3.17–3.18) → a_k (3.26).
 
@@ -320,7 +291,7 @@ def optimization_step(
     X_shifted : torch.Tensor of shape (N, d)
     hard_resp : torch.Tensor of shape (N, K)
         One-hot partition times sample weights.
-    params : dict
+    params : CurvedParameters
     features : torch.Tensor of shape (N, d + d(d+1)/2), optional
     reg_covar : float
     variance_update : {"diagonal", "eigen"}
@@ -330,21 +301,21 @@ def optimization_step(
 
     Returns
     -------
-    dict
+    CurvedParameters
     """
-    n_features = params["centers"].shape[1]
+    n_features = params.centers.shape[1]
     moments = weighted_moments(X_shifted, hard_resp, features)
-    old_rotations, old_curvatures = params["rotations"], params["curvatures"]
-    frame = curved_moments(X_shifted, hard_resp, moments, params["centers"], old_rotations, need_higher=False)
-    centers = curved_center(frame, params["centers"], old_rotations, old_curvatures)
+    old_rotations, old_curvatures = params.rotations, params.curvatures
+    frame = curved_moments(Passes.of(X_shifted, hard_resp), moments, params.centers, old_rotations, need_higher=False)
+    centers = curved_center(frame, params.centers, old_rotations, old_curvatures)
     rotations = old_rotations
     if rotation_update:
         n_points = reduce_sum((hard_resp > 0).sum(dim=0))
         rotations = partition_rotations(moments, n_points, old_rotations, n_features + 1)
-    frame = curved_moments(X_shifted, hard_resp, moments, centers, rotations)
+    frame = curved_moments(Passes.of(X_shifted, hard_resp), moments, centers, rotations)
     variances = curved_variances(frame, old_curvatures, reg_covar, variance_update)
     curvatures = curved_curvatures(frame, old_curvatures)
-    new = {"centers": centers, "rotations": rotations, "variances": variances, "curvatures": curvatures}
+    new = CurvedParameters(centers, rotations, variances, curvatures)
     return freeze_components(moments.counts > empty_threshold, new, params)
 
 
@@ -377,7 +348,7 @@ def fit_curved_gaussians(
 
     Returns
     -------
-    params : dict
+    params : CurvedParameters
         ``centers (K, d)``, ``rotations (K, d, d)``, ``variances (K, d)``, ``curvatures (K, d)``.
     log_likelihood : torch.Tensor of shape (K,)
         ``Σ_i w_ik log N_c(x_i | θ_k)`` at the returned parameters.
@@ -393,15 +364,10 @@ def fit_curved_gaussians(
     covariance = scatter_about(moments, means) / counts[:, None, None]
     _, rotations = sorted_eigh(covariance)
     n_components, n_features = means.shape
-    params = {
-        "centers": means,
-        "rotations": rotations,
-        "variances": torch.ones_like(means),
-        "curvatures": torch.zeros_like(means),
-    }
+    params = CurvedParameters(means, rotations, torch.ones_like(means), torch.zeros_like(means))
 
     def log_likelihood(p):
-        log_prob = curved_log_prob(X_shifted, p["centers"], p["rotations"], p["variances"], p["curvatures"])
+        log_prob = curved_log_prob(X_shifted, *p)
         return (weights * log_prob).sum(dim=0)
 
     previous = log_likelihood(params)
@@ -416,7 +382,7 @@ def fit_curved_gaussians(
             previous = current
             break
         previous = current
-    params = dict(params, centers=params["centers"] + shift)
+    params = params._replace(centers=params.centers + shift)
     return params, previous, n_iter
 
 

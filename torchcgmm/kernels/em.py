@@ -156,86 +156,39 @@ class CurvedMoments(NamedTuple):
 
 
 def curved_moments(
-    X_shifted,
-    resp,
+    passes: "Passes",
     moments: Moments,
     centers_shifted: torch.Tensor,
     rotations: torch.Tensor,
     need_higher: bool = True,
 ) -> CurvedMoments:
-    """Frame moments for the curved updates (Eqs. 4.8–4.13).
+    """Frame moments for the curved updates (Eqs. 4.8–4.13) at one frame per component.
 
     Parameters
     ----------
-    X_shifted : torch.Tensor of shape (N, d), or a :class:`Passes` over chunks (then ``resp`` is None)
-    resp : torch.Tensor of shape (N, K) or None
+    passes : Passes
+        The data (about the shift) with memberships: ``Passes.of(X_shifted, resp)`` in memory.
     moments : Moments
-        ``weighted_moments(X_shifted, resp)``.
+        ``pass_moments(passes)``.
     centers_shifted : torch.Tensor of shape (K, d)
         ``C_k - c``.
     rotations : torch.Tensor of shape (K, d, d)
     need_higher : bool
-        Compute ``E[u_1² u]`` and ``E[u_1⁴]`` (one ``(N, K)`` projection and one GEMM per pass);
+        Compute ``E[u_1² u]`` and ``E[u_1⁴]`` (one ``(K, N)`` projection and one GEMM per pass);
         when False they are returned as zeros and no pass over the data is made.
 
     Returns
     -------
     CurvedMoments
     """
-    counts = moments.counts + component_floor(moments.counts.dtype)
-    centered_first = moments.first - moments.counts[:, None] * centers_shifted
-    mean = torch.einsum("kij,kj->ki", rotations, centered_first) / counts[:, None]
-    scatter = scatter_about(moments, centers_shifted)
-    second = rotations @ scatter @ rotations.mT / counts[:, None, None]
     if not need_higher:
+        counts = (moments.counts + component_floor(moments.counts.dtype))[:, None]
+        first, second = frame_sums(moments, centers_shifted[:, None], rotations[:, None])
+        mean = first[:, 0] / counts
         zeros = torch.zeros_like(mean)
-        return CurvedMoments(mean, second, zeros, zeros[:, 0])
-    passes = X_shifted if isinstance(X_shifted, Passes) else Passes.of(X_shifted, resp)
-    total = None
-    for chunk in passes:
-        sums = curved_sums(chunk.X_shifted, chunk.resp, centers_shifted, rotations)
-        total = sums if total is None else tuple(a + b for a, b in zip(total, sums))
-    weight_first, weight_total, quartic_total = total
-    if active() is not None:
-        n_features = weight_first.shape[1]
-        packed = reduce_sum(torch.cat([weight_first, weight_total[:, None], quartic_total[:, None]], dim=1))
-        weight_first, weight_total, quartic_total = packed[:, :n_features], packed[:, n_features], packed[:, -1]
-    weighted_sum = weight_first - weight_total[:, None] * centers_shifted
-    cubic = torch.einsum("kij,kj->ki", rotations, weighted_sum) / counts[:, None]
-    quartic = quartic_total / counts
-    return CurvedMoments(mean, second, cubic, quartic)
-
-
-def curved_sums(X_shifted: torch.Tensor, resp: torch.Tensor, centers_shifted: torch.Tensor, rotations: torch.Tensor):
-    """The sums over samples behind the higher curved moments: ``Σ r u_1² x``, ``Σ r u_1²`` and ``Σ r u_1⁴``.
-
-    Parameters
-    ----------
-    X_shifted : torch.Tensor of shape (N, d)
-    resp : torch.Tensor of shape (N, K)
-    centers_shifted : torch.Tensor of shape (K, d)
-    rotations : torch.Tensor of shape (K, d, d)
-
-    Returns
-    -------
-    tuple of torch.Tensor of shapes (K, d), (K,), (K,)
-    """
-    principal = rotations[:, 0, :]
-    # Component-major (K, N): u_1 of every sample, then w = r u_1² and its moments. In place
-    # (no temporaries of that size) unless gradients flow through the frame (the profile update).
-    offsets = (principal * centers_shifted).sum(dim=1)[:, None]
-    if torch.is_grad_enabled() and (centers_shifted.requires_grad or rotations.requires_grad):
-        u1_squared = (principal @ X_shifted.T - offsets).square()
-        weights = resp.T * u1_squared
-        quartic_weights = weights * u1_squared
-    else:
-        u1_squared = (principal @ X_shifted.T).sub_(offsets).square_()
-        weights = resp.T * u1_squared
-        quartic_weights = None
-    weight_first, weight_total = weights @ X_shifted, weights.sum(dim=1)
-    if quartic_weights is None:
-        quartic_weights = weights.mul_(u1_squared)
-    return weight_first, weight_total, quartic_weights.sum(dim=1)
+        return CurvedMoments(mean, second[:, 0] / counts[..., None], zeros, zeros[:, 0])
+    frames = sample_frame_moments(passes, moments, centers_shifted[:, None], rotations[:, None])
+    return CurvedMoments(*(value[:, 0] for value in frames))
 
 
 class Chunk(NamedTuple):
@@ -477,8 +430,7 @@ def freeze_components(active: torch.Tensor, new, old):
     Parameters
     ----------
     active : torch.Tensor of shape (K,), bool
-    new, old : CurvedParameters (or any NamedTuple), or dict of str to torch.Tensor, with
-        leading dimension K
+    new, old : CurvedParameters (or any NamedTuple of tensors with leading dimension K)
 
     Returns
     -------
@@ -489,6 +441,87 @@ def freeze_components(active: torch.Tensor, new, old):
         keep = (active & finite).reshape((-1,) + (1,) * (value.dim() - 1))
         return torch.where(keep, value, previous)
 
-    if isinstance(new, dict):
-        return {name: merge(value, old[name]) for name, value in new.items()}
     return type(new)(*(merge(value, previous) for value, previous in zip(new, old)))
+
+
+#: Largest number of (frames × components, rows) products one block of a pass over the samples holds.
+BLOCK_ELEMENTS = 1 << 19
+
+
+def frame_sums(moments: Moments, centers: torch.Tensor, rotations: torch.Tensor):
+    """``Σ w u`` and ``Σ w uuᵀ`` of ``u = R(x - C)`` from weighted moments about the shift.
+
+    Parameters
+    ----------
+    moments : Moments with leading dimension (K,)
+    centers : torch.Tensor of shape (K, S, d)
+    rotations : torch.Tensor of shape (K, S, d, d)
+
+    Returns
+    -------
+    first : torch.Tensor of shape (K, S, d)
+    second : torch.Tensor of shape (K, S, d, d)
+    """
+    first = moments.first[:, None] - moments.counts[:, None, None] * centers
+    cross = moments.first[:, None, :, None] * centers[..., None, :]
+    scatter = (moments.second[:, None] - cross - cross.mT
+               + moments.counts[:, None, None, None] * centers[..., :, None] * centers[..., None, :])
+    return (rotations @ first[..., None])[..., 0], rotations @ scatter @ rotations.mT
+
+
+def data_columns(chunk) -> torch.Tensor:
+    """The chunk's (N, d) data, feature-major when its quadratic features hold it (faster ``w @ X``)."""
+    return chunk.X_shifted if chunk.features is None else chunk.features[:, :chunk.X_shifted.shape[1]]
+
+
+def sample_frame_moments(passes: Passes, moments: Moments, centers: torch.Tensor, rotations: torch.Tensor) -> CurvedMoments:
+    """Frame moments of ``S`` frames per component from one pass over the samples (Eqs. 4.8–4.13).
+
+    ``E[u]`` and ``E[uuᵀ]`` are algebra on ``moments``; ``E[u_1² u]`` and ``E[u_1⁴]`` need the
+    ``(S K, N)`` projections ``u_1`` and one GEMM per chunk. Differentiable in the frames.
+
+    Parameters
+    ----------
+    passes : Passes
+        Chunks with memberships (times sample weights).
+    moments : Moments
+        ``pass_moments(passes)``.
+    centers : torch.Tensor of shape (K, S, d)
+        ``C - c`` of each candidate frame.
+    rotations : torch.Tensor of shape (K, S, d, d)
+        Rows are the axes.
+
+    Returns
+    -------
+    CurvedMoments
+        With leading dimensions (K, S), normalised by ``n_k + 10 ε``.
+    """
+    n_components, n_frames, n_features = centers.shape
+    counts = (moments.counts + component_floor(moments.counts.dtype))[:, None]  # (K, 1)
+    first, second = frame_sums(moments, centers, rotations)
+    principal = rotations[..., 0, :].reshape(n_components * n_frames, n_features)
+    offsets = (principal * centers.reshape(-1, n_features)).sum(dim=1)[:, None]
+    differentiable = torch.is_grad_enabled() and (centers.requires_grad or rotations.requires_grad)
+    # Rows in blocks of at most BLOCK_ELEMENTS (S K, rows) numbers, to bound the memory.
+    block = max(1, BLOCK_ELEMENTS // (n_components * n_frames))
+    totals = []
+    for chunk in passes:
+        columns = data_columns(chunk)
+        for start in range(0, chunk.X_shifted.shape[0], block):
+            rows = slice(start, start + block)
+            resp = chunk.resp[rows].T[:, None, :]  # (K, 1, rows)
+            projection = principal @ chunk.X_shifted[rows].T  # component-major (S K, rows)
+            if differentiable:
+                u1_squared = (projection - offsets).square()
+                weights = (u1_squared.view(n_components, n_frames, -1) * resp).view_as(u1_squared)
+                quartic = (weights * u1_squared).sum(dim=1, keepdim=True)
+            else:
+                u1_squared = projection.sub_(offsets).square_()
+                weights = (u1_squared.view(n_components, n_frames, -1) * resp).view_as(u1_squared)
+                quartic = torch.linalg.vecdot(weights, u1_squared)[:, None]
+            totals.append(torch.cat([weights @ columns[rows], weights.sum(dim=1, keepdim=True), quartic], dim=1))
+    totals = reduce_sum(torch.stack(totals).sum(dim=0)).reshape(n_components, n_frames, n_features + 2)
+    weighted_first = totals[..., :n_features] - totals[..., n_features:n_features + 1] * centers
+    cubic = (rotations @ weighted_first[..., None])[..., 0] / counts[..., None]
+    return CurvedMoments(first / counts[..., None], second / counts[..., None, None], cubic,
+                         totals[..., -1] / counts)

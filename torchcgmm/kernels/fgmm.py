@@ -20,10 +20,32 @@ integrates to one only for a flat parabola (as in the original).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 
 from .polynomial import cubic_real_roots
+
+
+class FuzzyParameters(NamedTuple):
+    """The per-component parameters of the FGMM (all with leading dimension ``K``).
+
+    Attributes
+    ----------
+    means : (K, d)          T_k, the centre of the PCA frame
+    rotations : (K, d, d)   Q_k, rows are the axes
+    variances : (K, d)      along the arc length and across the curve (or the PCA eigenvalues)
+    coefficients : (K, d)   c_k of the parabolas y_j = c_j y_1² + b_j (column 0 unused)
+    offsets : (K, d)        b_k
+    curved : (K,) bool      whether component k uses the curve coordinates
+    """
+
+    means: torch.Tensor
+    rotations: torch.Tensor
+    variances: torch.Tensor
+    coefficients: torch.Tensor
+    offsets: torch.Tensor
+    curved: torch.Tensor
 
 
 def parabola_points(z: torch.Tensor, coefficients: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:

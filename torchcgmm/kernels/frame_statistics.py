@@ -36,7 +36,18 @@ import torch
 
 from .._distributed import local as _local
 from .._distributed import reduce_sum, row_offset
-from .em import CurvedMoments, Moments, Passes, component_floor, pass_moments, weighted_moments
+from .em import (
+    BLOCK_ELEMENTS,
+    CurvedMoments,
+    Moments,
+    Passes,
+    data_columns,
+    frame_sums,
+    pass_moments,
+    sample_frame_moments,
+    weighted_moments,
+)
+from .em import component_floor
 from .quadratic import quadratic_features, unpack_symmetric
 from .moments import RawMoments, frame_moments
 
@@ -44,90 +55,13 @@ from .moments import RawMoments, frame_moments
 #: axis-choice proposals (the chosen proposal is then checked on all samples).
 PROPOSAL_SAMPLES = 8192
 
-#: Largest number of (frames × components, rows) products one block of a pass over the samples holds.
-BLOCK_ELEMENTS = 1 << 19
-
-#: The subsample rows of in-memory data, per live data tensor (see :func:`_strided_subsample`):
+#: The subsample rows of in-memory data, per live data tensor (see :func:`strided_subsample`):
 #: ``id -> (weak reference, (first, stride, has features), rows, features)``.
 _KEPT_ROWS: dict = {}
 
 FrameEvaluator = Callable[[torch.Tensor, torch.Tensor], CurvedMoments]
 #: ``model(moved, turned) -> (moments, correction or None)``: see :func:`local_frame_moments`.
 LocalModel = Callable[[torch.Tensor, torch.Tensor], tuple]
-
-
-def _frame_sums(moments: Moments, centers: torch.Tensor, rotations: torch.Tensor):
-    """``Σ w u`` and ``Σ w uuᵀ`` of ``u = R(x - C)`` from weighted moments about the shift.
-
-    Parameters
-    ----------
-    moments : Moments with leading dimension (K,)
-    centers : torch.Tensor of shape (K, S, d)
-    rotations : torch.Tensor of shape (K, S, d, d)
-
-    Returns
-    -------
-    first : torch.Tensor of shape (K, S, d)
-    second : torch.Tensor of shape (K, S, d, d)
-    """
-    first = moments.first[:, None] - moments.counts[:, None, None] * centers
-    cross = moments.first[:, None, :, None] * centers[..., None, :]
-    scatter = (moments.second[:, None] - cross - cross.mT
-               + moments.counts[:, None, None, None] * centers[..., :, None] * centers[..., None, :])
-    return (rotations @ first[..., None])[..., 0], rotations @ scatter @ rotations.mT
-
-
-def sample_frame_moments(passes: Passes, moments: Moments, centers: torch.Tensor, rotations: torch.Tensor) -> CurvedMoments:
-    """Frame moments of ``S`` frames per component from one pass over the samples (Eqs. 4.8–4.13).
-
-    ``E[u]`` and ``E[uuᵀ]`` are algebra on ``moments``; ``E[u_1² u]`` and ``E[u_1⁴]`` need the
-    ``(S K, N)`` projections ``u_1`` and one GEMM per chunk. Differentiable in the frames.
-
-    Parameters
-    ----------
-    passes : Passes
-        Chunks with memberships (times sample weights).
-    moments : Moments
-        ``pass_moments(passes)``.
-    centers : torch.Tensor of shape (K, S, d)
-        ``C - c`` of each candidate frame.
-    rotations : torch.Tensor of shape (K, S, d, d)
-        Rows are the axes.
-
-    Returns
-    -------
-    CurvedMoments
-        With leading dimensions (K, S), normalised by ``n_k + 10 ε``.
-    """
-    n_components, n_frames, n_features = centers.shape
-    counts = (moments.counts + component_floor(moments.counts.dtype))[:, None]  # (K, 1)
-    first, second = _frame_sums(moments, centers, rotations)
-    principal = rotations[..., 0, :].reshape(n_components * n_frames, n_features)
-    offsets = (principal * centers.reshape(-1, n_features)).sum(dim=1)[:, None]
-    differentiable = torch.is_grad_enabled() and (centers.requires_grad or rotations.requires_grad)
-    # Rows in blocks of at most BLOCK_ELEMENTS (S K, rows) numbers, to bound the memory.
-    block = max(1, BLOCK_ELEMENTS // (n_components * n_frames))
-    totals = []
-    for chunk in passes:
-        columns = _columns(chunk)
-        for start in range(0, chunk.X_shifted.shape[0], block):
-            rows = slice(start, start + block)
-            resp = chunk.resp[rows].T[:, None, :]  # (K, 1, rows)
-            projection = principal @ chunk.X_shifted[rows].T  # component-major (S K, rows)
-            if differentiable:
-                u1_squared = (projection - offsets).square()
-                weights = (u1_squared.view(n_components, n_frames, -1) * resp).view_as(u1_squared)
-                quartic = (weights * u1_squared).sum(dim=1, keepdim=True)
-            else:
-                u1_squared = projection.sub_(offsets).square_()
-                weights = (u1_squared.view(n_components, n_frames, -1) * resp).view_as(u1_squared)
-                quartic = torch.linalg.vecdot(weights, u1_squared)[:, None]
-            totals.append(torch.cat([weights @ columns[rows], weights.sum(dim=1, keepdim=True), quartic], dim=1))
-    totals = reduce_sum(torch.stack(totals).sum(dim=0)).reshape(n_components, n_frames, n_features + 2)
-    weighted_first = totals[..., :n_features] - totals[..., n_features:n_features + 1] * centers
-    cubic = (rotations @ weighted_first[..., None])[..., 0] / counts[..., None]
-    return CurvedMoments(first / counts[..., None], second / counts[..., None, None], cubic,
-                         totals[..., -1] / counts)
 
 
 class LocalFrameStatistics(NamedTuple):
@@ -148,11 +82,6 @@ class LocalFrameStatistics(NamedTuple):
     linear: torch.Tensor
     cubed: torch.Tensor
     curvature: torch.Tensor
-
-
-def _columns(chunk) -> torch.Tensor:
-    """The chunk's (N, d) data, feature-major when its quadratic features hold it (faster ``w @ X``)."""
-    return chunk.X_shifted if chunk.features is None else chunk.features[:, :chunk.X_shifted.shape[1]]
 
 
 def _packed_moments(chunk, weights: torch.Tensor, rows: slice) -> torch.Tensor:
@@ -225,7 +154,7 @@ def local_frame_statistics(passes: Passes, moments: Moments | None, centers: tor
     # enough to be reused from the heap rather than mapped afresh (page faults) on every pass.
     block = max(1, BLOCK_ELEMENTS // (2 * n_components))
     for chunk in passes:
-        columns = _columns(chunk)
+        columns = data_columns(chunk)
         for start in range(0, chunk.X_shifted.shape[0], block):
             rows = slice(start, start + block)
             resp = chunk.resp[rows].T  # component-major (K, rows)
@@ -251,9 +180,9 @@ def local_frame_statistics(passes: Passes, moments: Moments | None, centers: tor
         linear_moments = stacked_total
     counts = (moments.counts + component_floor(moments.counts.dtype))[:, None, None]
     frames = (centers[:, None], rotations[:, None])
-    first, second = _frame_sums(moments, *frames)
+    first, second = frame_sums(moments, *frames)
     mean, second = first[:, 0] / counts[..., 0], second[:, 0] / counts
-    linear = _frame_sums(linear_moments, *frames)[1][:, 0] / counts
+    linear = frame_sums(linear_moments, *frames)[1][:, 0] / counts
     cubed = (rotations @ (cubed_sums[:, :n_features] - cubed_sums[:, n_features:n_features + 1] * centers)[..., None])[..., 0]
     cubed = cubed / counts[..., 0]
     cubed[:, 0] = cubed_sums[:, -1] / counts[:, 0, 0]  # E[u_1⁴], summed directly
@@ -274,7 +203,7 @@ def local_frame_statistics(passes: Passes, moments: Moments | None, centers: tor
         item = tuple(_component_moments(chunk, chunk.resp.T * u1_squared.mul_(6.0 * slope[:, None]).add_(along)))
         total = item if total is None else tuple(a + b for a, b in zip(total, item))
     sub_counts = (sub_moments.counts + component_floor(sub_moments.counts.dtype))[:, None, None]
-    curvature = _frame_sums(Moments(*(reduce_sum(value) for value in total)), *frames)[1][:, 0] / sub_counts
+    curvature = frame_sums(Moments(*(reduce_sum(value) for value in total)), *frames)[1][:, 0] / sub_counts
     return LocalFrameStatistics(mean, second, linear, cubed, curvature), moments
 
 
@@ -433,14 +362,14 @@ class SampleFrameStatistics:
         if moments is not None and self._moments is None:
             self._moments = moments
         if self._proposal_statistics is None:
-            self._proposal_statistics = _strided_subsample(self.passes, self.moments, self.proposal_samples)
+            self._proposal_statistics = strided_subsample(self.passes, self.moments, self.proposal_samples)
         return self._proposal_statistics
 
     def proposals(self, centers: torch.Tensor, rotations: torch.Tensor) -> CurvedMoments:
         return sample_frame_moments(*self._subsample(), centers, rotations)
 
 
-def _strided_subsample(passes: Passes, moments: Moments, max_samples: int) -> tuple[Passes, Moments]:
+def strided_subsample(passes: Passes, moments: Moments, max_samples: int) -> tuple[Passes, Moments]:
     """Every stride-th row of the data, at most ``max_samples``, as one chunk, and its moments.
 
     In memory the stride runs over the union of the ranks' rows (as in a distributed fit); over

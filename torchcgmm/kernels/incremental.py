@@ -30,7 +30,7 @@ from typing import NamedTuple
 
 import torch
 
-from .curved import bend, local_coordinates, unbend
+from .curved import CurvedParameters, bend, local_coordinates, unbend
 from .em import CurvedMoments, curved_space_covariance
 from .linalg import sorted_eigh
 from .memberships import memberships
@@ -83,7 +83,8 @@ def state_from_moments(counts: torch.Tensor, frame: CurvedMoments, curvatures: t
 def incremental_step(
     X: torch.Tensor,
     sample_weight: torch.Tensor,
-    params: dict,
+    weights: torch.Tensor,
+    params: CurvedParameters,
     state: IncrementalState,
     *,
     fuzziness: float | None = None,
@@ -97,8 +98,9 @@ def incremental_step(
     ----------
     X : torch.Tensor of shape (B, d)
     sample_weight : torch.Tensor of shape (B,)
-    params : dict
-        ``weights, centers, rotations, variances, curvatures``.
+    weights : torch.Tensor of shape (K,)
+        The mixture weights π.
+    params : CurvedParameters
     state : IncrementalState
     fuzziness : float or None
         Memberships ψ (Eq. 4.17) or the posterior (None).
@@ -113,26 +115,26 @@ def incremental_step(
 
     Returns
     -------
-    params : dict
+    weights : torch.Tensor of shape (K,)
+    params : CurvedParameters
         Updated parameters (rotations unchanged).
     state : IncrementalState
     """
-    centers, rotations, curvatures = params["centers"], params["rotations"], params["curvatures"]
-    variances = params["variances"]
+    centers, rotations, variances, curvatures = params
     history_mean = state.means if (centered and state.means is not None) else torch.zeros_like(centers)
     n_features = X.shape[1]
     u = local_coordinates(X, centers, rotations)  # R_k (x_b - C_k): (B, K, d)
     curved = bend(u, curvatures)  # f_k(x_b)
     log_prob = -0.5 * ((curved.square() / variances).sum(dim=-1) + variances.log().sum(dim=-1)
                        + n_features * math.log(2.0 * math.pi))
-    resp, _ = memberships(log_prob + params["weights"].log(), fuzziness, overwrite=True)
+    resp, _ = memberships(log_prob + weights.log(), fuzziness, overwrite=True)
     resp = resp * sample_weight[:, None]  # ψ (B, K)
 
     omega = state.memberships
     batch_mass = resp.sum(dim=0)  # (K,)
     total = omega + batch_mass
     safe_total = torch.where(total > 0, total, torch.ones_like(total))
-    weights = total / total.sum()  # (5.2)
+    new_weights = total / total.sum()  # (5.2)
 
     curved_mean = (resp[:, :, None] * (curved - history_mean)).sum(dim=0) / safe_total[:, None]
     local = unbend(curved_mean, curvatures)
@@ -169,17 +171,13 @@ def incremental_step(
         & torch.isfinite(new_curvatures).all(dim=1) & torch.isfinite(covariances).flatten(1).all(dim=1)
     )
     active = ((batch_mass > 0) & finite)[:, None]
-    new_params = {
-        "weights": weights,
-        "centers": torch.where(active, new_centers, centers),
-        "rotations": rotations,
-        "variances": torch.where(active, new_variances, variances),
-        "curvatures": torch.where(active, new_curvatures, curvatures),
-    }
+    new_params = CurvedParameters(torch.where(active, new_centers, centers), rotations,
+                                  torch.where(active, new_variances, variances),
+                                  torch.where(active, new_curvatures, curvatures))
     means = None if state.means is None else torch.where(active, new_means, state.means)
     new_state = IncrementalState(total, torch.where(active[:, :, None], covariances, state.covariances),
                                  numerators, denominators, means)
-    return new_params, new_state
+    return new_weights, new_params, new_state
 
 
 def gaussian_direct_update(

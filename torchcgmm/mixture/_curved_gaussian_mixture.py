@@ -12,13 +12,15 @@ from .._distributed import reduce_sum
 from ..kernels.curved import CurvedParameters, curved_log_prob, curved_map_inverse
 from ..kernels.curved_em import full_em_m_step, moment_m_step, optimization_step
 from ..kernels.em import (
+    Passes,
     component_floor,
+    curved_moments,
     freeze_components,
     gaussian_parameters,
     hard_memberships,
+    pass_moments,
     weighted_moments,
 )
-from ..kernels.em import curved_moments, pass_moments
 from ..kernels.incremental import IncrementalState, incremental_step, state_from_moments
 from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.memberships import memberships
@@ -419,21 +421,17 @@ class CurvedGaussianMixture(BaseMixture):
                 return
             # At extreme data scales the curved updates run in standard units (see SAFE_SCALES).
             unit = 1.0 if SAFE_SCALES[0] < data.scale < SAFE_SCALES[1] else data.scale
-            params = {"centers": (self.centers_ - data.shift) / unit, "rotations": self.rotations_,
-                      "variances": self.variances_ / unit ** 2, "curvatures": self.curvatures_ * unit}
+            params = self._parameters_shifted(data.shift).in_units(unit)
             # Memberships are recomputed on every pass under the parameters of this E-step.
             params = full_em_m_step(
-                passes(data, self, fuzziness, unit), None, None, params, reg_covar=self.reg_covar / unit ** 2,
+                passes(data, self, fuzziness, unit), params, reg_covar=self.reg_covar / unit ** 2,
                 variance_update=self.variance_update, monotone=self.monotone, empty_threshold=empty,
                 match_axes=match_axes, frame_update=self.frame_update, frame_steps=self.frame_steps,
                 frame_search=self._frame_search(),
             )
-            params = {"centers": params["centers"] * unit, "rotations": params["rotations"],
-                      "variances": params["variances"] * unit ** 2, "curvatures": params["curvatures"] / unit}
             floored = counts + component_floor(counts.dtype)
             self.weights_ = floored / floored.sum()  # Eq. 4.5
-            self.centers_ = params["centers"] + data.shift
-            self.rotations_, self.variances_, self.curvatures_ = params["rotations"], params["variances"], params["curvatures"]
+            self._set_parameters_shifted(params.in_units(1.0 / unit), data.shift)
 
         return log_likelihood / data.total_weight, m_step
 
@@ -449,7 +447,7 @@ class CurvedGaussianMixture(BaseMixture):
             self._set_kept_statistics(data.shift, data.scale, sums)
             return
         moments = pass_moments(sweep)
-        frame = curved_moments(sweep, None, moments, self.centers_ - data.shift, self.rotations_)
+        frame = curved_moments(sweep, moments, self.centers_ - data.shift, self.rotations_)
         self._set_kept_statistics(data.shift, data.scale, None, _standardised_frame(frame, data.scale), moments.counts)
 
     def _reference_shift(self) -> torch.Tensor:
@@ -475,12 +473,7 @@ class CurvedGaussianMixture(BaseMixture):
         return True
 
     def _m_step(self, data: FitData, resp: torch.Tensor, state: FitState) -> None:
-        params = {
-            "centers": self.centers_ - data.shift,
-            "rotations": self.rotations_,
-            "variances": self.variances_,
-            "curvatures": self.curvatures_,
-        }
+        params = self._parameters_shifted(data.shift)
         empty = EMPTY_FRACTION * data.total_weight
         phase = self._phase(state)
         if phase == "flat":
@@ -489,8 +482,7 @@ class CurvedGaussianMixture(BaseMixture):
             counts, means, covariances = gaussian_parameters(moments, torch.zeros_like(data.shift), self.reg_covar)
             first = state.fresh_start and state.iteration == 1
             variances, rotations = continuous_rotations(covariances, self.rotations_, match=not first)
-            new = {"centers": means, "rotations": rotations, "variances": variances,
-                   "curvatures": torch.zeros_like(means)}
+            new = CurvedParameters(means, rotations, variances, torch.zeros_like(means))
             params = freeze_components(moments.counts > empty, new, params)
             self.weights_ = counts / counts.sum()
         elif self.frame_update == "profile" and self._uses_moments(*data.X.shape):
@@ -511,15 +503,14 @@ class CurvedGaussianMixture(BaseMixture):
             if not SAFE_SCALES[0] < data.scale < SAFE_SCALES[1]:
                 X_shifted, features = data.in_standard_units()
                 unit = data.scale
-                params = {"centers": params["centers"] / unit, "rotations": params["rotations"],
-                          "variances": params["variances"] / unit ** 2, "curvatures": params["curvatures"] * unit}
+                params = params.in_units(unit)
             reg_covar = self.reg_covar / unit ** 2
             if self.algorithm == "em_opt" and self.frame_update == "profile":
                 # Alg. 3's second phase with the profile frame update: fit each component to its hard
                 # partition X_k (π kept from the first phase).
                 _, hard = hard_memberships(resp, data.sample_weight)
                 params = full_em_m_step(
-                    X_shifted, hard, data.sample_weight, params, features=features,
+                    Passes.of(X_shifted, hard, data.sample_weight, features), params,
                     reg_covar=reg_covar, variance_update=self.variance_update, empty_threshold=empty,
                     frame_update="profile", frame_steps=self.frame_steps, frame_search=self._frame_search(),
                 )
@@ -534,18 +525,14 @@ class CurvedGaussianMixture(BaseMixture):
                 floored = counts + component_floor(counts.dtype)
                 self.weights_ = floored / floored.sum()  # Eq. 4.5
                 params = full_em_m_step(
-                    X_shifted, resp, data.sample_weight, params, features=features, reg_covar=reg_covar,
+                    Passes.of(X_shifted, resp, data.sample_weight, features), params, reg_covar=reg_covar,
                     variance_update=self.variance_update, monotone=self.monotone, empty_threshold=empty,
                     match_axes=not (state.fresh_start and state.iteration == 1),
                     frame_update=self.frame_update, frame_steps=self.frame_steps, frame_search=self._frame_search(),
                 )
             if unit != 1.0:
-                params = {"centers": params["centers"] * unit, "rotations": params["rotations"],
-                          "variances": params["variances"] * unit ** 2, "curvatures": params["curvatures"] / unit}
-        self.centers_ = params["centers"] + data.shift
-        self.rotations_ = params["rotations"]
-        self.variances_ = params["variances"]
-        self.curvatures_ = params["curvatures"]
+                params = params.in_units(1.0 / unit)
+        self._set_parameters_shifted(params, data.shift)
 
     def _finalize(self, data: FitData, weighted_log_prob: torch.Tensor) -> None:
         resp, _ = memberships(weighted_log_prob.clone(), self._fuzziness())
@@ -555,7 +542,7 @@ class CurvedGaussianMixture(BaseMixture):
         else:
             Y = data.X_shifted / data.scale
             moments = weighted_moments(Y, resp)
-            frame = curved_moments(Y, resp, moments, (self.centers_ - data.shift) / data.scale, self.rotations_)
+            frame = curved_moments(Passes.of(Y, resp), moments, (self.centers_ - data.shift) / data.scale, self.rotations_)
             self._set_kept_statistics(data.shift, data.scale, None, frame, moments.counts)
         data.monomials = None
 
@@ -624,20 +611,18 @@ class CurvedGaussianMixture(BaseMixture):
             self.curved_means_,
         )
         standardised = self._standardised(shift, scale)
-        params = {"weights": self.weights_, "centers": standardised.centers, "rotations": standardised.rotations,
-                  "variances": standardised.variances, "curvatures": standardised.curvatures}
+        weights, params = self.weights_, standardised
         Y = (X - shift) / scale
         fuzziness = self._fuzziness()
         for start in range(0, X.shape[0], self.batch_size):
             stop = start + self.batch_size
-            params, state = incremental_step(
-                Y[start:stop], sample_weight[start:stop], params, state, fuzziness=fuzziness,
+            weights, params, state = incremental_step(
+                Y[start:stop], sample_weight[start:stop], weights, params, state, fuzziness=fuzziness,
                 reg_covar=self.reg_covar / scale ** 2, variance_update=self.variance_update,
                 centered=self.incremental_update == "centered",
             )
-        self.weights_ = params["weights"]
-        self._set_standardised(CurvedParameters(params["centers"], params["rotations"], params["variances"],
-                                                params["curvatures"]), shift, scale)
+        self.weights_ = weights
+        self._set_standardised(params, shift, scale)
         self._set_state(state)
         if hasattr(self, "moment_sums_"):  # no longer the statistics of what was absorbed
             del self.moment_sums_

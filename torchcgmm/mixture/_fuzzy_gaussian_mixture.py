@@ -9,6 +9,7 @@ import torch
 from .._validation import NONE, Interval
 from ..kernels.em import freeze_components, gaussian_parameters, weighted_moments
 from ..kernels.fgmm import (
+    FuzzyParameters,
     curve_coordinates,
     fgmm_log_prob,
     fit_parabolas,
@@ -165,13 +166,12 @@ class FuzzyGaussianMixture(BaseMixture):
             across = (resp * distance.square()).sum(dim=0) / (counts * max(d - 1, 1)) + self.reg_covar
             curve_variances = torch.cat([along[:, None], across[:, None].expand(-1, d - 1)], dim=1)
             variances = torch.where(curved[:, None], curve_variances, eigenvalues)
-        new = {"means_": means, "rotations_": rotations, "variances_": variances, "coefficients_": coefficients,
-               "offsets_": offsets, "curved_": curved}
-        old = {name: getattr(self, name) for name in new}
+        new = FuzzyParameters(means, rotations, variances, coefficients, offsets, curved)
+        old = FuzzyParameters(*(getattr(self, f"{name}_") for name in FuzzyParameters._fields))
         merged = freeze_components(moments.counts > EMPTY_FRACTION * data.total_weight, new, old)
         self.weights_ = counts / counts.sum()
-        for name, value in merged.items():
-            setattr(self, name, value)
+        for name, value in zip(merged._fields, merged):
+            setattr(self, f"{name}_", value)
 
     def _finalize(self, data: FitData, weighted_log_prob: torch.Tensor) -> None:
         resp, _ = memberships(weighted_log_prob.clone(), self._fuzziness())

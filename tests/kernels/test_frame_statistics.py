@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.kernels.test_moments import _bent, _turned_start
 from torchcgmm.datasets import chunks
 from torchcgmm.kernels.curved import CurvedParameters
 from torchcgmm.kernels.curved_em import _plane_rotations, profile_objective, reduced_profile, search_frames
@@ -124,21 +125,16 @@ def test_the_newton_search_on_samples_takes_the_step_of_the_search_on_moments():
 def test_the_search_on_samples_beyond_the_subsample_finds_the_axis_and_never_lowers_the_objective(start_angle):
     # 20,000 samples: the proposals and the second-order term come from a 8,192-row subsample, the
     # value, gradient and line search from all samples.
-    rng = np.random.default_rng(0)
-    u = rng.uniform(-1.5, 1.5, 20_000)
-    Q = torch.tensor([[math.cos(0.3), math.sin(0.3)], [-math.sin(0.3), math.cos(0.3)]], dtype=torch.float64)
-    X = torch.tensor(np.stack([u, -0.6 * u ** 2 + rng.normal(0, 0.05, u.size)], axis=1)) @ Q
-    resp = torch.ones(len(X), 1, dtype=torch.float64)
-    raw = unpack_moments(raw_moment_sums(X, resp), 2)
-    c, s = math.cos(start_angle), math.sin(start_angle)
-    params = CurvedParameters(X.mean(0, keepdim=True), torch.tensor([[[c, s], [-s, c]]], dtype=torch.float64) @ Q,
-                              torch.ones(1, 2, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64))
+    X, Q = _bent(n=20_000)
+    resp, raw, params = _turned_start(X, Q, start_angle)
     before = profile_objective(frame_moments(raw, params.centers, params.rotations), raw.counts, 1e-6)
     for _ in range(8):
         statistics = SampleFrameStatistics(_passes(X, resp), torch.float64)
         centers, rotations, frame = search_frames(statistics, params, reg_covar=1e-6)
         after = profile_objective(frame_moments(raw, centers, rotations), raw.counts, 1e-6)
-        assert bool((after >= before - 1e-9).all())
+        # The search compares on sums over samples, this check on raw moments: two summations of
+        # an objective of 6e4, whose rounding differs by ~1e-12 of it.
+        assert bool((after >= before - 1e-10 * before.abs()).all()), (after - before).tolist()
         # The returned frame moments are the exact ones.
         for a, b in zip(frame, frame_moments(raw, centers, rotations)):
             torch.testing.assert_close(a, b, rtol=1e-8, atol=1e-10)

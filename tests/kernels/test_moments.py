@@ -49,6 +49,16 @@ def _bent(n=600, curvature=0.6, angle=0.3, seed=0):
     return torch.tensor(Y @ Q + np.array([0.4, -0.2])), torch.tensor(Q)
 
 
+def _turned_start(X, Q, angle):
+    """One component's unit memberships, raw moments, and a frame turned by ``angle`` off the true axes."""
+    resp = torch.ones(len(X), 1, dtype=torch.float64)
+    raw = unpack_moments(raw_moment_sums(X, resp), 2)
+    c, s = math.cos(angle), math.sin(angle)
+    params = CurvedParameters(X.mean(0, keepdim=True), torch.tensor([[[c, s], [-s, c]]], dtype=torch.float64) @ Q,
+                              torch.ones(1, 2, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64))
+    return resp, raw, params
+
+
 @pytest.mark.parametrize("n_features", [1, 2, 3, 5])
 def test_monomial_features_are_every_monomial_of_degree_at_most_four(n_features):
     generator = torch.Generator().manual_seed(0)
@@ -123,13 +133,8 @@ def test_reduced_profile_is_the_profile_objective_at_its_closed_form_frame():
 def test_search_frames_finds_the_curved_axis_and_never_lowers_the_objective(start_angle):
     # From 0.5 rad off, or with the axes swapped (the curved axis second): back on the true axis.
     X, Q = _bent()
-    resp = torch.ones(len(X), 1, dtype=torch.float64)
-    raw = unpack_moments(raw_moment_sums(X, resp), 2)
-    c, s = math.cos(start_angle), math.sin(start_angle)
-    start = CurvedParameters(X.mean(0, keepdim=True), torch.tensor([[[c, s], [-s, c]]], dtype=torch.float64) @ Q,
-                             torch.ones(1, 2, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64))
-    before = profile_objective(frame_moments(raw, start.centers, start.rotations), raw.counts, 1e-6)
-    params = start
+    resp, raw, params = _turned_start(X, Q, start_angle)
+    before = profile_objective(frame_moments(raw, params.centers, params.rotations), raw.counts, 1e-6)
     for _ in range(8):
         centers, rotations, frame = search_frames(MomentFrameStatistics(raw), params, reg_covar=1e-6, newton_steps=3)
         after = profile_objective(frame, raw.counts, 1e-6)

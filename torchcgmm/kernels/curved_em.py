@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import torch
 
-from .._distributed import active, reduce_sum, row_offset
+from .._distributed import active, reduce_sum
 
 from .curved import CurvedParameters, curved_log_prob
 from .em import (

@@ -34,21 +34,19 @@ from typing import Callable, NamedTuple
 
 import torch
 
-from .._distributed import local as _local
 from .._distributed import reduce_sum, row_offset
 from .em import (
     BLOCK_ELEMENTS,
     CurvedMoments,
     Moments,
     Passes,
+    component_floor,
     data_columns,
     frame_sums,
     pass_moments,
     sample_frame_moments,
-    weighted_moments,
 )
-from .em import component_floor
-from .quadratic import quadratic_features, unpack_symmetric
+from .quadratic import unpack_symmetric
 from .moments import RawMoments, frame_moments
 
 #: Rows of the evenly strided subsample on which :class:`SampleFrameStatistics` evaluates the
@@ -95,7 +93,7 @@ def _packed_moments(chunk, weights: torch.Tensor, rows: slice) -> torch.Tensor:
     return torch.cat([weights.sum(dim=1, keepdim=True), weights @ chunk.features[rows]], dim=1)
 
 
-def _unpack_moments(packed: torch.Tensor, passes: Passes, n_features: int) -> Moments:
+def _unpack_moments(packed: torch.Tensor, n_features: int) -> Moments:
     """:class:`Moments` from the sums of :func:`_packed_moments`."""
     second = packed[:, 1 + n_features:]
     if second.shape[1] == n_features * n_features:
@@ -103,16 +101,6 @@ def _unpack_moments(packed: torch.Tensor, passes: Passes, n_features: int) -> Mo
     else:
         second = unpack_symmetric(second, n_features)
     return Moments(packed[:, 0], packed[:, 1:1 + n_features], second)
-
-
-def _component_moments(chunk, weights: torch.Tensor, rows: slice = slice(None)) -> Moments:
-    """:func:`weighted_moments` of component-major weights (J, n) on rows of one chunk, on this process only."""
-    with _local():
-        if chunk.features is None:
-            return weighted_moments(chunk.X_shifted[rows], weights.T)
-        n_features = chunk.X_shifted.shape[1]
-        sums = weights @ chunk.features[rows]  # feature-major features: the fast layout
-        return Moments(weights.sum(dim=1), sums[:, :n_features], unpack_symmetric(sums[:, n_features:], n_features))
 
 
 def local_frame_statistics(passes: Passes, moments: Moments | None, centers: torch.Tensor, rotations: torch.Tensor,
@@ -171,7 +159,7 @@ def local_frame_statistics(passes: Passes, moments: Moments | None, centers: tor
             sums = torch.cat([u1_cubed @ columns[rows], u1_cubed.sum(dim=1, keepdim=True),
                               torch.linalg.vecdot(u1_cubed, u1)[:, None]], dim=1)
             cubed_sums = sums if cubed_sums is None else cubed_sums + sums
-    stacked_total = _unpack_moments(reduce_sum(stacked_total), passes, n_features)
+    stacked_total = _unpack_moments(reduce_sum(stacked_total), n_features)
     cubed_sums = reduce_sum(cubed_sums)
     if moments is None:
         moments = Moments(*(value[:n_components] for value in stacked_total))
@@ -200,10 +188,11 @@ def local_frame_statistics(passes: Passes, moments: Moments | None, centers: tor
     for chunk in sub_passes:
         u1_squared = (principal @ chunk.X_shifted.T).sub_(offsets[:, None]).square_()
         along = (contraction_axes @ chunk.X_shifted.T).sub_(contraction_offsets[:, None])
-        item = tuple(_component_moments(chunk, chunk.resp.T * u1_squared.mul_(6.0 * slope[:, None]).add_(along)))
-        total = item if total is None else tuple(a + b for a, b in zip(total, item))
+        weights = chunk.resp.T * u1_squared.mul_(6.0 * slope[:, None]).add_(along)
+        item = _packed_moments(chunk, weights, slice(None))
+        total = item if total is None else total.add_(item)
     sub_counts = (sub_moments.counts + component_floor(sub_moments.counts.dtype))[:, None, None]
-    curvature = frame_sums(Moments(*(reduce_sum(value) for value in total)), *frames)[1][:, 0] / sub_counts
+    curvature = frame_sums(_unpack_moments(reduce_sum(total), n_features), *frames)[1][:, 0] / sub_counts
     return LocalFrameStatistics(mean, second, linear, cubed, curvature), moments
 
 

@@ -74,7 +74,7 @@ def test_the_local_model_has_the_objective_s_value_gradient_and_hessian():
     local, correction = model(centers[:, None], rotations[:, None])
     torch.testing.assert_close(reduced_profile(local, 1e-6).value + correction,
                                reduced_profile(statistics.exact(centers[:, None], rotations[:, None]), 1e-6).value,
-                               rtol=1e-12, atol=1e-12)
+                               rtol=1e-10, atol=1e-10)  # two summations of values of order 1–10
 
 
 def test_exact_frames_of_some_components_equal_those_of_all():
@@ -85,7 +85,8 @@ def test_exact_frames_of_some_components_equal_those_of_all():
     components = torch.tensor([0, 2])
     some = statistics.exact(moved[components], turned[components], components)
     for a, b in zip(some, full):
-        torch.testing.assert_close(a, b[components], rtol=1e-12, atol=1e-14)
+        # Fewer rows in the GEMMs may change their summation order: rounding only.
+        torch.testing.assert_close(a, b[components], rtol=1e-10, atol=1e-12)
 
 
 def test_the_subsample_is_every_stride_th_row_in_memory_and_over_chunks():

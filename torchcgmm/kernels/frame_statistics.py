@@ -4,23 +4,25 @@ The search needs, for candidate frames ``(R', C')`` of every component, the fram
 ``E[u]``, ``E[uuᵀ]``, ``E[u_1² u]`` and ``E[u_1⁴]`` of ``u = R'(x - C')`` (:class:`CurvedMoments`),
 in three roles:
 
-- ``local_model(centers, rotations)``: moments whose reduced profile objective has the exact
-  value, gradient and Hessian at the current frames; the Newton step is taken on it.
+- ``local_model(centers, rotations, reg_covar)``: a function of candidate frames giving moments
+  and a correction whose reduced profile objective has the exact value, gradient and Hessian at
+  the current frames; the Newton step is taken on it.
 - ``exact(centers, rotations, components=None)``: the exact moments at any frames (of some
   components only); the line search and the returned frame use them, so every accepted step is
   checked on the true objective.
 - ``proposals(centers, rotations)``: moments for the axis-choice candidates (frames turned by
   90°), which only propose; the chosen one is checked with ``exact``.
 
-Two sources provide them (see ``docs/concepts.md``, "Moment statistics"):
+Two sources provide them (see ``docs/concepts.md``, "Moment statistics" and "The frame search
+on samples"):
 
 - :class:`MomentFrameStatistics`: the raw moments up to order 4 (exact everywhere, no pass over
   the data; ``C(d+4, 4)`` numbers per component);
-- :class:`SampleFrameStatistics`: passes over the samples. The local model comes from moments
-  of the current frame up to order 4 that are linear or quadratic in the frame coordinates
-  (``E[u_1 uuᵀ]``, ``E[u_1² uuᵀ]`` and one contraction of the third-order tensor; two GEMMs on
-  the quadratic features), the exact moments of ``S`` candidate frames from one ``(S K, N)``
-  projection, and the proposals from an evenly strided subsample.
+- :class:`SampleFrameStatistics`: passes over the samples. The local model comes from one pass
+  (``E[u_1 uuᵀ]`` from one GEMM on the quadratic features, ``E[u_1³ u]``, ``E[u_1⁴]``) and a
+  second-order term ``6 μ E[u_1² uuᵀ] + E[(λᵀu) uuᵀ]`` on an evenly strided subsample; the exact
+  moments of ``S`` candidate frames come from one ``(S K, N)`` projection
+  (:func:`~torchcgmm.kernels.em.sample_frame_moments`), the proposals from the subsample.
 
 Every sum over samples goes through :func:`~torchcgmm._distributed.reduce_sum` (through
 :func:`~torchcgmm.kernels.em.pass_moments` and the chunk loops below), so a distributed fit

@@ -745,8 +745,7 @@ def moment_m_step(
     raw = unpack_moments(packed_sums, n_features)
     dtype = packed_sums.dtype
     reg = reg_covar / scale ** 2
-    scaled = CurvedParameters(params.centers.to(dtype) / scale, params.rotations.to(dtype),
-                              params.variances.to(dtype) / scale ** 2, params.curvatures.to(dtype) * scale)
+    scaled = CurvedParameters(*(value.to(dtype) for value in params)).in_units(scale)
     if not match_axes:
         means, covariances = moment_covariance(raw)
         variances, rotations = continuous_rotations(covariances, scaled.rotations, match=False)
@@ -759,6 +758,6 @@ def moment_m_step(
     curvatures = torch.where(curved[:, None], curvatures, torch.zeros_like(curvatures))
     variances = curved_variances(frame, curvatures, reg, variance_update)
     out = params.centers.dtype
-    new = CurvedParameters((centers * scale).to(out), rotations.to(out), (variances * scale ** 2).to(out),
-                           (curvatures / scale).to(out))
+    new = CurvedParameters(*(value.to(out) for value in CurvedParameters(centers, rotations, variances,
+                                                                         curvatures).in_units(1.0 / scale)))
     return freeze_components(raw.counts > empty_threshold, new, params)

@@ -62,6 +62,11 @@ INCREMENTAL_ROUNDS = 5
 MEMBERSHIP_TOL = 1e-3
 
 
+def _working_unit(scale: float) -> float:
+    """The unit the sample-based curved M-steps work in: 1 within :data:`SAFE_SCALES`, else the data's scale."""
+    return 1.0 if SAFE_SCALES[0] < scale < SAFE_SCALES[1] else scale
+
+
 def _standardised_frame(frame, scale: float):
     """Frame moments of ``u / scale`` from those of ``u`` (E[u], E[uuᵀ], E[u_1² u], E[u_1⁴])."""
     return type(frame)(frame.mean / scale, frame.second / scale ** 2, frame.cubic / scale ** 3,
@@ -420,7 +425,7 @@ class CurvedGaussianMixture(BaseMixture):
                 self._moment_step(sums, data.shift, data.scale, empty, match_axes)
                 return
             # At extreme data scales the curved updates run in standard units (see SAFE_SCALES).
-            unit = 1.0 if SAFE_SCALES[0] < data.scale < SAFE_SCALES[1] else data.scale
+            unit = _working_unit(data.scale)
             params = self._parameters_shifted(data.shift).in_units(unit)
             # Memberships are recomputed on every pass under the parameters of this E-step.
             params = full_em_m_step(
@@ -499,10 +504,9 @@ class CurvedGaussianMixture(BaseMixture):
         else:
             # The curved updates take moments up to u_1⁴: at extreme data scales they run in the
             # standard units y = (x - c) / scale (an exact change of units for a curved Gaussian).
-            X_shifted, features, unit = data.X_shifted, data.features, 1.0
-            if not SAFE_SCALES[0] < data.scale < SAFE_SCALES[1]:
+            X_shifted, features, unit = data.X_shifted, data.features, _working_unit(data.scale)
+            if unit != 1.0:
                 X_shifted, features = data.in_standard_units()
-                unit = data.scale
                 params = params.in_units(unit)
             reg_covar = self.reg_covar / unit ** 2
             if self.algorithm == "em_opt" and self.frame_update == "profile":

@@ -8,7 +8,7 @@
     <child link="dh_link1"/>
     <origin xyz="0.0 0 0.0" rpy="0.0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.0503" upper="3.0503" effort="1" velocity="1"/>
+    <limit lower="-3.0503" upper="3.0503" effort="80.0" velocity="1.74"/>
   </joint>
   <link name="dh_link2"/>
   <joint name="dh_j2" type="revolute">
@@ -16,7 +16,7 @@
     <child link="dh_link2"/>
     <origin xyz="0.081 0 0.0" rpy="-1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-5.3802963267948964" upper="0.7028036732051035" effort="1" velocity="1"/>
+    <limit lower="-5.3802963267948964" upper="0.7028036732051035" effort="80.0" velocity="1.328"/>
   </joint>
   <link name="dh_link3"/>
   <joint name="dh_j3" type="revolute">
@@ -24,7 +24,7 @@
     <child link="dh_link3"/>
     <origin xyz="0.0 0 0.1925" rpy="-1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.0426" upper="3.0426" effort="1" velocity="1"/>
+    <limit lower="-3.0426" upper="3.0426" effort="40.0" velocity="1.957"/>
   </joint>
   <link name="dh_link4"/>
   <joint name="dh_j4" type="revolute">
@@ -32,7 +32,7 @@
     <child link="dh_link4"/>
     <origin xyz="0.0 0 0.4" rpy="-1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="0.09769265358979329" upper="6.185492653589793" effort="1" velocity="1"/>
+    <limit lower="0.09769265358979329" upper="6.185492653589793" effort="40.0" velocity="1.957"/>
   </joint>
   <link name="dh_link5"/>
   <joint name="dh_j5" type="revolute">
@@ -40,7 +40,7 @@
     <child link="dh_link5"/>
     <origin xyz="0.0 0 0.1685" rpy="-1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.9761" upper="2.9761" effort="1" velocity="1"/>
+    <limit lower="-2.9761" upper="2.9761" effort="9.0" velocity="3.485"/>
   </joint>
   <link name="dh_link6"/>
   <joint name="dh_j6" type="revolute">
@@ -48,7 +48,7 @@
     <child link="dh_link6"/>
     <origin xyz="0.0 0 0.4" rpy="-1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="0.16549265358979293" upper="6.117692653589794" effort="1" velocity="1"/>
+    <limit lower="0.16549265358979293" upper="6.117692653589794" effort="9.0" velocity="3.485"/>
   </joint>
   <link name="dh_link7"/>
   <joint name="dh_j7" type="revolute">
@@ -56,12 +56,18 @@
     <child link="dh_link7"/>
     <origin xyz="0.0 0 0.1363" rpy="-1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-4.7124" upper="4.7124" effort="1" velocity="1"/>
+    <limit lower="-4.7124" upper="4.7124" effort="9.0" velocity="4.545"/>
   </joint>
   <link name="dh_ee"/>
   <joint name="dh_flange" type="fixed">
     <parent link="dh_link7"/>
     <child link="dh_ee"/>
     <origin xyz="0.0 0 0.13375" rpy="0.0 0 0"/>
+  </joint>
+  <link name="right_hand"/>
+  <joint name="right_hand" type="fixed">
+    <parent link="dh_ee"/>
+    <child link="right_hand"/>
+    <origin xyz="0.0 0.0 0.00075" rpy="0.0 0.0 1.396266"/>
   </joint>
 </robot>

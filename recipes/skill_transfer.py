@@ -35,7 +35,9 @@ def prepare(cfg: DictConfig) -> dict:
     """Validate the configuration and build every component (no data touched yet)."""
     from torchcgmm import CGMR, GMR, CurvedGaussianMixture, GaussianMixture
     from torchcgmm._validation import validate_parameters
+    from torchcgmm.experiments import transfer
     from torchcgmm.pipeline import DTWAligner
+    from torchcgmm.robot import DEFAULT_START, Sawyer
 
     try:
         mixture = instantiate(cfg.model)
@@ -59,6 +61,13 @@ def prepare(cfg: DictConfig) -> dict:
         ik.set_params(robot=None)
         validate_parameters(ik)
         retargeting = instantiate(cfg.robot.retargeting, offset=tuple(cfg.robot.retargeting.offset))
+        robot = Sawyer(tool_frame=OmegaConf.to_container(cfg.robot.tool_frame))
+        limits = instantiate(cfg.robot.limits, _convert_="all")
+        export = transfer.ExportSettings(limits=limits, sample_rate=float(cfg.robot.export.sample_rate),
+                                         start=DEFAULT_START if cfg.robot.export.approach_from_neutral else None,
+                                         keep_pace=bool(cfg.robot.export.keep_pace),
+                                         oversample=int(cfg.robot.export.oversample),
+                                         path_tolerance=float(cfg.robot.export.path_tolerance))
     except ConfigError:
         raise
     except (ValueError, TypeError) as exc:
@@ -76,8 +85,8 @@ def prepare(cfg: DictConfig) -> dict:
         raise ConfigError(f"data.n_batch={data.n_batch}: the batch phase needs at least 2 demos per skill.")
     if cfg.logger.kind not in ("file", "viewer", "none"):
         raise ConfigError(f"logger.kind={cfg.logger.kind!r} is unknown; use logger=rerun_file, rerun_viewer or none.")
-    return {"mixture": mixture, "regressor": regressor, "ik": ik, "retargeting": retargeting,
-            "aligner": DTWAligner(time_step=data.time_step)}
+    return {"mixture": mixture, "regressor": regressor, "ik": ik, "retargeting": retargeting, "robot": robot,
+            "export": export, "aligner": DTWAligner(time_step=data.time_step)}
 
 
 def make_logger(cfg: DictConfig, output_dir: Path):
@@ -92,7 +101,6 @@ def run(cfg: DictConfig, output_dir: Path) -> dict:
     from torchcgmm.experiments import robot as robot_experiment
     from torchcgmm.experiments import skills as skills_experiment
     from torchcgmm.experiments import transfer
-    from torchcgmm.robot import Sawyer
 
     parts = prepare(cfg)  # fails here, before any work, on a bad configuration
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -110,9 +118,9 @@ def run(cfg: DictConfig, output_dir: Path) -> dict:
     stages.update()
     stages.set_postfix_str("CGMR + IK")
     all_demos = {label: demos + [d for l, d in data.new if l == label] for label, demos in data.batch.items()}
-    ik = parts["ik"].set_params(robot=Sawyer())
+    ik = parts["ik"].set_params(robot=parts["robot"])
     reproduced = transfer.reproduce_skills(learner, parts["regressor"], ik, parts["retargeting"], all_demos, logger,
-                                           output_dir / "trajectories")
+                                           output_dir / "trajectories", parts["export"])
     stages.update()
     correct = [t == p for t, p in zip(recognition["truth"], recognition["predicted"])]
     metrics = {
@@ -125,7 +133,7 @@ def run(cfg: DictConfig, output_dir: Path) -> dict:
     }
     per_skill = metrics["skills"].values()
     metrics["mean"] = {key: float(np.mean([m[key] for m in per_skill])) for key in
-                       ("reference_hand_mm", "robot_hand_mm", "robot_elbow_mm", "ik_reached")}
+                       ("reference_hand_mm", "robot_hand_mm", "tracking_mm", "robot_elbow_mm", "ik_reached", "slowdown")}
     (output_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     if cfg.figures:
         figures = output_dir / "figures"
@@ -158,9 +166,13 @@ def main(cfg: DictConfig) -> None:
     accuracy = metrics["recognition_accuracy"]
     print(f"skills: {metrics['n_skills']}, batch demos: {metrics['n_batch_demos']}, new demos: {metrics['n_new_demos']}, "
           f"recognised: {'n/a' if accuracy is None else f'{accuracy:.1%}'}")
+    print("  skill  IK reached  tracking  vs demos: reference / robot hand  elbow     speed/limit  slow-down  "
+          "max IK step  export path error")
     for label, m in metrics["skills"].items():
-        print(f"  {label:<8} reference {m['reference_hand_mm']:6.1f} mm  robot hand {m['robot_hand_mm']:6.1f} mm  "
-              f"elbow {m['robot_elbow_mm']:6.1f} mm  IK reached {m['ik_reached']:.0%}")
+        jump = "  JUMP" if m["max_joint_step_rad"] > cfg.robot.ik.jump_threshold else ""
+        print(f"  {label:<6} {m['ik_reached']:9.0%}  {m['tracking_mm']:5.2f} mm  {m['reference_hand_mm']:12.1f} / "
+              f"{m['robot_hand_mm']:5.1f} mm  {m['robot_elbow_mm']:5.1f} mm  {m['export_max_speed_ratio']:10.2f}  "
+              f"{m['slowdown']:8.2f}x  {m['max_joint_step_rad']:8.3f} rad{jump}  {m['export_path_error_mm']:8.3f} mm")
     print(f"outputs: {output_dir} (skill_transfer.rrd, metrics.json, figures/, library/, trajectories/)")
 
 

@@ -7,8 +7,10 @@ import importlib.util
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 hydra = pytest.importorskip("hydra")
@@ -81,6 +83,7 @@ def test_bad_configs_fail_before_any_work(tmp_path, overrides, message):
 def test_tiny_run_leaves_every_output_and_logs_every_stage(tmp_path):
     from torchcgmm.pipeline import LifelongSkillLearner
     from torchcgmm.robot import JointTrajectory
+    from torchcgmm.robot._sawyer import NEUTRAL_ROBOT
     from torchcgmm.viz import read_rrd_entities
 
     metrics = _recipe().run(_compose(TINY), tmp_path)
@@ -88,12 +91,26 @@ def test_tiny_run_leaves_every_output_and_logs_every_stage(tmp_path):
     assert metrics["recognition_accuracy"] == 1.0
     for entry in metrics["skills"].values():
         assert entry["ik_reached"] > 0.95 and entry["robot_hand_mm"] < 60
+        # What a Sawyer can execute: the URDF speeds, 2 rad/s², small steps, on the reference.
+        assert entry["export_max_speed_ratio"] <= 1.01 and entry["export_max_acceleration_rad_s2"] <= 2.02
+        assert entry["export_max_step_rad"] <= 0.2 and entry["export_path_error_mm"] <= 1.0
+        assert entry["export_min_limit_margin_rad"] > 0 and entry["slowdown"] >= 1.0 - 1e-9
     assert json.loads((tmp_path / "metrics.json").read_text())["skills"].keys() == {"CI", "PP"}
     for name in ("recognition_scores.png", "hand_paths.png", "ik_errors.png"):
         assert (tmp_path / "figures" / name).is_file()
     learner = LifelongSkillLearner.load(tmp_path / "library")
-    trajectory = JointTrajectory.load(tmp_path / "trajectories" / "CI.json")
-    assert len(trajectory.times) == metrics["skills"]["CI"]["n_steps"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # within the real robot's limits: no warning on load
+        trajectory = JointTrajectory.load(tmp_path / "trajectories" / "CI.json")
+    trajectory.validate()
+    assert trajectory.velocities is not None and trajectory.accelerations is not None
+    # The approach from the neutral pose, then the whole demonstration, at 100 points per second.
+    np.testing.assert_allclose(trajectory.positions[0], NEUTRAL_ROBOT, atol=1e-12)
+    on_path = np.isfinite(trajectory.demonstration_times)
+    assert on_path[-1] and not on_path[0]
+    assert trajectory.demonstration_times[on_path][-1] == pytest.approx(learner.skills_["CI"][0].time_[-1])
+    gaps = np.diff(trajectory.times)
+    assert np.median(gaps) == pytest.approx(0.01) and gaps.max() <= 0.015 + 1e-9
 
     counts = read_rrd_entities(tmp_path / "skill_transfer.rrd")
     for skill in ("CI", "PP"):

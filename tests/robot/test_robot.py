@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import warnings
 
@@ -55,6 +56,12 @@ def robot():
     return Sawyer()
 
 
+@pytest.fixture(scope="module")
+def flange():
+    """The model with the DH flange of Table 8.1 as its end-effector frame."""
+    return Sawyer(tool_frame=((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+
+
 def random_configurations(robot, n, seed=0, spread=1.0):
     generator = torch.Generator().manual_seed(seed)
     q = robot.neutral + spread * (torch.rand(n, 7, generator=generator, dtype=robot.dtype) - 0.5) * 2
@@ -76,17 +83,17 @@ def test_shipped_urdf_is_the_generated_one():
 
 @pytest.mark.parametrize("q", [np.zeros(7), np.array([0.3, -1.0, 0.5, 2.2, -0.7, 3.0, 1.1]),
                                np.array([-2.0, -2.5, 1.5, 1.0, 2.0, 1.0, -3.0])])
-def test_fk_matches_an_independent_dh_product(robot, q):
-    T_ee, p_elbow = robot.fk(torch.as_tensor(q))
+def test_fk_matches_an_independent_dh_product(flange, q):
+    T_ee, p_elbow = flange.fk(torch.as_tensor(q))
     frames = dh_reference(q)
     np.testing.assert_allclose(T_ee.numpy(), frames[7], atol=1e-7)  # pytorch-kinematics: ~5e-9
     np.testing.assert_allclose(p_elbow.numpy(), frames[3][:3, 3], atol=1e-7)
 
 
-def test_known_configuration_by_hand(robot):
+def test_known_configuration_by_hand(flange):
     # All DH angles zero: each Rx(-π/2) makes z_{i+1} = y_i and y_{i+1} = -z_i, so the z axes run
     # Z, Y, -Z, -Y, Z, Y, -Z and d_{i+1} is laid along z_i; a_1 = 0.081 lies along X.
-    T_ee, p_elbow = robot.fk(torch.zeros(7, dtype=torch.float64))
+    T_ee, p_elbow = flange.fk(torch.zeros(7, dtype=torch.float64))
     np.testing.assert_allclose(p_elbow.numpy(), [0.081, 0.1925, -0.4], atol=1e-7)
     np.testing.assert_allclose(T_ee[:3, 3].numpy(), [0.081, 0.1925 - 0.1685 + 0.1363, -0.4 + 0.4 - 0.13375],
                                atol=1e-7)
@@ -350,6 +357,10 @@ def test_ik_bad_inputs(robot):
         NullSpaceIK(robot, null_damping=0.0).solve(*good)
     with pytest.raises(ValueError, match="The 'robot' parameter of NullSpaceIK must be None or an instance of"):
         NullSpaceIK("sawyer").solve(*good)
+    with pytest.raises(ValueError, match=r"The 'limit_margin' parameter of NullSpaceIK must be a float in the range \[0(\.0)?, 0\.5\]"):
+        NullSpaceIK(robot, limit_margin=-0.1).solve(*good)
+    with pytest.raises(ValueError, match="The 'jump_threshold' parameter of NullSpaceIK must be a float in the range"):
+        NullSpaceIK(robot, jump_threshold=0.0).solve(*good)
 
 
 # ---------------------------------------------------------------------------- retargeting and export
@@ -384,16 +395,19 @@ def test_joint_trajectory_round_trip(tmp_path, suffix, robot):
     assert trajectory.joint_names == JOINT_NAMES
     assert np.all(trajectory.positions >= np.array(ROBOT_LOWER)) and np.all(trajectory.positions <= np.array(ROBOT_UPPER))
     path = trajectory.save(tmp_path / f"trajectory{suffix}")
-    loaded = JointTrajectory.load(path)
+    # Timed as demonstrated (60 Hz), the path is faster than the real robot: it loads, with a warning.
+    with pytest.warns(UserWarning, match=r"outside the real robot's limits .* right_j\d speed \(finite difference\)"):
+        loaded = JointTrajectory.load(path)
     np.testing.assert_array_equal(loaded.positions, trajectory.positions)
-    np.testing.assert_array_equal(loaded.times, trajectory.times)
+    # time_from_start is a ROS Duration in the .json: nanosecond resolution.
+    np.testing.assert_allclose(loaded.times, trajectory.times, rtol=0, atol=1e-9 if suffix == ".json" else 0)
     np.testing.assert_allclose(loaded.to_dh(), q_dh.numpy(), atol=1e-12)
 
 
 def test_joint_trajectory_bad_files(tmp_path, robot):
     with pytest.raises(ValueError, match="strictly increasing"):
         JointTrajectory.from_dh(robot.neutral.expand(3, 7), [0.0, 0.0, 1.0])
-    with pytest.raises(ValueError, match="outside the robot's limits"):
+    with pytest.raises(ValueError, match=r"Point 0 \(t = 0.000 s\): right_j0 = 5.0000 rad is outside the limits"):
         JointTrajectory(np.arange(2.0), np.full((2, 7), 5.0)).validate()
     with pytest.raises(ValueError, match=r"positions must have shape \(T, 7\)"):
         JointTrajectory(np.arange(2.0), np.zeros((2, 6))).validate()
@@ -430,3 +444,217 @@ def test_restarts_reach_targets_the_warm_start_misses(robot):
     # Targets reached without a restart keep their solution.
     kept = single.converged[:, 0]
     assert torch.equal(restarted.q[kept], single.q[kept])
+
+
+# ---------------------------------------------------------------------------- the real robot
+#: The kinematic joints of Rethink Robotics' sawyer_description/urdf/sawyer_base.urdf.xacro (origin
+#: xyz, rpy of right_j0 … right_j6 and of the fixed right_hand joint): test data for the tool frame.
+RETHINK_JOINTS = (
+    ((0, 0, 0.08), (0, 0, 0)),
+    ((0.081, 0.05, 0.237), (-1.57079632679, 1.57079632679, 0)),
+    ((0, -0.14, 0.1425), (1.57079632679, 0, 0)),
+    ((0, -0.042, 0.26), (-1.57079632679, 0, 0)),
+    ((0, -0.125, -0.1265), (1.57079632679, 0, 0)),
+    ((0, 0.031, 0.275), (-1.57079632679, 0, 0)),
+    ((0, -0.11, 0.1053), (-1.57079632679, -0.17453, 3.1416)),
+)
+RETHINK_HAND = ((0, 0, 0.0245), (0, 0, 1.570796))
+
+
+def rethink_right_hand(q_robot):
+    """The real robot's right_hand pose (base frame) by an independent product of URDF transforms."""
+    from scipy.spatial.transform import Rotation
+
+    def transform(xyz, rpy, angle=0.0):
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("xyz", rpy).as_matrix() @ Rotation.from_euler("z", angle).as_matrix()
+        T[:3, 3] = xyz
+        return T
+
+    T = np.eye(4)
+    for (xyz, rpy), angle in zip(RETHINK_JOINTS, q_robot):
+        T = T @ transform(xyz, rpy, angle)
+    return T @ transform(*RETHINK_HAND)
+
+
+def test_default_tool_frame_is_the_real_right_hand(robot):
+    from torchcgmm.robot import RIGHT_HAND
+
+    rng = np.random.default_rng(0)
+    q_robot = rng.uniform(ROBOT_LOWER, ROBOT_UPPER, size=(50, 7))
+    T_model = robot.fk(torch.as_tensor(robot_to_dh(q_robot)))[0].numpy()
+    for q, T in zip(q_robot, T_model):
+        real = rethink_right_hand(q)
+        real[2, 3] -= 0.317  # the DH base sits at joint 2's height (0.08 + 0.237 m)
+        np.testing.assert_allclose(T[:3, 3], real[:3, 3], atol=1e-5)  # metres
+        np.testing.assert_allclose(T[:3, :3], real[:3, :3], atol=1e-4)
+    # The DH flange alone is 80° off about its axis.
+    flange = Sawyer(tool_frame=((0, 0, 0), (0, 0, 0))).fk(torch.as_tensor(robot_to_dh(q_robot[:1])))[0][0].numpy()
+    angle = math.degrees(math.acos(np.clip((np.trace(flange[:3, :3].T @ T_model[0, :3, :3]) - 1) / 2, -1, 1)))
+    assert angle == pytest.approx(80.0, abs=0.01) and RIGHT_HAND[1][2] == pytest.approx(math.radians(80.0), abs=1e-5)
+
+
+def test_generated_urdf_carries_the_real_limits():
+    import xml.etree.ElementTree as ElementTree
+
+    from torchcgmm.robot import EFFORT_LIMITS, VELOCITY_LIMITS
+
+    root = ElementTree.fromstring(URDF_PATH.read_text())
+    limits = [joint.find("limit") for joint in root.iter("joint") if joint.get("type") == "revolute"]
+    assert [float(limit.get("velocity")) for limit in limits] == list(VELOCITY_LIMITS)
+    assert [float(limit.get("effort")) for limit in limits] == list(EFFORT_LIMITS)
+    assert root.find("link[@name='right_hand']") is not None
+
+
+def test_bad_tool_frame_is_refused():
+    with pytest.raises(ValueError, match=r"tool_frame must be \(xyz, rpy\)"):
+        Sawyer(tool_frame=(0.0, 0.0, 0.1))
+    with pytest.raises(ValueError, match="3 finite numbers"):
+        Sawyer(tool_frame=((0.0, 0.0, float("nan")), (0.0, 0.0, 0.0)))
+
+
+# ---------------------------------------------------------------------------- continuity
+def test_continuous_path_stays_on_one_branch_and_avoids_misses():
+    from torchcgmm.robot import continuous_path
+
+    T = 10
+    smooth = torch.linspace(0, 0.5, T, dtype=torch.float64)[:, None].expand(T, 7)
+    jumping = smooth.clone()
+    jumping[5:] += 1.0  # one jump of 1 rad
+    candidates = torch.stack([jumping, smooth + 0.3], dim=1)[None]  # (1, T, 2, 7)
+    cost = torch.zeros(1, T, 2, dtype=torch.float64)
+    start = torch.zeros(1, 7, dtype=torch.float64)
+    # The jumping track starts closer, but the jump costs more than the longer approach.
+    assert continuous_path(cost, candidates, start, 0.2).tolist() == [[1] * T]
+    # A miss on the smooth track at one step is worth a switch there and back only if it costs more.
+    cost[0, 2, 1] = 1e3
+    assert continuous_path(cost, candidates, start, 0.2)[0, 2] == 1
+    cost[0, 2, 1] = 0.0
+    cost[0, :, 1] = 1e6  # the smooth track misses everywhere
+    assert continuous_path(cost, candidates, start, 0.2).tolist() == [[0] * T]
+
+
+def test_a_jump_that_remains_is_reported(robot):
+    from torchcgmm.robot import DiscontinuousMotionWarning
+
+    q = robot.neutral.expand(4, 7).clone()
+    q[1::2, 0] += 1.5  # targets alternate between two poses 1.5 rad apart on joint 1
+    targets = targets_of(robot, q[None])
+    with pytest.warns(DiscontinuousMotionWarning, match=r"The joint path jumps: 3 steps change a joint by more than "
+                                                         r"0.2 rad \(largest 1.5"):
+        result = NullSpaceIK(robot, restarts=2).solve(*targets)
+    assert float(result.max_joint_step[0]) == pytest.approx(1.5, abs=0.05)  # joint 1, the others follow the elbow
+
+
+def test_solutions_keep_the_limit_margin(robot):
+    # Targets of configurations pressed against joint limits: the solutions stay `limit_margin` inside.
+    q = robot.neutral.expand(5, 7).clone()
+    q[:, 2] = robot.lower[2] + torch.linspace(0.0, 0.02, 5, dtype=robot.dtype)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnreachableTargetWarning)
+        result = NullSpaceIK(robot, limit_margin=0.05, restarts=0).solve(*targets_of(robot, q[None]))
+    margin = torch.minimum(result.q - robot.lower, robot.upper - result.q)
+    assert float(margin.min()) >= 0.05 - 1e-12
+
+
+def test_refine_adds_points_where_the_spline_leaves_the_targets(robot):
+    times = np.linspace(0.0, 1.0, 6)
+    dense = np.linspace(0.0, 1.0, 201)
+    q_dense = smooth_trajectories(robot, B=1, T=201)[0]
+
+    def targets_at(at):
+        index = torch.as_tensor(np.rint(np.asarray(at) * 200).astype(int))
+        return tuple(t[index] for t in targets_of(robot, q_dense))
+
+    ik = NullSpaceIK(robot)
+    coarse = q_dense[::40]
+    refined_q, refined_times = ik.refine(coarse, times, targets_at, tolerance=1e-4, max_rounds=6)
+    assert len(refined_times) > len(times) and np.all(np.diff(refined_times) > 0)
+    from scipy.interpolate import CubicSpline
+
+    spline = torch.as_tensor(CubicSpline(refined_times, refined_q.numpy())(dense[::5]))
+    hand = robot.fk(spline)[0][:, :3, 3]
+    assert float((hand - targets_of(robot, q_dense[::5])[0]).norm(dim=-1).max()) < 2e-4
+
+
+# ---------------------------------------------------------------------------- retiming and export
+def test_retimed_path_keeps_the_limits_the_path_and_the_pace(robot):
+    from scipy.interpolate import CubicSpline
+
+    from torchcgmm.robot import JointLimits, finite_difference_accelerations, retime_path
+
+    q = dh_to_robot(smooth_trajectories(robot, B=1, T=61)[0].numpy())
+    times = np.linspace(0.0, 0.5, 61)  # a fast demonstration: 0.4 rad amplitude in half a second
+    limits = JointLimits()
+    segment = retime_path(q, times, limits, sample_rate=100.0)
+    assert np.all(np.abs(segment.velocities) <= np.asarray(limits.velocity) * 1.006)
+    assert np.all(np.abs(finite_difference_accelerations(segment.times, segment.positions)) <= 2.0 * 1.006)
+    np.testing.assert_allclose(segment.velocities[[0, -1]], 0.0, atol=1e-9)  # from rest to rest
+    # On the geometric path: the spline through the points at the demonstration time of each sample.
+    np.testing.assert_allclose(segment.positions, CubicSpline(times, q)(segment.path_times), atol=1e-6)
+    assert segment.times[-1] > times[-1]  # slowed down by the limits
+    # A slow demonstration keeps its pace (never faster than demonstrated) apart from the rests.
+    slow = retime_path(q, times * 40.0, limits)
+    assert slow.times[-1] >= 20.0 - 1e-9 and slow.times[-1] < 20.0 * 1.1
+    assert np.all(np.diff(slow.path_times) <= np.diff(slow.times) * (1 + 1e-6))
+
+
+def test_timed_trajectory_is_executable_and_round_trips(tmp_path, robot):
+    from torchcgmm.robot import JointLimits
+
+    q_dh = smooth_trajectories(robot, B=1, T=61)[0]
+    trajectory = JointTrajectory.timed(q_dh, np.linspace(0.0, 1.0, 61), JointLimits(acceleration=1.5))
+    trajectory.validate(JointLimits(acceleration=1.5))
+    assert trajectory.approach_duration > 0 and trajectory.slowdown > 1.0
+    for suffix in (".json", ".csv"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            loaded = JointTrajectory.load(trajectory.save(tmp_path / f"timed{suffix}"))
+        np.testing.assert_allclose(loaded.velocities, trajectory.velocities)
+        np.testing.assert_allclose(loaded.accelerations, trajectory.accelerations)
+    np.testing.assert_array_equal(loaded.positions, trajectory.positions)
+    content = json.loads((tmp_path / "timed.json").read_text())
+    point = content["points"][1]
+    assert set(point) == {"positions", "velocities", "accelerations", "time_from_start"}
+    assert point["time_from_start"] == {"sec": 0, "nanosec": 10_000_000}
+    assert JointTrajectory.load(tmp_path / "timed.json").demonstration_times[-1] == pytest.approx(1.0)
+
+
+def test_trajectory_files_of_earlier_versions_still_load(tmp_path):
+    # Positions only, time_from_start in seconds (as written before the retiming).
+    points = [{"positions": [0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161], "time_from_start": t} for t in (0.0, 1.0)]
+    (tmp_path / "old.json").write_text(json.dumps({"joint_names": list(JOINT_NAMES), "points": points}))
+    loaded = JointTrajectory.load(tmp_path / "old.json")
+    assert loaded.velocities is None and loaded.times.tolist() == [0.0, 1.0]
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda t: t.positions.__setitem__((5, 3), t.positions[4, 3] + 0.3),
+     r"Point 5 \(t = 0.050 s\): right_j3 step 0.3\d* rad exceeds its limit 0.2 rad"),
+    (lambda t: t.velocities.__setitem__((7, 1), 2.0),
+     r"Point 7 \(t = 0.070 s\): right_j1 speed 2 rad/s exceeds its limit 1.328 rad/s"),
+    (lambda t: t.accelerations.__setitem__((9, 6), -3.0),
+     r"Point 9 \(t = 0.090 s\): right_j6 acceleration 3 rad/s² exceeds its limit 2 rad/s²"),
+])
+def test_validate_names_the_point_the_joint_and_the_limit(change, message):
+    times = np.arange(20) * 0.01
+    positions = np.tile(np.array([0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161]), (20, 1))
+    trajectory = JointTrajectory(times, positions, JOINT_NAMES, np.zeros((20, 7)), np.zeros((20, 7)))
+    trajectory.validate()
+    change(trajectory)
+    with pytest.raises(ValueError, match=message):
+        trajectory.validate()
+    trajectory.validate(limits=None)  # the layout and the position limits still hold
+
+
+def test_bad_joint_limits_are_refused():
+    from torchcgmm.robot import JointLimits
+
+    with pytest.raises(ValueError, match="JointLimits.velocity must be positive for every joint"):
+        JointLimits(velocity=(1.0, 1.0, 1.0, 0.0, 1.0, 1.0, 1.0))
+    with pytest.raises(ValueError, match="JointLimits.acceleration must be finite"):
+        JointLimits(acceleration=float("nan"))
+    with pytest.raises(ValueError, match="JointLimits.lower must be below"):
+        JointLimits(lower=(4.0,) * 7)
+    with pytest.raises(ValueError, match="JointLimits.max_step must be a positive"):
+        JointLimits(max_step=0.0)

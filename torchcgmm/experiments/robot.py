@@ -98,13 +98,15 @@ def single_state_convergence(states: np.ndarray, n_iter: int = 100, step_size: f
 def ik_benchmark(n_trajectories: int = 10, n_steps: int = 200, random_state: int = 0, with_pk: bool = True) -> dict:
     """Batched IK against a per-pose loop of the same solver and against pytorch-kinematics'
     PseudoInverseIK per pose, on trajectories made by FK of smooth random joint paths."""
-    robot = Sawyer()
+    # The flange frame, so that pytorch-kinematics' solver on the same chain gets the same targets.
+    robot = Sawyer(tool_frame=((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
     generator = torch.Generator().manual_seed(random_state)
     t = torch.linspace(0, 1, n_steps, dtype=robot.dtype)
     amplitude = 0.4 * torch.rand(n_trajectories, 1, 7, generator=generator, dtype=robot.dtype)
     phase = 2 * np.pi * torch.rand(n_trajectories, 1, 7, generator=generator, dtype=robot.dtype)
     q_true = robot.neutral + amplitude * torch.sin(2 * np.pi * t[None, :, None] + phase)
-    q_true = torch.minimum(torch.maximum(q_true, robot.lower), robot.upper)
+    margin = NullSpaceIK().limit_margin  # targets the solver may reach
+    q_true = torch.minimum(torch.maximum(q_true, robot.lower + margin), robot.upper - margin)
     T_ee, p_elbow = robot.fk(q_true)
     position, quaternion = T_ee[..., :3, 3], rotation_to_quaternion(T_ee[..., :3, :3])
     q0 = q_true[:, 0]

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning
 
@@ -20,7 +21,19 @@ from ..datasets import SKILLS, lasa_names, lasa_recording, skill_recording
 from ..metrics import root_mean_squared_norm_error
 from ..perception import ViveConfig, demonstrations, read_recording, write_recording
 from ..pipeline import DTWAligner, LifelongSkillLearner
-from ..robot import JointTrajectory, NullSpaceIK, Retargeting, Sawyer, UnreachableTargetWarning
+from ..robot import (
+    DEFAULT_START,
+    DiscontinuousMotionWarning,
+    IKResult,
+    JointLimits,
+    JointTrajectory,
+    NullSpaceIK,
+    Retargeting,
+    Sawyer,
+    UnreachableTargetWarning,
+    finite_difference_accelerations,
+    robot_to_dh,
+)
 
 log = logging.getLogger(__name__)
 
@@ -108,46 +121,129 @@ def learn(data: SkillData, mixture, aligner: DTWAligner, logger=None) -> tuple[L
     return learner, {"skills": skills, "scores": scores, "truth": truth, "predicted": predicted}
 
 
+@dataclass
+class ExportSettings:
+    """How :func:`reproduce_skills` turns IK solutions into controller trajectories.
+
+    Attributes
+    ----------
+    limits : JointLimits
+        What the exported trajectories must respect (default: the real robot's).
+    sample_rate : float
+        Points per second of the export.
+    start : sequence of 7 floats or None
+        Robot-convention configuration of the approach segment's start (default Intera's neutral
+        pose); ``None``: no approach.
+    keep_pace : bool
+        Never faster than demonstrated.
+    oversample : int
+        IK points per demonstration step.
+    path_tolerance : float
+        Between the IK points, the hand on the joint spline the retiming follows stays within this
+        distance (m) of the reference (:meth:`NullSpaceIK.refine` adds IK points where it does not).
+    """
+
+    limits: JointLimits = field(default_factory=JointLimits)
+    sample_rate: float = 100.0
+    start: tuple | None = DEFAULT_START
+    keep_pace: bool = True
+    oversample: int = 1
+    path_tolerance: float = 5e-5
+
+
+def _reference_states(regressor, times: np.ndarray) -> np.ndarray:
+    """The regressed arm states ``(N, 10)`` at demonstration times ``(N,)``, unit quaternions."""
+    states = np.asarray(regressor.predict(np.asarray(times, dtype=float)[:, None]), dtype=float)
+    states[:, 3:7] /= np.linalg.norm(states[:, 3:7], axis=1, keepdims=True)
+    return states
+
+
+def _path_error(robot: Sawyer, trajectory: JointTrajectory, reference) -> float:
+    """Largest distance (m) of the exported hand path from the reference at the same demonstration
+    time; ``reference`` maps demonstration times ``(N,)`` to hand targets ``(N, 3)``. The approach
+    segment is not compared."""
+    on_path = np.isfinite(trajectory.demonstration_times)
+    q = torch.as_tensor(robot_to_dh(trajectory.positions[on_path]), dtype=robot.dtype, device=robot.device)
+    hand = robot.fk(q)[0][:, :3, 3].cpu().numpy()
+    return float(np.linalg.norm(hand - reference(trajectory.demonstration_times[on_path]), axis=1).max())
+
+
 def reproduce_skills(learner: LifelongSkillLearner, regressor, ik: NullSpaceIK, retargeting: Retargeting,
-                     all_demos: dict, logger=None, trajectory_dir: Path | None = None) -> dict:
-    """For every skill: CGMR reference from the (incrementally updated) model, IK on the Sawyer, joint
-    trajectory export, and the end-to-end errors (√Eq. 8.1) against all the skill's demos."""
+                     all_demos: dict, logger=None, trajectory_dir: Path | None = None,
+                     export: ExportSettings | None = None) -> dict:
+    """For every skill: CGMR reference from the (incrementally updated) model, IK on the Sawyer, a
+    joint trajectory retimed within the robot's limits (:meth:`JointTrajectory.timed`), and the
+    errors (√Eq. 8.1) against the reference and all the skill's demos."""
+    export = ExportSettings() if export is None else export
     robot = ik.robot if ik.robot is not None else Sawyer()
+    velocity_limits = np.asarray(export.limits.velocity)
     results = {}
     for label, (aligner, model) in learner.skills_.items():
         times = aligner.time_[:, None]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             fitted = clone(regressor).set_params(mixture=model, prefit=True, standardize=False).fit(None)
-        states = np.asarray(fitted.predict(times), dtype=float)
-        states[:, 3:7] /= np.linalg.norm(states[:, 3:7], axis=1, keepdims=True)
-        ee_pos, ee_quat, elbow_pos = retargeting(states[None], dtype=robot.dtype, device=robot.device)
+        # The IK runs on `oversample` points per demonstration step; the errors are taken at the steps.
+        dense_times = np.interp(np.arange((len(times) - 1) * export.oversample + 1) / export.oversample,
+                                np.arange(len(times)), aligner.time_)
+        states = _reference_states(fitted, dense_times)
+        ee_dense, quat_dense, elbow_dense = retargeting(states[None], dtype=robot.dtype, device=robot.device)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UnreachableTargetWarning)
-            result = ik.solve(ee_pos, ee_quat, elbow_pos)
+            warnings.simplefilter("always", DiscontinuousMotionWarning)
+            dense = ik.solve(ee_dense, quat_dense, elbow_dense)
         for warning in caught:
             log.warning("skill %s: %s", label, warning.message)
+        steps = slice(None, None, export.oversample)
+        states = states[steps]
+        ee_pos, elbow_pos = ee_dense[:, steps], elbow_dense[:, steps]
+        result = IKResult(*(value[:, steps] for value in (dense.q, dense.position_error, dense.orientation_error,
+                                                         dense.elbow_error, dense.converged, dense.iterations)))
         T_ee, p_elbow = robot.fk(result.q)
         aligned = aligner.transform(all_demos[label])
         demo_hand, _, demo_elbow = retargeting(aligned[:, :, 1:], dtype=robot.dtype)
         hand, elbow = T_ee[0, :, :3, 3].cpu().numpy(), p_elbow[0].cpu().numpy()
+        reference = ee_pos[0].cpu().numpy()
+
+        def reference_at(demonstration_times):
+            """The reference hand targets at any demonstration times (the regression is continuous in time)."""
+            return retargeting(_reference_states(fitted, demonstration_times), dtype=robot.dtype)[0].cpu().numpy()
+
+        def targets_at(at):
+            ee, quat, el = retargeting(_reference_states(fitted, at), dtype=robot.dtype, device=robot.device)
+            return ee, quat, el
+
+        path_q, path_times = ik.refine(dense.q[0], dense_times, targets_at, tolerance=export.path_tolerance)
+        trajectory = JointTrajectory.timed(path_q, path_times, export.limits, sample_rate=export.sample_rate,
+                                           start=export.start, keep_pace=export.keep_pace)
+        accelerations = finite_difference_accelerations(trajectory.times, trajectory.positions)
         entry = {
-            "reference_hand_mm": 1e3 * root_mean_squared_norm_error(ee_pos[0].cpu().numpy(), demo_hand.numpy()),
+            "reference_hand_mm": 1e3 * root_mean_squared_norm_error(reference, demo_hand.numpy()),
             "robot_hand_mm": 1e3 * root_mean_squared_norm_error(hand, demo_hand.numpy()),
+            "tracking_mm": 1e3 * root_mean_squared_norm_error(hand, reference),
             "robot_elbow_mm": 1e3 * root_mean_squared_norm_error(elbow, demo_elbow.numpy()),
-            "ik_reached": float(result.converged.float().mean()),
+            "ik_reached": float(dense.converged.float().mean()),
             "ik_max_position_error_mm": 1e3 * float(result.position_error.max()),
             "ik_max_orientation_error_rad": float(result.orientation_error.norm(dim=-1).max()),
             "ik_mean_elbow_error_mm": 1e3 * float(result.elbow_error.mean()),
-            "max_joint_step_rad": float(result.max_joint_step.max()),
+            "max_joint_step_rad": float(dense.max_joint_step.max()),
             "n_steps": int(len(times)),
+            "export_path_error_mm": 1e3 * _path_error(robot, trajectory, reference_at),
+            "export_max_speed_ratio": float((np.abs(trajectory.velocities) / velocity_limits).max()),
+            "export_max_acceleration_rad_s2": float(np.abs(accelerations).max(initial=0.0)),
+            "export_max_step_rad": float(np.abs(np.diff(trajectory.positions, axis=0)).max(initial=0.0)),
+            "export_min_limit_margin_rad": float(np.minimum(trajectory.positions - np.asarray(export.limits.lower),
+                                                            np.asarray(export.limits.upper) - trajectory.positions).min()),
+            "slowdown": trajectory.slowdown,
+            "approach_s": trajectory.approach_duration,
+            "duration_s": float(trajectory.times[-1]),
         }
         results[label] = {"metrics": entry, "time": aligner.time_, "states": states, "q": result.q[0].cpu().numpy(),
-                          "hand": hand, "elbow": elbow, "targets": (ee_pos[0].cpu().numpy(), elbow_pos[0].cpu().numpy()),
-                          "demo_hand": demo_hand.numpy(), "errors": result}
+                          "hand": hand, "elbow": elbow, "targets": (reference, elbow_pos[0].cpu().numpy()),
+                          "demo_hand": demo_hand.numpy(), "errors": result, "trajectory": trajectory}
         if trajectory_dir is not None:
             trajectory_dir.mkdir(parents=True, exist_ok=True)
-            JointTrajectory.from_dh(result.q[0], aligner.time_).save(trajectory_dir / f"{label}.json")
+            trajectory.save(trajectory_dir / f"{label}.json")
         if logger is not None:
             view = logger.scoped(f"skills/{label}")
             view.log_reference(ee_pos[0], elbow_pos[0])

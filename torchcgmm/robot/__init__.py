@@ -4,29 +4,39 @@
 - :class:`NullSpaceIK`: end-effector pose first, elbow in the null space, batched over
   trajectories and time.
 - :class:`Retargeting`: human arm states → robot targets; :class:`JointTrajectory`: export in the
-  robot's own joint convention.
+  robot's own joint convention, retimed within the real robot's limits (:class:`JointLimits`,
+  :func:`retime_path`: TOPP-RA from ``toppra``).
 
 Needs the ``robot`` extra (``pip install 'torchcgmm[robot]'``).
 """
 
-from ._ik import IKResult, NullSpaceIK, UnreachableTargetWarning
+from ._ik import DiscontinuousMotionWarning, IKResult, NullSpaceIK, UnreachableTargetWarning, continuous_path
 from ._retarget import OPENVR_TO_ROBOT, JointTrajectory, Retargeting
+from ._timing import DEFAULT_START, JointLimits, TimedSegment, approach_segment, finite_difference_accelerations, retime_path
 from ._sawyer import (
+    ACCELERATION_LIMIT,
     DH_TABLE,
+    EFFORT_LIMITS,
     JOINT_NAMES,
     NEUTRAL,
     ROBOT_LOWER,
+    RIGHT_HAND,
     ROBOT_UPPER,
     URDF_PATH,
+    VELOCITY_LIMITS,
     Sawyer,
     dh_limits,
     dh_to_robot,
     robot_to_dh,
     sawyer_urdf,
+    tool_transform,
 )
 
 __all__ = [
-    "DH_TABLE", "JOINT_NAMES", "NEUTRAL", "OPENVR_TO_ROBOT", "ROBOT_LOWER", "ROBOT_UPPER", "URDF_PATH",
-    "IKResult", "JointTrajectory", "NullSpaceIK", "Retargeting", "Sawyer", "UnreachableTargetWarning",
-    "dh_limits", "dh_to_robot", "robot_to_dh", "sawyer_urdf",
+    "ACCELERATION_LIMIT", "DEFAULT_START", "DH_TABLE", "EFFORT_LIMITS", "JOINT_NAMES", "NEUTRAL", "OPENVR_TO_ROBOT", "RIGHT_HAND",
+    "ROBOT_LOWER", "ROBOT_UPPER", "URDF_PATH", "VELOCITY_LIMITS",
+    "DiscontinuousMotionWarning", "IKResult", "JointLimits", "JointTrajectory", "TimedSegment", "approach_segment",
+    "finite_difference_accelerations", "retime_path", "NullSpaceIK", "Retargeting", "Sawyer",
+    "UnreachableTargetWarning", "continuous_path", "dh_limits", "dh_to_robot", "robot_to_dh", "sawyer_urdf",
+    "tool_transform",
 ]

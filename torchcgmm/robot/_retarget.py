@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -12,6 +13,11 @@ import torch
 
 from ..kernels.kinematics import quaternion_to_rotation, rotation_to_quaternion
 from ._sawyer import JOINT_NAMES, ROBOT_LOWER, ROBOT_UPPER, dh_to_robot, robot_to_dh
+from ._timing import DEFAULT_START, JointLimits, finite_difference_accelerations, approach_segment, retime_path
+
+#: Relative tolerance of :meth:`JointTrajectory.validate` on the speed and acceleration limits
+#: (the retiming plans within LIMIT_SLACK of them).
+VALIDATION_SLACK = 0.01
 
 #: OpenVR axes (x right, y up, −z forward) → robot base axes (x forward, y left, z up).
 OPENVR_TO_ROBOT = ((0.0, 0.0, -1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
@@ -96,6 +102,19 @@ class Retargeting:
         return (positions - offset) @ A / self.scale
 
 
+def _duration_message(seconds: float) -> dict:
+    """``time_from_start`` as ROS 2's ``builtin_interfaces/Duration``."""
+    nanoseconds = int(round(seconds * 1e9))
+    return {"sec": nanoseconds // 1_000_000_000, "nanosec": nanoseconds % 1_000_000_000}
+
+
+def _seconds(value) -> float:
+    """Seconds from a ``time_from_start``: a Duration message or, as files before 0.3 wrote, a float."""
+    if isinstance(value, dict):
+        return float(value["sec"]) + 1e-9 * float(value["nanosec"])
+    return float(value)
+
+
 @dataclass
 class JointTrajectory:
     """A joint trajectory in the robot's own convention, ready for a joint-trajectory controller.
@@ -107,15 +126,27 @@ class JointTrajectory:
     positions : ndarray of shape (T, 7)
         Joint angles of ``joint_names`` in the robot's convention (radians).
     joint_names : tuple of str
+    velocities, accelerations : ndarray of shape (T, 7) or None
+        rad/s and rad/s² (a retimed trajectory has both).
+    demonstration_times : ndarray of shape (T,) or None
+        The demonstration time each point reproduces (NaN on an approach segment).
+
+    Examples
+    --------
+    ``JointTrajectory.timed(ik_result.q[0], demo_times)`` retimes an IK solution within the real
+    robot's limits, after an approach from the neutral pose; :meth:`save` writes it for a controller.
     """
 
     times: np.ndarray
     positions: np.ndarray
     joint_names: tuple = JOINT_NAMES
+    velocities: np.ndarray | None = None
+    accelerations: np.ndarray | None = None
+    demonstration_times: np.ndarray | None = None
 
     @classmethod
     def from_dh(cls, q_dh, times) -> "JointTrajectory":
-        """From IK output (DH angles).
+        """From IK output (DH angles), timed as given (positions only; see :meth:`timed`).
 
         Parameters
         ----------
@@ -124,76 +155,212 @@ class JointTrajectory:
         """
         q = q_dh.detach().cpu().numpy() if isinstance(q_dh, torch.Tensor) else np.asarray(q_dh, dtype=float)
         trajectory = cls(np.asarray(times, dtype=float).copy(), dh_to_robot(q))
-        trajectory.validate()
+        trajectory.validate(limits=None)
         return trajectory
+
+    @classmethod
+    def timed(cls, q_dh, times, limits: JointLimits | None = None, *, sample_rate: float = 100.0,
+              start=DEFAULT_START, keep_pace: bool = True) -> "JointTrajectory":
+        """Retime an IK solution within the limits (TOPP-RA), after an approach from ``start``.
+
+        Parameters
+        ----------
+        q_dh : array-like of shape (T, 7)
+            DH joint angles at the demonstration's time steps.
+        times : array-like of shape (T,)
+            The demonstration's times.
+        limits : JointLimits, optional
+            Default: the real robot's (:class:`JointLimits`).
+        sample_rate : float
+            Points per second.
+        start : sequence of 7 floats or None
+            Robot-convention configuration the approach segment starts from (default Intera's
+            neutral pose); ``None``: no approach, the trajectory starts at the path's first point.
+        keep_pace : bool
+            Never faster than demonstrated.
+
+        Returns
+        -------
+        JointTrajectory
+            Validated against ``limits``; :attr:`slowdown` and :attr:`approach_duration` tell how it was timed.
+        """
+        limits = JointLimits() if limits is None else limits
+        path = cls.from_dh(q_dh, times)
+        skill = retime_path(path.positions, path.times, limits, sample_rate=sample_rate, keep_pace=keep_pace)
+        segments = [skill]
+        if start is not None:
+            start = np.asarray(start, dtype=float)
+            if start.shape != (7,) or not np.isfinite(start).all():
+                raise ValueError(f"start must be 7 finite joint angles (robot convention); got {start!r}.")
+            segments.insert(0, approach_segment(start, path.positions[0], limits, sample_rate=sample_rate))
+        offset, parts = 0.0, []
+        for index, segment in enumerate(segments):
+            keep = slice(1, None) if index else slice(None)  # the joint point appears once
+            parts.append((segment.times[keep] + offset, *(value[keep] for value in segment[1:])))
+            offset += segment.times[-1]
+        times_, positions, velocities, accelerations, demo_times = (np.concatenate(column) for column in zip(*parts))
+        trajectory = cls(times_, positions, JOINT_NAMES, velocities, accelerations, demo_times)
+        trajectory.validate(limits)
+        return trajectory
+
+    @property
+    def approach_duration(self) -> float:
+        """Seconds before the first point that reproduces the demonstration (0 without an approach)."""
+        if self.demonstration_times is None:
+            return 0.0
+        on_path = np.isfinite(self.demonstration_times)
+        return float(self.times[np.argmax(on_path)] - self.times[0]) if on_path.any() else float(self.times[-1])
+
+    @property
+    def slowdown(self) -> float:
+        """Duration of the reproduction over the demonstration's (1: as fast as demonstrated)."""
+        if self.demonstration_times is None:
+            return 1.0
+        on_path = np.isfinite(self.demonstration_times)
+        demonstrated = np.ptp(self.demonstration_times[on_path])
+        return float(np.ptp(self.times[on_path]) / demonstrated) if demonstrated > 0 else 1.0
 
     def to_dh(self) -> np.ndarray:
         """DH angles, shape (T, 7)."""
         return robot_to_dh(self.positions)
 
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the problem if the trajectory cannot be sent to the robot."""
+    def validate(self, limits: JointLimits | None | str = "robot") -> None:
+        """Raise ``ValueError`` naming the point, the joint and the limit if the trajectory cannot be sent.
+
+        Parameters
+        ----------
+        limits : JointLimits, "robot" or None
+            ``"robot"`` (default): the real robot's :class:`JointLimits`; ``None``: the layout and the
+            position limits only. With limits, the velocities and accelerations (given, and by finite
+            differences of the positions) and the step between points are checked too.
+        """
         if tuple(self.joint_names) != JOINT_NAMES:
             raise ValueError(f"joint_names must be {list(JOINT_NAMES)}; got {list(self.joint_names)}.")
         if self.positions.ndim != 2 or self.positions.shape[1] != 7:
             raise ValueError(f"positions must have shape (T, 7); got {self.positions.shape}.")
         if self.times.shape != (self.positions.shape[0],):
             raise ValueError(f"times must have shape ({self.positions.shape[0]},); got {self.times.shape}.")
-        if not (np.isfinite(self.times).all() and np.isfinite(self.positions).all()):
+        for name in ("velocities", "accelerations"):
+            value = getattr(self, name)
+            if value is not None and value.shape != self.positions.shape:
+                raise ValueError(f"{name} must have the shape of positions {self.positions.shape}; got {value.shape}.")
+        arrays = [self.times, self.positions] + [v for v in (self.velocities, self.accelerations) if v is not None]
+        if not all(np.isfinite(a).all() for a in arrays):
             raise ValueError("The trajectory contains NaN or infinity.")
         if self.times.size and (np.diff(self.times) <= 0).any():
             first = int(np.argmax(np.diff(self.times) <= 0)) + 1
             raise ValueError(f"times must be strictly increasing; point {first} is not.")
-        low = self.positions < np.asarray(ROBOT_LOWER) - 1e-6
-        high = self.positions > np.asarray(ROBOT_UPPER) + 1e-6
+        limits = JointLimits() if isinstance(limits, str) and limits == "robot" else limits
+        lower, upper = (np.asarray(ROBOT_LOWER), np.asarray(ROBOT_UPPER)) if limits is None else limits.arrays()[:2]
+        low, high = self.positions < lower - 1e-6, self.positions > upper + 1e-6
         if (low | high).any():
             t, j = np.argwhere(low | high)[0]
-            raise ValueError(f"Point {t}: {JOINT_NAMES[j]} = {self.positions[t, j]:.4f} rad is outside the robot's "
-                             f"limits [{ROBOT_LOWER[j]}, {ROBOT_UPPER[j]}].")
+            raise ValueError(f"Point {t} (t = {self.times[t]:.3f} s): {JOINT_NAMES[j]} = {self.positions[t, j]:.4f} rad "
+                             f"is outside the limits [{lower[j]}, {upper[j]}].")
+        if limits is None or len(self.times) < 2:
+            return
+        _, _, velocity, acceleration = limits.arrays()
+        steps = np.abs(np.diff(self.positions, axis=0))
+        finite_velocities = steps / np.diff(self.times)[:, None]
+        checks = [("step", steps, limits.max_step, "rad", 1)]
+        checks.append(("speed (finite difference)", finite_velocities, velocity, "rad/s", 1))
+        checks.append(("acceleration (finite difference)", finite_difference_accelerations(self.times, self.positions),
+                       acceleration, "rad/s²", 1))
+        if self.velocities is not None:
+            checks.append(("speed", self.velocities, velocity, "rad/s", 0))
+        if self.accelerations is not None:
+            checks.append(("acceleration", self.accelerations, acceleration, "rad/s²", 0))
+        for name, values, limit, unit, shift in checks:
+            over = np.abs(values) > np.broadcast_to(limit, (7,)) * (1.0 + VALIDATION_SLACK)
+            if over.any():
+                t, j = np.argwhere(over)[0]
+                limit_j = float(np.broadcast_to(limit, (7,))[j])
+                raise ValueError(
+                    f"Point {t + shift} (t = {self.times[t + shift]:.3f} s): {JOINT_NAMES[j]} {name} "
+                    f"{abs(values[t, j]):.4g} {unit} exceeds its limit {limit_j:.4g} {unit}. Retime the trajectory "
+                    "(JointTrajectory.timed) or relax the limits (conf/robot).")
 
     def save(self, path) -> Path:
-        """Write ``.csv`` (``time,right_j0,…``) or ``.json`` (``joint_names`` and ``points`` with
-        ``positions`` and ``time_from_start``, as in ROS ``trajectory_msgs/JointTrajectory``)."""
-        self.validate()
+        """Write ``.json`` in the layout of ROS ``trajectory_msgs/JointTrajectory`` (``joint_names``;
+        ``points`` with ``positions``, ``velocities``, ``accelerations`` and ``time_from_start`` as
+        ``{sec, nanosec}``) or ``.csv`` (``time``, the positions, then ``<joint>_velocity`` and
+        ``<joint>_acceleration`` columns when present)."""
+        self.validate(limits=None)
         path = Path(path)
+        extras = [(key, suffix, value) for key, suffix, value in (("velocities", "velocity", self.velocities),
+                                                                   ("accelerations", "acceleration", self.accelerations))
+                  if value is not None]
         if path.suffix == ".csv":
             with path.open("w", newline="") as handle:
                 writer = csv.writer(handle)
-                writer.writerow(["time", *self.joint_names])
-                for t, row in zip(self.times, self.positions):
-                    writer.writerow([repr(float(t)), *(repr(float(v)) for v in row)])
+                writer.writerow(["time", *self.joint_names,
+                                 *(f"{joint}_{suffix}" for _, suffix, _ in extras for joint in self.joint_names)])
+                for index, (t, row) in enumerate(zip(self.times, self.positions)):
+                    writer.writerow([repr(float(t)), *(repr(float(v)) for v in row),
+                                     *(repr(float(v)) for _, _, value in extras for v in value[index])])
         elif path.suffix == ".json":
-            points = [{"positions": [float(v) for v in row], "time_from_start": float(t)}
-                      for t, row in zip(self.times, self.positions)]
-            path.write_text(json.dumps({"joint_names": list(self.joint_names), "points": points}, indent=1))
+            points = []
+            for index, (t, row) in enumerate(zip(self.times, self.positions)):
+                point = {"positions": [float(v) for v in row]}
+                point.update({key: [float(v) for v in value[index]] for key, _, value in extras})
+                point["time_from_start"] = _duration_message(float(t))
+                points.append(point)
+            content = {"joint_names": list(self.joint_names), "points": points}
+            if self.demonstration_times is not None:
+                content["demonstration_times"] = [None if not np.isfinite(v) else float(v) for v in self.demonstration_times]
+            path.write_text(json.dumps(content, indent=1))
         else:
             raise ValueError(f"Unknown trajectory format {path.suffix!r}; use a .csv or .json path.")
         return path
 
     @classmethod
     def load(cls, path) -> "JointTrajectory":
-        """Read a file written by :meth:`save` (validated; errors name the problem)."""
+        """Read a file written by :meth:`save` (errors name the problem; a trajectory outside the
+        real robot's speed or acceleration limits loads with a warning)."""
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"Trajectory file {str(path)!r} does not exist.")
+        velocities = accelerations = demonstration_times = None
         try:
             if path.suffix == ".csv":
                 with path.open(newline="") as handle:
                     rows = list(csv.reader(handle))
                 if not rows or rows[0][0] != "time":
                     raise ValueError("the header must be 'time,right_j0,…,right_j6'")
-                names = tuple(rows[0][1:])
-                data = np.array([[float(v) for v in row] for row in rows[1:]], dtype=float).reshape(-1, len(rows[0]))
-                times, positions = data[:, 0], data[:, 1:]
+                header = rows[0]
+                names = tuple(name for name in header[1:] if not name.endswith(("_velocity", "_acceleration")))
+                data = np.array([[float(v) for v in row] for row in rows[1:]], dtype=float).reshape(-1, len(header))
+                times, positions = data[:, 0], data[:, 1:1 + len(names)]
+                columns = {name: index for index, name in enumerate(header)}
+                for kind in ("velocity", "acceleration"):
+                    if f"{JOINT_NAMES[0]}_{kind}" in columns:
+                        value = data[:, [columns[f"{joint}_{kind}"] for joint in JOINT_NAMES]]
+                        velocities, accelerations = (value, accelerations) if kind == "velocity" else (velocities, value)
             elif path.suffix == ".json":
                 content = json.loads(path.read_text())
                 names = tuple(content["joint_names"])
-                times = np.array([p["time_from_start"] for p in content["points"]], dtype=float)
-                positions = np.array([p["positions"] for p in content["points"]], dtype=float).reshape(len(times), -1)
+                points = content["points"]
+                times = np.array([_seconds(p["time_from_start"]) for p in points], dtype=float)
+                positions = np.array([p["positions"] for p in points], dtype=float).reshape(len(times), -1)
+                if points and "velocities" in points[0]:
+                    velocities = np.array([p["velocities"] for p in points], dtype=float).reshape(len(times), -1)
+                if points and "accelerations" in points[0]:
+                    accelerations = np.array([p["accelerations"] for p in points], dtype=float).reshape(len(times), -1)
+                if "demonstration_times" in content:
+                    demonstration_times = np.array([np.nan if v is None else v for v in content["demonstration_times"]],
+                                                   dtype=float)
             else:
                 raise ValueError(f"unknown format {path.suffix!r} (use .csv or .json)")
         except (ValueError, KeyError, TypeError, IndexError, json.JSONDecodeError) as exc:
             raise ValueError(f"{str(path)!r} is not a joint trajectory written by torchcgmm: {exc}") from exc
-        trajectory = cls(times, positions, names)
-        trajectory.validate()
+        trajectory = cls(times, positions, names, velocities, accelerations, demonstration_times)
+        try:
+            trajectory.validate(limits=None)
+        except ValueError as exc:
+            raise ValueError(f"{str(path)!r}: {exc}") from exc
+        try:
+            trajectory.validate()
+        except ValueError as exc:
+            warnings.warn(f"{str(path)!r} is outside the real robot's limits and cannot be executed as written: {exc}",
+                          UserWarning, stacklevel=2)
         return trajectory

@@ -46,6 +46,20 @@ JOINT_NAMES = tuple(f"right_j{i}" for i in range(7))
 #: The real robot's limits, robot convention (radians), from Rethink's sawyer_description.
 ROBOT_LOWER = (-3.0503, -3.8095, -3.0426, -3.0439, -2.9761, -2.9761, -4.7124)
 ROBOT_UPPER = (3.0503, 2.2736, 3.0426, 3.0439, 2.9761, 2.9761, 4.7124)
+#: Joint speed limits (rad/s), the ``velocity`` attributes of Rethink Robotics'
+#: ``sawyer_description/urdf/sawyer_base.urdf.xacro`` (the same in the DH convention: the signs are ±1).
+VELOCITY_LIMITS = (1.74, 1.328, 1.957, 1.957, 3.485, 3.485, 4.545)
+#: Joint torque limits (N m), the ``effort`` attributes of the same file.
+EFFORT_LIMITS = (80.0, 80.0, 40.0, 40.0, 9.0, 9.0, 9.0)
+#: Joint acceleration limit for planning (rad/s²): Rethink Robotics' MoveIt configuration
+#: (``sawyer_moveit_config/config/joint_limits.yaml``) plans with ``max_acceleration: 2.0`` on every joint.
+ACCELERATION_LIMIT = 2.0
+#: The real robot's ``right_hand`` frame in the DH flange frame ``dh_ee``: ``(xyz (m), rpy (rad))``.
+#: Composed from the kinematic joints of ``sawyer_base.urdf.xacro`` (``right_j6``'s origin tilt of
+#: −0.17453 rad and the ``right_hand`` joint's quarter turn): a turn of π/2 − 0.17453 rad (80°) about
+#: the flange axis and 0.75 mm along it; with it the DH model reproduces the real ``right_hand``
+#: pose to within 1 µm and 1e-5 rad over random configurations (``tests/robot``).
+RIGHT_HAND = ((0.0, 0.0, 0.00075), (0.0, 0.0, 1.396266))
 #: Intera's neutral pose, robot convention.
 NEUTRAL_ROBOT = (0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161)
 _SIGN = np.array([1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0])
@@ -104,18 +118,22 @@ def dh_limits():
 NEUTRAL = tuple(float(v) for v in robot_to_dh(np.array(NEUTRAL_ROBOT)))
 
 
-def sawyer_urdf(dh_table=DH_TABLE) -> str:
-    """A URDF of the serial chain described by a standard DH table, with the mapped limits.
+def sawyer_urdf(dh_table=DH_TABLE, tool_frame=RIGHT_HAND) -> str:
+    """A URDF of the serial chain described by a standard DH table, with the real robot's limits.
 
     Parameters
     ----------
     dh_table : sequence of 7 tuples (a, α, d, θ-offset)
+    tool_frame : (xyz, rpy)
+        The tool frame in the flange frame ``dh_ee`` (default :data:`RIGHT_HAND`).
 
     Returns
     -------
     str
-        Links ``dh_base``, ``dh_link1`` … ``dh_link7`` (after each joint's rotation) and ``dh_ee``;
-        revolute joints ``dh_j1`` … ``dh_j7`` about z.
+        Links ``dh_base``, ``dh_link1`` … ``dh_link7`` (after each joint's rotation), ``dh_ee`` and
+        ``right_hand`` (the tool frame); revolute joints ``dh_j1`` … ``dh_j7`` about z with the
+        position limits mapped into the DH convention and Rethink's velocity and effort limits
+        (:data:`VELOCITY_LIMITS`, :data:`EFFORT_LIMITS`).
     """
     if any(row[3] != 0 for row in dh_table):
         raise ValueError("sawyer_urdf supports zero θ offsets only; fold the offsets into the joint angles.")
@@ -134,15 +152,44 @@ def sawyer_urdf(dh_table=DH_TABLE) -> str:
             f'    <child link="dh_link{i}"/>',
             f'    <origin xyz="{a!r} 0 {d!r}" rpy="{alpha!r} 0 0"/>',
             '    <axis xyz="0 0 1"/>',
-            f'    <limit lower="{float(lower[i - 1])!r}" upper="{float(upper[i - 1])!r}" effort="1" velocity="1"/>',
+            f'    <limit lower="{float(lower[i - 1])!r}" upper="{float(upper[i - 1])!r}" '
+            f'effort="{EFFORT_LIMITS[i - 1]!r}" velocity="{VELOCITY_LIMITS[i - 1]!r}"/>',
             "  </joint>",
         ]
         previous, parent = row, f"dh_link{i}"
     a, alpha, d, _ = previous
     lines += ['  <link name="dh_ee"/>', '  <joint name="dh_flange" type="fixed">', f'    <parent link="{parent}"/>',
-              '    <child link="dh_ee"/>', f'    <origin xyz="{a!r} 0 {d!r}" rpy="{alpha!r} 0 0"/>', "  </joint>",
-              "</robot>", ""]
+              '    <child link="dh_ee"/>', f'    <origin xyz="{a!r} 0 {d!r}" rpy="{alpha!r} 0 0"/>', "  </joint>"]
+    (x, y, z), (roll, pitch, yaw) = _tool_frame(tool_frame)
+    lines += ['  <link name="right_hand"/>', '  <joint name="right_hand" type="fixed">', '    <parent link="dh_ee"/>',
+              '    <child link="right_hand"/>', f'    <origin xyz="{x!r} {y!r} {z!r}" rpy="{roll!r} {pitch!r} {yaw!r}"/>',
+              "  </joint>", "</robot>", ""]
     return "\n".join(lines)
+
+
+def _tool_frame(tool_frame) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``tool_frame`` as ``((x, y, z), (roll, pitch, yaw))`` floats, validated."""
+    try:
+        xyz, rpy = (tuple(float(v) for v in part) for part in tool_frame)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"tool_frame must be (xyz, rpy): two sequences of 3 numbers (metres, radians); "
+                         f"got {tool_frame!r}.") from exc
+    if len(xyz) != 3 or len(rpy) != 3 or not all(math.isfinite(v) for v in xyz + rpy):
+        raise ValueError(f"tool_frame must be (xyz, rpy): two sequences of 3 finite numbers (metres, radians); "
+                         f"got {tool_frame!r}.")
+    return xyz, rpy
+
+
+def tool_transform(tool_frame=RIGHT_HAND) -> np.ndarray:
+    """The 4 × 4 transform of a tool frame ``(xyz, rpy)`` in the flange frame (URDF's fixed-axis
+    roll–pitch–yaw, ``R = Rz(yaw) Ry(pitch) Rx(roll)``; scipy's ``Rotation``)."""
+    from scipy.spatial.transform import Rotation
+
+    xyz, rpy = _tool_frame(tool_frame)
+    transform = np.eye(4)
+    transform[:3, :3] = Rotation.from_euler("xyz", rpy).as_matrix()
+    transform[:3, 3] = xyz
+    return transform
 
 
 def _pytorch_kinematics():
@@ -167,6 +214,10 @@ class Sawyer:
     urdf : None, str or path
         ``None`` builds the model from :data:`DH_TABLE` (identical to ``assets/sawyer_dh.urdf``);
         a path or URDF text must name the links ``dh_base``, ``dh_link4`` and ``dh_ee``.
+    tool_frame : (xyz, rpy)
+        The frame the end-effector targets and :meth:`fk` refer to, in the flange frame ``dh_ee``
+        (metres; URDF roll–pitch–yaw, radians). The default :data:`RIGHT_HAND` is the real robot's
+        ``right_hand`` frame; ``((0, 0, 0), (0, 0, 0))`` is the DH flange of Table 8.1.
 
     Attributes
     ----------
@@ -188,8 +239,9 @@ class Sawyer:
     n_joints = 7
     joint_names = JOINT_NAMES
 
-    def __init__(self, dtype=None, device=None, urdf=None):
+    def __init__(self, dtype=None, device=None, urdf=None, tool_frame=RIGHT_HAND):
         pk = _pytorch_kinematics()
+        self.tool_frame = _tool_frame(tool_frame)
         self.device = resolve_device(device)
         self.dtype = resolve_dtype(dtype, self.device)
         if urdf is None:
@@ -218,14 +270,16 @@ class Sawyer:
         self.lower = torch.as_tensor(lower, dtype=self.dtype, device=self.device)
         self.upper = torch.as_tensor(upper, dtype=self.dtype, device=self.device)
         self.neutral = torch.as_tensor(NEUTRAL, dtype=self.dtype, device=self.device)
+        self.velocity_limits = torch.as_tensor(VELOCITY_LIMITS, dtype=self.dtype, device=self.device)
+        self.tool = torch.as_tensor(tool_transform(self.tool_frame), dtype=self.dtype, device=self.device)
 
     def __repr__(self) -> str:
-        return f"Sawyer(dtype={self.dtype}, device={self.device})"
+        return f"Sawyer(dtype={self.dtype}, device={self.device}, tool_frame={self.tool_frame})"
 
     def to(self, dtype=None, device=None) -> "Sawyer":
         """Move the model (a new object; this one is unchanged)."""
         return Sawyer(dtype=self.dtype if dtype is None else dtype, device=self.device if device is None else device,
-                      urdf=self._urdf)
+                      urdf=self._urdf, tool_frame=self.tool_frame)
 
     def _flatten(self, q) -> tuple[torch.Tensor, tuple]:
         q = torch.as_tensor(q, dtype=self.dtype, device=self.device)
@@ -236,7 +290,7 @@ class Sawyer:
         return q.reshape(-1, 7), q.shape[:-1]
 
     def fk(self, q):
-        """Forward kinematics of the flange and of joint 4's origin (``f_E``, ``f_W`` of Eq. 7.15).
+        """Forward kinematics of the tool frame and of joint 4's origin (``f_E``, ``f_W`` of Eq. 7.15).
 
         Parameters
         ----------
@@ -249,12 +303,12 @@ class Sawyer:
         p_elbow : torch.Tensor of shape (..., 3)
         """
         flat, batch = self._flatten(q)
-        T_ee = self._ee_chain.forward_kinematics(flat).get_matrix()
+        T_ee = self._ee_chain.forward_kinematics(flat).get_matrix() @ self.tool
         p_elbow = self._elbow_chain.forward_kinematics(flat[:, :4]).get_matrix()[:, :3, 3]
         return T_ee.reshape(*batch, 4, 4), p_elbow.reshape(*batch, 3)
 
     def jacobians(self, q):
-        """Poses and geometric Jacobians (base frame) of the flange and of joint 4's origin.
+        """Poses and geometric Jacobians (base frame) of the tool frame and of joint 4's origin.
 
         Parameters
         ----------
@@ -270,7 +324,12 @@ class Sawyer:
             Linear Jacobian of joint 4's origin; columns 4–7 are zero (Eq. 7.18).
         """
         flat, batch = self._flatten(q)
-        J_E, T_ee = self._ee_chain.jacobian(flat, ret_eef_pose=True)
+        J_E, T_flange = self._ee_chain.jacobian(flat, ret_eef_pose=True)
+        # The tool point moves with the flange: v = v_flange + ω × (R_flange p_tool).
+        lever = T_flange[:, :3, :3] @ self.tool[:3, 3]
+        J_E = torch.cat([J_E[:, :3] + torch.linalg.cross(J_E[:, 3:], lever[:, :, None].expand_as(J_E[:, 3:]), dim=1),
+                         J_E[:, 3:]], dim=1)
+        T_ee = T_flange @ self.tool
         J_W4, T_W = self._elbow_chain.jacobian(flat[:, :4], ret_eef_pose=True)
         J_W = torch.cat([J_W4[:, :3], J_W4.new_zeros(flat.shape[0], 3, 3)], dim=-1)
         return (T_ee.reshape(*batch, 4, 4), J_E.reshape(*batch, 6, 7),
@@ -286,12 +345,13 @@ class Sawyer:
         Returns
         -------
         torch.Tensor of shape (..., 9, 3)
-            Base, joints 1–7 (after rotation) and the flange.
+            Base, joints 1–7 (after rotation) and the tool frame's origin.
         """
         flat, batch = self._flatten(q)
         frames = self._ee_chain.forward_kinematics(flat, end_only=False)
-        names = ["dh_base"] + [f"dh_link{i}" for i in range(1, 8)] + ["dh_ee"]
-        points = torch.stack([frames[name].get_matrix()[:, :3, 3] for name in names], dim=1)
+        names = ["dh_base"] + [f"dh_link{i}" for i in range(1, 8)]
+        tool = (frames["dh_ee"].get_matrix() @ self.tool)[:, :3, 3]
+        points = torch.stack([frames[name].get_matrix()[:, :3, 3] for name in names] + [tool], dim=1)
         return points.reshape(*batch, 9, 3)
 
     def within_limits(self, q, tolerance: float = 1e-9) -> torch.Tensor:

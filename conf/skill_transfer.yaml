@@ -14,7 +14,9 @@ defaults:
   - experiment: null
 
 model:
-  n_components: 4
+  n_components: auto      # each skill's size by BIC (thesis Ch. 4) over selection.n_components_range; or an int
   max_iter: 60
+selection:
+  n_components_range: [2, 10]
 random_state: 0
 figures: true

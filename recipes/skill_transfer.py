@@ -20,6 +20,7 @@ from pathlib import Path
 import hydra
 import numpy as np
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
@@ -40,7 +41,11 @@ def prepare(cfg: DictConfig) -> dict:
     from torchcgmm.robot import DEFAULT_START, Sawyer
 
     try:
-        mixture = instantiate(cfg.model)
+        size = cfg.model.get("n_components")
+        if size == "auto":  # each skill's size by BIC over selection.n_components_range
+            mixture = instantiate(cfg.model, n_components=1)
+        else:
+            mixture = instantiate(cfg.model)
         validate_parameters(mixture)
         if cfg.regression.get("auto", False):
             if isinstance(mixture, CurvedGaussianMixture):
@@ -70,6 +75,8 @@ def prepare(cfg: DictConfig) -> dict:
                                          path_tolerance=float(cfg.robot.export.path_tolerance))
     except ConfigError:
         raise
+    except InstantiationException as exc:  # raised by a constructor: its own message names the field
+        raise ConfigError(f"Invalid configuration: {exc.__cause__ or exc}") from exc
     except (ValueError, TypeError) as exc:
         raise ConfigError(f"Invalid configuration: {exc}") from exc
     data = cfg.data
@@ -85,7 +92,14 @@ def prepare(cfg: DictConfig) -> dict:
         raise ConfigError(f"data.n_batch={data.n_batch}: the batch phase needs at least 2 demos per skill.")
     if cfg.logger.kind not in ("file", "viewer", "none"):
         raise ConfigError(f"logger.kind={cfg.logger.kind!r} is unknown; use logger=rerun_file, rerun_viewer or none.")
-    return {"mixture": mixture, "regressor": regressor, "ik": ik, "retargeting": retargeting, "robot": robot,
+    size_range = None
+    if size == "auto":
+        size_range = tuple(int(k) for k in cfg.selection.n_components_range)
+        if len(size_range) != 2 or not 1 <= size_range[0] <= size_range[1]:
+            raise ConfigError(f"selection.n_components_range={list(size_range)} must be [smallest, largest] with "
+                              "1 <= smallest <= largest.")
+    return {"mixture": mixture, "size_range": size_range, "regressor": regressor, "ik": ik,
+            "retargeting": retargeting, "robot": robot,
             "export": export, "aligner": DTWAligner(time_step=data.time_step)}
 
 
@@ -113,7 +127,7 @@ def run(cfg: DictConfig, output_dir: Path) -> dict:
     data = transfer.split_demonstrations(recordings, data_cfg.n_batch, cfg.random_state)
     stages.update()
     stages.set_postfix_str("batch + incremental learning")
-    learner, recognition = transfer.learn(data, parts["mixture"], parts["aligner"], logger)
+    learner, recognition = transfer.learn(data, parts["mixture"], parts["aligner"], logger, parts["size_range"])
     learner.save(output_dir / "library")
     stages.update()
     stages.set_postfix_str("CGMR + IK")
@@ -131,6 +145,10 @@ def run(cfg: DictConfig, output_dir: Path) -> dict:
         "recognition_accuracy": float(np.mean(correct)) if correct else None,
         "skills": {label: entry["metrics"] for label, entry in reproduced.items()},
     }
+    for label, entry in metrics["skills"].items():
+        entry["n_components"] = int(learner.skills_[label][1].n_components)
+        if label in learner.bic_:
+            entry["bic"] = {str(k): v for k, v in learner.bic_[label].items()}
     per_skill = metrics["skills"].values()
     metrics["mean"] = {key: float(np.mean([m[key] for m in per_skill])) for key in
                        ("reference_hand_mm", "robot_hand_mm", "tracking_mm", "robot_elbow_mm", "ik_reached", "slowdown")}
@@ -166,13 +184,16 @@ def main(cfg: DictConfig) -> None:
     accuracy = metrics["recognition_accuracy"]
     print(f"skills: {metrics['n_skills']}, batch demos: {metrics['n_batch_demos']}, new demos: {metrics['n_new_demos']}, "
           f"recognised: {'n/a' if accuracy is None else f'{accuracy:.1%}'}")
-    print("  skill  IK reached  tracking  vs demos: reference / robot hand  elbow     speed/limit  slow-down  "
+    print("  hand errors (RMS, robot frame) against the aligned demos: the reference, its floor (the demos' pointwise "
+          "mean), the robot; tracking: robot against the reference")
+    print("  skill   K  reference  floor  robot hand  tracking  elbow    IK reached  speed/limit  slow-down  "
           "max IK step  export path error")
     for label, m in metrics["skills"].items():
         jump = "  JUMP" if m["max_joint_step_rad"] > cfg.robot.ik.jump_threshold else ""
-        print(f"  {label:<6} {m['ik_reached']:9.0%}  {m['tracking_mm']:5.2f} mm  {m['reference_hand_mm']:12.1f} / "
-              f"{m['robot_hand_mm']:5.1f} mm  {m['robot_elbow_mm']:5.1f} mm  {m['export_max_speed_ratio']:10.2f}  "
-              f"{m['slowdown']:8.2f}x  {m['max_joint_step_rad']:8.3f} rad{jump}  {m['export_path_error_mm']:8.3f} mm")
+        print(f"  {label:<6} {m['n_components']:2d}  {m['reference_hand_mm']:6.1f} mm {m['floor_hand_mm']:5.1f}  "
+              f"{m['robot_hand_mm']:7.1f} mm  {m['tracking_mm']:5.2f} mm  {m['robot_elbow_mm']:5.1f} mm  "
+              f"{m['ik_reached']:7.0%}  {m['export_max_speed_ratio']:10.2f}  {m['slowdown']:8.2f}x  "
+              f"{m['max_joint_step_rad']:8.3f} rad{jump}  {m['export_path_error_mm']:8.3f} mm")
     print(f"outputs: {output_dir} (skill_transfer.rrd, metrics.json, figures/, library/, trajectories/)")
 
 

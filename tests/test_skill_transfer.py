@@ -72,6 +72,9 @@ def test_unknown_group_option_fails_at_composition():
     (["data=recordings", "data.directory=/nonexistent/recordings"], "is not a directory"),
     (["data.n_batch=1"], "at least 2 demos"),
     (["logger.kind=tensorboard"], "logger.kind='tensorboard' is unknown"),
+    (["selection.n_components_range=[5,2]"], r"selection.n_components_range=\[5, 2\] must be \[smallest, largest\]"),
+    (["robot.limits.acceleration=-1"], "JointLimits.acceleration must be positive for every joint"),
+    (["robot.tool_frame=[1,2]"], r"tool_frame must be \(xyz, rpy\)"),
 ])
 def test_bad_configs_fail_before_any_work(tmp_path, overrides, message):
     recipe = _recipe()
@@ -148,3 +151,30 @@ def test_command_line_reports_a_config_error(tmp_path):
                              f"hydra.run.dir={tmp_path}"], capture_output=True, text=True, timeout=120)
     assert result.returncode == 2
     assert "The 'n_components' parameter of CurvedGaussianMixture" in result.stderr + result.stdout
+
+
+def test_model_size_by_bic_keeps_a_three_stroke_skill_on_its_demos():
+    """The failing case of the default run before: the saw (SA, three strokes) with K = 4 components
+    regressed a reference 5.6× its floor; a size chosen by BIC keeps it within 1.5×."""
+    from torchcgmm import CGMR, CurvedGaussianMixture
+    from torchcgmm.experiments import transfer
+    from torchcgmm.metrics import root_mean_squared_norm_error
+    from torchcgmm.pipeline import DTWAligner
+    from torchcgmm.robot import Retargeting
+
+    recordings = transfer.load_recordings("synthetic_skills", skills=["SA"], n_demos=8, random_state=0)
+    data = transfer.split_demonstrations(recordings, 6, 0)
+    retargeting = Retargeting()
+    errors = {}
+    for name, size_range in (("K=4", None), ("BIC", (2, 8))):
+        mixture = CurvedGaussianMixture(4, random_state=0, max_iter=60)
+        learner, _ = transfer.learn(data, mixture, DTWAligner(time_step=1 / 60), None, size_range)
+        aligner, model = learner.skills_["SA"]
+        regressor = CGMR().set_params(mixture=model, prefit=True, standardize=False).fit(None)
+        reference = retargeting(transfer._reference_states(regressor, aligner.time_))[0].numpy()
+        demos = retargeting(aligner.transform(data.batch["SA"] + [d for _, d in data.new])[:, :, 1:])[0].numpy()
+        floor = root_mean_squared_norm_error(demos.mean(axis=0), demos)
+        errors[name] = root_mean_squared_norm_error(reference, demos) / floor
+        step = np.linalg.norm(np.diff(reference, axis=0), axis=-1).max()
+        assert step <= 1.5 * np.linalg.norm(np.diff(demos, axis=1), axis=-1).max()
+    assert errors["K=4"] > 3.0 and errors["BIC"] <= 1.5

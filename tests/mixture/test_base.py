@@ -87,3 +87,15 @@ def test_max_iter_zero_returns_the_initialisation_without_warning(recwarn):
     assert model.lower_bounds_ == [] and model.n_iter_ == 0
     assert model.lower_bound_ == pytest.approx(-2.0)
     assert not any(issubclass(w.category, ConvergenceWarning) for w in recwarn)
+
+
+def test_select_n_components_finds_the_number_of_clusters():
+    from torchcgmm.mixture import GaussianMixture, select_n_components
+
+    rng = np.random.default_rng(0)
+    X = np.concatenate([rng.normal(loc=center, scale=0.3, size=(150, 2)) for center in ((0, 0), (5, 0), (0, 5))])
+    selection = select_n_components(GaussianMixture(random_state=0), X, range(1, 7))
+    assert selection.n_components == 3 == selection.model.n_components
+    assert selection.bic[3] == min(selection.bic.values()) == pytest.approx(selection.model.bic(X))
+    with pytest.raises(ValueError, match=r"n_components_range must hold sizes ≥ 1; got \[0, 1\]"):
+        select_n_components(GaussianMixture(), X, [0, 1])

@@ -139,3 +139,27 @@ def test_bad_demonstrations_are_rejected_with_the_reason():
         SkillRecognizer(GaussianMixture(1)).fit(demos[:3], ["arc"])
     with pytest.raises(ValueError, match="holds no skill library"):
         LifelongSkillLearner.load("/nonexistent/library")
+
+
+def test_model_size_by_bic_is_chosen_per_skill_and_saved(tmp_path):
+    demos, labels = _skill_demos(n_per_skill=5, seed=2)
+    learner = LifelongSkillLearner(GaussianMixture(1, random_state=0), n_components="bic",
+                                   n_components_range=(1, 6)).fit(demos, labels)
+    sizes = {label: model.n_components for label, (_, model) in learner.skills_.items()}
+    # A straight line needs fewer components along time than a wave of two periods.
+    assert sizes["line"] < sizes["wave"]
+    for label, (aligner, model) in learner.skills_.items():
+        table = learner.bic_[label]
+        assert sorted(table) == list(range(1, 7)) and min(table, key=table.get) == model.n_components
+    loaded = LifelongSkillLearner.load(learner.save(tmp_path / "library"))
+    assert loaded.bic_ == learner.bic_
+
+
+@pytest.mark.parametrize("size_range", [(0, 3), (4, 2), (2,), (2.0, 3)])
+def test_bad_size_range_is_refused(size_range):
+    demos, labels = _skill_demos(n_per_skill=2)
+    with pytest.raises(ValueError, match=r"The 'n_components_range' parameter of LifelongSkillLearner must be a "
+                                         r"\(smallest, largest\) pair of ints with 1 <= smallest <= largest"):
+        LifelongSkillLearner(GaussianMixture(1), n_components="bic", n_components_range=size_range).fit(demos, labels)
+    with pytest.raises(ValueError, match="The 'n_components' parameter of LifelongSkillLearner must be a str among"):
+        LifelongSkillLearner(GaussianMixture(1), n_components="auto").fit(demos, labels)

@@ -92,16 +92,20 @@ def split_demonstrations(recordings: dict, n_batch: int, random_state: int = 0, 
     return data
 
 
-def learn(data: SkillData, mixture, aligner: DTWAligner, logger=None) -> tuple[LifelongSkillLearner, dict]:
+def learn(data: SkillData, mixture, aligner: DTWAligner, logger=None, n_components_range=None
+          ) -> tuple[LifelongSkillLearner, dict]:
     """Batch phase, then recognise and absorb each new demo (Fig. 7.2). Returns the learner and
-    recognition results (score matrix over the new demos before absorbing, predictions, truth)."""
+    recognition results (score matrix over the new demos before absorbing, predictions, truth).
+    With ``n_components_range = (smallest, largest)`` each skill's size is chosen by BIC."""
     labels = [label for label, demos in data.batch.items() for _ in demos]
     batch = [demo for demos in data.batch.values() for demo in demos]
     if logger is not None and "logger" in mixture.get_params():
         mixture = clone(mixture).set_params(logger=logger)  # the caller's estimator stays untouched
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        learner = LifelongSkillLearner(mixture, aligner=aligner).fit(batch, labels)
+        sizes = {} if n_components_range is None else {"n_components": "bic",
+                                                        "n_components_range": tuple(n_components_range)}
+        learner = LifelongSkillLearner(mixture, aligner=aligner, **sizes).fit(batch, labels)
     skills = list(learner.skills_)
     if logger is not None:
         for label, (skill_aligner, model) in learner.skills_.items():
@@ -219,6 +223,10 @@ def reproduce_skills(learner: LifelongSkillLearner, regressor, ik: NullSpaceIK, 
         accelerations = finite_difference_accelerations(trajectory.times, trajectory.positions)
         entry = {
             "reference_hand_mm": 1e3 * root_mean_squared_norm_error(reference, demo_hand.numpy()),
+            # The floor: the pointwise mean of the aligned demos, the best time-indexed reference on average.
+            "floor_hand_mm": 1e3 * root_mean_squared_norm_error(demo_hand.numpy().mean(axis=0), demo_hand.numpy()),
+            "reference_max_step_mm": 1e3 * float(np.linalg.norm(np.diff(reference, axis=0), axis=-1).max(initial=0.0)),
+            "demo_max_step_mm": 1e3 * float(np.linalg.norm(np.diff(demo_hand.numpy(), axis=1), axis=-1).max(initial=0.0)),
             "robot_hand_mm": 1e3 * root_mean_squared_norm_error(hand, demo_hand.numpy()),
             "tracking_mm": 1e3 * root_mean_squared_norm_error(hand, reference),
             "robot_elbow_mm": 1e3 * root_mean_squared_norm_error(elbow, demo_elbow.numpy()),

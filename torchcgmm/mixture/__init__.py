@@ -4,5 +4,7 @@ from ._base import BaseMixture
 from ._curved_gaussian_mixture import CurvedGaussianMixture
 from ._fuzzy_gaussian_mixture import FuzzyGaussianMixture
 from ._gaussian_mixture import GaussianMixture
+from ._selection import SizeSelection, select_n_components
 
-__all__ = ["BaseMixture", "CurvedGaussianMixture", "FuzzyGaussianMixture", "GaussianMixture"]
+__all__ = ["BaseMixture", "CurvedGaussianMixture", "FuzzyGaussianMixture", "GaussianMixture", "SizeSelection",
+           "select_n_components"]

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import json
+from numbers import Integral
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,8 @@ import torch
 from sklearn.base import BaseEstimator, ClassifierMixin, TransformerMixin, clone
 from sklearn.utils.validation import check_is_fitted
 
-from ..mixture import CurvedGaussianMixture
+from .._validation import BOOLEAN, Options, validate_parameters
+from ..mixture import CurvedGaussianMixture, select_n_components
 
 __all__ = ["DTWAligner", "LifelongSkillLearner", "SkillRecognizer"]
 
@@ -229,6 +231,15 @@ class SkillRecognizer(ClassifierMixin, BaseEstimator):
         return float(np.average(self.predict(demos) == np.asarray(y), weights=sample_weight))
 
 
+class _SizeRange:
+    def is_satisfied_by(self, value) -> bool:
+        return (isinstance(value, (tuple, list)) and len(value) == 2
+                and all(isinstance(k, Integral) and not isinstance(k, bool) for k in value) and 1 <= value[0] <= value[1])
+
+    def __str__(self) -> str:
+        return "a (smallest, largest) pair of ints with 1 <= smallest <= largest"
+
+
 class LifelongSkillLearner(BaseEstimator):
     """Lifelong skill learning (thesis Fig. 7.2): batch phase, then recognise → align → absorb.
 
@@ -241,18 +252,35 @@ class LifelongSkillLearner(BaseEstimator):
         Absorb each demo as one batch (memberships computed once for the whole demo) when the
         mixture has a ``batch_size`` parameter: a demo arrives whole, and feeding its time-ordered
         samples one by one makes the sequential update drift.
+    n_components : "mixture" or "bic", default="mixture"
+        Each skill's model size: the mixture's own ``n_components``, or the size of lowest BIC in
+        ``n_components_range``, chosen per skill in the batch phase (thesis Ch. 4). A skill of
+        three strokes needs more components than a single reach.
+    n_components_range : tuple of int, default=(2, 10)
+        Smallest and largest size tried with ``n_components="bic"`` (both included).
 
     Attributes
     ----------
     skills_ : dict of label to (fitted DTWAligner, fitted mixture)
     history_ : list of dict
         One entry per observed demo: its recognised label and its score per skill.
+    bic_ : dict of label to dict of int to float
+        With ``n_components="bic"``: each skill's BIC per candidate size.
     """
 
-    def __init__(self, mixture=None, *, aligner=None, batch_per_demo=True):
+    _parameter_constraints = {
+        "batch_per_demo": [BOOLEAN],
+        "n_components": [Options(frozenset({"mixture", "bic"}))],
+        "n_components_range": [_SizeRange()],
+    }
+
+    def __init__(self, mixture=None, *, aligner=None, batch_per_demo=True, n_components="mixture",
+                 n_components_range=(2, 10)):
         self.mixture = mixture
         self.aligner = aligner
         self.batch_per_demo = batch_per_demo
+        self.n_components = n_components
+        self.n_components_range = n_components_range
 
     def fit(self, demos, y):
         """Batch phase: align each skill's demos to its reference and fit its mixture."""
@@ -260,9 +288,10 @@ class LifelongSkillLearner(BaseEstimator):
         labels = np.asarray(y)
         if labels.shape != (len(demos),):
             raise ValueError(f"y must hold one label per demo: {len(demos)} demos, labels of shape {labels.shape}.")
+        validate_parameters(self)
         mixture = CurvedGaussianMixture(3, random_state=0) if self.mixture is None else self.mixture
         aligner = DTWAligner() if self.aligner is None else self.aligner
-        self.skills_ = {}
+        self.skills_, self.bic_ = {}, {}
         for label in np.unique(labels):
             members = [demo for demo, l in zip(demos, labels) if l == label]
             skill_aligner = clone(aligner).fit(members)
@@ -271,7 +300,13 @@ class LifelongSkillLearner(BaseEstimator):
             logger = model.get_params().get("logger")
             if logger is not None and hasattr(logger, "scoped"):  # each skill logs under its own path
                 model.set_params(logger=logger.scoped(f"skills/{label}"))
-            model.fit(aligned.reshape(-1, aligned.shape[-1]))
+            joint = aligned.reshape(-1, aligned.shape[-1])
+            if self.n_components == "bic":
+                low, high = self.n_components_range
+                selection = select_n_components(model, joint, range(low, high + 1))
+                model, self.bic_[label] = selection.model, selection.bic
+            else:
+                model.fit(joint)
             self.skills_[label] = (skill_aligner, model)
         self.history_ = []
         return self
@@ -315,8 +350,10 @@ class LifelongSkillLearner(BaseEstimator):
         for i, (label, (aligner, model)) in enumerate(self.skills_.items()):
             save(model, directory / f"skill_{i}.tcgmm")
             np.save(directory / f"skill_{i}_reference.npy", aligner.reference_)
-            manifest["skills"].append({"label": label.item() if hasattr(label, "item") else label,
-                                       "aligner": aligner.get_params()})
+            entry = {"label": label.item() if hasattr(label, "item") else label, "aligner": aligner.get_params()}
+            if label in getattr(self, "bic_", {}):
+                entry["bic"] = {str(k): v for k, v in self.bic_[label].items()}
+            manifest["skills"].append(entry)
         (directory / "library.json").write_text(json.dumps(manifest, indent=2))
         return directory
 
@@ -331,8 +368,10 @@ class LifelongSkillLearner(BaseEstimator):
             raise ValueError(f"{directory} holds no skill library (no library.json); write one with save().")
         manifest = json.loads(manifest_path.read_text())
         learner = cls()
-        learner.skills_, learner.history_ = {}, manifest.get("history", [])
+        learner.skills_, learner.history_, learner.bic_ = {}, manifest.get("history", []), {}
         for i, entry in enumerate(manifest["skills"]):
+            if "bic" in entry:
+                learner.bic_[entry["label"]] = {int(k): v for k, v in entry["bic"].items()}
             aligner = DTWAligner(**entry["aligner"])
             aligner.fit([np.load(directory / f"skill_{i}_reference.npy")])
             learner.skills_[entry["label"]] = (aligner, load(directory / f"skill_{i}.tcgmm"))

@@ -8,10 +8,10 @@ import torch
 
 
 def _real_cbrt(value: torch.Tensor) -> torch.Tensor:
-    return torch.sign(value) * value.abs().pow(1.0 / 3.0)
+    return torch.copysign(value.abs().pow(1.0 / 3.0), value)
 
 
-def cubic_real_roots(c3: torch.Tensor, c2: torch.Tensor, c1: torch.Tensor, c0: torch.Tensor, polish: int = 2):
+def cubic_real_roots(c3: torch.Tensor, c2: torch.Tensor, c1: torch.Tensor, c0: torch.Tensor, polish: int = 1):
     """Candidate real roots of ``c3 x³ + c2 x² + c1 x + c0 = 0``, elementwise over a batch.
 
     Cardano's formula where the cubic has one real root, the trigonometric form where it has
@@ -21,7 +21,9 @@ def cubic_real_roots(c3: torch.Tensor, c2: torch.Tensor, c1: torch.Tensor, c0: t
 
     Parameters
     ----------
-    c3, c2, c1, c0 : torch.Tensor of the same (broadcastable) shape (...)
+    c3, c2, c1, c0 : torch.Tensor, broadcastable to a common shape (...)
+        Coefficients that are constant along some batch axes may keep size 1 there (the work on
+        them is then done once).
 
     Returns
     -------
@@ -29,27 +31,28 @@ def cubic_real_roots(c3: torch.Tensor, c2: torch.Tensor, c1: torch.Tensor, c0: t
         Three real candidates (a single real root is repeated); pick the one that suits the
         caller (e.g. the lowest cost).
     """
-    c3, c2, c1, c0 = torch.broadcast_tensors(c3, c2, c1, c0)
     tiny = torch.finfo(c3.dtype).eps
-    scale = c2.abs() + c1.abs() + c0.abs() + torch.finfo(c3.dtype).tiny
+    scale = (c2.abs() + c1.abs()).add_(c0.abs()).add_(torch.finfo(c3.dtype).tiny)
     cubic = c3.abs() > tiny * scale
     a = torch.where(cubic, c3, torch.ones_like(c3))
-    b, c, d = c2 / a, c1 / a, c0 / a
+    inverse = 1.0 / a
+    b, c, d = c2 * inverse, c1 * inverse, c0 * inverse
     # Depressed cubic u³ + p u + q = 0 with x = u - b/3.
-    p = c - b.square() / 3.0
-    q = 2.0 * b.pow(3) / 27.0 - b * c / 3.0 + d
-    discriminant = (q / 2.0).square() + (p / 3.0).pow(3)
+    b3 = b / 3.0
+    p = c - b * b3
+    q = ((2.0 / 3.0) * b3.square() - c / 3.0).mul_(b).add_(d)
+    half_q = q / 2.0
+    discriminant = half_q.square().add_((p / 3.0).pow(3))
     root = discriminant.clamp_min(0.0).sqrt()
-    one = _real_cbrt(-q / 2.0 + root) + _real_cbrt(-q / 2.0 - root)
-    safe_p = torch.where(p < 0, p, -torch.ones_like(p))
+    one = _real_cbrt(root - half_q).add_(_real_cbrt(-half_q - root))
+    safe_p = torch.where(p < 0, p, -1.0)
     radius = 2.0 * (-safe_p / 3.0).sqrt()
-    angle = torch.arccos(((3.0 * q) / (2.0 * safe_p) * (-3.0 / safe_p).sqrt()).clamp(-1.0, 1.0)) / 3.0
+    angle = torch.arccos(((1.5 * q) / safe_p * (-3.0 / safe_p).sqrt()).clamp_(-1.0, 1.0)) / 3.0
     shifts = torch.tensor([0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0], dtype=c3.dtype, device=c3.device)
     three = radius[..., None] * torch.cos(angle[..., None] - shifts)
-    roots = torch.where((discriminant > 0)[..., None], one[..., None].expand_as(three), three) - (b / 3.0)[..., None]
+    roots = torch.where((discriminant > 0)[..., None], one[..., None], three).sub_(b3[..., None])
     linear = -c0 / torch.where(c1.abs() > 0, c1, torch.ones_like(c1))
-    roots = torch.where(cubic[..., None], roots, linear[..., None].expand_as(roots))
-    roots = torch.where(torch.isfinite(roots), roots, linear[..., None].expand_as(roots))
+    roots = torch.where(cubic[..., None] & torch.isfinite(roots), roots, linear[..., None])
     C3, C2, C1, C0 = (v[..., None] for v in (c3, c2, c1, c0))
     for _ in range(polish):
         value = ((C3 * roots + C2) * roots + C1) * roots + C0

@@ -242,8 +242,8 @@ def ridge_points(T, centers, rotations, variances, curvatures, input_dims) -> "R
     beta_, gamma_, p2_, free_ = safe_beta[:, None], gamma[:, None], p2[:, None], free[:, None]
 
     candidates = cubic_real_roots(
-        (2.0 * p2_ + 2.0 * gamma_.square() / beta_).expand_as(p0),
-        (3.0 * gamma_ / beta_).expand_as(p0),
+        2.0 * p2_ + 2.0 * gamma_.square() / beta_,  # (K, 1): constant along the queries
+        3.0 * gamma_ / beta_,
         2.0 * p1 + (1.0 - 2.0 * gamma_ * alpha) / beta_,
         -alpha / beta_,
     )  # (K, Q, 3)

@@ -8,6 +8,17 @@ defaults:
   - model@methods.GMM-GMR.mixture: gmm
   - regression@methods.GMM-GMR.regressor: gmr
 
+# Fitted in the states' own units, as the main job's learner fits them: the columns of arm states
+# differ in spread by up to 500x (time 0.75 s; hand x and quaternion components 0.001-0.002 on the
+# saw), and per-column standardisation turns those near-constant columns into unit-variance noise
+# (the saw's reference is then 114 mm off its demos at any K, for CGMR and GMR alike).
+methods:
+  CGMM-CGMR:
+    regressor:
+      standardize: false
+  GMM-GMR:
+    regressor:
+      standardize: false
 n_components: 6
 n_demos: 10
 skills: [BO, CU, CI, PP, PI, SA, SC, TE, TH, WA]

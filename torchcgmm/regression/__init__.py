@@ -182,8 +182,8 @@ class GMR(_MixtureRegressor):
     prefit : bool, default=False
     standardize : bool, default=True
         Fit the mixture on z-scored joint data and map predictions back (ignored with
-        ``prefit=True``). GMR is affine-invariant, so this changes nothing but round-off for it;
-        see :class:`CGMR` for why it matters there.
+        ``prefit=True``). GMR's EM is affine-equivariant but its k-means initialisation is not, so
+        the fit can differ; see :class:`CGMR` for when z-scoring hurts.
     covariance : {"exact", "calinon"}, default="exact"
         Which predictive covariance ``predict(..., return_cov=True)`` returns.
 
@@ -258,6 +258,10 @@ class CGMR(_MixtureRegressor):
         ``prefit=True``). A CGMM is not invariant to anisotropic scaling: on LASA (time in [0, 1],
         positions in mm) the curved axes otherwise follow space rather than time. Measured (10
         LASA shapes, K = 3, held-out error in mm): 3.73 standardised against 5.04 raw, GMR 4.07.
+        Z-scoring hurts where a column is nearly constant: its noise becomes a unit-variance
+        direction that the mixture spends components on. Arm states (a hand coordinate or a
+        quaternion component that barely moves) are such data: fit them in their own units, as
+        the skill-transfer learner does (``docs/results/robot.md``).
     weighting : {"laplace", "prior", "thesis"}, default="laplace"
         ``"thesis"``: ω ∝ N_c(x̂) (Eq. 7.13); ``"prior"``: ω ∝ π N_c(x̂); ``"laplace"``:
         ω ∝ π N_c(x̂) |H|^(-½) (2π)^(d_out/2), which equals GMR exactly when the curvatures are

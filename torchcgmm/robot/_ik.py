@@ -28,14 +28,15 @@ class UnreachableTargetWarning(UserWarning):
 class DiscontinuousMotionWarning(UserWarning):
     """The joint path jumps between consecutive time steps (no continuous solution was found)."""
 
-#: Costs of :func:`continuous_path`, in radians of joint travel: a metre of position miss beyond the
-#: tolerance, a radian of orientation miss, a metre of elbow distance, and a radian of joint step
-#: beyond ``jump_threshold``.
+
 #: :meth:`NullSpaceIK._iterate` stops a pose whose task error (m + rad) plus STALL_ELBOW_WEIGHT times
 #: its elbow distance (m) improved by less than STALL_PROGRESS over STALL_WINDOW iterations.
 STALL_WINDOW = 20
 STALL_PROGRESS = 1e-7
 STALL_ELBOW_WEIGHT = 0.01
+#: Costs of :func:`continuous_path`, in radians of joint travel: a metre of position miss beyond the
+#: tolerance, a radian of orientation miss, a metre of elbow distance, and a radian of joint step
+#: beyond ``jump_threshold``.
 MISS_COST_PER_METRE = 1e5
 MISS_COST_PER_RADIAN = 1e4
 ELBOW_COST_PER_METRE = 10.0
@@ -459,8 +460,8 @@ class NullSpaceIK(BaseEstimator):
                 f"The joint path jumps: {int(jumps.sum())} steps change a joint by more than {self.jump_threshold:g} rad "
                 f"(largest {float(result.max_joint_step.max()):.3g} rad; first at trajectory {b}, step {t} -> {t + 1}). "
                 "No IK branch follows the targets continuously there; the robot would whip between configurations. "
-                "Move the targets into the workspace (Retargeting.scale, offset), raise restarts, or retime with a "
-                "slower reference.", DiscontinuousMotionWarning, stacklevel=3)
+                "Move the targets into the workspace (Retargeting.scale, offset) or raise restarts.",
+                DiscontinuousMotionWarning, stacklevel=3)
         if not reached.all():
             missed = int((~reached).sum())
             warnings.warn(

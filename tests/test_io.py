@@ -98,3 +98,49 @@ def test_unsaveable_parameters_and_foreign_objects_are_refused(tmp_path):
 
     with pytest.raises(TypeError, match="stores torchcgmm estimators"):
         torchcgmm.save(SklearnGaussianMixture(), tmp_path / "m.tcgmm")
+
+
+def _rewrite(path, change):
+    """Load a saved model's payload, let ``change`` edit it, and write it back with a valid header."""
+    import hashlib
+    import io
+    import struct
+
+    from torchcgmm.io import _HEADER, MAGIC
+
+    payload = torch.load(io.BytesIO(path.read_bytes()[_HEADER:]), weights_only=True)
+    change(payload)
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    data = buffer.getvalue()
+    path.write_bytes(MAGIC + hashlib.sha256(data).digest() + struct.pack("<Q", len(data)) + data)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda p: p["tensors"]["means_"].fill_(float("nan")), r"means_ contains NaN or infinity"),
+    (lambda p: p["tensors"].__setitem__("means_", torch.zeros(5, 2, dtype=torch.float64)),
+     r"means_ has shape \(5, 2\); a model of 3 components needs it to start with that many rows"),
+    (lambda p: p.__setitem__("class", "CurvedGaussianMixture"),
+     r"does not hold the parameters of a CurvedGaussianMixture: .*'covariance_type'"),
+    (lambda p: (p.__setitem__("class", "CurvedGaussianMixture"), p["params"].clear(), p["array_params"].clear()),
+     r"holds tensors \[.*'means_'.*\] that a CurvedGaussianMixture does not have"),
+    (lambda p: p["tensors"].pop("covariances_"), r"is a GaussianMixture without \['covariances_'\]"),
+])
+def test_payloads_that_passed_the_checksum_but_are_not_a_usable_model(tmp_path, data, change, message):
+    path = torchcgmm.save(GaussianMixture(3, random_state=0).fit(data[0]), tmp_path / "model.tcgmm")
+    _rewrite(path, change)
+    with pytest.raises(ValueError, match=message):
+        torchcgmm.load(path)
+
+
+def test_a_temporary_left_by_a_killed_save_is_removed_by_the_next_save(tmp_path, data):
+    from torchcgmm.io import STALE_TEMPORARY_SECONDS
+
+    stale = tmp_path / ".model.tcgmm.abc123.tmp"
+    stale.write_bytes(b"half a model")
+    old = os.path.getmtime(stale) - STALE_TEMPORARY_SECONDS - 1
+    os.utime(stale, (old, old))
+    fresh = tmp_path / ".model.tcgmm.def456.tmp"  # perhaps another save in progress: kept
+    fresh.write_bytes(b"in progress")
+    torchcgmm.save(GaussianMixture(2, random_state=0).fit(data[0]), tmp_path / "model.tcgmm")
+    assert not stale.exists() and fresh.exists()

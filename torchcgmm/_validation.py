@@ -345,9 +345,10 @@ def check_sample_weight(sample_weight, n_samples: int, device, dtype, allow_all_
 
 def to_output(tensor: torch.Tensor, info: InputInfo):
     """Return ``tensor`` in the caller's type: numpy for array-likes, a tensor on the input's
-    device (and floating dtype, for floating results) for tensors."""
+    device (and floating dtype, for floating results) for tensors. Half-precision inputs get
+    float32 results: log-densities overflow float16's range (−65504) and lose its 3 digits."""
     if info.is_tensor:
-        if tensor.is_floating_point() and info.dtype is not None:
-            tensor = tensor.to(info.dtype)
+        if tensor.is_floating_point() and info.dtype is not None and info.dtype.is_floating_point:
+            tensor = tensor.to(info.dtype if torch.finfo(info.dtype).bits >= 32 else torch.float32)
         return tensor.to(info.device)
     return tensor.detach().cpu().numpy()

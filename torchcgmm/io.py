@@ -16,6 +16,7 @@ import io
 import os
 import struct
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,8 @@ import torch
 
 MAGIC = b"TORCHCGMM 1\n"
 _HEADER = len(MAGIC) + 32 + 8
+#: Age after which :func:`save` removes a temporary file an interrupted save of the same path left.
+STALE_TEMPORARY_SECONDS = 600
 _SCALARS = ("converged_", "n_iter_", "best_iter_", "lower_bound_", "lower_bounds_", "n_features_in_",
             "n_samples_seen_", "_fitted_on_tensor")
 
@@ -87,6 +90,15 @@ def save(estimator, path) -> Path:
     data = buffer.getvalue()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    # A save killed before its rename (no exception handler runs on SIGKILL) leaves its temporary;
+    # the next save of the same file removes those older than STALE_TEMPORARY_SECONDS.
+    now = time.time()
+    for stale in path.parent.glob(f".{path.name}.*.tmp"):
+        try:
+            if now - stale.stat().st_mtime > STALE_TEMPORARY_SECONDS:
+                stale.unlink()
+        except OSError:  # removed meanwhile, or not ours to remove
+            pass
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(handle, "wb") as out:
@@ -141,9 +153,40 @@ def load(path, map_location=None):
         raise ValueError(f"{path} holds an unknown estimator class {payload.get('class')!r}.")
     params = dict(payload["params"])
     params.update({name: value.numpy() for name, value in payload["array_params"].items()})
-    estimator = registry[payload["class"]](**params)
+    try:
+        estimator = registry[payload["class"]](**params)
+    except TypeError as exc:
+        raise ValueError(f"{path} does not hold the parameters of a {payload['class']}: {exc}") from exc
+    _check_tensors(path, estimator, payload["tensors"])
     for name, value in payload["tensors"].items():
         setattr(estimator, name, value)
     for name, value in payload["scalars"].items():
         setattr(estimator, name, value)
     return estimator
+
+
+def _check_tensors(path: Path, estimator, tensors: dict) -> None:
+    """Refuse a payload whose fitted tensors are incomplete, of the wrong shapes, or not finite."""
+    known = set(estimator._parameter_names) | set(estimator._statistic_names)
+    unknown = sorted(set(tensors) - known)
+    if unknown:
+        raise ValueError(f"{path} holds tensors {unknown} that a {type(estimator).__name__} does not have: "
+                         "the file is not a model of this class.")
+    for name, value in tensors.items():
+        if not isinstance(value, torch.Tensor):
+            raise ValueError(f"{path}: {name} is a {type(value).__name__}, not a tensor.")
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise ValueError(f"{path}: {name} contains NaN or infinity; the model cannot be used. Re-fit and re-save it.")
+    if not tensors:
+        return  # an unfitted estimator
+    missing = [name for name in estimator._parameter_names if name not in tensors]
+    if missing:
+        raise ValueError(f"{path} is a {type(estimator).__name__} without {missing}: the file is incomplete.")
+    n_components = tensors["weights_"].shape[0] if tensors["weights_"].dim() == 1 else -1
+    if n_components != getattr(estimator, "n_components", n_components):
+        raise ValueError(f"{path}: weights_ has shape {tuple(tensors['weights_'].shape)}, but n_components is "
+                         f"{estimator.n_components}.")
+    for name in estimator._parameter_names:
+        if tensors[name].dim() == 0 or tensors[name].shape[0] != n_components:
+            raise ValueError(f"{path}: {name} has shape {tuple(tensors[name].shape)}; a model of {n_components} "
+                             "components needs it to start with that many rows.")

@@ -60,3 +60,13 @@ def test_bundled_bent_clusters_are_the_generator_output():
 def test_unknown_names_are_rejected_with_the_choices():
     with pytest.raises(ValueError, match="Unknown data set 'glyph_Q'; choose one of"):
         load_density_dataset("glyph_Q")
+
+
+def test_a_truncated_npy_file_names_the_file(tmp_path):
+    from torchcgmm.datasets import chunks
+
+    path = tmp_path / "points.npy"
+    np.save(path, np.zeros((1000, 3)))
+    path.write_bytes(path.read_bytes()[:5000])
+    with pytest.raises(ValueError, match=r"points.npy' cannot be read as a .npy array .*it may be truncated"):
+        chunks(path, 100)

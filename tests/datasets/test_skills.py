@@ -59,3 +59,10 @@ def test_lasa_shapes_drawn_as_skills_go_through_perception():
     assert 0.2 < np.ptp(positions[:, :2], axis=0).max() < 0.3  # spanning ≈ 0.25 m
     quaternions = np.concatenate(demos)[:, 3:7]
     np.testing.assert_allclose(np.abs(quaternions @ quaternions[0]), 1.0, atol=1e-2)  # fixed pen orientation
+
+
+def test_an_unknown_skill_names_the_known_ones():
+    from torchcgmm.datasets import skill_recording
+
+    with pytest.raises(ValueError, match="Unknown skill 'XX'; the synthetic skills are BO, "):
+        skill_recording("XX", 2)

@@ -221,3 +221,19 @@ def test_frame_statistics_that_cannot_apply_are_refused():
     with pytest.raises(ValueError, match=re.escape(
             "frame_statistics='moments' needs C(d+4, 4) = 52,360 moments per component for d = 31 features")):
         CurvedGaussianMixture(1, frame_statistics="moments").fit(wide)
+
+
+@pytest.mark.parametrize("Estimator", [GaussianMixture, CurvedGaussianMixture])
+@pytest.mark.parametrize("shift, scale, what", [(1.0, 1e306, "its weighted sum overflows float64"),
+                                                (0.0, 1e160, "the squares of its deviations overflow float64")])
+def test_data_whose_statistics_overflow_name_the_cause(Estimator, X, shift, scale, what):
+    # 50 samples of about 1e306 sum beyond float64's 1.8e308; deviations of 1e160 square beyond it.
+    with pytest.raises(ValueError, match=rf"X has values up to .*e\+\d+: {what}\. Divide X by a power of ten"):
+        Estimator(2, random_state=0).fit((X + 10.0 * shift) * scale)
+
+
+def test_half_precision_queries_get_float32_log_densities(X):
+    model = GaussianMixture(2, random_state=0).fit(X)
+    far = torch.as_tensor(X * 100.0, dtype=torch.float16)  # log-densities far below float16's −65504
+    scores = model.score_samples(far)
+    assert scores.dtype == torch.float32 and bool(torch.isfinite(scores).all())

@@ -137,3 +137,38 @@ def test_every_demo_starts_in_the_same_quaternion_hemisphere():
     assert all(demo[0, 3] >= 0 for demo in demos)
     for demo in demos:  # still continuous within each demo
         assert np.all(np.sum(demo[1:, 3:7] * demo[:-1, 3:7], axis=1) > 0)
+
+
+def test_in_memory_recordings_with_nan_or_zero_quaternions_are_refused():
+    good = _recording([0.1, 0.2, 0.3] + IDENTITY, [0.0, 0.0, 0.0] + IDENTITY)
+    nan = Recording(good.timestamps, good.trigger, good.hand.copy(), good.elbow)
+    nan.hand[1, 0] = np.nan
+    with pytest.raises(ValueError, match=r"recording: hand contains NaN or infinity \(sample 1\)"):
+        demonstrations(nan)
+    zero = Recording(good.timestamps, good.trigger, good.hand, good.elbow.copy())
+    zero.elbow[0, 3:] = 0.0
+    with pytest.raises(ValueError, match="recording: elbow sample 0 has a zero quaternion"):
+        arm_states(zero)
+
+
+def test_files_that_are_not_text_recordings(tmp_path):
+    garbage = tmp_path / "garbage.csv"
+    garbage.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(ValueError, match=r"garbage.csv is not a text CSV recording \(byte \d+ is not UTF-8\)"):
+        read_recording(garbage)
+    huge = tmp_path / "huge.csv"
+    huge.write_text("x" * 100_000 + "\n")
+    with pytest.raises(ValueError, match=r"line 1 must be the header") as raised:
+        read_recording(huge)
+    assert len(str(raised.value)) < 600 and "(100000 characters)" in str(raised.value)
+
+
+def test_a_byte_order_mark_is_not_part_of_the_header(tmp_path):
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(5, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    recording = Recording(np.arange(5) / 60.0, np.ones(5, dtype=bool), np.column_stack([rng.normal(size=(5, 3)), q]),
+                          np.column_stack([rng.normal(size=(5, 3)), q]))
+    path = write_recording(tmp_path / "session.csv", recording)
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())  # as some spreadsheet programs save CSV
+    np.testing.assert_array_equal(read_recording(path).timestamps, recording.timestamps)

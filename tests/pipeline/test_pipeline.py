@@ -163,3 +163,34 @@ def test_bad_size_range_is_refused(size_range):
         LifelongSkillLearner(GaussianMixture(1), n_components="bic", n_components_range=size_range).fit(demos, labels)
     with pytest.raises(ValueError, match="The 'n_components' parameter of LifelongSkillLearner must be a str among"):
         LifelongSkillLearner(GaussianMixture(1), n_components="auto").fit(demos, labels)
+
+
+def test_bad_pipeline_parameters_are_refused_with_their_names():
+    demos, labels = _skill_demos(n_per_skill=2)
+    with pytest.raises(ValueError, match="The 'sakoe_chiba_radius' parameter of DTWAligner must be None or an int"):
+        DTWAligner(sakoe_chiba_radius=-5).fit(demos)
+    with pytest.raises(ValueError, match="The 'time_step' parameter of DTWAligner must be None or a float"):
+        DTWAligner(time_step=0.0).fit(demos)
+    with pytest.raises(ValueError, match="The 'reject_threshold' parameter of SkillRecognizer must be None or a float"):
+        SkillRecognizer(GaussianMixture(1), reject_threshold="high").fit(demos, labels)
+    aligner = DTWAligner().fit(demos)
+    with pytest.raises(ValueError, match=r"demo contains NaN or infinity"):
+        aligner.align(np.full((10, 2), np.nan))
+    with pytest.raises(ValueError, match="demo has 3 features, but DTWAligner was fitted on 2"):
+        aligner.align(np.zeros((10, 3)))
+
+
+@pytest.mark.parametrize("corrupt, message", [
+    (lambda d: (d / "library.json").write_text("{not json"), r"library.json is not a skill library manifest .*JSONDecodeError"),
+    (lambda d: (d / "library.json").write_text('{"history": []}'), r"library.json is not a skill library manifest .*KeyError: 'skills'"),
+    (lambda d: (d / "library.json").write_text('{"skills": [{"label": "arc"}]}'),
+     r"KeyError: \"skills\[0\] has no 'aligner'\""),
+    (lambda d: (d / "skill_0.tcgmm").unlink(), r"lists skill 'arc', but .*skill_0.tcgmm is missing"),
+    (lambda d: (d / "library.json").write_bytes(b"\xff\xfe\x00garbage"), r"library.json is not a skill library manifest"),
+])
+def test_a_corrupt_library_names_the_file_and_the_problem(tmp_path, corrupt, message):
+    demos, labels = _skill_demos(n_per_skill=2)
+    directory = LifelongSkillLearner(GaussianMixture(1, random_state=0)).fit(demos, labels).save(tmp_path / "library")
+    corrupt(directory)
+    with pytest.raises(ValueError, match=message):
+        LifelongSkillLearner.load(directory)

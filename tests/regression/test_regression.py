@@ -239,3 +239,14 @@ def test_standardisation_makes_cgmr_equivariant_to_column_scales():
     np.testing.assert_allclose(rescaled / np.array([1000.0, 0.01]), plain, rtol=0, atol=1e-6 * np.abs(plain).max())
     raw = CGMR(CurvedGaussianMixture(3, random_state=0), standardize=False).fit(demos)
     assert raw.location_ is None and raw.predict(t).shape == plain.shape
+
+
+@pytest.mark.parametrize("Regressor, Mixture", [(GMR, GaussianMixture), (CGMR, CurvedGaussianMixture)])
+def test_queries_too_far_to_weigh_are_refused_with_their_row(Regressor, Mixture):
+    t = np.linspace(0.0, 1.0, 100)
+    X = np.column_stack([t, np.sin(3 * t) + 0.01 * np.random.default_rng(0).normal(size=100)])
+    regressor = Regressor(Mixture(2, random_state=0)).fit(X)
+    assert np.isfinite(regressor.predict([[1e3], [1e100]])).all()  # far, but the weights are still finite
+    with pytest.raises(ValueError, match=r"predict: query row 1 \(T = \[.*e\+160\] in the fitted units\) is too far "
+                                         r"outside the training inputs .* \(1 such rows\)"):
+        regressor.predict([[0.5], [1e160]])

@@ -353,6 +353,8 @@ def test_ik_bad_inputs(robot):
         ik.solve(*good, q0=torch.full((7,), float("nan")))
     with pytest.raises(ValueError, match="no time steps"):
         ik.solve(torch.zeros(1, 0, 3), torch.zeros(1, 0, 4), torch.zeros(1, 0, 3))
+    with pytest.raises(ValueError, match=r"There are no trajectories to solve \(B = 0\)"):
+        ik.solve(torch.zeros(0, 5, 3), torch.zeros(0, 5, 4), torch.zeros(0, 5, 3))
     with pytest.raises(ValueError, match="The 'null_damping' parameter of NullSpaceIK must be a float in the range"):
         NullSpaceIK(robot, null_damping=0.0).solve(*good)
     with pytest.raises(ValueError, match="The 'robot' parameter of NullSpaceIK must be None or an instance of"):
@@ -386,6 +388,11 @@ def test_retargeting_maps_openvr_axes_and_scale():
         Retargeting(offset=(0.0, 0.0))
     with pytest.raises(ValueError, match="NaN or infinity"):
         Retargeting()(np.full((2, 10), np.nan))
+    states = np.zeros((3, 10))
+    states[:, 3] = 1.0
+    states[1, 3] = 0.0
+    with pytest.raises(ValueError, match=r"states\[1, 3:7\] is a zero quaternion"):
+        Retargeting()(states)
 
 
 @pytest.mark.parametrize("suffix", [".csv", ".json"])
@@ -417,6 +424,9 @@ def test_joint_trajectory_bad_files(tmp_path, robot):
         JointTrajectory(np.array([0.0, np.nan]), np.zeros((2, 7))).validate()
     with pytest.raises(FileNotFoundError, match="does not exist"):
         JointTrajectory.load(tmp_path / "missing.json")
+    (tmp_path / "empty.csv").write_text("time," + ",".join(JOINT_NAMES) + "\n")
+    with pytest.raises(ValueError, match="empty.csv': The trajectory has no points"):
+        JointTrajectory.load(tmp_path / "empty.csv")
     (tmp_path / "bad.csv").write_text("time,right_j0\n0.0,abc\n")
     with pytest.raises(ValueError, match="not a joint trajectory"):
         JointTrajectory.load(tmp_path / "bad.csv")

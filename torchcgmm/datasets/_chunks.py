@@ -32,12 +32,19 @@ class chunks(ChunkSource):  # noqa: N801 - used like a function
             if path.suffix != ".npy" or not path.is_file():
                 raise ValueError(f"{str(path)!r} is not a .npy file; save the array with numpy.save first.")
             self.path, self.array = path, None
+            self._data()  # a truncated file is reported here, not in the middle of a fit
         else:
             self.path, self.array = None, source
         self.chunk_size = int(chunk_size)
 
     def _data(self):
-        return np.load(self.path, mmap_mode="r") if self.path is not None else self.array
+        if self.path is None:
+            return self.array
+        try:
+            return np.load(self.path, mmap_mode="r")
+        except (ValueError, OSError, EOFError) as exc:  # a truncated or foreign file
+            raise ValueError(f"{str(self.path)!r} cannot be read as a .npy array ({exc}); it may be truncated. "
+                             "Save the array again with numpy.save.") from exc
 
     def __len__(self) -> int:
         return -(-len(self._data()) // self.chunk_size)

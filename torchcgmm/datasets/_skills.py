@@ -170,6 +170,8 @@ def skill_recording(skill: str, n_demos: int, *, random_state=0, config: ViveCon
     Recording
         Controller poses at 60 Hz in the OpenVR frame.
     """
+    if skill not in SKILLS:
+        raise ValueError(f"Unknown skill {skill!r}; the synthetic skills are {', '.join(SKILLS)}.")
     config = ViveConfig() if config is None else config
     rng = np.random.default_rng([SKILLS.index(skill), int(random_state)])
     paths = []

@@ -413,6 +413,14 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         shift = reduce_sum((sample_weight[:, None] * X).sum(dim=0)) / total_weight
         X_shifted = X - shift
         features = quadratic_features(X_shifted) if self._use_features(n_features) else None
+        overflow = "its weighted sum overflows" if not bool(torch.isfinite(shift).all()) else (
+            "the squares of its deviations overflow" if features is not None and not bool(torch.isfinite(features).all())
+            else None)
+        if overflow is not None:
+            raise ValueError(
+                f"X has values up to {float(X.abs().max()):.3g}: {overflow} {str(dtype).replace('torch.', '')}. "
+                f"Divide X by a power of ten before fitting {name} (a mixture fitted to scaled data is the scaled "
+                "mixture)" + ("." if dtype == torch.float64 else ", or fit in float64 (dtype=torch.float64)."))
         unit_weights = bool((sample_weight == 1).all())
         # Root-mean-square of X_shifted, taken relative to its largest entry so that no scale overflows.
         peak = X_shifted.abs().max() if X_shifted.numel() else X_shifted.new_zeros(())

@@ -145,8 +145,17 @@ def write_recording(path, recording: Recording) -> Path:
 def _validate(recording: Recording, source: str) -> None:
     T = len(recording.timestamps)
     for name, array, width in (("hand", recording.hand, 7), ("elbow", recording.elbow, 7)):
-        if array.shape != (T, width):
-            raise ValueError(f"{source}: {name} poses must have shape ({T}, 7); got {array.shape}.")
+        if np.shape(array) != (T, width):
+            raise ValueError(f"{source}: {name} poses must have shape ({T}, 7); got {np.shape(array)}.")
+    for name in ("timestamps", "hand", "elbow"):
+        finite = np.isfinite(np.asarray(getattr(recording, name), dtype=np.float64))
+        if not finite.all():
+            raise ValueError(f"{source}: {name} contains NaN or infinity (sample {int(np.argwhere(~finite)[0][0])}).")
+    for name in ("hand", "elbow"):
+        norms = np.linalg.norm(np.asarray(getattr(recording, name), dtype=np.float64)[:, 3:], axis=1)
+        if (norms < 1e-6).any():
+            raise ValueError(f"{source}: {name} sample {int(np.argmax(norms < 1e-6))} has a zero quaternion; poses "
+                             "must be (x, y, z, qw, qx, qy, qz) with a unit quaternion.")
     if T < 2:
         raise ValueError(f"{source}: a recording needs at least 2 samples; got {T}.")
     if not np.all(np.diff(recording.timestamps) > 0):
@@ -165,10 +174,18 @@ def read_recording(path, quaternion_tolerance: float = 1e-3) -> Recording:
         timestamps that do not increase, or positions implausible in metres.
     """
     path = Path(path)
-    with path.open(newline="") as handle:
-        rows = list(csv.reader(handle))
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as handle:  # a byte-order mark is not part of the header
+            rows = list(csv.reader(handle))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path} is not a text CSV recording (byte {exc.start} is not UTF-8); recordings are "
+                         f"CSV files with the header {','.join(COLUMNS)}.") from None
+    except csv.Error as exc:
+        raise ValueError(f"{path} is not a CSV recording: {exc}.") from None
     if not rows or rows[0] != COLUMNS:
-        raise ValueError(f"{path}: line 1 must be the header {','.join(COLUMNS)}; got {','.join(rows[0]) if rows else 'nothing'}.")
+        got = ",".join(rows[0]) if rows else "nothing"
+        got = got if len(got) <= 200 else got[:200] + f"… ({len(got)} characters)"
+        raise ValueError(f"{path}: line 1 must be the header {','.join(COLUMNS)}; got {got!r}.")
     values = []
     for line, row in enumerate(rows[1:], start=2):
         if len(row) != len(COLUMNS):
@@ -217,7 +234,8 @@ def arm_states(recording: Recording, config: ViveConfig | None = None):
         The world origin in the OpenVR frame.
     """
     config = ViveConfig() if config is None else config
-    elbow_frames = _pose_matrix(recording.elbow)
+    _validate(recording, "recording")
+    elbow_frames = _pose_matrix(np.asarray(recording.elbow, dtype=np.float64))
     offset = np.eye(4)
     offset[:3, 3] = config.elbow_offset
     elbow = elbow_frames @ offset  # ^VR T_elbow = T_A · ^A T_elbow      (6.4)
@@ -225,7 +243,7 @@ def arm_states(recording: Recording, config: ViveConfig | None = None):
     upper[:3, 3] = (0.0, 0.0, config.upper_arm)
     shoulder_positions = (elbow @ upper)[:, :3, 3]  # ^VR T_shoulder       (6.5–6.6)
     shoulder = shoulder_positions.mean(axis=0) if config.shoulder == "mean" else shoulder_positions[0]
-    hand = _pose_matrix(recording.hand)
+    hand = _pose_matrix(np.asarray(recording.hand, dtype=np.float64))
     # World frame at the shoulder, OpenVR axes (6.7); T = ^VR T_world⁻¹ · ^VR T (6.8).
     p_hand = hand[:, :3, 3] - shoulder
     p_elbow = elbow[:, :3, 3] - shoulder

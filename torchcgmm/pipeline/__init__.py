@@ -11,7 +11,7 @@
 from __future__ import annotations
 
 import json
-from numbers import Integral
+from numbers import Integral, Real
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +19,7 @@ import torch
 from sklearn.base import BaseEstimator, ClassifierMixin, TransformerMixin, clone
 from sklearn.utils.validation import check_is_fitted
 
-from .._validation import BOOLEAN, Options, validate_parameters
+from .._validation import BOOLEAN, NONE, Interval, Options, validate_parameters
 from ..mixture import CurvedGaussianMixture, select_n_components
 
 __all__ = ["DTWAligner", "LifelongSkillLearner", "SkillRecognizer"]
@@ -73,6 +73,12 @@ class DTWAligner(TransformerMixin, BaseEstimator):
     n_features_in_ : int
     """
 
+    _parameter_constraints = {
+        "sakoe_chiba_radius": [NONE, Interval(Integral, 1, None, closed="left")],
+        "time_step": [NONE, Interval(Real, 0, None, closed="neither")],
+        "add_time": [BOOLEAN],
+    }
+
     def __init__(self, reference="first", *, sakoe_chiba_radius=None, time_step=None, add_time=True):
         self.reference = reference
         self.sakoe_chiba_radius = sakoe_chiba_radius
@@ -94,6 +100,7 @@ class DTWAligner(TransformerMixin, BaseEstimator):
         demos : list of (T_i, D) arrays or (n, T, D) array
         y : ignored
         """
+        validate_parameters(self)
         demos = _as_demos(demos)
         if self.reference == "first":
             index = 0
@@ -124,6 +131,13 @@ class DTWAligner(TransformerMixin, BaseEstimator):
         ndarray of shape (T_ref, D)
         """
         check_is_fitted(self)
+        demo = np.asarray(demo.detach().cpu().numpy() if isinstance(demo, torch.Tensor) else demo, dtype=np.float64)
+        if demo.ndim != 2 or demo.shape[0] < 2:
+            raise ValueError(f"demo must be a (T, D) array with T >= 2; got shape {demo.shape}.")
+        if not np.isfinite(demo).all():
+            raise ValueError("demo contains NaN or infinity; clean or drop that demonstration.")
+        if demo.shape[1] != self.n_features_in_:
+            raise ValueError(f"demo has {demo.shape[1]} features, but DTWAligner was fitted on {self.n_features_in_}.")
         path, _ = self._path(self.reference_, demo)
         path = np.asarray(path)
         sums = np.zeros_like(self.reference_)
@@ -164,6 +178,8 @@ class SkillRecognizer(ClassifierMixin, BaseEstimator):
     models_ : dict of label to fitted mixture
     """
 
+    _parameter_constraints = {"reject_threshold": [NONE, Interval(Real, None, None, closed="neither")]}
+
     def __init__(self, mixture=None, *, reject_threshold=None, reject_label=-1):
         self.mixture = mixture
         self.reject_threshold = reject_threshold
@@ -178,6 +194,7 @@ class SkillRecognizer(ClassifierMixin, BaseEstimator):
         y : array-like of shape (n,)
             Skill labels.
         """
+        validate_parameters(self)
         demos = _as_demos(demos)
         labels = np.asarray(y)
         if labels.shape != (len(demos),):
@@ -366,13 +383,33 @@ class LifelongSkillLearner(BaseEstimator):
         manifest_path = directory / "library.json"
         if not manifest_path.is_file():
             raise ValueError(f"{directory} holds no skill library (no library.json); write one with save().")
-        manifest = json.loads(manifest_path.read_text())
+        try:
+            manifest = json.loads(manifest_path.read_text())
+            entries = manifest["skills"]
+            if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+                raise TypeError("'skills' must be a list of objects")
+            for index, entry in enumerate(entries):
+                for key in ("label", "aligner"):
+                    if key not in entry:
+                        raise KeyError(f"skills[{index}] has no {key!r}")
+        except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{manifest_path} is not a skill library manifest written by LifelongSkillLearner.save "
+                             f"({type(exc).__name__}: {exc}); restore it from the library's copy or save again.") from exc
         learner = cls()
         learner.skills_, learner.history_, learner.bic_ = {}, manifest.get("history", []), {}
-        for i, entry in enumerate(manifest["skills"]):
+        for i, entry in enumerate(entries):
             if "bic" in entry:
                 learner.bic_[entry["label"]] = {int(k): v for k, v in entry["bic"].items()}
-            aligner = DTWAligner(**entry["aligner"])
-            aligner.fit([np.load(directory / f"skill_{i}_reference.npy")])
-            learner.skills_[entry["label"]] = (aligner, load(directory / f"skill_{i}.tcgmm"))
+            reference = directory / f"skill_{i}_reference.npy"
+            model = directory / f"skill_{i}.tcgmm"
+            for needed in (reference, model):
+                if not needed.is_file():
+                    raise ValueError(f"{manifest_path} lists skill {entry['label']!r}, but {needed} is missing.")
+            try:
+                aligner = DTWAligner(**entry["aligner"])
+                aligner.fit([np.load(reference)])
+            except (ValueError, TypeError, OSError) as exc:
+                raise ValueError(f"Skill {entry['label']!r} of {manifest_path}: its aligner cannot be restored from "
+                                 f"{reference} ({exc}).") from exc
+            learner.skills_[entry["label"]] = (aligner, load(model))
         return learner

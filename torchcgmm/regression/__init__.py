@@ -137,6 +137,16 @@ class _MixtureRegressor(BaseEstimator):
                 self.scale_[inputs], dtype=dtype, device=device)
         return T, info
 
+    def _check_predictions(self, T, mean) -> None:
+        """Refuse queries so far from the training inputs that the component weights overflow."""
+        bad = ~torch.isfinite(mean).all(dim=-1)
+        if bool(bad.any()):
+            row = int(bad.nonzero()[0])
+            raise ValueError(
+                f"{type(self).__name__}.predict: query row {row} (T = {T[row].tolist()} in the fitted units) is too far "
+                f"outside the training inputs for any component to keep a finite weight ({int(bad.sum())} such rows). "
+                "Query within (or near) the range the mixture was fitted on.")
+
     def _unscale(self, mean, cov=None):
         """Map standardised outputs (and covariances) back to the data's units."""
         if self.location_ is None:
@@ -234,6 +244,7 @@ class GMR(_MixtureRegressor):
         covariances = m.covariances_ if m.covariance_type == "full" else torch.diag_embed(m.covariances_)
         mean, cov, _ = gmr_predict(T, m.weights_, m.means_, covariances, self.input_dims,
                                    self.covariance if return_cov else None)
+        self._check_predictions(T, mean)
         mean, cov = self._unscale(mean, cov)
         if return_cov:
             return to_output(mean, info), to_output(cov, info)
@@ -332,6 +343,7 @@ class CGMR(_MixtureRegressor):
             weighting=self.weighting, solver=self.solver, max_iter=self.max_iter, tol=self.tol, return_cov=return_cov,
         )
         self.n_unconverged_ = int((~converged).sum())
+        self._check_predictions(T, mean)
         mean, cov = self._unscale(mean, cov)
         if return_cov:
             return to_output(mean, info), to_output(cov, info)

@@ -255,6 +255,8 @@ class NullSpaceIK(BaseEstimator):
             raise ValueError(f"ee_pos, ee_quat and elbow_pos must share (B, T); got {sorted(shapes)}.")
         if tensors[0].shape[1] == 0:
             raise ValueError("The trajectories have no time steps (T = 0).")
+        if tensors[0].shape[0] == 0:
+            raise ValueError("There are no trajectories to solve (B = 0).")
         norms = tensors[1].norm(dim=-1)
         if (norms < 1e-6).any():
             raise ValueError("ee_quat contains a zero quaternion; orientations must be unit (w, x, y, z) quaternions.")

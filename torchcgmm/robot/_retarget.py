@@ -79,6 +79,13 @@ class Retargeting:
             raise ValueError(f"states must have shape (..., T, 10) = (p_E, q_E, p_W); got {tuple(s.shape)}.")
         if not torch.isfinite(s).all():
             raise ValueError("states contain NaN or infinity.")
+        norms = s[..., 3:7].norm(dim=-1)
+        if bool((norms < 1e-6).any()):
+            index = tuple(int(i) for i in (norms < 1e-6).nonzero()[0])
+            raise ValueError(f"states[{', '.join(map(str, index))}, 3:7] is a zero quaternion: q_E must be a unit "
+                             "(w, x, y, z) quaternion at every step.")
+        s = s.clone()
+        s[..., 3:7] = s[..., 3:7] / norms[..., None]
         A = torch.as_tensor(self.rotation, dtype=dtype, device=s.device)
         offset = torch.as_tensor(self.offset, dtype=dtype, device=s.device)
         ee_pos = self.scale * s[..., 0:3] @ A.T + offset
@@ -240,6 +247,8 @@ class JointTrajectory:
             raise ValueError(f"positions must have shape (T, 7); got {self.positions.shape}.")
         if self.times.shape != (self.positions.shape[0],):
             raise ValueError(f"times must have shape ({self.positions.shape[0]},); got {self.times.shape}.")
+        if self.positions.shape[0] == 0:
+            raise ValueError("The trajectory has no points.")
         for name in ("velocities", "accelerations"):
             value = getattr(self, name)
             if value is not None and value.shape != self.positions.shape:

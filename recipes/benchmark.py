@@ -116,9 +116,9 @@ def run(cfg: DictConfig, output_dir: Path) -> dict:
         raise ValueError(f"preset={cfg.preset!r} is unknown; use preset=full or preset=quick.")
     results = {"machine": machine_limits(), "torch": torch.__version__, "threads": torch.get_num_threads()}
     results["em"] = em_grid(cfg.em, results["machine"])
-    regression_cfg = OmegaConf.merge(OmegaConf.load(ROOT.parent / "conf" / "benchmark_regression.yaml"), cfg.regression)
+    regression_cfg = OmegaConf.merge(OmegaConf.load(ROOT.parent / "torchcgmm" / "conf" / "benchmark_regression.yaml"), cfg.regression)
     results["regression"] = _recipe("benchmark_regression").run(regression_cfg)
-    online_cfg = OmegaConf.merge(OmegaConf.load(ROOT.parent / "conf" / "benchmark_online.yaml"), cfg.online)
+    online_cfg = OmegaConf.merge(OmegaConf.load(ROOT.parent / "torchcgmm" / "conf" / "benchmark_online.yaml"), cfg.online)
     results["online"] = _recipe("benchmark_online").run(online_cfg)
     from torchcgmm.experiments.robot import ik_benchmark
 
@@ -176,7 +176,7 @@ def write_docs(results: dict, docs_dir: Path, command: str) -> Path:
     return path
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="benchmark")
+@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="benchmark")
 def main(cfg: DictConfig) -> None:
     command = ("python recipes/benchmark.py " + " ".join(a for a in sys.argv[1:] if not a.startswith("hydra."))).strip()
     results = run(cfg, Path(HydraConfig.get().runtime.output_dir))

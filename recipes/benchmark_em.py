@@ -76,7 +76,7 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="benchmark_em")
+@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="benchmark_em")
 def main(cfg: DictConfig) -> None:
     logger.info("torch %s, %d threads", torch.__version__, torch.get_num_threads())
     rows = run(cfg)

@@ -62,7 +62,7 @@ def run(cfg: DictConfig) -> dict:
     }
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="benchmark_online")
+@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="benchmark_online")
 def main(cfg: DictConfig) -> None:
     result = run(cfg)
     (Path(HydraConfig.get().runtime.output_dir) / cfg.output).write_text(json.dumps(result, indent=2))

@@ -50,7 +50,7 @@ def run(cfg: DictConfig) -> dict:
     return {"seconds": seconds, "unconverged_newton": newton.n_unconverged_}
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="benchmark_regression")
+@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="benchmark_regression")
 def main(cfg: DictConfig) -> None:
     result = run(cfg)
     base = result["seconds"]["gmr package GMR"]

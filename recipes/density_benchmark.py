@@ -60,7 +60,7 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
     return results
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="density_benchmark")
+@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="density_benchmark")
 def main(cfg: DictConfig) -> None:
     output_dir = Path(HydraConfig.get().runtime.output_dir)
     command = "python recipes/density_benchmark.py " + " ".join(sys.argv[1:])

@@ -54,7 +54,7 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="fit_mixtures")
+@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="fit_mixtures")
 def main(cfg: DictConfig) -> None:
     logger.info("config:\n%s", OmegaConf.to_yaml(cfg))
     output_dir = Path(HydraConfig.get().runtime.output_dir)

@@ -49,7 +49,7 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
     return {"runs": results, "claims": verdicts}
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="online_learning")
+@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="online_learning")
 def main(cfg: DictConfig) -> None:
     command = ("python recipes/online_learning.py " + " ".join(sys.argv[1:])).strip()
     docs_dir = Path(to_absolute_path(cfg.docs_dir))

@@ -49,7 +49,7 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
     return {"rows": rows, "summary": summary}
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="regression_benchmark")
+@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="regression_benchmark")
 def main(cfg: DictConfig) -> None:
     docs_dir = Path(to_absolute_path(cfg.docs_dir))
     command = ("python recipes/regression_benchmark.py " + " ".join(sys.argv[1:])).strip()

@@ -113,7 +113,7 @@ def report(results: dict, skills, command: str) -> str:
     return "\n".join(lines)
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="robot_reproduction")
+@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="robot_reproduction")
 def main(cfg: DictConfig) -> None:
     docs_dir = Path(to_absolute_path(cfg.docs_dir))
     command = ("python recipes/robot_reproduction.py " + " ".join(sys.argv[1:])).strip()

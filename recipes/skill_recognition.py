@@ -59,7 +59,7 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
     return results
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="skill_recognition")
+@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="skill_recognition")
 def main(cfg: DictConfig) -> None:
     docs_dir = Path(to_absolute_path(cfg.docs_dir))
     command = ("python recipes/skill_recognition.py " + " ".join(sys.argv[1:])).strip()

@@ -20,7 +20,7 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.errors import ConfigCompositionException  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-CONF = str(ROOT / "conf")
+CONF = str(ROOT / "torchcgmm" / "conf")
 TINY = ["data.skills=[CI,PP]", "data.n_demos=4", "data.n_batch=3", "model.n_components=2", "model.max_iter=10"]
 
 
@@ -70,6 +70,7 @@ def test_unknown_group_option_fails_at_composition():
     (["model=fgmm"], "has no regressor"),
     (["robot.ik.null_damping=0"], "The 'null_damping' parameter of NullSpaceIK"),
     (["data=recordings", "data.directory=/nonexistent/recordings"], "is not a directory"),
+    (["data=recordings"], r"data.directory must be set \(e.g. data=recordings data.directory=/path/to/recordings\)"),
     (["data.n_batch=1"], "at least 2 demos"),
     (["logger.kind=tensorboard"], "logger.kind='tensorboard' is unknown"),
     (["selection.n_components_range=[5,2]"], r"selection.n_components_range=\[5, 2\] must be \[smallest, largest\]"),
@@ -178,3 +179,25 @@ def test_model_size_by_bic_keeps_a_three_stroke_skill_on_its_demos():
         step = np.linalg.norm(np.diff(reference, axis=0), axis=-1).max()
         assert step <= 1.5 * np.linalg.norm(np.diff(demos, axis=1), axis=-1).max()
     assert errors["K=4"] > 3.0 and errors["BIC"] <= 1.5
+
+
+def test_the_installed_entry_point_runs_the_same_app(tmp_path):
+    from importlib.metadata import entry_points
+
+    (script,) = [e for e in entry_points(group="console_scripts") if e.name == "torchcgmm-skill-transfer"]
+    from torchcgmm.apps import skill_transfer
+
+    assert script.load() is skill_transfer.main and _recipe().main is skill_transfer.main
+    result = subprocess.run([sys.executable, "-m", "torchcgmm.apps.skill_transfer", "model.n_components=0",
+                             f"hydra.run.dir={tmp_path}"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert "The 'n_components' parameter of CurvedGaussianMixture" in result.stderr + result.stdout
+
+
+def test_the_console_lists_only_the_outputs_written(tmp_path):
+    result = subprocess.run([sys.executable, str(ROOT / "recipes" / "skill_transfer.py"), *TINY, "logger=none",
+                             "figures=false", f"hydra.run.dir={tmp_path}"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    (line,) = [line for line in result.stdout.splitlines() if line.startswith("outputs: ")]
+    assert line.endswith("(metrics.json, library/, trajectories/)") and not (tmp_path / "skill_transfer.rrd").exists()
+    assert "floor" in result.stdout and "tracking" in result.stdout  # the columns say what they measure against

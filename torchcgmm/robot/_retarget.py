@@ -287,7 +287,7 @@ class JointTrajectory:
                 raise ValueError(
                     f"Point {t + shift} (t = {self.times[t + shift]:.3f} s): {JOINT_NAMES[j]} {name} "
                     f"{abs(values[t, j]):.4g} {unit} exceeds its limit {limit_j:.4g} {unit}. Retime the trajectory "
-                    "(JointTrajectory.timed) or relax the limits (conf/robot).")
+                    "(JointTrajectory.timed) or relax the limits (torchcgmm/conf/robot/sawyer.yaml).")
 
     def save(self, path) -> Path:
         """Write ``.json`` in the layout of ROS ``trajectory_msgs/JointTrajectory`` (``joint_names``;

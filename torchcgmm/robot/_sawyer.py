@@ -1,7 +1,7 @@
 """The Sawyer's kinematic model from the thesis's Denavit–Hartenberg table (Table 8.1; SPEC §8).
 
 The model is a URDF generated from the DH table by :func:`sawyer_urdf` (the copy shipped as
-``assets/sawyer_dh.urdf`` is this function's output, checked by the tests) and loaded with
+``torchcgmm/robot/data/sawyer_dh.urdf``, :data:`URDF_PATH`, is this function's output, checked by the tests) and loaded with
 pytorch-kinematics, which gives the batched forward kinematics and Jacobians; nothing here
 multiplies DH matrices by hand.
 
@@ -64,8 +64,8 @@ RIGHT_HAND = ((0.0, 0.0, 0.00075), (0.0, 0.0, 1.396266))
 NEUTRAL_ROBOT = (0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161)
 _SIGN = np.array([1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0])
 _OFFSET = np.array([0.0, -math.pi / 2, 0.0, math.pi, 0.0, math.pi, 0.0])
-#: Shipped copy of :func:`sawyer_urdf`'s output.
-URDF_PATH = Path(__file__).resolve().parents[2] / "assets" / "sawyer_dh.urdf"
+#: Shipped copy of :func:`sawyer_urdf`'s output (package data: present in every install).
+URDF_PATH = Path(__file__).resolve().parent / "data" / "sawyer_dh.urdf"
 
 
 def _affine(q, scale, offset):
@@ -212,7 +212,7 @@ class Sawyer:
         ``None``: float64 on the CPU, float32 on an accelerator (the library's rule).
     device : None, str or torch.device
     urdf : None, str or path
-        ``None`` builds the model from :data:`DH_TABLE` (identical to ``assets/sawyer_dh.urdf``);
+        ``None`` builds the model from :data:`DH_TABLE` (identical to :data:`URDF_PATH`);
         a path or URDF text must name the links ``dh_base``, ``dh_link4`` and ``dh_ee``.
     tool_frame : (xyz, rpy)
         The frame the end-effector targets and :meth:`fk` refer to, in the flange frame ``dh_ee``

@@ -124,3 +124,31 @@ def test_cuda_fit_matches_cpu(blobs):
     gpu = GaussianMixture(3, random_state=0, device="cuda", dtype="float64").fit(blobs)
     assert gpu.means_.device.type == "cuda"
     assert gpu.score(blobs) == pytest.approx(cpu.score(blobs), rel=1e-8)
+
+
+@pytest.mark.parametrize("covariance_type", ["full", "diag"])
+def test_precisions_and_their_upper_factor_follow_scikit_learn(blobs, covariance_type):
+    inits = _inits(blobs, 3, covariance_type)
+    kwargs = dict(covariance_type=covariance_type, max_iter=1, **inits)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        ours, theirs = GaussianMixture(3, **kwargs), SklearnGaussianMixture(3, **kwargs)
+        ours.fit(blobs)
+        theirs.fit(blobs)
+    np.testing.assert_allclose(ours.precisions_.numpy(), theirs.precisions_, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(ours.precisions_cholesky_.numpy(), theirs.precisions_cholesky_, rtol=1e-7, atol=1e-9)
+    if covariance_type == "full":
+        factor = ours.precisions_cholesky_
+        assert torch.equal(factor, torch.triu(factor))  # upper, as the M-step's
+        np.testing.assert_allclose((ours.precisions_ @ ours.covariances_).numpy(), np.broadcast_to(np.eye(blobs.shape[1]), ours.covariances_.shape),
+                                   atol=1e-8)
+
+
+def test_the_upper_factor_of_precisions_init(blobs):
+    from torchcgmm.kernels.gaussian import precisions_cholesky_from_precisions
+
+    precisions = torch.as_tensor(_inits(blobs, 3, "full")["precisions_init"])
+    factor = precisions_cholesky_from_precisions(precisions)
+    assert torch.equal(factor, torch.triu(factor))
+    torch.testing.assert_close(factor @ factor.mT, precisions)
+

@@ -64,11 +64,13 @@ def precisions_cholesky_from_precisions(precisions: torch.Tensor, covariance_typ
     """
     if covariance_type == "diag":
         return precisions.sqrt()
-    # Λ = L Lᵀ with L lower; scikit-learn stores P = L (lower) here, which also satisfies P Pᵀ = Λ.
-    cholesky, info = torch.linalg.cholesky_ex(precisions)
+    # The upper factor, as the M-step's (and scikit-learn's since #26415): with J the exchange matrix,
+    # J Λ J = L Lᵀ (L lower) gives Λ = (J L J)(J L J)ᵀ and J L J is upper triangular.
+    flipped = precisions.flip(-2, -1)
+    cholesky, info = torch.linalg.cholesky_ex(flipped)
     if bool((info != 0).any()):
         raise ValueError("precisions_init must be symmetric positive-definite matrices.")
-    return cholesky
+    return cholesky.flip(-2, -1)
 
 
 def covariances_from_precisions_cholesky(precisions_cholesky: torch.Tensor, covariance_type: str):

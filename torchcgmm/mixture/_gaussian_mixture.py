@@ -90,6 +90,9 @@ class GaussianMixture(BaseMixture):
     means_ : torch.Tensor of shape (n_components, n_features)
     covariances_ : torch.Tensor of shape (n_components, n_features, n_features) or (n_components, n_features)
     precisions_cholesky_ : torch.Tensor, same shape as ``covariances_``
+        Upper-triangular ``P`` with ``P Pᵀ`` the precision (scikit-learn's convention).
+    precisions_ : torch.Tensor, same shape as ``covariances_``
+        The precision matrices ``Σ⁻¹`` (computed from ``precisions_cholesky_`` on access).
     converged_ : bool
     n_iter_ : int
     best_iter_ : int
@@ -121,6 +124,14 @@ class GaussianMixture(BaseMixture):
         "precisions_init": [ARRAY_LIKE, NONE],
     }
     _parameter_names = ("weights_", "means_", "covariances_", "precisions_cholesky_")
+
+    @property
+    def precisions_(self) -> torch.Tensor:
+        """``Σ⁻¹`` of every component, from ``precisions_cholesky_`` (``P Pᵀ``; ``P²`` for "diag")."""
+        if not hasattr(self, "precisions_cholesky_"):
+            raise AttributeError("'GaussianMixture' object has no attribute 'precisions_' (not fitted yet)")
+        factor = self.precisions_cholesky_
+        return factor.square() if self.covariance_type == "diag" else factor @ factor.mT
     _statistic_names = ("posterior_sums_",)
 
     def __init__(

@@ -152,3 +152,17 @@ def test_the_upper_factor_of_precisions_init(blobs):
     assert torch.equal(factor, torch.triu(factor))
     torch.testing.assert_close(factor @ factor.mT, precisions)
 
+
+
+def test_verbose_reports_progress_through_logging(blobs, caplog):
+    import logging
+
+    with caplog.at_level(logging.INFO, logger="torchcgmm.mixture"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        GaussianMixture(2, verbose=2, verbose_interval=1, max_iter=3, tol=0.0, random_state=0).fit(blobs)
+    messages = [record.getMessage() for record in caplog.records]
+    assert messages[0].startswith("GaussianMixture: initialisation done")
+    assert sum("Iteration" in m for m in messages) == 3
+    assert messages[-1].startswith("GaussianMixture: initialisation did not converge after 3 iterations")
+    with pytest.raises(ValueError, match="The 'verbose_interval' parameter of GaussianMixture must be an int"):
+        GaussianMixture(verbose_interval=0).fit(blobs)

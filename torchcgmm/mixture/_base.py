@@ -9,7 +9,9 @@ curved EM of the thesis is not monotone, SPEC §3) and stops a stalled or cyclin
 
 from __future__ import annotations
 
+import logging
 import math
+import time
 import warnings
 from abc import ABCMeta, abstractmethod
 from dataclasses import dataclass, field
@@ -48,6 +50,9 @@ class _LoggerConstraint:
         return "an object with log_em_iteration and log_partial_fit methods (e.g. torchcgmm.viz.RerunLogger)"
 
 from ..kernels.quadratic import quadratic_features, use_quadratic_features
+
+#: ``verbose`` progress goes here, at INFO (``logging.basicConfig(level=logging.INFO)`` shows it).
+_LOG = logging.getLogger("torchcgmm.mixture")
 
 #: ``fit`` warns when the data's mean variance per feature is below this many times ``reg_covar``.
 REGULARISATION_RATIO = 100.0
@@ -555,12 +560,20 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         since_improvement = 0
         converged = stalled = False
         n_iter = 0
+        verbose, interval = getattr(self, "verbose", 0), getattr(self, "verbose_interval", 10)
+        if verbose:
+            _LOG.info("%s: initialisation done (lower bound %.5f)", type(self).__name__, previous)
+        started = time.perf_counter()
         for n_iter in range(1, self.max_iter + 1):
             state.iteration = n_iter
             log_likelihood, m_step = self._e_step(data, fuzziness)
             lower_bounds.append(log_likelihood)
             if logger is not None:
                 logger.log_em_iteration(self, n_iter, log_likelihood)
+            if verbose >= 2 and n_iter % interval == 0:
+                _LOG.info("  Iteration %d\t time lapse %.5fs\t ll change %.5f", n_iter, time.perf_counter() - started,
+                          log_likelihood - previous)
+                started = time.perf_counter()
             if log_likelihood > best_ll + self.tol or best_params is None:
                 since_improvement = 0
             else:
@@ -578,6 +591,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             if patience is not None and since_improvement >= patience:
                 stalled = True
                 break
+        if verbose:
+            _LOG.info("%s: initialisation %s after %d iterations (lower bound %.5f)", type(self).__name__,
+                      "converged" if converged else "did not converge", n_iter, lower_bounds[-1] if lower_bounds else previous)
         final_ll = self._final_log_likelihood(data)
         if final_ll >= best_ll or best_params is None:
             best_params, best_ll, best_iter = self._snapshot(), final_ll, n_iter

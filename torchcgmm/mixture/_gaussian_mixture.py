@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from numbers import Integral
+
 import torch
 
-from .._validation import ARRAY_LIKE, NONE, Options
+from .._validation import ARRAY_LIKE, NONE, Interval, Options
 from .._distributed import reduce_sum, row_offset
 from ..kernels.em import Moments, gaussian_parameters, weighted_moments
 from ..kernels.gaussian import (
@@ -83,6 +85,11 @@ class GaussianMixture(BaseMixture):
     logger : None or torchcgmm.viz.RerunLogger
         Receives the log-likelihood after every EM iteration and every ``partial_fit`` call
         (nothing is computed for it when None).
+    verbose : int, default=0
+        1: a message at the start and end of each initialisation; 2: also every
+        ``verbose_interval`` iterations (time and change of the lower bound), as scikit-learn's.
+        The messages go to the ``torchcgmm.mixture`` logger at INFO, not to standard output.
+    verbose_interval : int, default=10
 
     Attributes
     ----------
@@ -122,6 +129,8 @@ class GaussianMixture(BaseMixture):
         "weights_init": [ARRAY_LIKE, NONE],
         "means_init": [ARRAY_LIKE, NONE],
         "precisions_init": [ARRAY_LIKE, NONE],
+        "verbose": [Interval(Integral, 0, None, closed="left")],
+        "verbose_interval": [Interval(Integral, 1, None, closed="left")],
     }
     _parameter_names = ("weights_", "means_", "covariances_", "precisions_cholesky_")
 
@@ -152,6 +161,8 @@ class GaussianMixture(BaseMixture):
         device=None,
         dtype=None,
         logger=None,
+        verbose=0,
+        verbose_interval=10,
     ):
         self.n_components = n_components
         self.covariance_type = covariance_type
@@ -168,6 +179,8 @@ class GaussianMixture(BaseMixture):
         self.device = device
         self.dtype = dtype
         self.logger = logger
+        self.verbose = verbose
+        self.verbose_interval = verbose_interval
 
     # ------------------------------------------------------------------ steps
 

@@ -1,11 +1,6 @@
 """Datasets: seeded synthetic generators and small bundled data (nothing downloads)."""
 
-from __future__ import annotations
-
-from importlib import resources
-
-import numpy as np
-
+from ._chunks import chunks
 from ._density import (
     DENSITY_DATASETS,
     load_density_dataset,
@@ -15,10 +10,9 @@ from ._density import (
     make_spring,
     make_stacked_r,
 )
-from ._chunks import chunks
 from ._lasa import lasa_names, load_lasa, time_indexed
 from ._skills import SKILL_NAMES, SKILLS, lasa_recording, make_skill_demonstrations, skill_recording
-from ._synthetic import make_bent_clusters, rotation_2d, sample_curved_mixture
+from ._synthetic import load_bent_clusters, make_bent_clusters, rotation_2d, sample_curved_mixture
 
 __all__ = [
     "chunks",
@@ -43,17 +37,3 @@ __all__ = [
     "time_indexed",
 ]
 
-
-def load_bent_clusters():
-    """The bundled bent-clusters data set (900 × 2, ``make_bent_clusters(random_state=0)``).
-
-    Returns
-    -------
-    X : ndarray of shape (900, 2)
-    labels : ndarray of shape (900,)
-        The generating component of each sample.
-    """
-    path = resources.files(__package__).joinpath("data", "bent_clusters.csv")
-    with path.open("r") as handle:
-        table = np.loadtxt(handle, delimiter=",", skiprows=1)
-    return table[:, :2], table[:, 2].astype(np.int64)

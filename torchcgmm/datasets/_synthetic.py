@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from importlib import resources
 
 import numpy as np
 import torch
@@ -82,3 +83,18 @@ def make_bent_clusters(n_samples=900, *, curvature=0.6, spread=1.2, width=0.12, 
     variances = np.tile([spread**2, width**2], (3, 1))
     curvatures = np.array([[0.0, s * curvature] for s in signs])
     return sample_curved_mixture(np.ones(3) / 3, centers, rotations, variances, curvatures, n_samples, random_state)
+
+
+def load_bent_clusters():
+    """The bundled bent-clusters data set (900 × 2, ``make_bent_clusters(random_state=0)``).
+
+    Returns
+    -------
+    X : ndarray of shape (900, 2)
+    labels : ndarray of shape (900,)
+        The generating component of each sample.
+    """
+    path = resources.files("torchcgmm.datasets").joinpath("data", "bent_clusters.csv")
+    with path.open("r") as handle:
+        table = np.loadtxt(handle, delimiter=",", skiprows=1)
+    return table[:, :2], table[:, 2].astype(np.int64)

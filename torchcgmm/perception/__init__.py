@@ -20,16 +20,24 @@ the elbow frame's z axis (6.5–6.6); the world frame sits at the shoulder with 
 continuous in time. Demonstrations are the runs of samples with the trigger pressed.
 """
 
-from __future__ import annotations
-
-import csv
-from dataclasses import dataclass, field
-from pathlib import Path
-
-import numpy as np
+from ._vive import (
+    COLUMNS,
+    HAND_TO_END_EFFECTOR,
+    Recording,
+    ViveConfig,
+    arm_states,
+    continuous_quaternions,
+    demonstrations,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+    read_recording,
+    segment,
+    write_recording,
+)
 
 __all__ = [
     "COLUMNS",
+    "HAND_TO_END_EFFECTOR",
     "Recording",
     "ViveConfig",
     "arm_states",
@@ -41,239 +49,3 @@ __all__ = [
     "segment",
     "write_recording",
 ]
-
-COLUMNS = (
-    ["timestamp", "trigger"]
-    + [f"hand_{k}" for k in ("x", "y", "z", "qw", "qx", "qy", "qz")]
-    + [f"elbow_{k}" for k in ("x", "y", "z", "qw", "qx", "qy", "qz")]
-)
-#: ^hand R_E of Eq. 6.2: columns n = (0, 1, 0), o = (1, 0, 0), a = (0, 0, -1).
-HAND_TO_END_EFFECTOR = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-
-
-@dataclass
-class ViveConfig:
-    """Geometry of the Vive setup (SPEC §7); all lengths in metres."""
-
-    elbow_offset: tuple = (0.0, 0.05, 0.0)  # elbow in the elbow controller's frame
-    upper_arm: float = 0.32  # shoulder along the elbow frame's z axis
-    scale: float = 1.0  # λ, human-to-robot scale
-    hand_to_end_effector: np.ndarray = field(default_factory=lambda: HAND_TO_END_EFFECTOR.copy())
-    shoulder: str = "mean"  # world origin: the "mean" or "first" inferred shoulder position
-
-
-@dataclass
-class Recording:
-    """One Vive session: ``timestamps (T,)``, ``trigger (T,)`` bool, ``hand (T, 7)``, ``elbow (T, 7)``."""
-
-    timestamps: np.ndarray
-    trigger: np.ndarray
-    hand: np.ndarray
-    elbow: np.ndarray
-
-
-# ----------------------------------------------------------------------------- rotations
-
-
-def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices from unit quaternions ``(w, x, y, z)``: ``(..., 4) → (..., 3, 3)``."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
-        ],
-        axis=-2,
-    )
-
-
-def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``(w, x, y, z)`` with ``w ≥ 0`` from rotation matrices ``(..., 3, 3)``."""
-    R = np.asarray(R, dtype=np.float64)
-    trace = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
-    candidates = np.stack(
-        [
-            np.stack([1 + trace, R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1),
-            np.stack([R[..., 2, 1] - R[..., 1, 2], 1 + R[..., 0, 0] - R[..., 1, 1] - R[..., 2, 2], R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0]], -1),
-            np.stack([R[..., 0, 2] - R[..., 2, 0], R[..., 0, 1] + R[..., 1, 0], 1 - R[..., 0, 0] + R[..., 1, 1] - R[..., 2, 2], R[..., 1, 2] + R[..., 2, 1]], -1),
-            np.stack([R[..., 1, 0] - R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1], 1 - R[..., 0, 0] - R[..., 1, 1] + R[..., 2, 2]], -1),
-        ],
-        axis=-2,
-    )  # (..., 4, 4): row i is 4 q_i q for the i-th largest-component branch
-    diagonal = np.stack([1 + trace, 1 + R[..., 0, 0] - R[..., 1, 1] - R[..., 2, 2],
-                         1 - R[..., 0, 0] + R[..., 1, 1] - R[..., 2, 2], 1 - R[..., 0, 0] - R[..., 1, 1] + R[..., 2, 2]], -1)
-    best = diagonal.argmax(-1)
-    q = np.take_along_axis(candidates, best[..., None, None].repeat(4, -1), -2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0, -q, q)
-
-
-def continuous_quaternions(q: np.ndarray) -> np.ndarray:
-    """Flip signs so that consecutive quaternions ``(T, 4)`` have a non-negative dot product."""
-    q = np.array(q, dtype=np.float64)
-    flips = np.sum(q[1:] * q[:-1], axis=1) < 0
-    signs = np.concatenate([[1.0], np.where(np.cumsum(flips) % 2 == 1, -1.0, 1.0)])
-    return q * signs[:, None]
-
-
-def _pose_matrix(pose: np.ndarray) -> np.ndarray:
-    T = np.zeros(pose.shape[:-1] + (4, 4))
-    T[..., :3, :3] = quaternion_to_matrix(pose[..., 3:])
-    T[..., :3, 3] = pose[..., :3]
-    T[..., 3, 3] = 1.0
-    return T
-
-
-# ----------------------------------------------------------------------------- file format
-
-
-def write_recording(path, recording: Recording) -> Path:
-    """Write a recording in the documented CSV format."""
-    _validate(recording, source=str(path))
-    path = Path(path)
-    with path.open("w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(COLUMNS)
-        for t, trig, hand, elbow in zip(recording.timestamps, recording.trigger, recording.hand, recording.elbow):
-            writer.writerow([repr(float(t)), int(bool(trig))] + [repr(float(v)) for v in hand] + [repr(float(v)) for v in elbow])
-    return path
-
-
-def _validate(recording: Recording, source: str) -> None:
-    T = len(recording.timestamps)
-    for name, array, width in (("hand", recording.hand, 7), ("elbow", recording.elbow, 7)):
-        if np.shape(array) != (T, width):
-            raise ValueError(f"{source}: {name} poses must have shape ({T}, 7); got {np.shape(array)}.")
-    for name in ("timestamps", "hand", "elbow"):
-        finite = np.isfinite(np.asarray(getattr(recording, name), dtype=np.float64))
-        if not finite.all():
-            raise ValueError(f"{source}: {name} contains NaN or infinity (sample {int(np.argwhere(~finite)[0][0])}).")
-    for name in ("hand", "elbow"):
-        norms = np.linalg.norm(np.asarray(getattr(recording, name), dtype=np.float64)[:, 3:], axis=1)
-        if (norms < 1e-6).any():
-            raise ValueError(f"{source}: {name} sample {int(np.argmax(norms < 1e-6))} has a zero quaternion; poses "
-                             "must be (x, y, z, qw, qx, qy, qz) with a unit quaternion.")
-    if T < 2:
-        raise ValueError(f"{source}: a recording needs at least 2 samples; got {T}.")
-    if not np.all(np.diff(recording.timestamps) > 0):
-        line = int(np.argmax(np.diff(recording.timestamps) <= 0)) + 3
-        raise ValueError(f"{source}: timestamps must increase strictly; line {line} does not.")
-
-
-def read_recording(path, quaternion_tolerance: float = 1e-3) -> Recording:
-    """Read and validate a recording written in the documented CSV format.
-
-    Raises
-    ------
-    ValueError
-        Naming the line and field of the first problem: wrong header, a short (truncated) row, a
-        non-numeric or non-finite value, a trigger other than 0/1, a non-unit quaternion,
-        timestamps that do not increase, or positions implausible in metres.
-    """
-    path = Path(path)
-    try:
-        with path.open(newline="", encoding="utf-8-sig") as handle:  # a byte-order mark is not part of the header
-            rows = list(csv.reader(handle))
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"{path} is not a text CSV recording (byte {exc.start} is not UTF-8); recordings are "
-                         f"CSV files with the header {','.join(COLUMNS)}.") from None
-    except csv.Error as exc:
-        raise ValueError(f"{path} is not a CSV recording: {exc}.") from None
-    if not rows or rows[0] != COLUMNS:
-        got = ",".join(rows[0]) if rows else "nothing"
-        got = got if len(got) <= 200 else got[:200] + f"… ({len(got)} characters)"
-        raise ValueError(f"{path}: line 1 must be the header {','.join(COLUMNS)}; got {got!r}.")
-    values = []
-    for line, row in enumerate(rows[1:], start=2):
-        if len(row) != len(COLUMNS):
-            raise ValueError(f"{path}: line {line} has {len(row)} fields, expected {len(COLUMNS)} "
-                             "(a truncated or malformed row).")
-        numbers = []
-        for name, text in zip(COLUMNS, row):
-            try:
-                number = float(text)
-            except ValueError:
-                raise ValueError(f"{path}: line {line}, field {name}: {text!r} is not a number.") from None
-            if not np.isfinite(number):
-                raise ValueError(f"{path}: line {line}, field {name}: {text} is not finite.")
-            numbers.append(number)
-        if numbers[1] not in (0.0, 1.0):
-            raise ValueError(f"{path}: line {line}, field trigger: {row[1]!r} must be 0 or 1.")
-        values.append(numbers)
-    data = np.asarray(values, dtype=np.float64).reshape(-1, len(COLUMNS))
-    recording = Recording(data[:, 0], data[:, 1] > 0.5, data[:, 2:9].copy(), data[:, 9:16].copy())
-    _validate(recording, source=str(path))
-    for name, poses, first_field in (("hand", recording.hand, 2), ("elbow", recording.elbow, 9)):
-        norms = np.linalg.norm(poses[:, 3:], axis=1)
-        bad = np.abs(norms - 1.0) > quaternion_tolerance
-        if bad.any():
-            line = int(np.argmax(bad)) + 2
-            raise ValueError(f"{path}: line {line}, fields {name}_qw..{name}_qz: the quaternion has norm "
-                             f"{norms[bad][0]:.4f}, not 1; poses must be (x, y, z, qw, qx, qy, qz).")
-        poses[:, 3:] /= norms[:, None]
-        far = np.abs(poses[:, :3]).max(axis=1) > 10.0
-        if far.any():
-            raise ValueError(f"{path}: line {int(np.argmax(far)) + 2}, {name} position beyond 10 m: positions must be "
-                             "in metres (millimetres?).")
-    return recording
-
-
-# ----------------------------------------------------------------------------- transforms
-
-
-def arm_states(recording: Recording, config: ViveConfig | None = None):
-    """The 10-D states ``s_t = (p_E, q_E, p_W)`` of every sample (Eqs. 6.1–6.9).
-
-    Returns
-    -------
-    states : ndarray of shape (T, 10)
-    shoulder : ndarray of shape (3,)
-        The world origin in the OpenVR frame.
-    """
-    config = ViveConfig() if config is None else config
-    _validate(recording, "recording")
-    elbow_frames = _pose_matrix(np.asarray(recording.elbow, dtype=np.float64))
-    offset = np.eye(4)
-    offset[:3, 3] = config.elbow_offset
-    elbow = elbow_frames @ offset  # ^VR T_elbow = T_A · ^A T_elbow      (6.4)
-    upper = np.eye(4)
-    upper[:3, 3] = (0.0, 0.0, config.upper_arm)
-    shoulder_positions = (elbow @ upper)[:, :3, 3]  # ^VR T_shoulder       (6.5–6.6)
-    shoulder = shoulder_positions.mean(axis=0) if config.shoulder == "mean" else shoulder_positions[0]
-    hand = _pose_matrix(np.asarray(recording.hand, dtype=np.float64))
-    # World frame at the shoulder, OpenVR axes (6.7); T = ^VR T_world⁻¹ · ^VR T (6.8).
-    p_hand = hand[:, :3, 3] - shoulder
-    p_elbow = elbow[:, :3, 3] - shoulder
-    rotation = hand[:, :3, :3] @ config.hand_to_end_effector  # (6.2)
-    q = continuous_quaternions(matrix_to_quaternion(rotation))
-    states = np.column_stack([config.scale * p_hand, q, config.scale * p_elbow])  # (6.1), (6.3), (6.9)
-    return states, shoulder
-
-
-def segment(recording: Recording) -> list[slice]:
-    """The runs of consecutive samples with the trigger pressed (a demo starts on press, ends on release)."""
-    pressed = np.asarray(recording.trigger, dtype=bool).astype(np.int8)
-    edges = np.diff(np.concatenate([[0], pressed, [0]]))
-    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    return [slice(int(a), int(b)) for a, b in zip(starts, stops) if b - a >= 2]
-
-
-def demonstrations(recording: Recording, config: ViveConfig | None = None) -> list[np.ndarray]:
-    """The 10-D state trajectories ``(T_i, 10)`` of every trigger-delimited demonstration.
-
-    Each demo's quaternions are continuous in time and signed so that its first one has
-    ``w ≥ 0``: demos of a skill then share a hemisphere, whatever came before them in the
-    session (without this, averaging or regressing quaternions across demos can cancel them:
-    measured on the screwing skill, a regressed quaternion of norm 0.002).
-    """
-    states, _ = arm_states(recording, config)
-    demos = []
-    for part in segment(recording):
-        demo = states[part].copy()
-        if demo[0, 3] < 0:
-            demo[:, 3:7] *= -1.0
-        demos.append(demo)
-    return demos

@@ -1,0 +1,392 @@
+"""CGMR, GMR and GMM-GPR: the regressors and their shared base (see the package docstring)."""
+
+from __future__ import annotations
+
+from numbers import Integral, Real
+
+import numpy as np
+import torch
+from sklearn.base import BaseEstimator, clone
+from sklearn.metrics import r2_score
+from sklearn.utils.validation import check_is_fitted
+
+from .._validation import BOOLEAN, NONE, Interval, Options, check_data, to_output, validate_parameters
+from ..kernels.regression import cgmr_predict, gmr_predict
+from ..mixture import CurvedGaussianMixture, GaussianMixture
+
+
+
+def stack_demonstrations(X):
+    """Joint samples from joint data ``(N, d)``, a list of ``(T_i, d)`` demos or an ``(n, T, d)`` array.
+
+    Returns
+    -------
+    ndarray or torch.Tensor of shape (N, d)
+    """
+    if isinstance(X, (list, tuple)) and len(X) and np.ndim(X[0]) == 2:
+        widths = {np.shape(demo)[1] for demo in X}
+        if len(widths) != 1:
+            raise ValueError(f"Demonstrations have different widths {sorted(widths)}; every demo must be (T_i, d).")
+        if isinstance(X[0], torch.Tensor):
+            return torch.cat([torch.as_tensor(demo) for demo in X])
+        return np.concatenate([np.asarray(demo, dtype=np.float64) for demo in X])
+    if isinstance(X, torch.Tensor) and X.dim() == 3:
+        return X.reshape(-1, X.shape[-1])
+    if isinstance(X, np.ndarray) and X.ndim == 3:
+        return X.reshape(-1, X.shape[-1])
+    return X
+
+
+class _InputDims:
+    def is_satisfied_by(self, value) -> bool:
+        return isinstance(value, (tuple, list)) and len(value) > 0 and all(
+            isinstance(v, Integral) and not isinstance(v, bool) and v >= 0 for v in value
+        ) and len(set(value)) == len(value)
+
+    def __str__(self) -> str:
+        return "a non-empty tuple of distinct non-negative ints"
+
+
+class _Estimator:
+    def is_satisfied_by(self, value) -> bool:
+        return hasattr(value, "fit") and hasattr(value, "get_params")
+
+    def __str__(self) -> str:
+        return "an estimator"
+
+
+MIXTURE = [NONE, _Estimator()]
+
+
+class _MixtureRegressor(BaseEstimator):
+    """Shared fit / validation / score of the regressors."""
+
+    _mixture_types: tuple = ()
+    _default_mixture = None
+
+    def _check_mixture(self, mixture):
+        if not isinstance(mixture, self._mixture_types):
+            names = " or ".join(t.__name__ for t in self._mixture_types)
+            raise TypeError(
+                f"{type(self).__name__} needs a {names} as mixture; got {type(mixture).__name__}. "
+                f"Pass e.g. mixture={self._mixture_types[0].__name__}(n_components=3)."
+            )
+
+    def fit(self, X, y=None):
+        """Fit the mixture on joint data (or take it as is with ``prefit=True``).
+
+        Parameters
+        ----------
+        X : array-like of shape (N, d), list of (T_i, d) arrays, or array of shape (n, T, d)
+        y : ignored
+
+        Returns
+        -------
+        self
+        """
+        validate_parameters(self)
+        mixture = self._default_mixture() if self.mixture is None else self.mixture
+        self._check_mixture(mixture)
+        if self.prefit:
+            check_is_fitted(mixture, msg=(f"prefit=True needs a fitted mixture; {type(mixture).__name__} is not "
+                                          "fitted yet. Fit it first or set prefit=False."))
+            self.mixture_ = mixture
+            self.location_ = self.scale_ = None
+        else:
+            joint = stack_demonstrations(X)
+            array = joint.detach().cpu().numpy() if isinstance(joint, torch.Tensor) else np.asarray(joint, dtype=np.float64)
+            if self.standardize and array.ndim == 2 and len(array) > 1:
+                self.location_ = array.mean(axis=0)
+                scale = array.std(axis=0)
+                self.scale_ = np.where(scale > 0, scale, 1.0)
+                array = (array - self.location_) / self.scale_
+                joint = torch.as_tensor(array) if isinstance(joint, torch.Tensor) else array
+            else:
+                self.location_ = self.scale_ = None
+            self.mixture_ = clone(mixture).fit(joint)
+        n_features = self.mixture_.n_features_in_
+        if max(self.input_dims) >= n_features or len(self.input_dims) >= n_features:
+            raise ValueError(
+                f"input_dims={tuple(self.input_dims)} do not fit data with {n_features} features: every index "
+                f"must be below {n_features} and at least one dimension must remain as output."
+            )
+        self.n_features_in_ = n_features
+        self.n_outputs_ = n_features - len(self.input_dims)
+        return self
+
+    def _queries(self, T):
+        check_is_fitted(self)
+        reference = getattr(self.mixture_, "weights_")
+        dtype = reference.dtype if isinstance(reference, torch.Tensor) else torch.float64
+        device = reference.device if isinstance(reference, torch.Tensor) else torch.device("cpu")
+        if isinstance(T, np.ndarray) and T.ndim == 1 and len(self.input_dims) == 1:
+            T = T[:, None]
+        T, info = check_data(T, estimator_name=type(self).__name__, device=device, dtype=dtype,
+                             n_features=len(self.input_dims), name="T")
+        if self.location_ is not None:
+            inputs = list(self.input_dims)
+            T = (T - torch.as_tensor(self.location_[inputs], dtype=dtype, device=device)) / torch.as_tensor(
+                self.scale_[inputs], dtype=dtype, device=device)
+        return T, info
+
+    def _check_predictions(self, T, mean) -> None:
+        """Refuse queries so far from the training inputs that the component weights overflow."""
+        bad = ~torch.isfinite(mean).all(dim=-1)
+        if bool(bad.any()):
+            row = int(bad.nonzero()[0])
+            raise ValueError(
+                f"{type(self).__name__}.predict: query row {row} (T = {T[row].tolist()} in the fitted units) is too far "
+                f"outside the training inputs for any component to keep a finite weight ({int(bad.sum())} such rows). "
+                "Query within (or near) the range the mixture was fitted on.")
+
+    def _unscale(self, mean, cov=None):
+        """Map standardised outputs (and covariances) back to the data's units."""
+        if self.location_ is None:
+            return mean, cov
+        outputs = [i for i in range(self.n_features_in_) if i not in set(self.input_dims)]
+        location = torch.as_tensor(self.location_[outputs], dtype=mean.dtype, device=mean.device)
+        scale = torch.as_tensor(self.scale_[outputs], dtype=mean.dtype, device=mean.device)
+        mean = mean * scale + location
+        if cov is not None:
+            cov = cov * (scale[:, None] * scale[None, :])
+        return mean, cov
+
+    def transform(self, T):
+        """Same as :meth:`predict`."""
+        return self.predict(T)
+
+    def _split(self, X, y):
+        if y is not None:
+            return X, y
+        X = stack_demonstrations(X)
+        X = X.detach().cpu().numpy() if isinstance(X, torch.Tensor) else np.asarray(X, dtype=np.float64)
+        outputs = [i for i in range(X.shape[1]) if i not in set(self.input_dims)]
+        return X[:, list(self.input_dims)], X[:, outputs]
+
+    def score(self, X, y=None):
+        """R² of the predicted outputs: on joint data ``X`` (``y=None``) or on ``(T=X, S=y)``."""
+        T, S = self._split(X, y)
+        prediction = self.predict(T)
+        prediction = prediction.detach().cpu().numpy() if isinstance(prediction, torch.Tensor) else prediction
+        return float(r2_score(np.asarray(S), prediction))
+
+
+class GMR(_MixtureRegressor):
+    """Gaussian mixture regression (Calinon 2007; SPEC §6) on a flat mixture.
+
+    Parameters
+    ----------
+    mixture : torchcgmm.GaussianMixture, optional
+        Default ``GaussianMixture(3, random_state=0)``. Full covariances are needed (a diagonal
+        mixture is converted).
+    input_dims : tuple of int, default=(0,)
+        The conditioning dimensions (time by default); the others are predicted.
+    prefit : bool, default=False
+    standardize : bool, default=True
+        Fit the mixture on z-scored joint data and map predictions back (ignored with
+        ``prefit=True``). GMR's EM is affine-equivariant but its k-means initialisation is not, so
+        the fit can differ; see :class:`CGMR` for when z-scoring hurts.
+    covariance : {"exact", "calinon"}, default="exact"
+        Which predictive covariance ``predict(..., return_cov=True)`` returns.
+
+    Attributes
+    ----------
+    mixture_ : the fitted mixture (on standardised data when ``standardize``)
+    location_, scale_ : ndarray of shape (d,) or None
+        The standardisation of the joint data.
+    n_features_in_ : int, the joint dimension d
+    n_outputs_ : int
+    """
+
+    _parameter_constraints = {
+        "mixture": MIXTURE,
+        "input_dims": [_InputDims()],
+        "prefit": [BOOLEAN],
+        "standardize": [BOOLEAN],
+        "covariance": [Options(frozenset({"exact", "calinon"}))],
+    }
+    _mixture_types = (GaussianMixture,)
+
+    @staticmethod
+    def _default_mixture():
+        return GaussianMixture(3, random_state=0)
+
+    def __init__(self, mixture=None, *, input_dims=(0,), prefit=False, standardize=True, covariance="exact"):
+        self.mixture = mixture
+        self.input_dims = input_dims
+        self.prefit = prefit
+        self.standardize = standardize
+        self.covariance = covariance
+
+    def predict(self, T, return_cov=False):
+        """Conditional mean (and covariance) of the outputs given the inputs.
+
+        Parameters
+        ----------
+        T : array-like or torch.Tensor of shape (n, len(input_dims))
+        return_cov : bool
+
+        Returns
+        -------
+        mean : (n, d_out)
+        covariance : (n, d_out, d_out), if ``return_cov``
+        """
+        T, info = self._queries(T)
+        m = self.mixture_
+        covariances = m.covariances_ if m.covariance_type == "full" else torch.diag_embed(m.covariances_)
+        mean, cov, _ = gmr_predict(T, m.weights_, m.means_, covariances, self.input_dims,
+                                   self.covariance if return_cov else None)
+        self._check_predictions(T, mean)
+        mean, cov = self._unscale(mean, cov)
+        if return_cov:
+            return to_output(mean, info), to_output(cov, info)
+        return to_output(mean, info)
+
+
+class CGMR(_MixtureRegressor):
+    """Curved Gaussian mixture regression (thesis Alg. 5, Eqs. 7.3–7.14; SPEC §6).
+
+    For each query and component, the conditional maximum of the curved component is found by a
+    batched damped Newton solver (:func:`torchcgmm.kernels.regression.curved_ridge`); the
+    prediction is their weighted sum.
+
+    Parameters
+    ----------
+    mixture : torchcgmm.CurvedGaussianMixture, optional
+        Default ``CurvedGaussianMixture(3, random_state=0)``.
+    input_dims : tuple of int, default=(0,)
+    prefit : bool, default=False
+    standardize : bool, default=True
+        Fit the mixture on z-scored joint data and map predictions back (ignored with
+        ``prefit=True``). A CGMM is not invariant to anisotropic scaling: on LASA (time in [0, 1],
+        positions in mm) the curved axes otherwise follow space rather than time. Measured (10
+        LASA shapes, K = 3, held-out error in mm): 3.73 standardised against 5.04 raw, GMR 4.07.
+        Z-scoring hurts where a column is nearly constant: its noise becomes a unit-variance
+        direction that the mixture spends components on. Arm states (a hand coordinate or a
+        quaternion component that barely moves) are such data: fit them in their own units, as
+        the skill-transfer learner does (``docs/results/robot.md``).
+    weighting : {"laplace", "prior", "thesis"}, default="laplace"
+        ``"thesis"``: ω ∝ N_c(x̂) (Eq. 7.13); ``"prior"``: ω ∝ π N_c(x̂); ``"laplace"``:
+        ω ∝ π N_c(x̂) |H|^(-½) (2π)^(d_out/2), which equals GMR exactly when the curvatures are
+        0 (tested). Measured on LASA by a prototype (SPEC §6): the thesis's weighting degrades at
+        K ≥ 5 while Laplace matches or beats GMR.
+    solver : {"exact", "newton"}, default="exact"
+        ``"exact"``: the ridge point in closed form (:func:`~torchcgmm.kernels.regression.curved_ridge_exact`:
+        for a fixed principal coordinate the problem is a constrained quadratic, and the profiled
+        cost is a quartic whose stationary points are a cubic's roots), the global optimum for every
+        query. ``"newton"``: the batched damped Newton of SPEC §6
+        (:func:`~torchcgmm.kernels.regression.curved_ridge`), which can stop in a local minimum.
+    max_iter : int, default=50
+        Newton iterations (``solver="newton"``).
+    tol : float, default=1e-10
+
+    Attributes
+    ----------
+    mixture_, n_features_in_, n_outputs_
+    n_unconverged_ : int
+        (query, component) pairs whose Newton iteration hit ``max_iter`` in the last ``predict``.
+    """
+
+    _parameter_constraints = {
+        "mixture": MIXTURE,
+        "input_dims": [_InputDims()],
+        "prefit": [BOOLEAN],
+        "standardize": [BOOLEAN],
+        "weighting": [Options(frozenset({"laplace", "prior", "thesis"}))],
+        "solver": [Options(frozenset({"exact", "newton"}))],
+        "max_iter": [Interval(Integral, 1, None, closed="left")],
+        "tol": [Interval(Real, 0.0, None, closed="left")],
+    }
+    _mixture_types = (CurvedGaussianMixture,)
+
+    @staticmethod
+    def _default_mixture():
+        return CurvedGaussianMixture(3, random_state=0)
+
+    def __init__(self, mixture=None, *, input_dims=(0,), prefit=False, standardize=True, weighting="laplace",
+                 solver="exact", max_iter=50, tol=1e-10):
+        self.mixture = mixture
+        self.input_dims = input_dims
+        self.prefit = prefit
+        self.standardize = standardize
+        self.weighting = weighting
+        self.solver = solver
+        self.max_iter = max_iter
+        self.tol = tol
+
+    def predict(self, T, return_cov=False):
+        """Reference outputs for the inputs ``T`` (Alg. 5).
+
+        Parameters
+        ----------
+        T : array-like or torch.Tensor of shape (n, len(input_dims))
+        return_cov : bool
+            Also return the Laplace covariance mixture.
+
+        Returns
+        -------
+        mean : (n, d_out)
+        covariance : (n, d_out, d_out), if ``return_cov``
+        """
+        T, info = self._queries(T)
+        m = self.mixture_
+        mean, cov, _, converged = cgmr_predict(
+            T, m.weights_, m.centers_, m.rotations_, m.variances_, m.curvatures_, self.input_dims,
+            weighting=self.weighting, solver=self.solver, max_iter=self.max_iter, tol=self.tol, return_cov=return_cov,
+        )
+        self.n_unconverged_ = int((~converged).sum())
+        self._check_predictions(T, mean)
+        mean, cov = self._unscale(mean, cov)
+        if return_cov:
+            return to_output(mean, info), to_output(cov, info)
+        return to_output(mean, info)
+
+
+class GMMGPR(_MixtureRegressor):
+    """The GMM-GPR baseline of thesis Ch. 8.3: a Gaussian process on the flat mixture's centres.
+
+    The GP (scikit-learn's ``GaussianProcessRegressor``, constant × RBF + white-noise kernel,
+    normalised targets) is fitted on the component means: inputs their ``input_dims`` parts,
+    targets the rest.
+
+    Parameters
+    ----------
+    mixture : torchcgmm.GaussianMixture, optional
+    input_dims : tuple of int, default=(0,)
+    prefit : bool, default=False
+    standardize : bool, default=True
+        As for :class:`GMR`.
+    """
+
+    _parameter_constraints = {"mixture": MIXTURE, "input_dims": [_InputDims()], "prefit": [BOOLEAN],
+                              "standardize": [BOOLEAN]}
+    _mixture_types = (GaussianMixture,)
+
+    @staticmethod
+    def _default_mixture():
+        return GaussianMixture(3, random_state=0)
+
+    def __init__(self, mixture=None, *, input_dims=(0,), prefit=False, standardize=True):
+        self.mixture = mixture
+        self.input_dims = input_dims
+        self.prefit = prefit
+        self.standardize = standardize
+
+    def fit(self, X, y=None):
+        from sklearn.gaussian_process import GaussianProcessRegressor
+        from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+        super().fit(X, y)
+        means = self.mixture_.means_.detach().cpu().numpy()
+        outputs = [i for i in range(means.shape[1]) if i not in set(self.input_dims)]
+        kernel = ConstantKernel() * RBF() + WhiteKernel(noise_level=1e-3)
+        self.gpr_ = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=2, random_state=0)
+        self.gpr_.fit(means[:, list(self.input_dims)], means[:, outputs])
+        return self
+
+    def predict(self, T):
+        """GP posterior mean at ``T (n, len(input_dims))``; returns (n, d_out)."""
+        T_tensor, info = self._queries(T)
+        mean = torch.as_tensor(np.asarray(self.gpr_.predict(T_tensor.cpu().numpy())), dtype=T_tensor.dtype)
+        mean, _ = self._unscale(mean.reshape(len(T_tensor), -1))
+        return to_output(mean, info)

@@ -77,7 +77,6 @@ def prepare(cfg: DictConfig) -> dict:
         export = transfer.ExportSettings(limits=limits, sample_rate=float(cfg.robot.export.sample_rate),
                                          start=DEFAULT_START if cfg.robot.export.approach_from_neutral else None,
                                          keep_pace=bool(cfg.robot.export.keep_pace),
-                                         oversample=int(cfg.robot.export.oversample),
                                          path_tolerance=float(cfg.robot.export.path_tolerance))
     except ConfigError:
         raise

@@ -24,7 +24,6 @@ from ..pipeline import DTWAligner, LifelongSkillLearner
 from ..robot import (
     DEFAULT_START,
     DiscontinuousMotionWarning,
-    IKResult,
     JointLimits,
     JointTrajectory,
     NullSpaceIK,
@@ -140,8 +139,6 @@ class ExportSettings:
         pose); ``None``: no approach.
     keep_pace : bool
         Never faster than demonstrated.
-    oversample : int
-        IK points per demonstration step.
     path_tolerance : float
         Between the IK points, the hand on the joint spline the retiming follows stays within this
         distance (m) of the reference (:meth:`NullSpaceIK.refine` adds IK points where it does not).
@@ -151,7 +148,6 @@ class ExportSettings:
     sample_rate: float = 100.0
     start: tuple | None = DEFAULT_START
     keep_pace: bool = True
-    oversample: int = 1
     path_tolerance: float = 5e-5
 
 
@@ -187,37 +183,25 @@ def reproduce_skills(learner: LifelongSkillLearner, regressor, ik: NullSpaceIK, 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             fitted = clone(regressor).set_params(mixture=model, prefit=True, standardize=False).fit(None)
-        # The IK runs on `oversample` points per demonstration step; the errors are taken at the steps.
-        dense_times = np.interp(np.arange((len(times) - 1) * export.oversample + 1) / export.oversample,
-                                np.arange(len(times)), aligner.time_)
-        states = _reference_states(fitted, dense_times)
-        ee_dense, quat_dense, elbow_dense = retargeting(states[None], dtype=robot.dtype, device=robot.device)
+
+        def targets_at(at):
+            """Robot targets ``(ee_pos, ee_quat, elbow_pos)`` at any demonstration times (CGMR is continuous in time)."""
+            return retargeting(_reference_states(fitted, at), dtype=robot.dtype, device=robot.device)
+
+        states = _reference_states(fitted, aligner.time_)
+        ee_pos, ee_quat, elbow_pos = retargeting(states[None], dtype=robot.dtype, device=robot.device)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UnreachableTargetWarning)
             warnings.simplefilter("always", DiscontinuousMotionWarning)
-            dense = ik.solve(ee_dense, quat_dense, elbow_dense)
+            result = ik.solve(ee_pos, ee_quat, elbow_pos)
         for warning in caught:
             log.warning("skill %s: %s", label, warning.message)
-        steps = slice(None, None, export.oversample)
-        states = states[steps]
-        ee_pos, elbow_pos = ee_dense[:, steps], elbow_dense[:, steps]
-        result = IKResult(*(value[:, steps] for value in (dense.q, dense.position_error, dense.orientation_error,
-                                                         dense.elbow_error, dense.converged, dense.iterations)))
         T_ee, p_elbow = robot.fk(result.q)
         aligned = aligner.transform(all_demos[label])
         demo_hand, _, demo_elbow = retargeting(aligned[:, :, 1:], dtype=robot.dtype)
         hand, elbow = T_ee[0, :, :3, 3].cpu().numpy(), p_elbow[0].cpu().numpy()
         reference = ee_pos[0].cpu().numpy()
-
-        def reference_at(demonstration_times):
-            """The reference hand targets at any demonstration times (the regression is continuous in time)."""
-            return retargeting(_reference_states(fitted, demonstration_times), dtype=robot.dtype)[0].cpu().numpy()
-
-        def targets_at(at):
-            ee, quat, el = retargeting(_reference_states(fitted, at), dtype=robot.dtype, device=robot.device)
-            return ee, quat, el
-
-        path_q, path_times = ik.refine(dense.q[0], dense_times, targets_at, tolerance=export.path_tolerance)
+        path_q, path_times = ik.refine(result.q[0], aligner.time_, targets_at, tolerance=export.path_tolerance)
         trajectory = JointTrajectory.timed(path_q, path_times, export.limits, sample_rate=export.sample_rate,
                                            start=export.start, keep_pace=export.keep_pace)
         accelerations = finite_difference_accelerations(trajectory.times, trajectory.positions)
@@ -230,13 +214,13 @@ def reproduce_skills(learner: LifelongSkillLearner, regressor, ik: NullSpaceIK, 
             "robot_hand_mm": 1e3 * root_mean_squared_norm_error(hand, demo_hand.numpy()),
             "tracking_mm": 1e3 * root_mean_squared_norm_error(hand, reference),
             "robot_elbow_mm": 1e3 * root_mean_squared_norm_error(elbow, demo_elbow.numpy()),
-            "ik_reached": float(dense.converged.float().mean()),
+            "ik_reached": float(result.converged.float().mean()),
             "ik_max_position_error_mm": 1e3 * float(result.position_error.max()),
             "ik_max_orientation_error_rad": float(result.orientation_error.norm(dim=-1).max()),
             "ik_mean_elbow_error_mm": 1e3 * float(result.elbow_error.mean()),
-            "max_joint_step_rad": float(dense.max_joint_step.max()),
+            "max_joint_step_rad": float(result.max_joint_step.max()),
             "n_steps": int(len(times)),
-            "export_path_error_mm": 1e3 * _path_error(robot, trajectory, reference_at),
+            "export_path_error_mm": 1e3 * _path_error(robot, trajectory, lambda at: targets_at(at)[0].cpu().numpy()),
             "export_max_speed_ratio": float((np.abs(trajectory.velocities) / velocity_limits).max()),
             "export_max_acceleration_rad_s2": float(np.abs(accelerations).max(initial=0.0)),
             "export_max_step_rad": float(np.abs(np.diff(trajectory.positions, axis=0)).max(initial=0.0)),

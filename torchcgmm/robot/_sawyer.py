@@ -1,9 +1,10 @@
 """The Sawyer's kinematic model from the thesis's Denavit–Hartenberg table (Table 8.1; SPEC §8).
 
 The model is a URDF generated from the DH table by :func:`sawyer_urdf` (the copy shipped as
-``torchcgmm/robot/data/sawyer_dh.urdf``, :data:`URDF_PATH`, is this function's output, checked by the tests) and loaded with
+:data:`URDF_PATH` is this function's output, checked by the tests) and loaded with
 pytorch-kinematics, which gives the batched forward kinematics and Jacobians; nothing here
-multiplies DH matrices by hand.
+multiplies DH matrices by hand. The end-effector frame is a tool frame on the DH flange, by
+default the real robot's ``right_hand`` (:data:`RIGHT_HAND`).
 
 Frames. Standard DH: link ``i`` is ``Rz(θ_i) · Tz(d_i) · Tx(a_i) · Rx(α_i)``. The base frame has z
 up and its origin on joint 1's axis at the height of joint 2 (``d_1 = 0``: the thesis moves the

@@ -32,7 +32,6 @@ export:
   sample_rate: 100.0      # points per second (TOPP-RA retiming, toppra)
   approach_from_neutral: true   # prepend a move from Intera's neutral pose to the first point
   keep_pace: true         # never faster than demonstrated
-  oversample: 1           # IK points per demonstration step
   path_tolerance: 5.0e-5  # m: IK points are added where the joint spline between them leaves the reference
 retargeting:
   _target_: torchcgmm.robot.Retargeting

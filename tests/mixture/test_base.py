@@ -99,3 +99,30 @@ def test_select_n_components_finds_the_number_of_clusters():
     assert selection.bic[3] == min(selection.bic.values()) == pytest.approx(selection.model.bic(X))
     with pytest.raises(ValueError, match=r"n_components_range must hold sizes ≥ 1; got \[0, 1\]"):
         select_n_components(GaussianMixture(), X, [0, 1])
+
+
+def test_small_fits_run_on_one_intra_op_thread_and_restore_the_setting(monkeypatch):
+    import torchcgmm._threads as threads
+    from torchcgmm.mixture import GaussianMixture
+
+    seen = []
+    original = GaussianMixture._m_step
+
+    def spy(self, *args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(GaussianMixture, "_m_step", spy)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        X = np.random.default_rng(0).normal(size=(200, 2))
+        GaussianMixture(2, random_state=0, max_iter=3).fit(X)
+        assert seen and set(seen) == {1} and torch.get_num_threads() == 2
+        seen.clear()
+        monkeypatch.setattr(threads, "SMALL_WORK", 0)  # everything counts as large: the pool is kept
+        GaussianMixture(2, random_state=0, max_iter=3).fit(X)
+        assert set(seen) == {2}
+    finally:
+        torch.set_num_threads(before)
+    assert threads.fit_work([[0.0, 1.0]], 3) is None and threads.fit_work(X, 3) == 200 * 5 * 3

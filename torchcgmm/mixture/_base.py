@@ -24,6 +24,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from .._device import make_generator, resolve_device, resolve_dtype
 from .._distributed import active, agree, collective, distributed_requested, reduce_sum, row_offset
+from .._threads import fit_work, threads_for
 from .._validation import (
     BOOLEAN,
     DEVICE,
@@ -174,10 +175,11 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         return use_quadratic_features(n_features, self.n_components)
 
     def _weighted_log_prob(self, X: torch.Tensor) -> torch.Tensor:
-        if not self._use_features(X.shape[1]):
-            return self._estimate_weighted_log_prob(X)
-        shift = self._reference_shift()
-        return self._estimate_weighted_log_prob(X, quadratic_features(X - shift), shift)
+        with threads_for(fit_work(X, self.n_components)):  # small queries on one thread
+            if not self._use_features(X.shape[1]):
+                return self._estimate_weighted_log_prob(X)
+            shift = self._reference_shift()
+            return self._estimate_weighted_log_prob(X, quadratic_features(X - shift), shift)
 
     @abstractmethod
     def _m_step(self, data: FitData, resp: torch.Tensor, state: FitState) -> None:
@@ -372,7 +374,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                 )
             with collective():
                 return self._fit_predict(X, sample_weight)
-        return self._fit_predict(X, sample_weight)
+        n_components = self.n_components if isinstance(self.n_components, Integral) else 1
+        with threads_for(fit_work(X, n_components)):  # small fits on one thread (see torchcgmm._threads)
+            return self._fit_predict(X, sample_weight)
 
     def _fit_predict(self, X, sample_weight):
         validate_parameters(self)
@@ -505,7 +509,8 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         X, info = self._validate_predict_data(X)
         weights = check_sample_weight(sample_weight, X.shape[0], X.device, X.dtype, allow_all_zero=True)
         if bool((weights > 0).any()):
-            self._partial_fit(X, weights)
+            with threads_for(fit_work(X, self.n_components)):
+                self._partial_fit(X, weights)
         self.n_samples_seen_ = getattr(self, "n_samples_seen_", 0) + int(X.shape[0])
         logger = getattr(self, "logger", None)
         if logger is not None:

@@ -1,4 +1,4 @@
-"""Vive perception (thesis Ch. 6, Eqs. 6.1–6.9; SPEC §7): recordings → 10-D arm states.
+"""Vive perception (thesis Ch. 6, Eqs. 6.1–6.9; ``docs/concepts.md``, "Perception"): recordings → 10-D arm states.
 
 **Conventions.** Poses are ``(x, y, z, qw, qx, qy, qz)``: position in metres, unit quaternion with
 the scalar first, in the OpenVR frame. Timestamps are seconds. :func:`quaternion_to_matrix` and

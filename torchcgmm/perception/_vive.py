@@ -1,4 +1,5 @@
-"""Vive recordings: the CSV format, the transforms of Eqs. 6.1–6.9 (controller poses → 10-D states) and trigger segmentation."""
+"""Vive recordings: the CSV format, the transforms of Eqs. 6.1–6.9 (controller poses → 10-D states)
+and trigger segmentation."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ HAND_TO_END_EFFECTOR = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1
 
 @dataclass
 class ViveConfig:
-    """Geometry of the Vive setup (SPEC §7); all lengths in metres."""
+    """Geometry of the Vive setup (``docs/concepts.md``, "Perception"); all lengths in metres."""
 
     elbow_offset: tuple = (0.0, 0.05, 0.0)  # elbow in the elbow controller's frame
     upper_arm: float = 0.32  # shoulder along the elbow frame's z axis

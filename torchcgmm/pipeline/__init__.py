@@ -1,4 +1,4 @@
-"""Skill-learning stages that compose in scikit-learn pipelines (thesis Chs. 6.3, 7.1; SPEC §7).
+"""Skill-learning stages that compose in scikit-learn pipelines (thesis Chs. 6.3, 7.1).
 
 - :class:`DTWAligner` aligns variable-length demonstrations to a reference demo with tslearn's DTW
   and prepends the reference's time stamps (``x = (t, s_t)``).

@@ -129,6 +129,14 @@ class _MixtureRegressor(BaseEstimator):
                 self.scale_[inputs], dtype=dtype, device=device)
         return T, info
 
+    def _outputs(self, T, mean, cov, info, return_cov: bool):
+        """Checked predictions in the data's units and the caller's type: ``mean`` (and ``cov``)."""
+        self._check_predictions(T, mean)
+        mean, cov = self._unscale(mean, cov)
+        if return_cov:
+            return to_output(mean, info), to_output(cov, info)
+        return to_output(mean, info)
+
     def _check_predictions(self, T, mean) -> None:
         """Refuse queries so far from the training inputs that the component weights overflow."""
         bad = ~torch.isfinite(mean).all(dim=-1)
@@ -172,7 +180,7 @@ class _MixtureRegressor(BaseEstimator):
 
 
 class GMR(_MixtureRegressor):
-    """Gaussian mixture regression (Calinon 2007; SPEC §6) on a flat mixture.
+    """Gaussian mixture regression (Calinon 2007; ``docs/concepts.md``, "Regression") on a flat mixture.
 
     Parameters
     ----------
@@ -236,19 +244,15 @@ class GMR(_MixtureRegressor):
         covariances = m.covariances_ if m.covariance_type == "full" else torch.diag_embed(m.covariances_)
         mean, cov, _ = gmr_predict(T, m.weights_, m.means_, covariances, self.input_dims,
                                    self.covariance if return_cov else None)
-        self._check_predictions(T, mean)
-        mean, cov = self._unscale(mean, cov)
-        if return_cov:
-            return to_output(mean, info), to_output(cov, info)
-        return to_output(mean, info)
+        return self._outputs(T, mean, cov, info, return_cov)
 
 
 class CGMR(_MixtureRegressor):
-    """Curved Gaussian mixture regression (thesis Alg. 5, Eqs. 7.3–7.14; SPEC §6).
+    """Curved Gaussian mixture regression (thesis Alg. 5, Eqs. 7.3–7.14; ``docs/concepts.md``, "Regression").
 
-    For each query and component, the conditional maximum of the curved component is found by a
-    batched damped Newton solver (:func:`torchcgmm.kernels.regression.curved_ridge`); the
-    prediction is their weighted sum.
+    For each query and component, the conditional maximum of the curved component (its ridge
+    point) is found in closed form by default (``solver="exact"``); the prediction is their
+    weighted sum.
 
     Parameters
     ----------
@@ -268,13 +272,12 @@ class CGMR(_MixtureRegressor):
     weighting : {"laplace", "prior", "thesis"}, default="laplace"
         ``"thesis"``: ω ∝ N_c(x̂) (Eq. 7.13); ``"prior"``: ω ∝ π N_c(x̂); ``"laplace"``:
         ω ∝ π N_c(x̂) |H|^(-½) (2π)^(d_out/2), which equals GMR exactly when the curvatures are
-        0 (tested). Measured on LASA by a prototype (SPEC §6): the thesis's weighting degrades at
-        K ≥ 5 while Laplace matches or beats GMR.
+        0 (tested). Why the default departs from the thesis: ``docs/concepts.md``, "Regression".
     solver : {"exact", "newton"}, default="exact"
         ``"exact"``: the ridge point in closed form (:func:`~torchcgmm.kernels.regression.curved_ridge_exact`:
         for a fixed principal coordinate the problem is a constrained quadratic, and the profiled
         cost is a quartic whose stationary points are a cubic's roots), the global optimum for every
-        query. ``"newton"``: the batched damped Newton of SPEC §6
+        query. ``"newton"``: a batched damped Newton search
         (:func:`~torchcgmm.kernels.regression.curved_ridge`), which can stop in a local minimum.
     max_iter : int, default=50
         Newton iterations (``solver="newton"``).
@@ -335,11 +338,7 @@ class CGMR(_MixtureRegressor):
             weighting=self.weighting, solver=self.solver, max_iter=self.max_iter, tol=self.tol, return_cov=return_cov,
         )
         self.n_unconverged_ = int((~converged).sum())
-        self._check_predictions(T, mean)
-        mean, cov = self._unscale(mean, cov)
-        if return_cov:
-            return to_output(mean, info), to_output(cov, info)
-        return to_output(mean, info)
+        return self._outputs(T, mean, cov, info, return_cov)
 
 
 class GMMGPR(_MixtureRegressor):

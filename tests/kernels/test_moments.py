@@ -82,12 +82,15 @@ def test_raw_moments_unpack_to_the_symmetric_tensors_of_an_einsum_oracle(n_featu
     torch.testing.assert_close(raw_moment_sums(Y, resp, block_elements=3 * sums.shape[1]), sums)
     torch.testing.assert_close(raw_moment_sums(Y, resp, monomial_features(Y)), sums)
     raw = unpack_moments(sums, n_features)
-    e = torch.einsum
-    oracle = (resp.sum(0), e("nk,na->ka", resp, Y), e("nk,na,nb->kab", resp, Y, Y),
-              e("nk,na,nb,nc->kabc", resp, Y, Y, Y), e("nk,na,nb,nc,nd->kabcd", resp, Y, Y, Y, Y))
+    # The oracle: Σ r z⊗z⊗z⊗z in the homogeneous coordinates z = (1, y), normalised by n_k + 10 ε.
+    Z = torch.cat([torch.ones(50, 1, dtype=Y.dtype), Y], dim=1)
+    counts = resp.sum(0)
+    oracle = torch.einsum("nk,na,nb,nc,nd->kabcd", resp, Z, Z, Z, Z) / (counts + 10 * torch.finfo(Y.dtype).eps)[
+        :, None, None, None, None]
+    width = n_features + 1
     # Sums of 50 products up to |y|⁴ ≈ 100 in another order: rounding ≤ 50 ε Σ|terms| ≈ 1e-12.
-    for value, expected in zip(raw, oracle):
-        torch.testing.assert_close(value, expected, rtol=1e-12, atol=1e-10)
+    torch.testing.assert_close(raw.counts, counts, rtol=1e-12, atol=1e-10)
+    torch.testing.assert_close(raw.expectations, oracle.reshape(3, width * width, width * width), rtol=1e-12, atol=1e-10)
 
 
 @pytest.mark.parametrize("n_features", [1, 2, 3, 6])
@@ -190,3 +193,55 @@ def test_curvatures_are_bounded_and_tiny_components_stay_flat():
                               torch.ones(1, 2, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64))
     new = moment_m_step(raw_moment_sums(X, torch.ones(3, 1, dtype=torch.float64)), params, reg_covar=1e-6)
     assert bool((new.curvatures == 0).all()) and all(bool(torch.isfinite(v).all()) for v in new)
+
+
+@pytest.mark.parametrize("n_features", [2, 3, 5])
+def test_plane_rotations_are_the_exponential_of_their_generator(n_features):
+    from torchcgmm.kernels.curved_em import _plane_rotations
+
+    generator = torch.Generator().manual_seed(4)
+    angles = torch.randn(4, 6, n_features - 1, dtype=torch.float64, generator=generator)
+    angles[0, 0] = 0.0  # the identity, where the plane is undefined
+    generators = torch.zeros(4, 6, n_features, n_features, dtype=torch.float64)
+    generators[..., 0, 1:] = angles
+    generators[..., 1:, 0] = -angles
+    # Entries of order 1 from two closed forms: rounding ~1e-15.
+    torch.testing.assert_close(_plane_rotations(angles), torch.linalg.matrix_exp(generators), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("n_features", [2, 3, 4])
+def test_the_stencil_maps_give_the_gradient_and_hessian_of_a_quadratic(n_features):
+    from torchcgmm.kernels.curved_em import _search_constants
+
+    constants = _search_constants(n_features, torch.float64, torch.device("cpu"), 1e-3)
+    generator = torch.Generator().manual_seed(5)
+    root = torch.randn(n_features, n_features, dtype=torch.float64, generator=generator)
+    hessian = root @ root.T + torch.eye(n_features, dtype=torch.float64)
+    gradient = torch.randn(n_features, dtype=torch.float64, generator=generator)
+    points = constants.stencil
+    values = 2.0 + points @ gradient + 0.5 * ((points @ hessian) * points).sum(dim=1)
+    # Finite differences are exact on a quadratic up to rounding: ε |f| / h² ≈ 1e-9 in the Hessian.
+    torch.testing.assert_close(values @ constants.gradient, gradient, rtol=0, atol=1e-8)
+    torch.testing.assert_close((values @ constants.hessian).reshape(n_features, n_features), hessian, rtol=0, atol=1e-6)
+
+
+def test_reduced_profile_is_infinite_where_the_frame_is_undefined():
+    # A non-positive-definite compressed matrix (a NaN moment) scores inf, never a finite stand-in.
+    frame = CurvedMoments(torch.zeros(1, 2, 3, dtype=torch.float64),
+                          torch.stack([torch.eye(3), -torch.eye(3)]).double()[None],
+                          torch.zeros(1, 2, 3, dtype=torch.float64), torch.ones(1, 2, dtype=torch.float64))
+    frame = frame._replace(mean=frame.mean.clone())
+    frame.mean[0, 0, 1] = float("nan")
+    value = reduced_profile(frame, 1e-6).value
+    assert value[0, 1] == math.inf and value[0, 0] == math.inf
+
+
+def test_the_moment_m_step_returns_ordinary_tensors():
+    # It runs in inference mode; what it returns must take in-place updates and autograd as usual.
+    X, Q = _bent()
+    params = CurvedParameters(X.mean(0, keepdim=True), Q[None].clone(), torch.ones(1, 2, dtype=torch.float64),
+                              torch.zeros(1, 2, dtype=torch.float64))
+    new = moment_m_step(raw_moment_sums(X, torch.ones(len(X), 1, dtype=torch.float64)), params, reg_covar=1e-6)
+    for value in new:
+        assert not value.is_inference()
+        value.add_(0.0)

@@ -462,25 +462,24 @@ def reduced_profile(frame: CurvedMoments, reg_covar: float) -> ReducedProfile:
     compressed = B[..., 1:, 1:]
     eye = torch.eye(compressed.shape[-1], dtype=B.dtype, device=B.device)
     factor, info = torch.linalg.cholesky_ex(compressed + reg_covar * eye)
-    log_det = 2.0 * torch.diagonal(factor, dim1=-2, dim2=-1).clamp_min(tiny).log().sum(dim=-1)
-    value = torch.log(e.clamp_min(0.0) + reg_covar) + log_det
-    value = torch.where((info == 0) & torch.isfinite(value), value, torch.full_like(value, math.inf))
+    log_det = torch.diagonal(factor, dim1=-2, dim2=-1).log().sum(dim=-1) * 2.0
+    value = (e.clamp_min(0.0) + reg_covar).log() + log_det
+    # Undefined (not positive definite, or a singular frame whose log-determinant is -inf): inf.
+    value = value.masked_fill(info != 0, math.inf).nan_to_num(nan=math.inf, posinf=math.inf, neginf=math.inf)
     return ReducedProfile(value, compressed, h[..., 1:] / c[..., None])
 
 
 def _plane_rotations(angles: torch.Tensor) -> torch.Tensor:
     """``exp(A)`` for the generator turning axis 1 by ``angles (…, d-1)`` towards axes 2..d: the
-    rotation by ``φ = |θ|`` in the plane of ``e_1`` and ``n = θ/φ``."""
+    rotation by ``φ = |θ|`` in the plane of ``e_1`` and ``v = (0, θ/φ)``,
+    ``I + sin φ (e_1 vᵀ - v e_1ᵀ) + (cos φ - 1)(e_1 e_1ᵀ + v vᵀ)``."""
     n_features = angles.shape[-1] + 1
-    phi = angles.norm(dim=-1, keepdim=True)
-    direction = torch.cat([torch.zeros_like(phi), angles / phi.clamp_min(torch.finfo(angles.dtype).tiny)], dim=-1)
-    e1 = torch.zeros_like(direction)
-    e1[..., 0] = 1.0
-    sin, cos = phi.sin()[..., None], phi.cos()[..., None]
+    phi = angles.norm(dim=-1, keepdim=True)[..., None]
+    v = torch.nn.functional.pad(angles, (1, 0)) / phi[..., 0].clamp_min(torch.finfo(angles.dtype).tiny)
     eye = torch.eye(n_features, dtype=angles.dtype, device=angles.device)
-    skew = e1[..., :, None] * direction[..., None, :] - direction[..., :, None] * e1[..., None, :]
-    plane = e1[..., :, None] * e1[..., None, :] + direction[..., :, None] * direction[..., None, :]
-    return eye + sin * skew + (cos - 1.0) * plane
+    first_row = eye[:, :1] * v[..., None, :]  # e_1 vᵀ
+    plane = eye[:, :1] * eye[:1, :] + v[..., :, None] * v[..., None, :]
+    return eye + phi.sin() * (first_row - first_row.mT) + (phi.cos() - 1.0) * plane
 
 
 #: The axis-choice candidates of :func:`search_frames` make an axis the curved one only if its
@@ -497,10 +496,17 @@ NEGLIGIBLE_GAIN = 1e-12
 FULL_HESSIAN_FREE = 12
 
 
+class _SearchConstants(NamedTuple):
+    stencil: torch.Tensor  # (S, d): value, +e_i, -e_i, e_i + e_j, times the step
+    gradient: torch.Tensor  # (S, d): the central differences as a linear map of the stencil's values
+    hessian: torch.Tensor  # (S, d·d): the second and mixed differences as one
+    order: torch.Tensor  # (d-1, d): the axis orders that put each other axis first
+
+
 @lru_cache(maxsize=64)
-def _search_constants(n_features: int, dtype: torch.dtype, device: torch.device, stencil_step: float):
-    """The finite-difference stencil (value, ±e_i, e_i + e_j), its index pairs, the axis orders that
-    put each other axis first (cached: they depend on d alone)."""
+def _search_constants(n_features: int, dtype: torch.dtype, device: torch.device, stencil_step: float) -> _SearchConstants:
+    """The finite-difference stencil and the linear maps from its values to the gradient and the
+    Hessian (cached: they depend on d and the step alone)."""
     n_free = n_features
     eye = torch.eye(n_free, dtype=dtype, device=device)
     # The mixed differences take n_free²/2 candidates: beyond FULL_HESSIAN_FREE numbers the step uses
@@ -511,9 +517,30 @@ def _search_constants(n_features: int, dtype: torch.dtype, device: torch.device,
         pairs = torch.zeros(2, 0, dtype=torch.long, device=device)
     stencil = torch.cat([torch.zeros(1, n_free, dtype=dtype, device=device), eye, -eye,
                          eye[pairs[0]] + eye[pairs[1]]]) * stencil_step
+    n_points, h = stencil.shape[0], stencil_step
+    plus, minus = 1 + torch.arange(n_free, device=device), 1 + n_free + torch.arange(n_free, device=device)
+    gradient = torch.zeros(n_points, n_free, dtype=dtype, device=device)
+    gradient[plus, torch.arange(n_free)] = 1.0 / (2 * h)
+    gradient[minus, torch.arange(n_free)] = -1.0 / (2 * h)
+    # f_ii = (f(+e_i) - 2 f(0) + f(-e_i)) / h², f_ij = (f(e_i + e_j) - f(+e_i) - f(+e_j) + f(0)) / h².
+    hessian = torch.zeros(n_points, n_free, n_free, dtype=dtype, device=device)
+    diagonal = torch.arange(n_free, device=device)
+    hessian[plus, diagonal, diagonal] = 1.0 / h ** 2
+    hessian[minus, diagonal, diagonal] = 1.0 / h ** 2
+    hessian[0, diagonal, diagonal] = -2.0 / h ** 2
+    for column, (i, j) in enumerate(pairs.T.tolist()):
+        for row, sign in ((1 + 2 * n_free + column, 1.0), (1 + i, -1.0), (1 + j, -1.0), (0, 1.0)):
+            hessian[row, i, j] += sign / h ** 2
+            hessian[row, j, i] += sign / h ** 2
     axes = list(range(n_features))
     order = torch.tensor([[j] + axes[:j] + axes[j + 1:] for j in range(1, n_features)], device=device)
-    return stencil, pairs, order
+    return _SearchConstants(stencil, gradient, hessian.reshape(n_points, n_free * n_free), order)
+
+
+@lru_cache(maxsize=64)
+def _fractions(fractions: tuple, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """A line-search round's step fractions as a (1, S, 1) tensor (cached)."""
+    return torch.tensor(fractions, dtype=dtype, device=device)[None, :, None]
 
 
 def search_frames(
@@ -569,23 +596,25 @@ def search_frames(
         return centers, rotations, statistics.exact(centers, rotations)
     n_free = n_features
     tiny = torch.finfo(dtype).tiny
-
-    def frames_at(steps, variances):
-        """Frames at scaled steps (K, S, n_free) from the current (centres, rotations)."""
-        ratio = (variances[:, 1:] / variances[:, :1]).sqrt()  # (K, d-1)
-        turned = _plane_rotations(steps[..., :-1] * ratio[:, None, :]) @ rotations[:, None]  # (K, S, d, d)
-        moved = centers[:, None] + (steps[..., -1:] * variances[:, None, :1].sqrt()) * rotations[:, None, 0, :]
-        return moved, turned
-
-    stencil, pairs, order = _search_constants(n_features, dtype, centers.device, stencil_step)
+    constants = _search_constants(n_features, dtype, centers.device, stencil_step)
+    n_stencil = constants.stencil.shape[0]
     variances = params.variances.to(dtype).clamp_min(tiny)
     pick = torch.arange(n_components, device=centers.device)
     for iteration in range(newton_steps):
+        # Steps are in units of the spreads: angle towards axis j in √(s_j/s_1), position in √s_1.
+        ratio = (variances[:, 1:] / variances[:, :1]).sqrt()[:, None, :]  # (K, 1, d-1)
+        along = variances[:, None, :1].sqrt() * rotations[:, None, 0, :]  # (K, 1, d)
+
+        def frames_at(steps):
+            """Frames at scaled steps (K, S, n_free) from the current (centres, rotations)."""
+            turned = _plane_rotations(steps[..., :-1] * ratio) @ rotations[:, None]  # (K, S, d, d)
+            return centers[:, None] + steps[..., -1:] * along, turned
+
         model = statistics.local_model(centers, rotations, reg_covar)
-        moved, turned = frames_at(stencil.expand(n_components, -1, -1), variances)
+        moved, turned = frames_at(constants.stencil.expand(n_components, -1, -1))
         propose = iteration == 0
         if propose:
-            swapped = rotations[:, order]  # (K, d-1, d, d): each other axis as the curved one
+            swapped = rotations[:, constants.order]  # (K, d-1, d, d): each other axis as the curved one
             if statistics.exact_model:  # the proposals in the stencil's batch
                 moved = torch.cat([moved, centers[:, None].expand(-1, n_features - 1, -1)], dim=1)
                 turned = torch.cat([turned, swapped], dim=1)
@@ -593,25 +622,18 @@ def search_frames(
         stencil_profile = reduced_profile(local, reg_covar)
         values = stencil_profile.value
         if propose and statistics.exact_model:
-            proposed, values = values[:, len(stencil):], values[:, :len(stencil)]
+            proposed, values = values[:, n_stencil:], values[:, :n_stencil]
         if correction is not None:
             values = values + correction
-        f0, plus, minus = values[:, 0], values[:, 1:1 + n_free], values[:, 1 + n_free:1 + 2 * n_free]
-        if not bool(torch.isfinite(values).all()):
-            values = torch.where(torch.isfinite(values), values, f0[:, None])
-            plus, minus = values[:, 1:1 + n_free], values[:, 1 + n_free:1 + 2 * n_free]
-        h2 = stencil_step ** 2
-        gradient = (plus - minus) / (2 * stencil_step)
-        hessian = torch.diag_embed((plus - 2 * f0[:, None] + minus) / h2)
-        mixed = (values[:, 1 + 2 * n_free:] - plus[:, pairs[0]] - plus[:, pairs[1]] + f0[:, None]) / h2
-        hessian[:, pairs[0], pairs[1]] = mixed
-        hessian[:, pairs[1], pairs[0]] = mixed
+        f0 = values[:, 0]
+        values = torch.where(torch.isfinite(values), values, f0[:, None])
+        gradient = values @ constants.gradient
+        hessian = (values @ constants.hessian).reshape(n_components, n_free, n_free)
         factor, info = torch.linalg.cholesky_ex(hessian)
         newton = -torch.cholesky_solve(gradient[..., None], factor)[..., 0]
         descent = -gradient / torch.diagonal(hessian, dim1=-2, dim2=-1).abs().clamp_min(1.0)
         step = torch.where((info == 0)[:, None] & torch.isfinite(newton).all(dim=1, keepdim=True), newton, descent)
-        length = step.norm(dim=1, keepdim=True)
-        step = step * (max_step / length.clamp_min(max_step))
+        step = step * (max_step / step.norm(dim=1, keepdim=True).clamp_min(max_step))
         if propose:
             # Which axis is the curved one: only an axis of comparable spread may become it (a
             # parabola bent along its thin axis folds onto a few samples and does not generalise,
@@ -624,16 +646,18 @@ def search_frames(
                     reg_covar).value
                 proposed_current, proposed = proposed[:, 0], proposed[:, 1:]
             comparable = variances[:, 1:] >= SWAP_VARIANCE_RATIO * variances[:, :1]
-            best_swap = torch.where(comparable & torch.isfinite(proposed), proposed, math.inf).argmin(dim=1)
+            candidates = torch.where(comparable & torch.isfinite(proposed), proposed, math.inf)
+            best_proposed, best_swap = candidates.min(dim=1)
             # A proposal is checked on the exact statistics only where it beats the current frame
             # on the proposals' statistics.
-            eligible = comparable[pick, best_swap] & (
-                proposed[pick, best_swap] < proposed_current - statistics.proposal_margin)
+            eligible = best_proposed < proposed_current - statistics.proposal_margin
             propose = bool(eligible.any())
         # The line search on the exact statistics, in rounds of step fractions; a round only
         # evaluates the components that no earlier round improved. Fraction 0, the current frame,
         # is the model's first stencil point, where the model is exact.
-        current = CurvedMoments(*(value[:, :1] for value in local))
+        # (The current frame's moments are only carried where the statistics' exact evaluation is a
+        # pass: they fill the components a round skips and give the new frame's moments.)
+        current = None if statistics.exact_model else CurvedMoments(*(value[:, :1] for value in local))
         candidates = [(centers[:, None], rotations[:, None], current, f0[:, None],
                        stencil_profile.compressed[:, :1], stencil_profile.offsets[:, :1])]
         # A step whose predicted gain is negligible is not worth a pass (near convergence, rounding
@@ -643,16 +667,17 @@ def search_frames(
         if propose:
             pending = pending | eligible
         for round_index, round_fractions in enumerate(statistics.line_search_rounds):
-            fractions = torch.tensor(round_fractions, dtype=dtype, device=centers.device)
-            moved, turned = frames_at(fractions[None, :, None] * step[:, None, :], variances)
+            if not bool(pending.any()):
+                break
+            fractions = _fractions(round_fractions, dtype, centers.device)
+            moved, turned = frames_at(fractions * step[:, None, :])
             valid = pending[:, None].expand(-1, len(round_fractions))
             if round_index == 0 and propose:
                 moved = torch.cat([moved, centers[:, None]], dim=1)
                 turned = torch.cat([turned, swapped[pick, best_swap][:, None]], dim=1)
                 valid = torch.cat([valid, eligible[:, None]], dim=1)
-            if not bool(pending.any()):
-                break
-            components = None if bool(pending.all()) else pending.nonzero()[:, 0]
+            # Statistics whose exact evaluation is cheap evaluate every component.
+            components = None if statistics.exact_model or bool(pending.all()) else pending.nonzero()[:, 0]
             if components is None:
                 frames = statistics.exact(moved, turned)
             else:
@@ -662,37 +687,41 @@ def search_frames(
                     for base, value in zip(current, evaluated)))
             profile = reduced_profile(frames, reg_covar)
             values = torch.where(valid & torch.isfinite(profile.value), profile.value, math.inf)
-            candidates.append((moved, turned, frames, values, profile.compressed, profile.offsets))
+            candidates.append((moved, turned, None if statistics.exact_model else frames, values, profile.compressed,
+                               profile.offsets))
             pending = pending & ~(values < f0[:, None]).any(dim=1)
         moved, turned = (torch.cat([c[i] for c in candidates], dim=1) for i in (0, 1))
-        frames = CurvedMoments(*(torch.cat(parts, dim=1) for parts in zip(*(c[2] for c in candidates))))
         scores, compressed, offsets = (torch.cat([c[i] for c in candidates], dim=1) for i in (3, 4, 5))
         scores = torch.where(torch.isfinite(scores), scores, math.inf)
         best = scores.argmin(dim=1)
         compressed, offsets = compressed[pick, best], offsets[pick, best]
         frame_rotations, frame_centers = turned[pick, best], moved[pick, best]
-        chosen = CurvedMoments(*(value[pick, best] for value in frames))
-        # Closed-form axes 2..d (decreasing variance) and centre offset across r_1; the frame moments
-        # follow by the same change of frame, u' = Q(u - (0, δ)) with Q = diag(1, Vᵀ).
+        # Closed-form axes 2..d (decreasing variance) and centre offset across r_1.
         _, vectors = torch.linalg.eigh(compressed)
-        vectors = vectors.flip(-1)
-        Q = torch.zeros_like(frame_rotations)
-        Q[:, 0, 0] = 1.0
-        Q[:, 1:, 1:] = vectors.mT
-        new_rotations = Q @ frame_rotations
+        new_rotations = torch.cat([frame_rotations[:, :1], vectors.flip(-1).mT @ frame_rotations[:, 1:]], dim=1)
         new_centers = frame_centers + (offsets[:, None, :] @ frame_rotations[:, 1:, :])[:, 0]
-        delta = torch.cat([torch.zeros_like(offsets[:, :1]), offsets], dim=1)
-        moved_mean = chosen.mean - delta
-        outer = chosen.mean[:, :, None] * delta[:, None, :]
-        moved_second = chosen.second - outer - outer.mT + delta[:, :, None] * delta[:, None, :]
-        moved_cubic = chosen.cubic - chosen.second[:, :1, 0] * delta
-        new_frame = CurvedMoments((Q @ moved_mean[..., None])[..., 0], Q @ moved_second @ Q.mT,
-                                  (Q @ moved_cubic[..., None])[..., 0], chosen.quartic)
+        if statistics.exact_model:
+            new_frame = None  # recomputed below at the final frames
+        else:
+            # The frame moments follow by the same change of frame, u' = Q(u - (0, δ)) with
+            # Q = diag(1, Vᵀ), with no pass over the samples.
+            frames = CurvedMoments(*(torch.cat(parts, dim=1) for parts in zip(*(c[2] for c in candidates))))
+            chosen = CurvedMoments(*(value[pick, best] for value in frames))
+            Q = torch.zeros_like(frame_rotations)
+            Q[:, 0, 0] = 1.0
+            Q[:, 1:, 1:] = vectors.flip(-1).mT
+            delta = torch.cat([torch.zeros_like(offsets[:, :1]), offsets], dim=1)
+            moved_mean = chosen.mean - delta
+            outer = chosen.mean[:, :, None] * delta[:, None, :]
+            moved_second = chosen.second - outer - outer.mT + delta[:, :, None] * delta[:, None, :]
+            moved_cubic = chosen.cubic - chosen.second[:, :1, 0] * delta
+            new_frame = CurvedMoments((Q @ moved_mean[..., None])[..., 0], Q @ moved_second @ Q.mT,
+                                      (Q @ moved_cubic[..., None])[..., 0], chosen.quartic)
         ok = torch.isfinite(scores[pick, best]) & torch.isfinite(new_rotations).flatten(1).all(dim=1) \
             & torch.isfinite(new_centers).all(dim=1)
         centers = torch.where(ok[:, None], new_centers, centers)
         rotations = torch.where(ok[:, None, None], new_rotations, rotations)
-        frame = new_frame if bool(ok.all()) else statistics.exact(centers, rotations)
+        frame = new_frame if new_frame is not None and bool(ok.all()) else statistics.exact(centers, rotations)
         variances = torch.diagonal(frame.second, dim1=-2, dim2=-1).clamp_min(tiny)
     return centers, rotations, frame
 
@@ -741,23 +770,27 @@ def moment_m_step(
     CurvedParameters
         Centres relative to ``c``, in original units.
     """
-    n_features = params.centers.shape[1]
-    raw = unpack_moments(packed_sums, n_features)
-    dtype = packed_sums.dtype
-    reg = reg_covar / scale ** 2
-    scaled = CurvedParameters(*(value.to(dtype) for value in params)).in_units(scale)
-    if not match_axes:
-        means, covariances = moment_covariance(raw)
-        variances, rotations = continuous_rotations(covariances, scaled.rotations, match=False)
-        scaled = scaled._replace(centers=means, rotations=rotations, variances=variances.clamp_min(0.0) + reg)
-    centers, rotations, frame = search_frames(MomentFrameStatistics(raw), scaled, reg_covar=reg, newton_steps=frame_steps)
-    curvatures = curved_curvatures(frame, scaled.curvatures)
-    # Fewer than 2(d + 1) points: a parabola through them interpolates rather than estimates, so the
-    # component stays flat (as a rotation needs d + 1 points).
-    curved = raw.counts >= 2 * (n_features + 1)
-    curvatures = torch.where(curved[:, None], curvatures, torch.zeros_like(curvatures))
-    variances = curved_variances(frame, curvatures, reg, variance_update)
-    out = params.centers.dtype
-    new = CurvedParameters(*(value.to(out) for value in CurvedParameters(centers, rotations, variances,
-                                                                         curvatures).in_units(1.0 / scale)))
+    # Nothing here is differentiated: inference mode spares the autograd bookkeeping of the ~300
+    # small operations of the search (their dispatch is the cost at small N). The merge below runs
+    # outside it, so the returned parameters are ordinary tensors.
+    with torch.inference_mode():
+        n_features = params.centers.shape[1]
+        raw = unpack_moments(packed_sums, n_features)
+        dtype = packed_sums.dtype
+        reg = reg_covar / scale ** 2
+        scaled = CurvedParameters(*(value.to(dtype) for value in params)).in_units(scale)
+        if not match_axes:
+            means, covariances = moment_covariance(raw)
+            variances, rotations = continuous_rotations(covariances, scaled.rotations, match=False)
+            scaled = scaled._replace(centers=means, rotations=rotations, variances=variances.clamp_min(0.0) + reg)
+        centers, rotations, frame = search_frames(MomentFrameStatistics(raw), scaled, reg_covar=reg, newton_steps=frame_steps)
+        curvatures = curved_curvatures(frame, scaled.curvatures)
+        # Fewer than 2(d + 1) points: a parabola through them interpolates rather than estimates, so the
+        # component stays flat (as a rotation needs d + 1 points).
+        curved = raw.counts >= 2 * (n_features + 1)
+        curvatures = torch.where(curved[:, None], curvatures, torch.zeros_like(curvatures))
+        variances = curved_variances(frame, curvatures, reg, variance_update)
+        out = params.centers.dtype
+        new = CurvedParameters(*(value.to(out) for value in CurvedParameters(centers, rotations, variances,
+                                                                             curvatures).in_units(1.0 / scale)))
     return freeze_components(raw.counts > empty_threshold, new, params)

@@ -436,12 +436,11 @@ def freeze_components(active: torch.Tensor, new, old):
     -------
     The type of ``new``.
     """
-    def merge(value, previous):
-        finite = torch.isfinite(value).reshape(value.shape[0], -1).all(dim=1)
-        keep = (active & finite).reshape((-1,) + (1,) * (value.dim() - 1))
-        return torch.where(keep, value, previous)
-
-    return type(new)(*(merge(value, previous) for value, previous in zip(new, old)))
+    # One finiteness test for all the fields: a component keeps all its old parameters or none.
+    values = torch.cat([value.reshape(value.shape[0], -1) for value in new], dim=1)
+    keep = active & torch.isfinite(values).all(dim=1)
+    return type(new)(*(torch.where(keep.reshape((-1,) + (1,) * (value.dim() - 1)), value, previous)
+                       for value, previous in zip(new, old)))
 
 
 #: Largest number of (frames × components, rows) products one block of a pass over the samples holds.

@@ -59,6 +59,11 @@ class MonomialBasis(NamedTuple):
     full_indices : tuple of 4 LongTensors
         For ``p = 1..4`` a tensor of shape ``(d,) * p`` holding the packed column of every
         (unsorted) multi-index, so ``packed[:, full_indices[p]]`` is the symmetric moment tensor.
+    homogeneous_index : LongTensor of shape ((d+1)², (d+1)²)
+        The packed column of every multi-index ``(i, j, k, l)`` in ``0..d`` of the homogeneous
+        coordinates ``z = (1, y)`` (index 0 is the constant), flattened as ``(ij, kl)``: so
+        ``packed[:, homogeneous_index]`` is ``Σ r z ⊗ z ⊗ z ⊗ z``, which holds every moment of
+        degree ≤ 4 at once.
     """
 
     n_features: int
@@ -66,6 +71,7 @@ class MonomialBasis(NamedTuple):
     variables: tuple
     offsets: tuple
     full_indices: tuple
+    homogeneous_index: torch.Tensor
 
 
 @lru_cache(maxsize=None)
@@ -94,15 +100,29 @@ def _basis_arrays(n_features: int):
         grid_codes = (np.sort(grid, axis=1) * d ** np.arange(degree - 1, -1, -1)).sum(axis=1)
         position = np.searchsorted(codes, grid_codes) + offsets[degree]
         full.append(position.reshape((d,) * degree))
-    return tuple(parents), tuple(variables), offsets, tuple(full)
+    # Homogeneous multi-indices: drop the constant coordinate 0, shift the others down by one, and
+    # look the sorted remainder up among the monomials of its degree.
+    grid = np.stack(np.meshgrid(*[np.arange(d + 1)] * 4, indexing="ij"), axis=-1).reshape(-1, 4)
+    homogeneous = np.empty(len(grid), dtype=np.int64)
+    degrees = (grid > 0).sum(axis=1)
+    for degree in range(5):
+        rows = degrees == degree
+        if degree == 0:
+            homogeneous[rows] = 0
+            continue
+        kept = np.sort(np.where(grid[rows] > 0, grid[rows] - 1, -1), axis=1)[:, 4 - degree:]
+        codes = (levels[degree] * d ** np.arange(degree - 1, -1, -1)).sum(axis=1)
+        homogeneous[rows] = np.searchsorted(codes, (kept * d ** np.arange(degree - 1, -1, -1)).sum(axis=1)) + offsets[degree]
+    homogeneous = homogeneous.reshape((d + 1) ** 2, (d + 1) ** 2)
+    return tuple(parents), tuple(variables), offsets, tuple(full), homogeneous
 
 
 @lru_cache(maxsize=None)
 def _basis(n_features: int, device: str) -> MonomialBasis:
-    parents, variables, offsets, full = _basis_arrays(n_features)
+    parents, variables, offsets, full, homogeneous = _basis_arrays(n_features)
     parents, variables, full = (tuple(torch.as_tensor(a, device=device) for a in arrays)
                                 for arrays in (parents, variables, full))
-    return MonomialBasis(n_features, parents, variables, offsets, full)
+    return MonomialBasis(n_features, parents, variables, offsets, full, torch.as_tensor(homogeneous, device=device))
 
 
 def monomial_basis(n_features: int, device=None) -> MonomialBasis:
@@ -178,26 +198,27 @@ def raw_moment_sums(
 
 
 class RawMoments(NamedTuple):
-    """Symmetric weighted raw moment tensors of every component (unnormalised sums).
+    """Every component's weighted raw moments up to order 4, as one tensor in homogeneous coordinates.
+
+    With ``z = (1, y)``, ``E[z ⊗ z ⊗ z ⊗ z]`` holds every moment of degree ≤ 4 of ``y`` (an index 0
+    contributes the constant): ``E[y_j] = E[z_0 z_0 z_0 z_j]``, ``E[y_j y_k] = E[z_0 z_0 z_j z_k]``
+    and so on. A frame ``u = R(y - w')`` is then the affine map ``u = A z`` with
+    ``A = [-R w', R]``, and every frame moment is a contraction of this one tensor with ``A``'s
+    rows (:func:`frame_moments`), with no binomial expansion to write out.
 
     Attributes
     ----------
-    counts : (K,)             Σ r
-    first : (K, d)            Σ r y
-    second : (K, d, d)        Σ r y ⊗ y
-    third : (K, d, d, d)      Σ r y ⊗ y ⊗ y
-    fourth : (K, d, d, d, d)  Σ r y ⊗ y ⊗ y ⊗ y
+    counts : (K,)                          ``n_k = Σ_i r_ik``
+    expectations : (K, (d+1)², (d+1)²)     ``Σ_i r_ik z_i⊗z_i⊗z_i⊗z_i / (n_k + 10 ε)``, flattened
+        as ``(ij, kl)``
     """
 
     counts: torch.Tensor
-    first: torch.Tensor
-    second: torch.Tensor
-    third: torch.Tensor
-    fourth: torch.Tensor
+    expectations: torch.Tensor
 
 
 def unpack_moments(packed: torch.Tensor, n_features: int) -> RawMoments:
-    """The symmetric tensors of :class:`RawMoments` from packed sums.
+    """:class:`RawMoments` from packed sums.
 
     Parameters
     ----------
@@ -209,12 +230,18 @@ def unpack_moments(packed: torch.Tensor, n_features: int) -> RawMoments:
     RawMoments
     """
     basis = monomial_basis(n_features, packed.device)
-    tensors = [packed[:, index] for index in basis.full_indices]
-    return RawMoments(packed[:, 0], *tensors)
+    counts = packed[:, 0]
+    expectations = packed[:, basis.homogeneous_index] / (counts + component_floor(packed.dtype))[:, None, None]
+    return RawMoments(counts, expectations)
 
 
 def frame_moments(raw: RawMoments, centers_shifted: torch.Tensor, rotations: torch.Tensor) -> CurvedMoments:
     """Moments of ``u = R_k(x - C_k)`` in every component frame from raw moments (Eqs. 4.8–4.13).
+
+    With ``A = [-w, R]`` (``w = R(C - c)``) and its first row ``a``, ``u = A z`` for ``z = (1, y)``,
+    so with ``H = E[z ⊗ z ⊗ z ⊗ z]`` flattened to ``((d+1)², (d+1)²)`` and ``p = a ⊗ a``:
+    ``E[u_1⁴] = pᵀ H p``; ``E[u_1² z] = (pᵀ H)_{0·}`` (the rows ``(0, i)`` of ``H``, by its
+    symmetry), hence ``E[u_1² u] = A E[u_1² z]``; ``E[uuᵀ] = A E[zzᵀ] Aᵀ`` and ``E[u] = A E[z]``.
 
     Parameters
     ----------
@@ -231,33 +258,24 @@ def frame_moments(raw: RawMoments, centers_shifted: torch.Tensor, rotations: tor
         ``E[u]``, ``E[uuᵀ]``, ``E[u_1² u]`` and ``E[u_1⁴]``, normalised by ``n_k + 10 ε``, with the
         leading dimensions of ``centers_shifted``.
     """
-    dtype = raw.counts.dtype
+    dtype = raw.expectations.dtype
     single = centers_shifted.dim() == 2
     centers = centers_shifted.to(dtype)[:, None] if single else centers_shifted.to(dtype)
     rotations = rotations.to(dtype)[:, None] if single else rotations.to(dtype)
-    n_components, n_features = raw.first.shape
-    counts = (raw.counts + component_floor(dtype))[:, None]
-    principal = rotations[:, :, 0, :]  # (K, S, d)
-    # Moments of v = R y, normalised; contractions with r_1 ⊗ r_1 as batched GEMMs on flattened
-    # index pairs (K S d⁴ flops, nothing larger than (K, S, d²) in memory).
-    mean_v = (rotations @ (raw.first / counts)[:, None, :, None])[..., 0]
-    second_v = rotations @ (raw.second / counts[..., None])[:, None] @ rotations.mT
-    pairs = (principal[..., :, None] * principal[..., None, :]).reshape(n_components, -1, n_features * n_features)
-    third_11 = pairs @ raw.third.reshape(n_components, n_features * n_features, n_features)  # Σ r (r_1·y)² y
-    cubic_v = (rotations @ third_11[..., None])[..., 0] / counts[..., None]  # E[v_1² v]
-    fourth = raw.fourth.reshape(n_components, n_features * n_features, n_features * n_features)
-    quartic_v = ((pairs @ fourth) * pairs).sum(dim=-1) / counts  # E[v_1⁴]
-    # Shift by w = R (C - c): u = v - w.
-    w = (rotations @ centers[..., None])[..., 0]
-    w1 = w[..., :1]
-    mean = mean_v - w
-    outer = mean_v[..., :, None] * w[..., None, :]
-    second = second_v - outer - outer.mT + w[..., :, None] * w[..., None, :]
-    v1, v1v, v11 = mean_v[..., :1], second_v[..., 0, :], second_v[..., 0, :1]
-    u1_squared = v11 - 2 * w1 * v1 + w1.square()  # E[u_1²]
-    cubic = cubic_v - 2 * w1 * v1v + w1.square() * mean_v - w * u1_squared
-    w1, v1, v11, v111 = w1[..., 0], v1[..., 0], v11[..., 0], cubic_v[..., 0]
-    quartic = quartic_v - 4 * w1 * v111 + 6 * w1.square() * v11 - 4 * w1.pow(3) * v1 + w1.pow(4)
+    n_components, n_candidates, n_features = centers.shape
+    width = n_features + 1
+    H = raw.expectations  # (K, (d+1)², (d+1)²)
+    w = (rotations @ centers[..., None])  # (K, S, d, 1)
+    affine = torch.cat([-w, rotations], dim=-1)  # (K, S, d, d+1): u = A z
+    principal = affine[..., 0, :]
+    pairs = (principal[..., :, None] * principal[..., None, :]).reshape(n_components, n_candidates, width * width)
+    contracted = pairs @ H  # (K, S, (d+1)²): Σ_kl a_k a_l H_{kl, ·}
+    quartic = (contracted * pairs).sum(dim=-1)
+    cubic = (affine @ contracted[..., :width, None])[..., 0]  # A E[u_1² z]
+    expected_z = H[:, 0, :width]  # E[z]
+    second_z = H[:, 0].reshape(n_components, width, width)  # E[z zᵀ]
+    mean = (affine @ expected_z[:, None, :, None])[..., 0]
+    second = affine @ second_z[:, None] @ affine.mT
     moments = CurvedMoments(mean, second, cubic, quartic)
     return CurvedMoments(*(value[:, 0] for value in moments)) if single else moments
 
@@ -270,7 +288,10 @@ def moment_covariance(raw: RawMoments) -> tuple[torch.Tensor, torch.Tensor]:
     means_shifted : torch.Tensor of shape (K, d)
     covariances : torch.Tensor of shape (K, d, d)
     """
-    counts = raw.counts + component_floor(raw.counts.dtype)
-    means = raw.first / counts[:, None]
-    covariances = raw.second / counts[:, None, None] - means[:, :, None] * means[:, None, :]
+    width = raw.expectations.shape[-1]
+    n_features = math.isqrt(width) - 1
+    second_z = raw.expectations[:, 0].reshape(-1, n_features + 1, n_features + 1)
+    means = second_z[:, 0, 1:]
+    covariances = second_z[:, 1:, 1:] - means[:, :, None] * means[:, None, :]
     return means, covariances
+

@@ -106,13 +106,13 @@ def test_small_fits_run_on_one_intra_op_thread_and_restore_the_setting(monkeypat
     from torchcgmm.mixture import GaussianMixture
 
     seen = []
-    original = GaussianMixture._m_step
+    original = GaussianMixture._m_step_from_moments
 
     def spy(self, *args, **kwargs):
         seen.append(torch.get_num_threads())
         return original(self, *args, **kwargs)
 
-    monkeypatch.setattr(GaussianMixture, "_m_step", spy)
+    monkeypatch.setattr(GaussianMixture, "_m_step_from_moments", spy)
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     try:

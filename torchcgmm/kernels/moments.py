@@ -3,13 +3,15 @@
 For fixed memberships ``r`` the whole profile M-step of a curved Gaussian (the frame search over
 ``(R_k, C_k)`` with ``a_k`` and ``S_k`` profiled out, then Eqs. 4.8–4.13) depends on the data only
 through each component's weighted raw moments ``Σ_i r_ik y_i^α`` for every monomial ``y^α`` of
-degree ``|α| ≤ 4`` (``y = x - c`` about a common shift ``c``). With ``u = R(x - C) = Ry - w``,
-``w = R(C - c)``, every frame moment the M-step needs is a contraction of those tensors with
-``R``'s rows followed by a binomial expansion in ``w``:
+degree ``|α| ≤ 4`` (``y = x - c`` about a common shift ``c``). In the homogeneous coordinates
+``z = (1, y)`` they are one symmetric tensor ``H = E[z ⊗ z ⊗ z ⊗ z]`` (an index 0 stands for the
+constant, so ``H`` holds every lower degree too), and a frame ``u = R(y - (C - c))`` is the affine
+map ``u = A z`` with ``A = [-w, R]``, ``w = R(C - c)``. Every frame moment the M-step needs is then
+a contraction of ``H`` with ``A``'s rows, the shift included (no binomial expansion to write out):
 
-- ``E[u] = R E[y] - w`` and ``E[uuᵀ] = R E[yyᵀ] Rᵀ - E[v]wᵀ - wE[v]ᵀ + wwᵀ`` (``v = Ry``);
-- ``E[u_1² u] = E[v_1² v] - 2w_1 E[v_1 v] + w_1² E[v] - w (E[v_1²] - 2w_1 E[v_1] + w_1²)``;
-- ``E[u_1⁴] = Σ_{p=0}^{4} C(4, p) E[v_1^p] (-w_1)^{4-p}``.
+- ``E[u] = A E[z]`` and ``E[uuᵀ] = A E[zzᵀ] Aᵀ``;
+- with ``a`` the first row of ``A`` and ``p = a ⊗ a``: ``E[u_1⁴] = pᵀ H p`` and
+  ``E[u_1² u] = A (pᵀ H)_{(0, ·)}``.
 
 So one pass over the data (one GEMM ``rᵀ Φ(Y)`` on the ``C(d+4, 4)`` monomial features) yields
 statistics from which the frame search runs exactly on ``K`` small tensors, without revisiting
@@ -17,7 +19,7 @@ the samples: the in-memory, out-of-core and distributed fits add the same ``(K, 
 sums, and ``partial_fit`` adds a new batch's sums to the kept ones (an incremental EM in the
 sense of Neal & Hinton, 1998). See ``docs/concepts.md`` ("Moment statistics").
 
-The expansion about a far point cancels digits: the relative error of ``E[u_1⁴]`` is about
+The contraction about a far point cancels digits: the relative error of ``E[u_1⁴]`` is about
 ``ε (|C - c| / σ)⁴``, harmless in float64, so the statistics are always accumulated in float64.
 """
 

@@ -16,6 +16,7 @@ import warnings
 from abc import ABCMeta, abstractmethod
 from dataclasses import dataclass, field
 from numbers import Integral, Real
+from typing import NamedTuple
 
 import torch
 from sklearn.base import BaseEstimator, DensityMixin
@@ -38,6 +39,8 @@ from .._validation import (
     to_output,
     validate_parameters,
 )
+from ..kernels.em import Passes
+from ..kernels.moments import STATISTICS_DTYPE, monomial_features, n_monomials
 from ..kernels.memberships import log_posterior, memberships
 
 
@@ -63,9 +66,32 @@ REGULARISATION_RATIO = 100.0
 RUN_TIE_TOLERANCE = 1e-12
 
 
+class FitChunk(NamedTuple):
+    """One block of training rows as the E-step reads it (the in-memory fit is one block).
+
+    Attributes
+    ----------
+    X : (n, d) tensor
+    X_shifted : (n, d) tensor, ``X - shift``
+    features : (n, d + d(d+1)/2) tensor or None, ``quadratic_features(X_shifted)``
+    sample_weight : (n,) tensor, or None when every weight is 1
+    monomials : (C(d+4, 4), n) float64 tensor or None, kept monomial features of
+        ``X_shifted / scale`` (see :attr:`FitData.monomials`)
+    """
+
+    X: torch.Tensor
+    X_shifted: torch.Tensor
+    features: torch.Tensor | None
+    sample_weight: torch.Tensor | None
+    monomials: torch.Tensor | None = None
+
+
 @dataclass
 class FitData:
     """The validated training data of one ``fit`` call.
+
+    The fit loop reads it as :meth:`chunks`, like the out-of-core
+    :class:`~torchcgmm.mixture._chunked.ChunkedFitData`: the in-memory fit is the one-chunk case.
 
     Attributes
     ----------
@@ -94,6 +120,30 @@ class FitData:
     scale: float = 1.0
     monomials: torch.Tensor | None = None
     standardised: tuple | None = None
+
+    @property
+    def n_samples(self) -> int:
+        return self.X.shape[0]
+
+    @property
+    def n_features(self) -> int:
+        return self.X.shape[1]
+
+    def chunks(self):
+        """The rows as one :class:`FitChunk`."""
+        yield FitChunk(self.X, self.X_shifted, self.features, None if self.unit_weights else self.sample_weight,
+                       self.monomials)
+
+    def keep_monomials(self, max_elements: int) -> None:
+        """Build :attr:`monomials` once, if they take at most ``max_elements`` numbers."""
+        if self.monomials is None and self.X.shape[0] * n_monomials(self.X.shape[1]) <= max_elements:
+            self.monomials = monomial_features((self.X_shifted / self.scale).to(STATISTICS_DTYPE))
+
+    def membership_passes(self, resp: torch.Tensor, estimator, fuzziness, unit: float = 1.0):
+        """:class:`~torchcgmm.kernels.em.Passes` over the rows with the E-step's memberships ``resp``
+        (kept: the rows stay in memory), in units of ``unit``."""
+        X_shifted, features = self.in_standard_units() if unit != 1.0 else (self.X_shifted, self.features)
+        return Passes.of(X_shifted, resp, self.sample_weight, features)
 
     def in_standard_units(self) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``X_shifted / scale`` and its quadratic features (if the data has features), made once."""
@@ -181,9 +231,10 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             shift = self._reference_shift()
             return self._estimate_weighted_log_prob(X, quadratic_features(X - shift), shift)
 
-    @abstractmethod
     def _m_step(self, data: FitData, resp: torch.Tensor, state: FitState) -> None:
-        """Update the parameters from memberships ``resp (N, K)`` (already times sample weights)."""
+        """Update the parameters from memberships ``resp (N, K)`` (already times sample weights): the
+        M-step of the generic :meth:`_e_step` (estimators that override that need not define it)."""
+        raise NotImplementedError(f"{type(self).__name__} defines neither _e_step nor _m_step.")
 
     @abstractmethod
     def _n_parameters(self) -> int:
@@ -520,11 +571,14 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
     def _snapshot(self) -> dict:
         return {name: getattr(self, name).clone() for name in self._parameter_names}
 
-    def _mean_log_likelihood(self, data: FitData, log_prob_norm: torch.Tensor) -> float:
-        if data.unit_weights:
-            value = float(reduce_sum(log_prob_norm.sum())) / data.total_weight
-        else:
-            value = float(reduce_sum((data.sample_weight * log_prob_norm).sum())) / data.total_weight
+    @staticmethod
+    def _log_likelihood_sum(chunk: FitChunk, log_prob_norm: torch.Tensor) -> torch.Tensor:
+        """``Σ w_n log p(x_n)`` over one chunk."""
+        return (log_prob_norm if chunk.sample_weight is None else chunk.sample_weight * log_prob_norm).sum()
+
+    def _mean_log_likelihood(self, data, total: torch.Tensor) -> float:
+        """The mean log-likelihood from the chunks' summed :meth:`_log_likelihood_sum` (over the ranks)."""
+        value = float(reduce_sum(total)) / data.total_weight
         if not math.isfinite(value):
             raise ValueError(
                 f"The log-likelihood of {type(self).__name__} became {value}: the data are "
@@ -535,24 +589,27 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
 
     def _e_step(self, data, fuzziness):
         """E-step: the mean log-likelihood at the current parameters and the M-step to apply
-        (a callable of the run state). Out-of-core subclasses override it to stream chunks."""
-        weighted_log_prob = self._estimate_weighted_log_prob(data.X, data.features, data.shift)
-        resp, log_prob_norm = memberships(weighted_log_prob, fuzziness, overwrite=True)
-        log_likelihood = self._mean_log_likelihood(data, log_prob_norm)
-        if not data.unit_weights:
-            resp = resp.mul_(data.sample_weight[:, None])
-        return log_likelihood, lambda state: self._m_step(data, resp, state)
+        (a callable of the run state).
+
+        This generic step hands the M-step every row's memberships, so it holds them all (the
+        in-memory fit is one chunk); estimators that fit out of core override it to fold each chunk
+        into sufficient statistics instead.
+        """
+        total, kept = 0.0, []
+        for chunk in data.chunks():
+            resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(chunk.X, chunk.features, data.shift),
+                                              fuzziness, overwrite=True)
+            total = total + self._log_likelihood_sum(chunk, log_prob_norm)
+            kept.append(resp if chunk.sample_weight is None else resp.mul_(chunk.sample_weight[:, None]))
+        resp = kept[0] if len(kept) == 1 else torch.cat(kept)
+        return self._mean_log_likelihood(data, total), lambda state: self._m_step(data, resp, state)
 
     def _final_log_likelihood(self, data) -> float:
-        from ._chunked import ChunkedFitData
-
-        if isinstance(data, ChunkedFitData):
-            total = sum(float(log_posterior(self._estimate_weighted_log_prob(X, features, data.shift))[1].sum())
-                        for X, _, features in data.chunks())
-            return total / data.total_weight
-        weighted_log_prob = self._estimate_weighted_log_prob(data.X, data.features, data.shift)
-        _, log_prob_norm = log_posterior(weighted_log_prob)
-        return self._mean_log_likelihood(data, log_prob_norm)
+        total = 0.0
+        for chunk in data.chunks():
+            _, log_prob_norm = log_posterior(self._estimate_weighted_log_prob(chunk.X, chunk.features, data.shift))
+            total = total + self._log_likelihood_sum(chunk, log_prob_norm)
+        return self._mean_log_likelihood(data, total)
 
     def _run(self, data: FitData, previous: float, fresh_start: bool = True) -> RunResult:
         """One EM run from the current parameters; returns its best iterate."""

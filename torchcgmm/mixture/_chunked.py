@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from .._validation import check_data
+from ._base import FitChunk
 from ..kernels.init import squared_distances
 from ..kernels.quadratic import quadratic_features
 
@@ -59,12 +60,29 @@ class ChunkedFitData:
     scale: float = 1.0
 
     def chunks(self):
-        """Validated chunks, each ``(X, X_shifted, features or None)`` on the compute device."""
+        """Validated chunks, each a :class:`~torchcgmm.mixture._base.FitChunk` on the compute device
+        (unit weights, no kept monomials)."""
         for index, chunk in enumerate(self.source):
             X, _ = check_data(chunk, estimator_name=self.estimator_name, device=self.device, dtype=self.dtype,
                               n_features=self.n_features, name=f"chunk {index}")
             X_shifted = X - self.shift
-            yield X, X_shifted, (quadratic_features(X_shifted) if self.use_features else None)
+            yield FitChunk(X, X_shifted, quadratic_features(X_shifted) if self.use_features else None, None)
+
+    #: Chunks keep no monomial features (each pass builds them block by block).
+    monomials = None
+
+    def keep_monomials(self, max_elements: int) -> None:
+        """Nothing is kept between passes over chunks."""
+
+    def shifted_rows(self):
+        """``X_shifted`` of every chunk."""
+        for chunk in self.chunks():
+            yield chunk.X_shifted
+
+    def membership_passes(self, resp, estimator, fuzziness, unit: float = 1.0):
+        """:func:`passes` over the chunks: the memberships are recomputed on every pass under the
+        estimator's current parameters (the E-step's ``resp`` of the last chunk is not enough)."""
+        return passes(self, estimator, fuzziness, unit)
 
 
 def scan(source, estimator_name: str, device, dtype, use_features) -> ChunkedFitData:
@@ -115,7 +133,7 @@ def kmeans_chunks(data: ChunkedFitData, n_clusters: int, generator: torch.Genera
     def rows(indices):
         found = torch.empty(len(indices), data.n_features, dtype=data.dtype, device=data.device)
         start = 0
-        for _, X_shifted, _ in data.chunks():
+        for X_shifted in data.shifted_rows():
             local = indices - start
             inside = (local >= 0) & (local < X_shifted.shape[0])
             found[inside] = X_shifted[local[inside]]
@@ -128,7 +146,7 @@ def kmeans_chunks(data: ChunkedFitData, n_clusters: int, generator: torch.Genera
     indices[0] = first[0]
     centers = torch.empty(n_clusters, data.n_features, dtype=data.dtype, device=data.device)
     centers[0] = rows(first)[0]
-    closest = torch.cat([squared_distances(X_shifted, centers[:1]).squeeze(1) for _, X_shifted, _ in data.chunks()])
+    closest = torch.cat([squared_distances(X_shifted, centers[:1]).squeeze(1) for X_shifted in data.shifted_rows()])
     for c in range(1, n_clusters):
         candidates = _draw(weights * closest, generator, n_local_trials).to(data.device)
         candidate_rows = rows(candidates)
@@ -142,14 +160,14 @@ def kmeans_chunks(data: ChunkedFitData, n_clusters: int, generator: torch.Genera
     if not lloyd:
         return centers, indices
     # Two-pass variance as torch.var: the shifted data have mean 0 up to rounding; recentre exactly.
-    mean = sum((X_shifted.sum(dim=0) for _, X_shifted, _ in data.chunks()), torch.zeros_like(data.shift)) / data.n_samples
-    squares = sum(((X_shifted - mean).square().sum(dim=0) for _, X_shifted, _ in data.chunks()),
+    mean = sum((X_shifted.sum(dim=0) for X_shifted in data.shifted_rows()), torch.zeros_like(data.shift)) / data.n_samples
+    squares = sum(((X_shifted - mean).square().sum(dim=0) for X_shifted in data.shifted_rows()),
                   torch.zeros_like(data.shift))
     threshold = tol * (squares / data.n_samples).mean()
     for _ in range(max_iter):
         counts = torch.zeros(n_clusters, dtype=data.dtype, device=data.device)
         sums = torch.zeros(n_clusters, data.n_features, dtype=data.dtype, device=data.device)
-        for _, X_shifted, _ in data.chunks():
+        for X_shifted in data.shifted_rows():
             one_hot = torch.nn.functional.one_hot(squared_distances(X_shifted, centers).argmin(dim=1), n_clusters).to(data.dtype)
             counts += one_hot.sum(dim=0)
             sums += one_hot.T @ X_shifted
@@ -163,7 +181,7 @@ def kmeans_chunks(data: ChunkedFitData, n_clusters: int, generator: torch.Genera
 
 def _with_offsets(data: ChunkedFitData):
     start = 0
-    for _, X_shifted, _ in data.chunks():
+    for X_shifted in data.shifted_rows():
         yield start, X_shifted
         start += X_shifted.shape[0]
 
@@ -179,7 +197,7 @@ def initial_moments(data: ChunkedFitData, n_components: int, init_params: str, g
     centers, seeds = kmeans_chunks(data, n_components, generator, lloyd=init_params == "kmeans")
     columns = torch.arange(n_components, device=data.device)
     total, start = None, 0
-    for _, X_shifted, features in data.chunks():
+    for _, X_shifted, features, _, _ in data.chunks():
         resp = X_shifted.new_zeros(X_shifted.shape[0], n_components)
         if init_params == "kmeans":
             labels = squared_distances(X_shifted, centers).argmin(dim=1)
@@ -199,7 +217,7 @@ def data_moments(data: ChunkedFitData):
     from ..kernels.em import Moments, weighted_moments
 
     total = None
-    for _, X_shifted, features in data.chunks():
+    for _, X_shifted, features, _, _ in data.chunks():
         moments = weighted_moments(X_shifted, X_shifted.new_ones(X_shifted.shape[0], 1), features)
         total = moments if total is None else Moments(*(a + b for a, b in zip(total, moments)))
     return total
@@ -214,7 +232,7 @@ def passes(data: ChunkedFitData, estimator, fuzziness, unit: float = 1.0):
     from ..kernels.quadratic import quadratic_features
 
     def iterate():
-        for X, X_shifted, features in data.chunks():
+        for X, X_shifted, features, _, _ in data.chunks():
             resp, _ = memberships(estimator._estimate_weighted_log_prob(X, features, data.shift), fuzziness,
                                   overwrite=True)
             if unit != 1.0:

@@ -384,9 +384,7 @@ class CurvedGaussianMixture(BaseMixture):
 
     def _moment_sums(self, data, resp: torch.Tensor) -> torch.Tensor:
         """The (K, C(d+4, 4)) raw moment sums of in-memory data under memberships ``resp``."""
-        n_samples, n_features = data.X.shape
-        if data.monomials is None and n_samples * n_monomials(n_features) <= MOMENT_FIT_ELEMENTS:
-            data.monomials = monomial_features((data.X_shifted / data.scale).to(STATISTICS_DTYPE))
+        data.keep_monomials(MOMENT_FIT_ELEMENTS)
         return raw_moment_sums(data.X_shifted / data.scale, resp, data.monomials)
 
     def _moment_step(self, sums: torch.Tensor, shift: torch.Tensor, scale: float, empty: float,
@@ -403,42 +401,50 @@ class CurvedGaussianMixture(BaseMixture):
         self._set_parameters_shifted(params, shift)
 
     def _e_step(self, data, fuzziness):
-        from ._chunked import ChunkedFitData, passes
+        """Alg. 2's E-step, one code path for in-memory data (one chunk) and out-of-core chunks.
 
-        if not isinstance(data, ChunkedFitData):
+        On the moment statistics each chunk's memberships are folded into the raw moment sums, all
+        the profile M-step needs (one pass per iteration); otherwise the M-step makes passes over
+        the rows with :meth:`FitData.membership_passes` (the in-memory rows keep this E-step's
+        memberships, chunks recompute them under its parameters). Alg. 3 (``"em_opt"``) fits in
+        memory only and takes the generic step.
+        """
+        if self.algorithm != "full_em":
             return super()._e_step(data, fuzziness)
-        moments = self._uses_moments(data.n_samples, data.n_features) and self.algorithm == "full_em"
-        log_likelihood, counts, sums = 0.0, torch.zeros_like(self.weights_), None
-        for X, X_shifted, features in data.chunks():
-            resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(X, features, data.shift), fuzziness,
-                                              overwrite=True)
-            log_likelihood += float(log_prob_norm.sum())
+        moments = self._uses_moments(data.n_samples, data.n_features)
+        if moments:
+            data.keep_monomials(MOMENT_FIT_ELEMENTS)
+        total, counts, sums, resp = 0.0, torch.zeros_like(self.weights_), None, None
+        for chunk in data.chunks():
+            resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(chunk.X, chunk.features, data.shift),
+                                              fuzziness, overwrite=True)
+            total = total + self._log_likelihood_sum(chunk, log_prob_norm)
+            if chunk.sample_weight is not None:
+                resp = resp.mul_(chunk.sample_weight[:, None])
             counts += resp.sum(dim=0)
             if moments:  # one pass per iteration: the M-step needs nothing else
-                chunk_sums = raw_moment_sums(X_shifted / data.scale, resp)
+                chunk_sums = raw_moment_sums(chunk.X_shifted / data.scale, resp, chunk.monomials)
                 sums = chunk_sums if sums is None else sums.add_(chunk_sums)
 
         def m_step(state):
             match_axes = not (state.fresh_start and state.iteration == 1)
             empty = EMPTY_FRACTION * data.total_weight
             if moments:
-                self._moment_step(sums, data.shift, data.scale, empty, match_axes)
+                self._moment_step(reduce_sum(sums), data.shift, data.scale, empty, match_axes)
                 return
             # At extreme data scales the curved updates run in standard units (see SAFE_SCALES).
             unit = _working_unit(data.scale)
-            params = self._parameters_shifted(data.shift).in_units(unit)
-            # Memberships are recomputed on every pass under the parameters of this E-step.
             params = full_em_m_step(
-                passes(data, self, fuzziness, unit), params, reg_covar=self.reg_covar / unit ** 2,
-                variance_update=self.variance_update, monotone=self.monotone, empty_threshold=empty,
-                match_axes=match_axes, frame_update=self.frame_update, frame_steps=self.frame_steps,
-                frame_search=self._frame_search(),
+                data.membership_passes(resp, self, fuzziness, unit), self._parameters_shifted(data.shift).in_units(unit),
+                reg_covar=self.reg_covar / unit ** 2, variance_update=self.variance_update, monotone=self.monotone,
+                empty_threshold=empty, match_axes=match_axes, frame_update=self.frame_update,
+                frame_steps=self.frame_steps, frame_search=self._frame_search(),
             )
-            floored = counts + component_floor(counts.dtype)
-            self.weights_ = floored / floored.sum()  # Eq. 4.5
+            floored = reduce_sum(counts) + component_floor(counts.dtype)
+            self.weights_ = floored / floored.sum()  # Eq. 4.5 (after the passes, which use this E-step's π)
             self._set_parameters_shifted(params.in_units(1.0 / unit), data.shift)
 
-        return log_likelihood / data.total_weight, m_step
+        return self._mean_log_likelihood(data, total), m_step
 
     def _finalize_chunks(self, data) -> None:
         from ._chunked import passes
@@ -478,10 +484,10 @@ class CurvedGaussianMixture(BaseMixture):
         return True
 
     def _m_step(self, data: FitData, resp: torch.Tensor, state: FitState) -> None:
+        """Alg. 3's M-steps (``algorithm="em_opt"``; Alg. 2's is in :meth:`_e_step`)."""
         params = self._parameters_shifted(data.shift)
         empty = EMPTY_FRACTION * data.total_weight
-        phase = self._phase(state)
-        if phase == "flat":
+        if self._phase(state) == "flat":
             # Alg. 3, first phase: flat EM (Eqs. 4.5, 4.14–4.15), Σ_k = R_kᵀ S_k R_k.
             moments = weighted_moments(data.X_shifted, resp, data.features)
             counts, means, covariances = gaussian_parameters(moments, torch.zeros_like(data.shift), self.reg_covar)
@@ -490,53 +496,33 @@ class CurvedGaussianMixture(BaseMixture):
             new = CurvedParameters(means, rotations, variances, torch.zeros_like(means))
             params = freeze_components(moments.counts > empty, new, params)
             self.weights_ = counts / counts.sum()
-        elif self.frame_update == "profile" and self._uses_moments(*data.X.shape):
-            match_axes = not (state.fresh_start and state.iteration == 1)
-            if self.algorithm == "em_opt":
-                # Alg. 3's second phase: fit each component to its hard partition X_k (π kept).
-                weights = self.weights_
-                _, hard = hard_memberships(resp, data.sample_weight)
-                self._moment_step(reduce_sum(self._moment_sums(data, hard)), data.shift, data.scale, empty, match_axes)
-                self.weights_ = weights
-            else:
-                self._moment_step(reduce_sum(self._moment_sums(data, resp)), data.shift, data.scale, empty, match_axes)
+            self._set_parameters_shifted(params, data.shift)
             return
+        # Alg. 3's second phase: fit each component to its hard partition X_k (π kept from the first).
+        _, hard = hard_memberships(resp, data.sample_weight)
+        if self.frame_update == "profile" and self._uses_moments(*data.X.shape):
+            weights = self.weights_
+            match_axes = not (state.fresh_start and state.iteration == 1)
+            self._moment_step(reduce_sum(self._moment_sums(data, hard)), data.shift, data.scale, empty, match_axes)
+            self.weights_ = weights
+            return
+        # The curved updates take moments up to u_1⁴: at extreme data scales they run in the
+        # standard units y = (x - c) / scale (an exact change of units for a curved Gaussian).
+        unit = _working_unit(data.scale)
+        X_shifted, features = data.in_standard_units() if unit != 1.0 else (data.X_shifted, data.features)
+        params, reg_covar = params.in_units(unit), self.reg_covar / unit ** 2
+        if self.frame_update == "profile":
+            params = full_em_m_step(
+                Passes.of(X_shifted, hard, data.sample_weight, features), params,
+                reg_covar=reg_covar, variance_update=self.variance_update, empty_threshold=empty,
+                frame_update="profile", frame_steps=self.frame_steps, frame_search=self._frame_search(),
+            )
         else:
-            # The curved updates take moments up to u_1⁴: at extreme data scales they run in the
-            # standard units y = (x - c) / scale (an exact change of units for a curved Gaussian).
-            X_shifted, features, unit = data.X_shifted, data.features, _working_unit(data.scale)
-            if unit != 1.0:
-                X_shifted, features = data.in_standard_units()
-                params = params.in_units(unit)
-            reg_covar = self.reg_covar / unit ** 2
-            if self.algorithm == "em_opt" and self.frame_update == "profile":
-                # Alg. 3's second phase with the profile frame update: fit each component to its hard
-                # partition X_k (π kept from the first phase).
-                _, hard = hard_memberships(resp, data.sample_weight)
-                params = full_em_m_step(
-                    Passes.of(X_shifted, hard, data.sample_weight, features), params,
-                    reg_covar=reg_covar, variance_update=self.variance_update, empty_threshold=empty,
-                    frame_update="profile", frame_steps=self.frame_steps, frame_search=self._frame_search(),
-                )
-            elif self.algorithm == "em_opt":
-                _, hard = hard_memberships(resp, data.sample_weight)
-                params = optimization_step(
-                    X_shifted, hard, params, features=features, reg_covar=reg_covar,
-                    variance_update=self.variance_update, empty_threshold=empty,
-                )
-            else:
-                counts = reduce_sum(resp.sum(dim=0))
-                floored = counts + component_floor(counts.dtype)
-                self.weights_ = floored / floored.sum()  # Eq. 4.5
-                params = full_em_m_step(
-                    Passes.of(X_shifted, resp, data.sample_weight, features), params, reg_covar=reg_covar,
-                    variance_update=self.variance_update, monotone=self.monotone, empty_threshold=empty,
-                    match_axes=not (state.fresh_start and state.iteration == 1),
-                    frame_update=self.frame_update, frame_steps=self.frame_steps, frame_search=self._frame_search(),
-                )
-            if unit != 1.0:
-                params = params.in_units(1.0 / unit)
-        self._set_parameters_shifted(params, data.shift)
+            params = optimization_step(
+                X_shifted, hard, params, features=features, reg_covar=reg_covar,
+                variance_update=self.variance_update, empty_threshold=empty,
+            )
+        self._set_parameters_shifted(params.in_units(1.0 / unit), data.shift)
 
     def _finalize(self, data: FitData, weighted_log_prob: torch.Tensor) -> None:
         resp, _ = memberships(weighted_log_prob.clone(), self._fuzziness())

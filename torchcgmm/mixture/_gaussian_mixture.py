@@ -18,7 +18,7 @@ from ..kernels.gaussian import (
 from ..kernels.incremental import gaussian_direct_update
 from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.memberships import memberships
-from ._base import BaseMixture, FitData, FitState
+from ._base import BaseMixture, FitData
 
 
 def initial_memberships(data: FitData, n_components: int, init_params: str, generator: torch.Generator):
@@ -206,23 +206,23 @@ class GaussianMixture(BaseMixture):
         self._initialize_from_moments(initial_moments(data, self.n_components, self.init_params, generator)[0], data.shift)
 
     def _e_step(self, data, fuzziness):
-        from ._chunked import ChunkedFitData
-
-        if not isinstance(data, ChunkedFitData):
-            return super()._e_step(data, fuzziness)
-        log_likelihood, total = 0.0, None
-        for X, X_shifted, features in data.chunks():
-            resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(X, features, data.shift), fuzziness,
-                                              overwrite=True)
-            log_likelihood += float(log_prob_norm.sum())
-            moments = weighted_moments(X_shifted, resp, features)
-            total = moments if total is None else Moments(*(a + b for a, b in zip(total, moments)))
-        return log_likelihood / data.total_weight, lambda state: self._m_step_from_moments(total, data.shift)
+        """Each chunk's memberships folded into the moments (Eqs. 3.37–3.39), the only statistics the
+        M-step needs: one code path for in-memory data (one chunk) and out-of-core chunks."""
+        total, moments = 0.0, None
+        for chunk in data.chunks():
+            resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(chunk.X, chunk.features, data.shift),
+                                              fuzziness, overwrite=True)
+            total = total + self._log_likelihood_sum(chunk, log_prob_norm)
+            if chunk.sample_weight is not None:
+                resp = resp.mul_(chunk.sample_weight[:, None])
+            chunk_moments = weighted_moments(chunk.X_shifted, resp, chunk.features)
+            moments = chunk_moments if moments is None else Moments(*(a + b for a, b in zip(moments, chunk_moments)))
+        return self._mean_log_likelihood(data, total), lambda state: self._m_step_from_moments(moments, data.shift)
 
     def _finalize_chunks(self, data) -> None:
         sums = torch.zeros_like(self.weights_)
-        for X, _, features in data.chunks():
-            sums += memberships(self._estimate_weighted_log_prob(X, features, data.shift))[0].sum(dim=0)
+        for chunk in data.chunks():
+            sums += memberships(self._estimate_weighted_log_prob(chunk.X, chunk.features, data.shift))[0].sum(dim=0)
         self.posterior_sums_ = sums
 
     def _initialize_from_moments(self, moments, shift) -> None:
@@ -262,9 +262,6 @@ class GaussianMixture(BaseMixture):
             X, self.means_, self.precisions_cholesky_, self.covariance_type, features, shift
         )
         return log_prob.add_(self.weights_.log())
-
-    def _m_step(self, data: FitData, resp: torch.Tensor, state: FitState) -> None:
-        self._m_step_from_moments(weighted_moments(data.X_shifted, resp, data.features), data.shift)
 
     def _m_step_from_moments(self, moments, shift) -> None:
         counts, means, covariances = gaussian_parameters(moments, shift, self.reg_covar, self.covariance_type)

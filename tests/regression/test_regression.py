@@ -250,3 +250,14 @@ def test_queries_too_far_to_weigh_are_refused_with_their_row(Regressor, Mixture)
     with pytest.raises(ValueError, match=r"predict: query row 1 \(T = \[.*e\+160\] in the fitted units\) is too far "
                                          r"outside the training inputs .* \(1 such rows\)"):
         regressor.predict([[0.5], [1e160]])
+
+
+def test_cgmr_predictions_are_ordinary_tensors():
+    # predict runs in inference mode: what it returns must take in-place updates like any tensor.
+    t = np.linspace(0.0, 1.0, 120)
+    X = np.column_stack([t, np.sin(3.0 * t), np.cos(2.0 * t)])
+    regressor = CGMR(CurvedGaussianMixture(2, random_state=0), standardize=False).fit(torch.as_tensor(X))
+    mean, covariance = regressor.predict(torch.linspace(0.1, 0.9, 5, dtype=torch.float64)[:, None], return_cov=True)
+    assert not mean.is_inference() and not covariance.is_inference()
+    mean.add_(1.0)
+    covariance.mul_(2.0)

@@ -333,10 +333,16 @@ class CGMR(_MixtureRegressor):
         """
         T, info = self._queries(T)
         m = self.mixture_
-        mean, cov, _, converged = cgmr_predict(
-            T, m.weights_, m.centers_, m.rotations_, m.variances_, m.curvatures_, self.input_dims,
-            weighting=self.weighting, solver=self.solver, max_iter=self.max_iter, tol=self.tol, return_cov=return_cov,
-        )
+        # The ridge points are ~150 small elementwise operations (computed in place, so never
+        # differentiable): inference mode spares their autograd bookkeeping; the outputs are copied
+        # out of it, so they are ordinary tensors.
+        with torch.inference_mode():
+            mean, cov, _, converged = cgmr_predict(
+                T, m.weights_, m.centers_, m.rotations_, m.variances_, m.curvatures_, self.input_dims,
+                weighting=self.weighting, solver=self.solver, max_iter=self.max_iter, tol=self.tol,
+                return_cov=return_cov,
+            )
+        mean, cov = mean.clone(), None if cov is None else cov.clone()
         self.n_unconverged_ = int((~converged).sum())
         return self._outputs(T, mean, cov, info, return_cov)
 

@@ -88,7 +88,7 @@ def test_tiny_run_leaves_every_output_and_logs_every_stage(tmp_path):
     from torchcgmm.pipeline import LifelongSkillLearner
     from torchcgmm.robot import JointTrajectory
     from torchcgmm.robot._sawyer import NEUTRAL_ROBOT
-    from torchcgmm.viz import read_rrd_entities
+    from torchcgmm.viz import read_rrd_entities, skill_entity
 
     metrics = _recipe().run(_compose(TINY), tmp_path)
     assert metrics["n_skills"] == 2 and metrics["n_new_demos"] == 2
@@ -120,16 +120,16 @@ def test_tiny_run_leaves_every_output_and_logs_every_stage(tmp_path):
     for skill in ("CI", "PP"):
         model = learner.skills_[skill][1]
         steps = metrics["skills"][skill]["n_steps"]
-        assert counts[f"/skills/{skill}/em/log_likelihood"] == model.n_iter_
-        assert counts[f"/skills/{skill}/incremental/log_likelihood"] == 1  # one new demo absorbed
+        assert counts["/" + skill_entity(skill, "em/log_likelihood")] == model.n_iter_
+        assert counts["/" + skill_entity(skill, "incremental/log_likelihood")] == 1  # one new demo absorbed
         for i in range(3):
-            assert counts[f"/skills/{skill}/demos/raw/{i}"] == 1
-            assert counts[f"/skills/{skill}/demos/aligned/{i}"] == 1
-        assert counts[f"/skills/{skill}/model/axes"] == 1 and counts[f"/skills/{skill}/model/outlines"] == 1
-        assert counts[f"/skills/{skill}/reference/hand"] == 1
+            assert counts["/" + skill_entity(skill, f"demos/raw/{i}")] == 1
+            assert counts["/" + skill_entity(skill, f"demos/aligned/{i}")] == 1
+        assert counts["/" + skill_entity(skill, "model/axes")] == 1 and counts["/" + skill_entity(skill, "model/outlines")] == 1
+        assert counts["/" + skill_entity(skill, "reference/hand")] == 1
         for entity in ("skeleton", "ee_target", "ee_achieved", "elbow_target", "elbow_achieved", "errors/position_mm",
                        "errors/orientation_x", "errors/elbow_mm"):
-            assert counts[f"/skills/{skill}/robot/{entity}"] == steps
+            assert counts["/" + skill_entity(skill, f"robot/{entity}")] == steps
     assert counts["/recognition/scores"] == 1
 
 

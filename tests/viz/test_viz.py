@@ -10,7 +10,7 @@ pytest.importorskip("rerun")
 
 from torchcgmm import CurvedGaussianMixture, GaussianMixture, load, save  # noqa: E402
 from torchcgmm.kernels import curved_map  # noqa: E402
-from torchcgmm.viz import RerunLogger, component_curves, read_rrd_entities  # noqa: E402
+from torchcgmm.viz import RerunLogger, component_curves, read_rrd_entities, skill_entity  # noqa: E402
 
 
 def test_gaussian_outlines_lie_on_the_two_sigma_ellipse(blobs):
@@ -37,13 +37,15 @@ def test_curved_axis_is_the_preimage_of_the_principal_coordinate(bent):
 def test_estimator_hooks_write_em_and_incremental_timelines(tmp_path, bent):
     X, _ = bent
     logger = RerunLogger(tmp_path / "fit.rrd")
-    model = CurvedGaussianMixture(3, random_state=0, max_iter=15, logger=logger.scoped("skills/demo")).fit(X[:600])
+    model = CurvedGaussianMixture(3, random_state=0, max_iter=15, logger=logger.for_skill("demo")).fit(X[:600])
     model.partial_fit(X[600:700])
     model.partial_fit(X[700:])
     logger.close()
     counts = read_rrd_entities(tmp_path / "fit.rrd")
+    # The paths of the table in torchcgmm.viz: one skill's root, the stage below it.
+    assert skill_entity("demo", "em/log_likelihood") == "skills/demo/em/log_likelihood"
     assert counts["/skills/demo/em/log_likelihood"] == len(model.lower_bounds_)
-    assert counts["/skills/demo/incremental/log_likelihood"] == 2
+    assert counts["/" + skill_entity("demo", "incremental", "log_likelihood")] == 2
     # The logger is not part of the saved model, and a model without one logs nothing.
     save(model, tmp_path / "model.tcgmm")
     assert load(tmp_path / "model.tcgmm").logger is None

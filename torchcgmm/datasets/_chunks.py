@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..mixture._chunked import ChunkSource
+from ..mixture import ChunkSource
 
 
 class chunks(ChunkSource):  # noqa: N801 - used like a function

@@ -166,7 +166,8 @@ def save_figure(fig, path: Path, dpi: int = 90) -> Path:
     return path
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (the figures need the ``viz`` extra)."""
     try:
         import matplotlib
 
@@ -179,7 +180,7 @@ def _pyplot():
 
 def plot_bic(rows: list[dict], path: Path) -> Path:
     """Fig. 4.1: BIC against K, one panel per data set."""
-    plt = _pyplot()
+    plt = pyplot()
     datasets = sorted({r["dataset"] for r in rows})
     columns = 4
     fig, axes = plt.subplots(math.ceil(len(datasets) / columns), columns, figsize=(4 * columns, 3 * math.ceil(len(datasets) / columns)), squeeze=False)
@@ -202,7 +203,7 @@ def plot_bic(rows: list[dict], path: Path) -> Path:
 
 def plot_convergence(rows: list[dict], path: Path) -> Path:
     """Fig. 4.4: mean log-likelihood against iteration for each model at its best K."""
-    plt = _pyplot()
+    plt = pyplot()
     best = best_rows(rows)
     datasets = sorted({d for d, _ in best})
     columns = 4
@@ -225,7 +226,7 @@ def plot_convergence(rows: list[dict], path: Path) -> Path:
 
 def plot_fuzziness(fuzziness: dict, path: Path) -> Path:
     """Fig. 4.5: CGMM convergence for each fuzziness."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, max(len(fuzziness), 1), figsize=(5 * max(len(fuzziness), 1), 3.5), squeeze=False)
     for ax, (dataset, runs) in zip(axes.flat, fuzziness.items()):
         for label, run in runs.items():

@@ -15,7 +15,7 @@ from sklearn.base import clone
 
 from ..datasets import load_density_dataset
 from ..evaluation import relative_log_likelihood
-from .density import _pyplot, fit_quietly
+from .density import pyplot, fit_quietly
 
 
 def split(name: str, new_fraction: float = 0.3, random_state: int = 0):
@@ -92,7 +92,7 @@ def claims(results: dict) -> dict:
 
 def plot_rl(results: dict, path: Path) -> Path:
     """Figs. 5.4–5.5: RL(X_new), RL(X_his), RL(X_all) against the number of new samples."""
-    plt = _pyplot()
+    plt = pyplot()
     datasets = sorted({d for d, _, _ in results})
     keys = ("new", "history", "all")
     fig, axes = plt.subplots(len(datasets), 3, figsize=(12, 2.6 * len(datasets)), squeeze=False)

@@ -14,7 +14,7 @@ from ..datasets import load_lasa, time_indexed
 from ..metrics import root_mean_squared_norm_error
 from ..mixture import CurvedGaussianMixture, GaussianMixture
 from ..regression import CGMR, GMMGPR, GMR
-from .density import _pyplot
+from .density import pyplot
 
 
 def synthetic_trajectories(n_demos: int = 7, n_steps: int = 100, random_state: int = 0) -> list[np.ndarray]:
@@ -120,7 +120,7 @@ def summarise(rows: list[dict]) -> dict:
 
 def plot_medians(rows: list[dict], path: Path) -> Path:
     """Fig. 8.9-like: median held-out error against K for every method."""
-    plt = _pyplot()
+    plt = pyplot()
     summary = summarise(rows)["median_test"]
     fig, ax = plt.subplots(figsize=(7, 4))
     for method in sorted({r["method"] for r in rows}):
@@ -138,7 +138,7 @@ def plot_medians(rows: list[dict], path: Path) -> Path:
 
 def plot_examples(examples: dict, predictions: dict, path: Path) -> Path:
     """Fig. 8.10/8.11-like: demos and reproductions for a few shapes."""
-    plt = _pyplot()
+    plt = pyplot()
     names = list(examples)
     fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 4), squeeze=False)
     for ax, name in zip(axes.flat, names):

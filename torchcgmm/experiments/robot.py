@@ -16,7 +16,7 @@ from ..kernels.kinematics import rotation_to_quaternion
 from ..metrics import root_mean_squared_norm_error
 from ..pipeline import DTWAligner
 from ..robot import NullSpaceIK, Retargeting, Sawyer, UnreachableTargetWarning
-from .density import _pyplot, save_figure
+from .density import pyplot, save_figure
 
 
 def aligned_skills(n_demos: int = 10, random_state: int = 0, skills=SKILLS) -> dict:
@@ -161,7 +161,7 @@ def ik_benchmark(n_trajectories: int = 10, n_steps: int = 200, random_state: int
 
 
 def plot_convergence(trace: dict, path: Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     iterations = np.arange(len(trace["position_error"]))
     axes[0].semilogy(iterations, 1e3 * trace["position_error"])
@@ -178,7 +178,7 @@ def plot_convergence(trace: dict, path: Path) -> Path:
 
 
 def plot_skill_errors(per_step: dict, path: Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     skills = list(per_step)
     fig, axes = plt.subplots(3, len(skills), figsize=(2.2 * len(skills), 6), sharey="row", squeeze=False)
     for column, skill in enumerate(skills):

@@ -12,7 +12,7 @@ from sklearn.pipeline import make_pipeline
 
 from ..datasets import SKILLS, lasa_names, load_lasa, make_skill_demonstrations, time_indexed
 from ..pipeline import DTWAligner, LifelongSkillLearner, SkillRecognizer
-from .density import _pyplot
+from .density import pyplot
 
 
 def lasa_split(n_train: int = 4, n_steps: int = 100, subsample: int = 10):
@@ -66,7 +66,7 @@ def lifelong_curve(mixture, n_batch: int = 10, n_incremental: int = 10, random_s
 
 
 def plot_score_matrix(scores, classes, y_test, path: Path, title: str) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     order = np.argsort(y_test, kind="stable")
     fig, ax = plt.subplots(figsize=(9, 8))
     normalised = scores[order] - scores[order].max(axis=1, keepdims=True)
@@ -84,7 +84,7 @@ def plot_score_matrix(scores, classes, y_test, path: Path, title: str) -> Path:
 
 
 def plot_lifelong(curves: dict, path: Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves), 4), squeeze=False)
     for ax, (name, result) in zip(axes.flat, curves.items()):
         for s in SKILLS:

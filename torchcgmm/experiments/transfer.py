@@ -108,7 +108,7 @@ def learn(data: SkillData, mixture, aligner: DTWAligner, logger=None, n_componen
     skills = list(learner.skills_)
     if logger is not None:
         for label, (skill_aligner, model) in learner.skills_.items():
-            view = logger.scoped(f"skills/{label}")
+            view = logger.for_skill(label)
             view.log_demos("raw", data.batch[label], dims=(0, 1, 2))
             view.log_demos("aligned", skill_aligner.transform(data.batch[label]), dims=(1, 2, 3))
             view.log_mixture(model, dims=(1, 2, 3))
@@ -237,7 +237,7 @@ def reproduce_skills(learner: LifelongSkillLearner, regressor, ik: NullSpaceIK, 
             trajectory_dir.mkdir(parents=True, exist_ok=True)
             trajectory.save(trajectory_dir / f"{label}.json")
         if logger is not None:
-            view = logger.scoped(f"skills/{label}")
+            view = logger.for_skill(label)
             view.log_reference(ee_pos[0], elbow_pos[0])
             view.log_robot(robot.joint_positions(result.q[0]), ee_pos[0], T_ee[0, :, :3, 3], elbow_pos[0], p_elbow[0],
                            {"position_mm": 1e3 * result.position_error[0],
@@ -250,9 +250,9 @@ def reproduce_skills(learner: LifelongSkillLearner, regressor, ik: NullSpaceIK, 
 
 def plot_references(results: dict, path: Path) -> Path:
     """Robot hand paths (x–z) against the retargeted demos, one panel per skill."""
-    from .density import _pyplot, save_figure
+    from .density import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     labels = list(results)
     columns = min(5, len(labels))
     rows = (len(labels) + columns - 1) // columns

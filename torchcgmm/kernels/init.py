@@ -32,7 +32,7 @@ def squared_distances(X: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:
     return distances.clamp_min_(0.0)
 
 
-def _draw(probabilities: torch.Tensor, generator: torch.Generator, n: int = 1) -> torch.Tensor:
+def weighted_draw(probabilities: torch.Tensor, generator: torch.Generator, n: int = 1) -> torch.Tensor:
     """Indices drawn with replacement from unnormalised ``probabilities (N,)`` on the CPU."""
     # In a distributed fit every rank draws from the same generator over all the samples' weights.
     weights = gather_values(probabilities.detach()).to("cpu", torch.float64)
@@ -71,13 +71,13 @@ def kmeans_plusplus(
     if n_local_trials is None:
         n_local_trials = 2 + int(torch.log(torch.tensor(float(n_clusters))).item())
     indices = torch.empty(n_clusters, dtype=torch.long, device=X.device)
-    first = _draw(weights, generator).to(X.device)
+    first = weighted_draw(weights, generator).to(X.device)
     indices[0] = first[0]
     centers = X.new_empty(n_clusters, X.shape[1])
     centers[0] = global_rows(X, first)[0]
     closest = squared_distances(X, centers[:1]).squeeze(1)
     for c in range(1, n_clusters):
-        candidates = _draw(weights * closest, generator, n_local_trials).to(X.device)
+        candidates = weighted_draw(weights * closest, generator, n_local_trials).to(X.device)
         candidate_rows = global_rows(X, candidates)
         candidate_distances = torch.minimum(closest[:, None], squared_distances(X, candidate_rows))
         candidate_potentials = reduce_sum((weights[:, None] * candidate_distances).sum(dim=0))

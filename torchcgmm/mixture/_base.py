@@ -40,6 +40,7 @@ from .._validation import (
     validate_parameters,
 )
 from ..kernels.em import Passes
+from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.moments import STATISTICS_DTYPE, monomial_features, n_monomials
 from ..kernels.memberships import log_posterior, memberships
 
@@ -172,6 +173,36 @@ class RunResult:
     best_iter: int
     converged: bool
     stalled: bool
+
+
+def initial_memberships(data: FitData, n_components: int, init_params: str, generator: torch.Generator):
+    """Initial memberships ``(N, K)`` as in scikit-learn's ``_initialize_parameters``.
+
+    ``"kmeans"``: one-hot k-means labels; ``"k-means++"``: one-hot at the k-means++ seeds;
+    ``"random"``: uniform random rows normalised to one; ``"random_from_data"``: one-hot at K
+    distinct random samples.
+    """
+    X = data.X
+    n_samples = X.shape[0]
+    # In a distributed fit the draws are over the global rows; this rank keeps its own.
+    offset, n_total = row_offset(n_samples, X.device)
+    resp = torch.zeros(n_samples, n_components, dtype=X.dtype, device=X.device)
+    columns = torch.arange(n_components, device=X.device)
+    if init_params == "kmeans":
+        _, labels = kmeans(data.X_shifted, n_components, generator, data.sample_weight)
+        resp[torch.arange(n_samples, device=X.device), labels] = 1.0
+        return resp
+    if init_params == "random":
+        resp = torch.rand(n_total, n_components, generator=generator, dtype=torch.float64)[offset:offset + n_samples]
+        return (resp / resp.sum(dim=1, keepdim=True)).to(device=X.device, dtype=X.dtype)
+    if init_params == "k-means++":
+        _, indices = kmeans_plusplus(data.X_shifted, n_components, generator, data.sample_weight)
+    else:
+        indices = torch.randperm(n_total, generator=generator)[:n_components].to(X.device)
+    local = indices - offset
+    owned = (local >= 0) & (local < n_samples)
+    resp[local[owned], columns[owned]] = 1.0
+    return resp
 
 
 class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):

@@ -126,7 +126,7 @@ def kmeans_chunks(data: ChunkedFitData, n_clusters: int, generator: torch.Genera
     seed_indices : torch.Tensor of shape (K,)
         Global rows chosen by the seeding.
     """
-    from ..kernels.init import _draw
+    from ..kernels.init import weighted_draw
 
     n_local_trials = 2 + int(torch.log(torch.tensor(float(n_clusters))).item())
 
@@ -142,13 +142,13 @@ def kmeans_chunks(data: ChunkedFitData, n_clusters: int, generator: torch.Genera
 
     weights = torch.ones(data.n_samples, dtype=data.dtype, device=data.device)
     indices = torch.empty(n_clusters, dtype=torch.long, device=data.device)
-    first = _draw(weights, generator).to(data.device)
+    first = weighted_draw(weights, generator).to(data.device)
     indices[0] = first[0]
     centers = torch.empty(n_clusters, data.n_features, dtype=data.dtype, device=data.device)
     centers[0] = rows(first)[0]
     closest = torch.cat([squared_distances(X_shifted, centers[:1]).squeeze(1) for X_shifted in data.shifted_rows()])
     for c in range(1, n_clusters):
-        candidates = _draw(weights * closest, generator, n_local_trials).to(data.device)
+        candidates = weighted_draw(weights * closest, generator, n_local_trials).to(data.device)
         candidate_rows = rows(candidates)
         distances = torch.cat([torch.minimum(closest[start:start + len(X_shifted), None],
                                              squared_distances(X_shifted, candidate_rows))

@@ -26,8 +26,7 @@ from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.memberships import memberships
 from ..kernels.moments import STATISTICS_DTYPE, monomial_features, n_monomials, raw_moment_sums
 from ..kernels.linalg import continuous_rotations, sorted_eigh
-from ._base import BaseMixture, FitData, FitState
-from ._gaussian_mixture import initial_memberships
+from ._base import BaseMixture, FitData, FitState, initial_memberships
 
 #: A component whose summed membership falls below this fraction of the total weight is
 #: "empty": it keeps its previous parameters (frozen) until it gathers mass again.

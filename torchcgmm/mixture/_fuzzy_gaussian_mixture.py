@@ -21,7 +21,7 @@ from ..kernels.linalg import continuous_rotations
 from ..kernels.memberships import memberships
 from ._base import BaseMixture, FitData, FitState
 from ._curved_gaussian_mixture import EMPTY_FRACTION
-from ._gaussian_mixture import initial_memberships
+from ._base import initial_memberships
 
 
 class FuzzyGaussianMixture(BaseMixture):

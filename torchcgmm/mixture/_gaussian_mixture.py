@@ -7,7 +7,7 @@ from numbers import Integral
 import torch
 
 from .._validation import ARRAY_LIKE, NONE, Interval, Options
-from .._distributed import reduce_sum, row_offset
+from .._distributed import reduce_sum
 from ..kernels.em import Moments, gaussian_parameters, weighted_moments
 from ..kernels.gaussian import (
     covariances_from_precisions_cholesky,
@@ -16,39 +16,8 @@ from ..kernels.gaussian import (
     precisions_cholesky_from_precisions,
 )
 from ..kernels.incremental import gaussian_direct_update
-from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.memberships import memberships
-from ._base import BaseMixture, FitData
-
-
-def initial_memberships(data: FitData, n_components: int, init_params: str, generator: torch.Generator):
-    """Initial memberships ``(N, K)`` as in scikit-learn's ``_initialize_parameters``.
-
-    ``"kmeans"``: one-hot k-means labels; ``"k-means++"``: one-hot at the k-means++ seeds;
-    ``"random"``: uniform random rows normalised to one; ``"random_from_data"``: one-hot at K
-    distinct random samples.
-    """
-    X = data.X
-    n_samples = X.shape[0]
-    # In a distributed fit the draws are over the global rows; this rank keeps its own.
-    offset, n_total = row_offset(n_samples, X.device)
-    resp = torch.zeros(n_samples, n_components, dtype=X.dtype, device=X.device)
-    columns = torch.arange(n_components, device=X.device)
-    if init_params == "kmeans":
-        _, labels = kmeans(data.X_shifted, n_components, generator, data.sample_weight)
-        resp[torch.arange(n_samples, device=X.device), labels] = 1.0
-        return resp
-    if init_params == "random":
-        resp = torch.rand(n_total, n_components, generator=generator, dtype=torch.float64)[offset:offset + n_samples]
-        return (resp / resp.sum(dim=1, keepdim=True)).to(device=X.device, dtype=X.dtype)
-    if init_params == "k-means++":
-        _, indices = kmeans_plusplus(data.X_shifted, n_components, generator, data.sample_weight)
-    else:
-        indices = torch.randperm(n_total, generator=generator)[:n_components].to(X.device)
-    local = indices - offset
-    owned = (local >= 0) & (local < n_samples)
-    resp[local[owned], columns[owned]] = 1.0
-    return resp
+from ._base import BaseMixture, FitData, initial_memberships
 
 
 class GaussianMixture(BaseMixture):

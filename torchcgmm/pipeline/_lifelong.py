@@ -83,8 +83,8 @@ class LifelongSkillLearner(BaseEstimator):
             aligned = skill_aligner.transform(members)
             model = clone(mixture)
             logger = model.get_params().get("logger")
-            if logger is not None and hasattr(logger, "scoped"):  # each skill logs under its own path
-                model.set_params(logger=logger.scoped(f"skills/{label}"))
+            if logger is not None and hasattr(logger, "for_skill"):  # each skill logs under its own path
+                model.set_params(logger=logger.for_skill(label))
             joint = aligned.reshape(-1, aligned.shape[-1])
             if self.n_components == "bic":
                 low, high = self.n_components_range

@@ -22,6 +22,6 @@ entity path                                 timeline               what
 ==========================================  =====================  ===============================
 """
 
-from ._rerun import RerunLogger, component_curves, read_rrd_entities
+from ._rerun import SKILL_ROOT, RerunLogger, component_curves, read_rrd_entities, skill_entity
 
-__all__ = ["RerunLogger", "component_curves", "read_rrd_entities"]
+__all__ = ["SKILL_ROOT", "RerunLogger", "component_curves", "read_rrd_entities", "skill_entity"]

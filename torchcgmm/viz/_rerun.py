@@ -69,6 +69,16 @@ def component_curves(mixture, n_points: int = 48, width: float = 2.0):
     return inverse(z_axis), inverse(z_outline)
 
 
+#: The entity-path root of one skill's stages (see the table in :mod:`torchcgmm.viz`).
+SKILL_ROOT = "skills/{label}"
+
+
+def skill_entity(label, *parts: str) -> str:
+    """The entity path of a skill's stage, e.g. ``skill_entity("BO", "em", "log_likelihood")`` is
+    ``"skills/BO/em/log_likelihood"`` (the paths of the table in :mod:`torchcgmm.viz`)."""
+    return "/".join([SKILL_ROOT.format(label=label), *(part.strip("/") for part in parts)])
+
+
 class RerunLogger:
     """Log torchcgmm stages to Rerun.
 
@@ -121,6 +131,11 @@ class RerunLogger:
         view.__dict__.update(self.__dict__)
         view.prefix = "/".join(p for p in (self.prefix, prefix.strip("/")) if p)
         return view
+
+    def for_skill(self, label) -> "RerunLogger":
+        """:meth:`scoped` to the skill's entity root (:data:`SKILL_ROOT`): what a pipeline stage
+        hands each skill's estimator, so that the stage builds no entity path itself."""
+        return self.scoped(skill_entity(label))
 
     def _entity(self, *parts) -> str:
         return "/".join(p.strip("/") for p in (self.prefix, *parts) if p)

@@ -12,14 +12,15 @@ MODULES = {
     "torchcgmm.pipeline": ["DTWAligner", "SkillRecognizer", "LifelongSkillLearner"],
     "torchcgmm.perception": None,
     "torchcgmm.robot": ["Sawyer", "NullSpaceIK", "IKResult", "Retargeting", "JointTrajectory", "UnreachableTargetWarning",
-                        "robot_to_dh", "dh_to_robot", "dh_limits", "sawyer_urdf"],
+                        "robot_to_dh", "dh_to_robot", "dh_limits", "sawyer_urdf", "clip_step", "damped_pseudo_inverse",
+                        "interpolate_configurations", "null_space_projector", "null_space_step", "quaternion_to_rotation",
+                        "rotation_error", "rotation_to_quaternion"],
     "torchcgmm.viz": None,
     "torchcgmm.distributed": None,
     "torchcgmm.metrics": None,
     "torchcgmm.evaluation": None,
     "torchcgmm.datasets": None,
     "torchcgmm.kernels": None,
-    "torchcgmm.kernels.kinematics": None,
 }
 
 

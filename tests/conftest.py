@@ -34,7 +34,7 @@ def blobs():
 
 
 def random_curved_params(K=3, d=3, seed=0, curvature=0.8, dtype=torch.float64):
-    """Random but valid CGMM parameters (SPEC §1 conventions)."""
+    """Random but valid CGMM parameters (docs/concepts.md, "Conventions")."""
     generator = torch.Generator().manual_seed(seed)
     centers = torch.randn(K, d, generator=generator, dtype=dtype) * 3
     q, _ = torch.linalg.qr(torch.randn(K, d, d, generator=generator, dtype=dtype))

@@ -73,7 +73,7 @@ def test_regression_agrees_across_devices(device, dtype):
 @pytest.mark.parametrize("device,dtype", TARGETS)
 def test_robot_ik_agrees_across_devices(device, dtype):
     pytest.importorskip("pytorch_kinematics")
-    from torchcgmm.kernels.kinematics import rotation_to_quaternion
+    from torchcgmm.robot import rotation_to_quaternion
     from torchcgmm.robot import NullSpaceIK, Sawyer
 
     reference_robot, robot = Sawyer(), Sawyer(dtype=dtype, device=device)

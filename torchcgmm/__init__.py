@@ -1,6 +1,6 @@
 """torchcgmm: Curved Gaussian Mixture Models in PyTorch for learning robot skills from demonstrations.
 
-Public names (SPEC §10) live here; the math is in :mod:`torchcgmm.kernels`.
+Public names live here (listed in docs/api.md); the math is in :mod:`torchcgmm.kernels`.
 """
 
 from .evaluation import relative_log_likelihood

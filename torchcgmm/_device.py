@@ -1,6 +1,6 @@
 """Device, dtype and random-generator resolution shared by every estimator.
 
-Rules (SPEC §1):
+Rules (docs/concepts.md, "Conventions"):
 
 - ``device=None`` uses the device of a torch input, else the CPU.
 - ``dtype=None`` is ``torch.float64`` on the CPU and ``torch.float32`` on an accelerator.

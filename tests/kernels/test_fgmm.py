@@ -1,4 +1,4 @@
-"""FGMM kernels against hand-computed values (SPEC §5)."""
+"""FGMM kernels against hand-computed values (docs/concepts.md, "The FGMM baseline")."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Eigen-decomposition with order and sign continuity (SPEC §3)."""
+"""Eigen-decomposition with order and sign continuity (docs/concepts.md, "Estimation")."""
 
 import torch
 

@@ -1,4 +1,4 @@
-"""Posterior and fuzzy memberships (Eqs. 4.4, 4.17; SPEC §2)."""
+"""Posterior and fuzzy memberships (Eqs. 4.4, 4.17; docs/concepts.md, "Conventions")."""
 
 import pytest
 import torch

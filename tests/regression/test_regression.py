@@ -1,4 +1,4 @@
-"""CGMR, GMR and GMM-GPR (Alg. 5, SPEC §6) against oracles, analytic ridges and the sklearn API."""
+"""CGMR, GMR and GMM-GPR (Alg. 5, docs/concepts.md, "Regression") against oracles, analytic ridges and the sklearn API."""
 
 import math
 import re

@@ -12,7 +12,7 @@ import torch
 
 pytest.importorskip("pytorch_kinematics")
 
-from torchcgmm.kernels.kinematics import (  # noqa: E402
+from torchcgmm.robot import (  # noqa: E402
     damped_pseudo_inverse,
     interpolate_configurations,
     null_space_projector,

@@ -3,7 +3,7 @@
 - Gaussian data (Fig. 4.1, first row): 5 2-D Gaussians (N=1000), 6 2-D curved Gaussians
   (N=1200), 6 3-D Gaussians (N=900), 6 3-D curved Gaussians (N=1800); curved ones are sampled
   exactly through f⁻¹.
-- Structured data (SPEC §9): glyphs '6' (N=831) and 'O' (N=1149) area-sampled from DejaVu Serif
+- Structured data (docs/concepts.md, "Data that ship offline"): glyphs '6' (N=831) and 'O' (N=1149) area-sampled from DejaVu Serif
   (shipped with matplotlib) with the even-odd rule; 'R' as 5 stacked 2-D layers in 3-D (N=1515);
   a noisy 3-D spring (N=2730). Each has a bold variant: the regular points plus new points that
   only the bold glyph (or a thicker spring) covers — '6' M=503, 'O' M=945, 'R' M=285, spring

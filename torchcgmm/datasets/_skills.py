@@ -1,5 +1,5 @@
 """Seeded generators of Vive recordings: the thesis's ten arm skills and LASA shapes drawn as
-skills (SPEC §9; thesis Ch. 8.1).
+skills (docs/concepts.md, "Data that ship offline"; thesis Ch. 8.1).
 
 The skills are not public; this synthesises them. An anthropomorphic arm (shoulder fixed, upper
 arm 0.32 m, forearm 0.28 m) moves its hand along a parametric path per skill; every repeat varies

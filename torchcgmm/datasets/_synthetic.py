@@ -24,7 +24,7 @@ def rotation_2d(angle: float) -> np.ndarray:
 
 
 def sample_curved_mixture(weights, centers, rotations, variances, curvatures, n_samples, random_state=None):
-    """Draw samples from a curved Gaussian mixture with given parameters (SPEC §1 conventions).
+    """Draw samples from a curved Gaussian mixture with given parameters (docs/concepts.md, "Conventions").
 
     Parameters
     ----------

@@ -1,6 +1,6 @@
 """The curved map, its inverse and the curved log-density (thesis Eqs. 3.3–3.8, 3.12–3.16).
 
-Conventions (SPEC §1): component ``k`` has centre ``C_k (d,)``, rotation ``R_k (d, d)`` whose
+Conventions (docs/concepts.md, "Conventions"): component ``k`` has centre ``C_k (d,)``, rotation ``R_k (d, d)`` whose
 **rows** are its axes (row 0 the principal one), variances ``s_k (d,)`` (the diagonal of S_k) and
 curvatures ``a_k (d,)`` with ``a_k[0] = 0``.
 

@@ -6,7 +6,7 @@ Parameters travel as :class:`~torchcgmm.kernels.curved.CurvedParameters` with le
 :func:`~torchcgmm.kernels.em.weighted_moments`), ``rotations`` (rows are axes), ``variances`` and
 ``curvatures``.
 
-Empty components (SPEC §3): a component whose summed membership falls below
+Empty components (docs/concepts.md, "Estimation"): a component whose summed membership falls below
 ``empty_threshold`` keeps its previous parameters (it is *frozen*); its weight π_k stays tiny
 but positive, so it can recover in a later iteration. Any update that would be non-finite is
 rejected the same way, so no NaN or inf can reach a fitted attribute.
@@ -174,7 +174,7 @@ def full_em_m_step(
 ) -> CurvedParameters:
     """One M-step of the full EM (Alg. 2).
 
-    ``frame_update="thesis"``: SPEC §3's order R_k (4.6–4.7) → C_k (4.8) → S_k (4.9–4.10) →
+    ``frame_update="thesis"``: the thesis's order R_k (4.6–4.7) → C_k (4.8) → S_k (4.9–4.10) →
     a_k (4.13). ``frame_update="profile"``: the frame (R_k, C_k) maximises the EM objective with
     a_k and S_k profiled out (:func:`optimize_frames`), then a_k (4.13) and S_k (4.10) follow in
     closed form; every block is then maximised or improved, so with posterior memberships and

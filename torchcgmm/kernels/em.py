@@ -303,7 +303,7 @@ def curved_variances(
     reg_covar : float
         Added to every variance.
     variance_update : {"diagonal", "eigen"}
-        ``"diagonal"``: ``diag(Σ_CS)``, the maximum-likelihood diagonal S given f (SPEC §3);
+        ``"diagonal"``: ``diag(Σ_CS)``, the maximum-likelihood diagonal S given f (docs/concepts.md, "Estimation");
         ``"eigen"``: the eigenvalues of ``Σ_CS``, largest first (the thesis).
 
     Returns
@@ -400,7 +400,7 @@ def partition_rotations(
 ):
     """``R_k := evd_R[Cov(X_k)]`` on the hard partition (Eqs. 4.6–4.7), with axis continuity.
 
-    A component with fewer than ``min_points`` points (SPEC: d + 1) keeps its previous rotation.
+    A component with fewer than ``min_points`` points (d + 1 by default) keeps its previous rotation.
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Kernels of the FGMM baseline (Ju & Liu 2012) as reconstructed in SPEC §5.
+"""Kernels of the FGMM baseline (Ju & Liu 2012) as reconstructed in docs/concepts.md, "The FGMM baseline".
 
 A curved ("active curve axis") component lives in its PCA frame ``y = Q(x - T)`` and carries a
 parabola ``γ(z) = (z, c_2 z² + b_2, …, c_d z² + b_d)``. A point is described by the arc length
@@ -8,7 +8,7 @@ component's log-density is
 
 The projection's stationarity condition ``(y - γ(z)) · γ'(z) = 0`` is the cubic
 ``2 A z³ + B z - y_1 = 0`` with ``A = Σ_j c_j²`` and ``B = 1 + 2 Σ_j c_j (b_j - y_j)``
-(SPEC §5, generalised to d > 2); it is solved in closed form for every (sample, component) pair
+(docs/concepts.md, "The FGMM baseline", generalised to d > 2); it is solved in closed form for every (sample, component) pair
 and the nearest of its real roots is kept.
 
 Reconstructed, not transcribed: the papers' full text was not available. The normal-space
@@ -138,7 +138,7 @@ def fit_parabolas(y: torch.Tensor, weights: torch.Tensor):
     y : torch.Tensor of shape (N, K, d)
         Samples in each component's PCA frame.
     weights : torch.Tensor of shape (N, K)
-        E.g. the hard set ``ψ ≥ 0.5`` (SPEC §5).
+        E.g. the hard set ``ψ ≥ 0.5`` (docs/concepts.md, "The FGMM baseline").
 
     Returns
     -------

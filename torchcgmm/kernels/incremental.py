@@ -1,4 +1,4 @@
-"""Incremental estimation without the history (thesis Alg. 4, Eqs. 5.1–5.10; SPEC §4).
+"""Incremental estimation without the history (thesis Alg. 4, Eqs. 5.1–5.10; docs/concepts.md, "Incremental learning").
 
 A CGMM keeps, per component, besides θ_k = (π_k, C_k, R_k, S_k, a_k):
 
@@ -191,7 +191,7 @@ def gaussian_direct_update(
     reg_covar: float,
     covariance_type: str = "full",
 ):
-    """The direct update of Calinon & Billard (2007) for a flat mixture (SPEC §4).
+    """The direct update of Calinon & Billard (2007) for a flat mixture (docs/concepts.md, "Incremental learning").
 
     ``π = (E⁰ + E) / Σ(E⁰ + E)``, ``μ = (E⁰ μ⁰ + Σ_b p_b x_b) / (E⁰ + E)`` and
     ``Σ = [E⁰ (Σ⁰ + (μ⁰ - μ)(μ⁰ - μ)ᵀ) + Σ_b p_b (x_b - μ)(x_b - μ)ᵀ + E reg I] / (E⁰ + E)``

@@ -1,4 +1,4 @@
-"""Eigen-decomposition with continuity of the axes' order and sign (thesis Eq. 3.9; SPEC §3).
+"""Eigen-decomposition with continuity of the axes' order and sign (thesis Eq. 3.9; docs/concepts.md, "Estimation").
 
 ``R_k`` has the eigenvectors as rows. Without a previous rotation they are sorted by eigenvalue,
 largest first, and each row's sign is fixed deterministically (its entry of largest magnitude is

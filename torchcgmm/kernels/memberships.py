@@ -1,4 +1,4 @@
-"""Posterior and fuzzy memberships, in log space (thesis Eqs. 4.4, 4.16–4.17; SPEC §2).
+"""Posterior and fuzzy memberships, in log space (thesis Eqs. 4.4, 4.16–4.17; docs/concepts.md, "Conventions").
 
 With ``ℓ_ik = log π_k + log N_c(x_i | θ_k)``:
 

@@ -1,8 +1,8 @@
 """Regression from mixtures: GMR for flat components and CGMR's ridge points (Alg. 5,
-Eqs. 7.3–7.14; SPEC §6).
+Eqs. 7.3–7.14; docs/concepts.md, "Regression").
 
 Every function is batched over queries ``T (Q, d_in)`` and components ``K``; ``input_dims`` and
-``output_dims`` split the ``d`` joint dimensions (SPEC §6: default input column 0, time).
+``output_dims`` split the ``d`` joint dimensions (docs/concepts.md, "Regression": default input column 0, time).
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ def _gaussian_log_density(T, means, covariances):
 
 
 def gmr_predict(T, weights, means, covariances, input_dims, covariance: str | None = "exact"):
-    """Gaussian mixture regression (Calinon; SPEC §6).
+    """Gaussian mixture regression (Calinon; docs/concepts.md, "Regression").
 
     ``h_k(t) ∝ π_k N(t | μ_k,i, Σ_k,ii)``, ``μ_k(t) = μ_k,o + Σ_k,oi Σ_k,ii⁻¹ (t - μ_k,i)``,
     ``ŝ(t) = Σ_k h_k μ_k(t)``.
@@ -111,7 +111,7 @@ def curved_ridge(
 ):
     """Each component's conditional maximum ``ŝ_k(t) = argmin_s ½ zᵀ S⁻¹ z``, ``z = f_k((t, s))``.
 
-    Damped Newton (SPEC §6): with ``y = R(x - C)``, ``J = I + 2 y_1 a e_1ᵀ`` and ``q = S⁻¹ z``, the
+    Damped Newton (docs/concepts.md, "Regression"): with ``y = R(x - C)``, ``J = I + 2 y_1 a e_1ᵀ`` and ``q = S⁻¹ z``, the
     gradient in ``y`` is ``Jᵀ q`` and the Hessian ``Jᵀ S⁻¹ J + 2 (aᵀq) e_1 e_1ᵀ``; in ``s`` both are
     taken through ``R[:, out]``. Starts at the flat conditional mean (curvature ignored); adds
     ``μ I`` with ``μ = max(0, -λ_min) + ε`` when the Hessian is not positive definite; the step
@@ -122,7 +122,7 @@ def curved_ridge(
     ----------
     T : torch.Tensor of shape (Q, d_in)
     centers, rotations, variances, curvatures
-        The CGMM's parameters (SPEC §1).
+        The CGMM's parameters (docs/concepts.md, "Conventions").
     input_dims : sequence of int
     max_iter : int
     tol : float
@@ -312,7 +312,7 @@ def cgmr_predict(T, weights, centers, rotations, variances, curvatures, input_di
                  solver: str = "exact", max_iter: int = 50, tol: float = 1e-10, return_cov: bool = False):
     """CGMR (Alg. 5): a weighted sum of each component's ridge point.
 
-    Weights (SPEC §6): ``"thesis"`` ``ω ∝ N_c(x̂)`` (Eq. 7.13); ``"prior"`` ``ω ∝ π N_c(x̂)``;
+    Weights (docs/concepts.md, "Regression"): ``"thesis"`` ``ω ∝ N_c(x̂)`` (Eq. 7.13); ``"prior"`` ``ω ∝ π N_c(x̂)``;
     ``"laplace"`` ``ω ∝ π N_c(x̂) |H|^(-½) (2π)^(d_out/2)``, the Laplace approximation of the
     component's marginal density of t, which equals GMR's weight exactly when a = 0.
 

@@ -3,7 +3,7 @@
 In the manner of scikit-learn's ``BaseMixture``: validation, initialisation, ``n_init`` restarts,
 the E/M iteration, keeping the best parameters, the ConvergenceWarning and a final E-step so that
 ``fit_predict`` agrees with ``predict``. Unlike it, the loop keeps the **best iterate** (the
-curved EM of the thesis is not monotone, SPEC §3) and stops a stalled or cycling run after
+curved EM of the thesis is not monotone, docs/concepts.md, "Estimation") and stops a stalled or cycling run after
 ``n_iter_no_change`` iterations without improvement.
 """
 
@@ -789,7 +789,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         return draws.to(device=self.weights_.device, dtype=self.weights_.dtype)
 
     def bic(self, X):
-        """Bayesian information criterion ``-2 L + ln(N) n_free`` (Eq. 4.27, SPEC §3 counts).
+        """Bayesian information criterion ``-2 L + ln(N) n_free`` (Eq. 4.27, counts in docs/concepts.md, "Estimation").
 
         Parameters
         ----------

@@ -76,7 +76,7 @@ class CurvedGaussianMixture(BaseMixture):
     """Mixture of Gaussians with curved principal axes (CGMM), thesis Eqs. 3.27 and 4.1–4.26.
 
     Component ``k`` maps ``x`` to its curved space ``z = f_k(x) = A_k(R_k(x - C_k))`` with
-    ``A_k(u) = u + a_k ⊙ u_1²`` and has density ``N(f_k(x) | 0, diag(s_k))`` (SPEC §1).
+    ``A_k(u) = u + a_k ⊙ u_1²`` and has density ``N(f_k(x) | 0, diag(s_k))`` (docs/concepts.md, "Conventions").
 
     Parameters
     ----------
@@ -115,13 +115,13 @@ class CurvedGaussianMixture(BaseMixture):
         ``docs/performance.md``). ``partial_fit`` always uses the moments (d ≤ 30).
     fuzziness : None or float > 1, default=None
         ``None``: posterior memberships; ``m > 1``: fuzzy memberships ψ = softmax(ℓ/(m − 1))
-        (Eq. 4.17, SPEC §2) in the M-step. ``m = 2`` equals the posterior.
+        (Eq. 4.17, docs/concepts.md, "Conventions") in the M-step. ``m = 2`` equals the posterior.
     variance_update : {"diagonal", "eigen"}, default="diagonal"
         ``"diagonal"``: S = diag(Σ_CS), the maximum-likelihood choice; ``"eigen"``: the
         eigenvalues of Σ_CS as in Eq. 4.10 (for the thesis's figures).
     monotone : bool, default=False
         For ``frame_update="thesis"`` (full EM): a component's new (R_k, C_k) is accepted only
-        when it does not lower the EM objective (SPEC §3's option); with posterior memberships
+        when it does not lower the EM objective (docs/concepts.md, "Estimation"); with posterior memberships
         and ``"diagonal"`` variances the log-likelihood then never decreases.
     tol : float, default=1e-3
         Convergence threshold on the change of the mean log-likelihood per sample.
@@ -131,7 +131,7 @@ class CurvedGaussianMixture(BaseMixture):
     n_iter_no_change : int or None, default=20
         Stop (``converged_=False``, ConvergenceWarning) when the best log-likelihood has not risen
         by more than ``tol`` for this many iterations: the limit cycles and stalls of the
-        thesis's EM (SPEC §3). None disables it.
+        thesis's EM (docs/concepts.md, "Estimation"). None disables it.
     n_init : int, default=1
     init_params : {"kmeans", "k-means++", "random", "random_from_data"}, default="kmeans"
         The initial partition (Alg. 2 uses k-means); a_k starts at 0.

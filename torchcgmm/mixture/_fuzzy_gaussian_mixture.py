@@ -1,4 +1,4 @@
-"""The FGMM baseline of Ju & Liu (2012), as reconstructed in SPEC §5."""
+"""The FGMM baseline of Ju & Liu (2012), as reconstructed in docs/concepts.md, "The FGMM baseline"."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from ._base import initial_memberships
 
 
 class FuzzyGaussianMixture(BaseMixture):
-    """Fuzzy Gaussian mixture with "active curve axis" components (Ju & Liu 2012; SPEC §5).
+    """Fuzzy Gaussian mixture with "active curve axis" components (Ju & Liu 2012; docs/concepts.md, "The FGMM baseline").
 
     Each component is a Gaussian in its PCA frame ``y = Q(x - T)``. If the least-squares
     parabola ``y_j = c_j y_1² + b_j`` fitted to its hard set (membership ≥ 0.5) bends enough
@@ -34,7 +34,7 @@ class FuzzyGaussianMixture(BaseMixture):
     vertex and the distance ``l_2`` to it, ``∝ exp(-l_1²/2Σ_1 - l_2²/2Σ_2)``.
 
     **What is reconstructed.** The original papers were not available; this implementation
-    follows SPEC §5. Reconstructed parts: the curvature test on the dimensionless ``‖c‖ σ_1``;
+    follows docs/concepts.md, "The FGMM baseline". Reconstructed parts: the curvature test on the dimensionless ``‖c‖ σ_1``;
     the M-step order (π, T and Q from the membership-weighted mean and covariance, the parabola
     from the hard set, then Σ_1 and Σ_2 as membership-weighted mean squares of l_1 and l_2); for
     d > 2, one parabola coefficient per normal axis with the cubic
@@ -47,7 +47,7 @@ class FuzzyGaussianMixture(BaseMixture):
     ----------
     n_components : int, default=1
     fuzziness : None or float > 1, default=2.0
-        Fuzziness m of the memberships ψ = softmax(ℓ/(m − 1)) (SPEC §2); m = 2 and None are the
+        Fuzziness m of the memberships ψ = softmax(ℓ/(m − 1)) (docs/concepts.md, "Conventions"); m = 2 and None are the
         posterior.
     curvature_threshold : float, default=0.1
         Components with ``‖c‖ σ_1`` below it stay flat Gaussians.

@@ -85,7 +85,7 @@ class GaussianMixture(BaseMixture):
 
     Notes on partial_fit
     --------------------
-    The direct update of Calinon & Billard (2007) (SPEC §4): only ``E⁰`` and the current
+    The direct update of Calinon & Billard (2007) (docs/concepts.md, "Incremental learning"): only ``E⁰`` and the current
     parameters are kept; EM is iterated on the new data alone (up to ``max_iter`` times, until
     the mean log-likelihood of the new data changes by less than ``tol``), then ``E⁰ += E``.
     """

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 
 COLUMNS = (
@@ -44,39 +45,21 @@ class Recording:
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices from unit quaternions ``(w, x, y, z)``: ``(..., 4) → (..., 3, 3)``."""
+    """Rotation matrices from quaternions ``(w, x, y, z)``: ``(..., 4) → (..., 3, 3)`` (scipy's
+    ``Rotation``, which normalises them)."""
     q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
-        ],
-        axis=-2,
-    )
+    if q.size == 0:
+        return np.zeros((*q.shape[:-1], 3, 3))
+    return Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_matrix().reshape(*q.shape[:-1], 3, 3)
 
 
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``(w, x, y, z)`` with ``w ≥ 0`` from rotation matrices ``(..., 3, 3)``."""
+    """Unit quaternions ``(w, x, y, z)`` with ``w ≥ 0`` from rotation matrices ``(..., 3, 3)``
+    (scipy's ``Rotation``, canonical sign)."""
     R = np.asarray(R, dtype=np.float64)
-    trace = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
-    candidates = np.stack(
-        [
-            np.stack([1 + trace, R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1),
-            np.stack([R[..., 2, 1] - R[..., 1, 2], 1 + R[..., 0, 0] - R[..., 1, 1] - R[..., 2, 2], R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0]], -1),
-            np.stack([R[..., 0, 2] - R[..., 2, 0], R[..., 0, 1] + R[..., 1, 0], 1 - R[..., 0, 0] + R[..., 1, 1] - R[..., 2, 2], R[..., 1, 2] + R[..., 2, 1]], -1),
-            np.stack([R[..., 1, 0] - R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1], 1 - R[..., 0, 0] - R[..., 1, 1] + R[..., 2, 2]], -1),
-        ],
-        axis=-2,
-    )  # (..., 4, 4): row i is 4 q_i q for the i-th largest-component branch
-    diagonal = np.stack([1 + trace, 1 + R[..., 0, 0] - R[..., 1, 1] - R[..., 2, 2],
-                         1 - R[..., 0, 0] + R[..., 1, 1] - R[..., 2, 2], 1 - R[..., 0, 0] - R[..., 1, 1] + R[..., 2, 2]], -1)
-    best = diagonal.argmax(-1)
-    q = np.take_along_axis(candidates, best[..., None, None].repeat(4, -1), -2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0, -q, q)
+    if R.size == 0:
+        return np.zeros((*R.shape[:-2], 4))
+    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat(canonical=True, scalar_first=True).reshape(*R.shape[:-2], 4)
 
 
 def continuous_quaternions(q: np.ndarray) -> np.ndarray:

@@ -1,5 +1,7 @@
-"""Robot reproduction on a Sawyer (thesis Alg. 6, Eqs. 7.15–7.20, Table 8.1; SPEC §8).
+"""Robot reproduction on a Sawyer (thesis Alg. 6, Eqs. 7.15–7.20, Table 8.1; docs/concepts.md, "Robot motion").
 
+- The batched kernels of the null-space IK (joint steps, rotation errors, quaternion
+  conversions from pytorch-kinematics' ``transforms``).
 - :class:`Sawyer`: the DH model as a URDF, batched FK and Jacobians from pytorch-kinematics.
 - :class:`NullSpaceIK`: end-effector pose first, elbow in the null space, batched over
   trajectories and time.
@@ -10,6 +12,16 @@
 Needs the ``robot`` extra (``pip install 'torchcgmm[robot]'``).
 """
 
+from ._kinematics import (
+    clip_step,
+    damped_pseudo_inverse,
+    interpolate_configurations,
+    null_space_projector,
+    null_space_step,
+    quaternion_to_rotation,
+    rotation_error,
+    rotation_to_quaternion,
+)
 from ._ik import DiscontinuousMotionWarning, IKResult, NullSpaceIK, UnreachableTargetWarning, continuous_path
 from ._retarget import OPENVR_TO_ROBOT, JointTrajectory, Retargeting
 from ._timing import DEFAULT_START, JointLimits, TimedSegment, approach_segment, finite_difference_accelerations, retime_path
@@ -33,6 +45,8 @@ from ._sawyer import (
 )
 
 __all__ = [
+    "clip_step", "damped_pseudo_inverse", "interpolate_configurations", "null_space_projector", "null_space_step",
+    "quaternion_to_rotation", "rotation_error", "rotation_to_quaternion",
     "ACCELERATION_LIMIT", "DEFAULT_START", "DH_TABLE", "EFFORT_LIMITS", "JOINT_NAMES", "NEUTRAL", "OPENVR_TO_ROBOT", "RIGHT_HAND",
     "ROBOT_LOWER", "ROBOT_UPPER", "URDF_PATH", "VELOCITY_LIMITS",
     "DiscontinuousMotionWarning", "IKResult", "JointLimits", "JointTrajectory", "TimedSegment", "approach_segment",

@@ -1,4 +1,4 @@
-"""Batched null-space inverse kinematics (thesis Alg. 6, Eqs. 7.15–7.20; SPEC §8)."""
+"""Batched null-space inverse kinematics (thesis Alg. 6, Eqs. 7.15–7.20; docs/concepts.md, "Robot motion")."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import torch
 from sklearn.base import BaseEstimator
 
 from .._validation import BOOLEAN, NONE, InstanceOf, Interval, validate_parameters
-from ..kernels.kinematics import (
+from ._kinematics import (
     clip_step,
     interpolate_configurations,
     null_space_step,
@@ -187,7 +187,7 @@ class NullSpaceIK(BaseEstimator):
     >>> robot = Sawyer()
     >>> ik = NullSpaceIK(robot)
     >>> T, p_w = robot.fk(robot.neutral + 0.1)
-    >>> from torchcgmm.kernels.kinematics import rotation_to_quaternion
+    >>> from torchcgmm.robot import rotation_to_quaternion
     >>> result = ik.solve(T[:3, 3].reshape(1, 1, 3), rotation_to_quaternion(T[:3, :3]).reshape(1, 1, 4),
     ...                   p_w.reshape(1, 1, 3))
     >>> bool(result.converged.all())

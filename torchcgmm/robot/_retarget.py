@@ -1,4 +1,4 @@
-"""Human states → robot targets (thesis Ch. 6.1, Eqs. 6.1–6.3; SPEC §7–8) and trajectory export."""
+"""Human states → robot targets (thesis Ch. 6.1, Eqs. 6.1–6.3; docs/concepts.md, "Perception" and "Robot motion") and trajectory export."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..kernels.kinematics import quaternion_to_rotation, rotation_to_quaternion
+from ._kinematics import quaternion_to_rotation, rotation_to_quaternion
 from ._sawyer import JOINT_NAMES, ROBOT_LOWER, ROBOT_UPPER, dh_to_robot, robot_to_dh
 from ._timing import DEFAULT_START, JointLimits, finite_difference_accelerations, approach_segment, retime_path
 

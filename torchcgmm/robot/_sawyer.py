@@ -1,4 +1,4 @@
-"""The Sawyer's kinematic model from the thesis's Denavit–Hartenberg table (Table 8.1; SPEC §8).
+"""The Sawyer's kinematic model from the thesis's Denavit–Hartenberg table (Table 8.1; docs/concepts.md, "Robot motion").
 
 The model is a URDF generated from the DH table by :func:`sawyer_urdf` (the copy shipped as
 :data:`URDF_PATH` is this function's output, checked by the tests) and loaded with

@@ -1,4 +1,4 @@
-# LASA handwriting shapes drawn as skills (real human paths, 7 demos each; SPEC §9).
+# LASA handwriting shapes drawn as skills (real human paths, 7 demos each; docs/concepts.md, "Data that ship offline").
 kind: lasa
 names: [GShape, Angle, Sshape, CShape, Worm]
 n_batch: 4

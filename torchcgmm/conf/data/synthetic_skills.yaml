@@ -1,4 +1,4 @@
-# The ten synthetic arm skills (SPEC §9), generated as Vive sessions and read through perception.
+# The ten synthetic arm skills (docs/concepts.md, "Data that ship offline"), generated as Vive sessions and read through perception.
 kind: synthetic_skills
 skills: [BO, CU, CI, PP, PI, SA, SC, TE, TH, WA]
 n_demos: 10        # per skill: the first n_batch are labelled, the rest arrive one by one

@@ -1,4 +1,4 @@
-"""Batched kernels of the null-space inverse kinematics (thesis Eqs. 7.15–7.20; SPEC §8).
+"""Batched kernels of the null-space inverse kinematics (thesis Eqs. 7.15–7.20; ``docs/concepts.md``, "Robot motion").
 
 Every function takes leading batch dimensions ``(...)`` first and works on any device and floating
 dtype. Forward kinematics and Jacobians are not computed here: they come from pytorch-kinematics
@@ -8,35 +8,28 @@ through :class:`torchcgmm.robot.Sawyer`; these kernels turn them into a joint st
 from __future__ import annotations
 
 import torch
+from pytorch_kinematics import transforms
 
 
 def quaternion_to_rotation(quaternions: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices of unit quaternions ``(w, x, y, z)``.
+    """Rotation matrices of quaternions ``(w, x, y, z)`` (pytorch-kinematics' ``quaternion_to_matrix``).
 
     Parameters
     ----------
     quaternions : torch.Tensor of shape (..., 4)
-        Normalised here; the sign does not matter.
+        Any non-zero norm (the conversion divides by it); the sign does not matter.
 
     Returns
     -------
     torch.Tensor of shape (..., 3, 3)
     """
-    q = quaternions / quaternions.norm(dim=-1, keepdim=True)
-    w, x, y, z = q.unbind(-1)
-    rows = [
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ]
-    return torch.stack(rows, dim=-1).reshape(*q.shape[:-1], 3, 3)
+    return transforms.quaternion_to_matrix(quaternions)
 
 
 def rotation_to_quaternion(rotations: torch.Tensor) -> torch.Tensor:
-    """Unit quaternions ``(w, x, y, z)`` with ``w ≥ 0`` of rotation matrices.
-
-    Uses the largest of the four diagonal combinations for each matrix (Shepperd's method), so it
-    is stable for every rotation, including half turns.
+    """Unit quaternions ``(w, x, y, z)`` with ``w ≥ 0`` of rotation matrices (pytorch-kinematics'
+    ``matrix_to_quaternion``, stable for every rotation including half turns, then
+    ``standardize_quaternion``).
 
     Parameters
     ----------
@@ -46,34 +39,13 @@ def rotation_to_quaternion(rotations: torch.Tensor) -> torch.Tensor:
     -------
     torch.Tensor of shape (..., 4)
     """
-    m = rotations
-    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
-    trace_terms = torch.stack(
-        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], dim=-1
-    )
-    # Candidate quaternion from each of the four terms (all equal up to scale for a rotation).
-    d21, d02, d10 = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
-    s21, s02, s10 = m[..., 2, 1] + m[..., 1, 2], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 0] + m[..., 0, 1]
-    t0, t1, t2, t3 = trace_terms.unbind(-1)
-    candidates = torch.stack(
-        [
-            torch.stack([t0, d21, d02, d10], dim=-1),
-            torch.stack([d21, t1, s10, s02], dim=-1),
-            torch.stack([d02, s10, t2, s21], dim=-1),
-            torch.stack([d10, s02, s21, t3], dim=-1),
-        ],
-        dim=-2,
-    )  # (..., 4, 4): row i built from term i, scaled by 4 q_i
-    best = trace_terms.argmax(dim=-1)
-    chosen = torch.gather(candidates, -2, best[..., None, None].expand(*best.shape, 1, 4)).squeeze(-2)
-    chosen = chosen / chosen.norm(dim=-1, keepdim=True)
-    return torch.where(chosen[..., :1] < 0, -chosen, chosen)
+    return transforms.standardize_quaternion(transforms.matrix_to_quaternion(rotations))
 
 
 def rotation_error(target: torch.Tensor, rotation: torch.Tensor) -> torch.Tensor:
     """Axis-angle vector of ``target · rotationᵀ``: the rotation still to do, in the base frame.
 
-    This is the rotational part of the pose error ż of Eq. 7.16 (SPEC §8). Its components are the
+    This is the rotational part of the pose error ż of Eq. 7.16 (docs/concepts.md, "Robot motion"). Its components are the
     orientation errors ``(R_x, R_y, R_z)`` reported per time step (thesis Fig. 8.13).
 
     Parameters
@@ -169,7 +141,7 @@ def null_space_step(
     null_damping: float,
     use_null_space: bool = True,
 ) -> torch.Tensor:
-    """The joint step φ̇* of Eq. 7.19 (SPEC §8's corrected form).
+    """The joint step φ̇* of Eq. 7.19 (the corrected form; docs/concepts.md, "Robot motion").
 
     φ̇* = J_E⁺ ż + [J_W N]⁺ (ṗ − J_W J_E⁺ ż),  N = I − J_E⁺ J_E
 

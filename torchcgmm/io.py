@@ -186,7 +186,7 @@ def _check_tensors(path: Path, estimator, tensors: dict) -> None:
     if n_components != getattr(estimator, "n_components", n_components):
         raise ValueError(f"{path}: weights_ has shape {tuple(tensors['weights_'].shape)}, but n_components is "
                          f"{estimator.n_components}.")
-    for name in estimator._parameter_names:
+    for name in getattr(estimator, "_component_parameter_names", estimator._parameter_names):
         if tensors[name].dim() == 0 or tensors[name].shape[0] != n_components:
             raise ValueError(f"{path}: {name} has shape {tuple(tensors[name].shape)}; a model of {n_components} "
                              "components needs it to start with that many rows.")

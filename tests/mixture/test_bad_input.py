@@ -170,8 +170,9 @@ def test_invalid_fuzzy_parameters(X, params, message):
 
 
 def test_invalid_gaussian_parameters(X):
-    with pytest.raises(ValueError, match=re.escape("The 'covariance_type' parameter of GaussianMixture must be a str among {'diag', 'full'}. Got 'tied' instead.")):
-        GaussianMixture(covariance_type="tied").fit(X)
+    with pytest.raises(ValueError, match=re.escape("The 'covariance_type' parameter of GaussianMixture must be a str among "
+                                                   "{'diag', 'full', 'spherical', 'tied'}. Got 'banded' instead.")):
+        GaussianMixture(covariance_type="banded").fit(X)
 
 
 def test_bad_initial_parameters(X):

@@ -10,6 +10,8 @@ from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixtu
     [
         GaussianMixture(random_state=0),
         GaussianMixture(covariance_type="diag", random_state=0),
+        GaussianMixture(covariance_type="tied", random_state=0),
+        GaussianMixture(covariance_type="spherical", random_state=0),
         CurvedGaussianMixture(random_state=0),
         CurvedGaussianMixture(algorithm="em_opt", fuzziness=1.2, frame_update="thesis", random_state=0),
         FuzzyGaussianMixture(random_state=0),

@@ -20,7 +20,7 @@ def _inits(X, K, covariance_type, seed=0):
                 precisions_init=reference.precisions_)
 
 
-@pytest.mark.parametrize("covariance_type", ["full", "diag"])
+@pytest.mark.parametrize("covariance_type", ["full", "tied", "diag", "spherical"])
 def test_per_iteration_log_likelihood_matches_scikit_learn(blobs, covariance_type):
     inits = _inits(blobs, 3, covariance_type)
     kwargs = dict(covariance_type=covariance_type, max_iter=25, tol=0.0, **inits)
@@ -31,6 +31,14 @@ def test_per_iteration_log_likelihood_matches_scikit_learn(blobs, covariance_typ
         ours.fit(blobs)
         theirs.fit(blobs)
     np.testing.assert_allclose(ours.lower_bounds_, theirs.lower_bounds_, rtol=1e-8)
+    # The parameters after 5 iterations, while the log-likelihood still rises: later, where it is flat
+    # to 1e-15 but the parameters still creep ("tied": 1e-7 per iteration), ours are the best
+    # iterate's and scikit-learn's the last one's.
+    kwargs["max_iter"] = 5
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        ours = GaussianMixture(3, **kwargs).fit(blobs)
+        theirs = SklearnGaussianMixture(3, **kwargs).fit(blobs)
     np.testing.assert_allclose(ours.means_.numpy(), theirs.means_, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(ours.covariances_.numpy(), theirs.covariances_, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(ours.score_samples(blobs), theirs.score_samples(blobs), rtol=1e-9)
@@ -126,7 +134,7 @@ def test_cuda_fit_matches_cpu(blobs):
     assert gpu.score(blobs) == pytest.approx(cpu.score(blobs), rel=1e-8)
 
 
-@pytest.mark.parametrize("covariance_type", ["full", "diag"])
+@pytest.mark.parametrize("covariance_type", ["full", "tied", "diag", "spherical"])
 def test_precisions_and_their_upper_factor_follow_scikit_learn(blobs, covariance_type):
     inits = _inits(blobs, 3, covariance_type)
     kwargs = dict(covariance_type=covariance_type, max_iter=1, **inits)
@@ -137,6 +145,7 @@ def test_precisions_and_their_upper_factor_follow_scikit_learn(blobs, covariance
         theirs.fit(blobs)
     np.testing.assert_allclose(ours.precisions_.numpy(), theirs.precisions_, rtol=1e-7, atol=1e-9)
     np.testing.assert_allclose(ours.precisions_cholesky_.numpy(), theirs.precisions_cholesky_, rtol=1e-7, atol=1e-9)
+    assert ours.covariances_.shape == theirs.covariances_.shape == ours.precisions_.shape
     if covariance_type == "full":
         factor = ours.precisions_cholesky_
         assert torch.equal(factor, torch.triu(factor))  # upper, as the M-step's
@@ -166,3 +175,41 @@ def test_verbose_reports_progress_through_logging(blobs, caplog):
     assert messages[-1].startswith("GaussianMixture: initialisation did not converge after 3 iterations")
     with pytest.raises(ValueError, match="The 'verbose_interval' parameter of GaussianMixture must be an int"):
         GaussianMixture(verbose_interval=0).fit(blobs)
+
+
+@pytest.mark.parametrize("covariance_type", ["tied", "spherical"])
+def test_shared_and_isotropic_covariances_keep_their_shape_everywhere(blobs, tmp_path, covariance_type):
+    from torchcgmm import GMR, load, save
+
+    K, d = 3, blobs.shape[1]
+    shape = (d, d) if covariance_type == "tied" else (K,)
+    model = GaussianMixture(K, covariance_type=covariance_type, random_state=0).fit(blobs)
+    assert tuple(model.covariances_.shape) == tuple(model.precisions_cholesky_.shape) == shape
+    assert model._n_parameters() == SklearnGaussianMixture(K, covariance_type=covariance_type).fit(blobs)._n_parameters()
+    # Sampling draws from the fitted mixture: the samples' log-likelihood is the model's own.
+    samples, _ = model.sample(20000)
+    assert model.score(samples) == pytest.approx(model.score(blobs), abs=0.05)
+    # partial_fit on the training data again is (nearly) a fixed point and keeps the shapes.
+    before = model.score(blobs)
+    model.partial_fit(blobs)
+    assert tuple(model.covariances_.shape) == shape and model.score(blobs) == pytest.approx(before, abs=1e-3)
+    path = save(model, tmp_path / "model.pt")
+    np.testing.assert_allclose(load(path).score_samples(blobs), model.score_samples(blobs), rtol=1e-12)
+    # The out-of-core fit computes the same iterations.
+    chunked = GaussianMixture(K, covariance_type=covariance_type, random_state=0).fit([blobs[:100], blobs[100:]])
+    np.testing.assert_allclose(chunked.covariances_.numpy(), GaussianMixture(
+        K, covariance_type=covariance_type, random_state=0).fit(blobs).covariances_.numpy(), rtol=1e-9, atol=1e-12)
+    # GMR conditions every component on its (shared or isotropic) covariance.
+    t = blobs[:5, :1]
+    regression = GMR(GaussianMixture(K, covariance_type=covariance_type, random_state=0), standardize=False).fit(blobs)
+    full = GaussianMixture(K, covariance_type="full", random_state=0).fit(blobs)
+    full.covariances_ = regression.mixture_._full_covariances().clone()
+    full.means_, full.weights_ = regression.mixture_.means_, regression.mixture_.weights_
+    np.testing.assert_allclose(regression.predict(t), GMR(full, prefit=True).fit(None).predict(t), rtol=1e-12)
+
+
+def test_precisions_init_of_the_wrong_shape_names_the_shape(blobs):
+    with pytest.raises(ValueError, match=r"'precisions_init' should have the shape \(3, 3\), but got \(3, 2\)"):
+        GaussianMixture(3, covariance_type="tied", precisions_init=np.ones((3, 2))).fit(blobs)
+    with pytest.raises(ValueError, match="'precisions_init' should be positive"):
+        GaussianMixture(3, covariance_type="spherical", precisions_init=np.array([1.0, -1.0, 1.0])).fit(blobs)

@@ -116,20 +116,29 @@ def gaussian_parameters(moments: Moments, shift: torch.Tensor, reg_covar: float,
     shift : torch.Tensor of shape (d,)
     reg_covar : float
         Added to the diagonal of each covariance.
-    covariance_type : {"full", "diag"}
+    covariance_type : {"full", "tied", "diag", "spherical"}
+        scikit-learn's estimators: ``"tied"`` pools every component's scatter,
+        ``Σ = Σ_k S_k / Σ_k n_k + reg I``; ``"spherical"`` is the mean of the ``"diag"`` variances.
 
     Returns
     -------
     counts : torch.Tensor of shape (K,)
         ``n_k + 10 ε``.
     means : torch.Tensor of shape (K, d)
-    covariances : torch.Tensor of shape (K, d, d) or (K, d)
+    covariances : torch.Tensor of shape (K, d, d) "full", (d, d) "tied", (K, d) "diag", (K,) "spherical"
     """
     counts = moments.counts + component_floor(moments.counts.dtype)
     means_shifted = moments.first / counts[:, None]
     scatter = scatter_about(moments, means_shifted)
-    if covariance_type == "diag":
+    if covariance_type in ("diag", "spherical"):
         covariances = torch.diagonal(scatter, dim1=-2, dim2=-1) / counts[:, None] + reg_covar
+        if covariance_type == "spherical":
+            covariances = covariances.mean(dim=1)
+    elif covariance_type == "tied":
+        covariances = scatter.sum(dim=0) / counts.sum()
+        covariances = covariances + reg_covar * torch.eye(
+            covariances.shape[-1], dtype=covariances.dtype, device=covariances.device
+        )
     else:
         covariances = scatter / counts[:, None, None]
         covariances = covariances + reg_covar * torch.eye(

@@ -20,24 +20,40 @@ ILL_DEFINED_COVARIANCE = (
 )
 
 
+#: The covariance types whose covariances are (batches of) matrices; the others hold variances.
+MATRIX_TYPES = ("full", "tied")
+
+
+def expanded_precisions_cholesky(precisions_cholesky: torch.Tensor, covariance_type: str, n_components: int,
+                                 n_features: int) -> tuple[torch.Tensor, str]:
+    """Every component's own precision factor, ``(K, d, d)`` ("full") or ``(K, d)`` ("diag"), and
+    which of the two: a ``"tied"`` factor ``(d, d)`` and ``"spherical"`` ones ``(K,)`` broadcast
+    (views, no copy)."""
+    if covariance_type == "tied":
+        return precisions_cholesky.expand(n_components, n_features, n_features), "full"
+    if covariance_type == "spherical":
+        return precisions_cholesky[:, None].expand(n_components, n_features), "diag"
+    return precisions_cholesky, covariance_type
+
+
 def precisions_cholesky_from_covariances(covariances: torch.Tensor, covariance_type: str = "full"):
     """Cholesky factors of the precision matrices.
 
     Parameters
     ----------
-    covariances : torch.Tensor of shape (K, d, d) for "full" or (K, d) for "diag"
-    covariance_type : {"full", "diag"}
+    covariances : torch.Tensor of shape (K, d, d) "full", (d, d) "tied", (K, d) "diag" or (K,) "spherical"
+    covariance_type : {"full", "tied", "diag", "spherical"}
 
     Returns
     -------
-    torch.Tensor of shape (K, d, d) (upper triangular) or (K, d)
+    torch.Tensor of the same shape (upper triangular matrices, or ``1/√σ²``)
 
     Raises
     ------
     ValueError
         When a covariance is not positive definite, with the fix (increase ``reg_covar``...).
     """
-    if covariance_type == "diag":
+    if covariance_type not in MATRIX_TYPES:
         if bool((covariances <= 0).any()):
             raise ValueError(ILL_DEFINED_COVARIANCE)
         return covariances.rsqrt()
@@ -56,13 +72,13 @@ def precisions_cholesky_from_precisions(precisions: torch.Tensor, covariance_typ
 
     Parameters
     ----------
-    precisions : torch.Tensor of shape (K, d, d) or (K, d)
+    precisions : torch.Tensor of shape (K, d, d) "full", (d, d) "tied", (K, d) "diag" or (K,) "spherical"
 
     Returns
     -------
     torch.Tensor of the same shape
     """
-    if covariance_type == "diag":
+    if covariance_type not in MATRIX_TYPES:
         return precisions.sqrt()
     # The upper factor, as the M-step's (and scikit-learn's since #26415): with J the exchange matrix,
     # J Λ J = L Lᵀ (L lower) gives Λ = (J L J)(J L J)ᵀ and J L J is upper triangular.
@@ -78,13 +94,14 @@ def covariances_from_precisions_cholesky(precisions_cholesky: torch.Tensor, cova
 
     Parameters
     ----------
-    precisions_cholesky : torch.Tensor of shape (K, d, d) or (K, d)
+    precisions_cholesky : torch.Tensor of shape (K, d, d), (d, d), (K, d) or (K,) (see
+        :func:`precisions_cholesky_from_covariances`)
 
     Returns
     -------
-    torch.Tensor of shape (K, d, d) or (K, d)
+    torch.Tensor of the same shape
     """
-    if covariance_type == "diag":
+    if covariance_type not in MATRIX_TYPES:
         return precisions_cholesky.square().reciprocal()
     return torch.linalg.inv(precisions_cholesky @ precisions_cholesky.mT)
 
@@ -103,8 +120,8 @@ def gaussian_log_prob(
     ----------
     X : torch.Tensor of shape (N, d)
     means : torch.Tensor of shape (K, d)
-    precisions_cholesky : torch.Tensor of shape (K, d, d) ("full") or (K, d) ("diag")
-    covariance_type : {"full", "diag"}
+    precisions_cholesky : torch.Tensor of shape (K, d, d) "full", (d, d) "tied", (K, d) "diag" or (K,) "spherical"
+    covariance_type : {"full", "tied", "diag", "spherical"}
     features : torch.Tensor of shape (N, d + d(d+1)/2), optional
         ``quadratic_features(X - shift)``: the full-covariance Mahalanobis distances then come
         from one GEMM with an ``(N, K)`` output (see :mod:`torchcgmm.kernels.quadratic`).
@@ -116,6 +133,8 @@ def gaussian_log_prob(
     """
     n_samples, n_features = X.shape
     n_components = means.shape[0]
+    precisions_cholesky, covariance_type = expanded_precisions_cholesky(precisions_cholesky, covariance_type,
+                                                                         n_components, n_features)
     if covariance_type == "diag":
         precisions = precisions_cholesky.square()
         log_det = precisions_cholesky.log().sum(dim=1)

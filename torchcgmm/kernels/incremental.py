@@ -207,9 +207,12 @@ def gaussian_direct_update(
     old_counts : torch.Tensor of shape (K,)
         ``E⁰``, the cumulated posteriors of everything absorbed so far.
     old_means : torch.Tensor of shape (K, d)
-    old_covariances : torch.Tensor of shape (K, d, d) or (K, d)
+    old_covariances : torch.Tensor of shape (K, d, d) "full", (d, d) "tied", (K, d) "diag" or (K,) "spherical"
     reg_covar : float
-    covariance_type : {"full", "diag"}
+    covariance_type : {"full", "tied", "diag", "spherical"}
+        ``"tied"`` and ``"spherical"`` update every component's full or diagonal covariance from the
+        shared (resp. isotropic) one, then pool them as the batch estimators do: the tied one
+        weighted by ``E⁰ + E``, the spherical ones as the mean over the features.
 
     Returns
     -------
@@ -225,6 +228,12 @@ def gaussian_direct_update(
     means_shifted = (old_counts[:, None] * old_shifted + moments.first) / safe[:, None]
     difference = old_shifted - means_shifted
     scatter = scatter_about(moments, means_shifted)
+    n_features = X_shifted.shape[1]
+    pooled = covariance_type
+    if covariance_type == "tied":
+        old_covariances, covariance_type = old_covariances.expand(len(old_counts), n_features, n_features), "full"
+    elif covariance_type == "spherical":
+        old_covariances, covariance_type = old_covariances[:, None].expand(len(old_counts), n_features), "diag"
     if covariance_type == "diag":
         covariances = (
             old_counts[:, None] * (old_covariances + difference.square())
@@ -236,4 +245,8 @@ def gaussian_direct_update(
             old_counts[:, None, None] * (old_covariances + difference[:, :, None] * difference[:, None, :])
             + scatter + batch_counts[:, None, None] * reg_covar * eye
         ) / safe[:, None, None]
+    if pooled == "tied":
+        covariances = (total[:, None, None] * covariances).sum(dim=0) / total.sum()
+    elif pooled == "spherical":
+        covariances = covariances.mean(dim=1)
     return total / total.sum(), means_shifted + shift, covariances, batch_counts

@@ -10,6 +10,7 @@ from .._validation import ARRAY_LIKE, NONE, Interval, Options
 from .._distributed import reduce_sum
 from ..kernels.em import Moments, gaussian_parameters, weighted_moments
 from ..kernels.gaussian import (
+    MATRIX_TYPES,
     covariances_from_precisions_cholesky,
     gaussian_log_prob,
     precisions_cholesky_from_covariances,
@@ -21,7 +22,7 @@ from ._base import BaseMixture, FitData, initial_memberships
 
 
 class GaussianMixture(BaseMixture):
-    """Gaussian mixture with full or diagonal covariances, fitted by EM (thesis Eqs. 4.5, 4.14–4.15).
+    """Gaussian mixture with full, tied, diagonal or spherical covariances, fitted by EM (thesis Eqs. 4.5, 4.14–4.15).
 
     A drop-in for :class:`sklearn.mixture.GaussianMixture` (same parameters and attribute
     names) on batched torch kernels: with the same initial parameters it reproduces
@@ -30,7 +31,11 @@ class GaussianMixture(BaseMixture):
     Parameters
     ----------
     n_components : int, default=1
-    covariance_type : {"full", "diag"}, default="full"
+    covariance_type : {"full", "tied", "diag", "spherical"}, default="full"
+        As scikit-learn's: each component's own full matrix, one full matrix shared by all, each
+        component's own diagonal, or one variance per component. ``covariances_`` has shape
+        ``(K, d, d)``, ``(d, d)``, ``(K, d)`` or ``(K,)`` accordingly, and so do
+        ``precisions_cholesky_`` and ``precisions_``.
     tol : float, default=1e-3
         Convergence threshold on the change of the mean log-likelihood per sample.
     reg_covar : float, default=1e-6
@@ -42,7 +47,8 @@ class GaussianMixture(BaseMixture):
     weights_init : array-like of shape (n_components,), optional
     means_init : array-like of shape (n_components, n_features), optional
     precisions_init : array-like, optional
-        ``(n_components, n_features, n_features)`` ("full") or ``(n_components, n_features)``.
+        ``(n_components, n_features, n_features)`` "full", ``(n_features, n_features)`` "tied",
+        ``(n_components, n_features)`` "diag" or ``(n_components,)`` "spherical".
     random_state : None, int, numpy or torch generator
         Seeds a torch.Generator; a seed gives the same fit bit for bit on the CPU.
     warm_start : bool, default=False
@@ -94,7 +100,7 @@ class GaussianMixture(BaseMixture):
     _parameter_constraints = {
         **BaseMixture._parameter_constraints,
         "logger": BaseMixture._logger_constraint,
-        "covariance_type": [Options(frozenset({"full", "diag"}))],
+        "covariance_type": [Options(frozenset({"full", "tied", "diag", "spherical"}))],
         "weights_init": [ARRAY_LIKE, NONE],
         "means_init": [ARRAY_LIKE, NONE],
         "precisions_init": [ARRAY_LIKE, NONE],
@@ -109,7 +115,24 @@ class GaussianMixture(BaseMixture):
         if not hasattr(self, "precisions_cholesky_"):
             raise AttributeError("'GaussianMixture' object has no attribute 'precisions_' (not fitted yet)")
         factor = self.precisions_cholesky_
-        return factor.square() if self.covariance_type == "diag" else factor @ factor.mT
+        return factor @ factor.mT if self.covariance_type in MATRIX_TYPES else factor.square()
+
+    @property
+    def _component_parameter_names(self) -> tuple:
+        """The fitted tensors with one row per component (a tied covariance is shared)."""
+        if self.covariance_type == "tied":
+            return ("weights_", "means_")
+        return self._parameter_names
+
+    def _full_covariances(self) -> torch.Tensor:
+        """Every component's covariance as a ``(K, d, d)`` matrix, whatever ``covariance_type``."""
+        K, d = self.means_.shape
+        if self.covariance_type == "full":
+            return self.covariances_
+        if self.covariance_type == "tied":
+            return self.covariances_.expand(K, d, d)
+        variances = self.covariances_ if self.covariance_type == "diag" else self.covariances_[:, None].expand(K, d)
+        return torch.diag_embed(variances)
     _statistic_names = ("posterior_sums_",)
 
     def __init__(
@@ -208,10 +231,10 @@ class GaussianMixture(BaseMixture):
                 )
         if self.means_init is not None:
             means = self._check_init_array(self.means_init, "means_init", (K, d), reference)
-        precision_shape = (K, d, d) if self.covariance_type == "full" else (K, d)
+        precision_shape = {"full": (K, d, d), "tied": (d, d), "diag": (K, d), "spherical": (K,)}[self.covariance_type]
         if self.precisions_init is not None:
             precisions = self._check_init_array(self.precisions_init, "precisions_init", precision_shape, reference)
-            if self.covariance_type == "diag" and bool((precisions <= 0).any()):
+            if self.covariance_type not in MATRIX_TYPES and bool((precisions <= 0).any()):
                 raise ValueError("The parameter 'precisions_init' should be positive.")
             precisions_cholesky = precisions_cholesky_from_precisions(precisions, self.covariance_type)
             covariances = covariances_from_precisions_cholesky(precisions_cholesky, self.covariance_type)
@@ -221,7 +244,7 @@ class GaussianMixture(BaseMixture):
         self.covariances_, self.precisions_cholesky_ = covariances, precisions_cholesky
 
     def _use_features(self, n_features: int) -> bool:
-        return self.covariance_type == "full" and super()._use_features(n_features)
+        return self.covariance_type in MATRIX_TYPES and super()._use_features(n_features)
 
     def _reference_shift(self) -> torch.Tensor:
         return self.weights_ @ self.means_
@@ -264,7 +287,8 @@ class GaussianMixture(BaseMixture):
 
     def _n_parameters(self) -> int:
         K, d = self.means_.shape
-        covariance_params = K * d * (d + 1) // 2 if self.covariance_type == "full" else K * d
+        covariance_params = {"full": K * d * (d + 1) // 2, "tied": d * (d + 1) // 2, "diag": K * d,
+                             "spherical": K}[self.covariance_type]
         return int(covariance_params + K * d + K - 1)
 
     def _sample_components(self, labels: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
@@ -272,5 +296,9 @@ class GaussianMixture(BaseMixture):
         noise = self._standard_normal((labels.shape[0], d), generator)
         if self.covariance_type == "diag":
             return self.means_[labels] + noise * self.covariances_[labels].sqrt()
+        if self.covariance_type == "spherical":
+            return self.means_[labels] + noise * self.covariances_[labels, None].sqrt()
         cholesky = torch.linalg.cholesky(self.covariances_)
+        if self.covariance_type == "tied":
+            return self.means_[labels] + noise @ cholesky.mT
         return self.means_[labels] + torch.einsum("nij,nj->ni", cholesky[labels], noise)

@@ -241,8 +241,7 @@ class GMR(_MixtureRegressor):
         """
         T, info = self._queries(T)
         m = self.mixture_
-        covariances = m.covariances_ if m.covariance_type == "full" else torch.diag_embed(m.covariances_)
-        mean, cov, _ = gmr_predict(T, m.weights_, m.means_, covariances, self.input_dims,
+        mean, cov, _ = gmr_predict(T, m.weights_, m.means_, m._full_covariances(), self.input_dims,
                                    self.covariance if return_cov else None)
         return self._outputs(T, mean, cov, info, return_cov)
 

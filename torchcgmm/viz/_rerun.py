@@ -45,9 +45,8 @@ def component_curves(mixture, n_points: int = 48, width: float = 2.0):
         centers, rotations = _numpy(mixture.centers_), _numpy(mixture.rotations_)
         variances, curvatures = _numpy(mixture.variances_), _numpy(mixture.curvatures_)
     else:
-        covariances = _numpy(mixture.covariances_)
-        if covariances.ndim == 2:  # diagonal
-            covariances = np.stack([np.diag(c) for c in covariances])
+        covariances = _numpy(mixture._full_covariances()) if hasattr(mixture, "_full_covariances") \
+            else _numpy(mixture.covariances_)
         values, vectors = np.linalg.eigh(covariances)
         variances, rotations = values[:, ::-1], np.swapaxes(vectors[:, :, ::-1], 1, 2)
         centers, curvatures = _numpy(mixture.means_), np.zeros_like(variances)

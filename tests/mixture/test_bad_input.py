@@ -176,11 +176,17 @@ def test_invalid_gaussian_parameters(X):
 
 
 def test_bad_initial_parameters(X):
-    with pytest.raises(ValueError, match=re.escape("The parameter 'means_init' should have the shape (2, 3), but got (2, 2).")):
+    # scikit-learn's wording first (its own test files match it), then the parameter to fix.
+    with pytest.raises(ValueError, match=re.escape("The parameter 'means' should have the shape of (2, 3), but got (2, 2): "
+                                                   "pass means_init of shape (2, 3).")):
         GaussianMixture(2, means_init=np.zeros((2, 2))).fit(X)
-    with pytest.raises(ValueError, match="'weights_init' should be non-negative and sum to 1"):
+    with pytest.raises(ValueError, match=re.escape("The parameter 'weights' should be normalized, but got sum(weights) = "
+                                                   "1.10000: weights_init must sum to 1")):
         GaussianMixture(2, weights_init=np.array([0.5, 0.6])).fit(X)
-    with pytest.raises(ValueError, match="precisions_init must be symmetric positive-definite"):
+    with pytest.raises(ValueError, match=re.escape("The parameter 'weights' should be in the range [0, 1], but got min "
+                                                   "value -0.50000, max value 1.50000: weights_init must be non-negative")):
+        GaussianMixture(2, weights_init=np.array([-0.5, 1.5])).fit(X)
+    with pytest.raises(ValueError, match="'full precision' should be symmetric, positive-definite: precisions_init must"):
         GaussianMixture(2, precisions_init=-np.ones((2, 3, 3))).fit(X)
 
 

@@ -209,7 +209,7 @@ def test_shared_and_isotropic_covariances_keep_their_shape_everywhere(blobs, tmp
 
 
 def test_precisions_init_of_the_wrong_shape_names_the_shape(blobs):
-    with pytest.raises(ValueError, match=r"'precisions_init' should have the shape \(3, 3\), but got \(3, 2\)"):
+    with pytest.raises(ValueError, match=r"'tied precision' should have the shape of \(3, 3\), but got \(3, 2\): pass precisions_init"):
         GaussianMixture(3, covariance_type="tied", precisions_init=np.ones((3, 2))).fit(blobs)
-    with pytest.raises(ValueError, match="'precisions_init' should be positive"):
+    with pytest.raises(ValueError, match="'spherical precision' should be positive: every entry of precisions_init"):
         GaussianMixture(3, covariance_type="spherical", precisions_init=np.array([1.0, -1.0, 1.0])).fit(blobs)

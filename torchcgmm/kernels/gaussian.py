@@ -85,7 +85,8 @@ def precisions_cholesky_from_precisions(precisions: torch.Tensor, covariance_typ
     flipped = precisions.flip(-2, -1)
     cholesky, info = torch.linalg.cholesky_ex(flipped)
     if bool((info != 0).any()):
-        raise ValueError("precisions_init must be symmetric positive-definite matrices.")
+        raise ValueError(f"'{covariance_type} precision' should be symmetric, positive-definite: precisions_init must "
+                         "be symmetric positive-definite matrices.")
     return cholesky.flip(-2, -1)
 
 

@@ -566,7 +566,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                     f"(iteration {best.best_iter}) is returned. Increase max_iter or tol, try other "
                     "init parameters, or check for degenerate data."
                 )
-            warnings.warn(f"Best performing initialization of {name}: {detail}", ConvergenceWarning)
+            # scikit-learn's sentence first (its tests and users match it), then what happened here.
+            warnings.warn("Best performing initialization did not converge. Try different init parameters, or "
+                          f"increase max_iter, tol, or check for degenerate data. {name}: {detail}", ConvergenceWarning)
 
     def partial_fit(self, X, y=None, sample_weight=None):
         """Update the fitted model with new samples only; the history is never needed.

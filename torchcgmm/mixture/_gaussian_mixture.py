@@ -176,11 +176,14 @@ class GaussianMixture(BaseMixture):
 
     # ------------------------------------------------------------------ steps
 
-    def _check_init_array(self, value, name, shape, reference):
+    def _check_init_array(self, value, name, shape, reference, label):
+        """``value`` as a tensor of ``shape``; errors in scikit-learn's wording (``label`` is its name
+        for the quantity), then which parameter to fix."""
         tensor = torch.as_tensor(value).to(device=reference.device, dtype=reference.dtype)
         if tuple(tensor.shape) != shape:
             raise ValueError(
-                f"The parameter {name!r} should have the shape {shape}, but got {tuple(tensor.shape)}."
+                f"The parameter '{label}' should have the shape of {shape}, but got {tuple(tensor.shape)}: "
+                f"pass {name} of shape {shape}."
             )
         if not bool(torch.isfinite(tensor).all()):
             raise ValueError(f"The parameter {name!r} contains NaN or infinity.")
@@ -223,19 +226,26 @@ class GaussianMixture(BaseMixture):
         counts, means, covariances = gaussian_parameters(moments, shift, self.reg_covar, self.covariance_type)
         weights = counts / counts.sum()
         if self.weights_init is not None:
-            weights = self._check_init_array(self.weights_init, "weights_init", (K,), reference)
-            if bool((weights < 0).any()) or abs(float(weights.sum()) - 1.0) > 1e-6:
+            weights = self._check_init_array(self.weights_init, "weights_init", (K,), reference, "weights")
+            if bool((weights < 0).any()) or bool((weights > 1).any()):
                 raise ValueError(
-                    "The parameter 'weights_init' should be non-negative and sum to 1; got "
-                    f"sum {float(weights.sum()):.6g}."
+                    "The parameter 'weights' should be in the range [0, 1], but got "
+                    f"min value {float(weights.min()):.5f}, max value {float(weights.max()):.5f}: weights_init "
+                    "must be non-negative and sum to 1.")
+            if abs(float(weights.sum()) - 1.0) > 1e-6:
+                raise ValueError(
+                    f"The parameter 'weights' should be normalized, but got sum(weights) = {float(weights.sum()):.5f}: "
+                    "weights_init must sum to 1 (divide it by its sum)."
                 )
         if self.means_init is not None:
-            means = self._check_init_array(self.means_init, "means_init", (K, d), reference)
+            means = self._check_init_array(self.means_init, "means_init", (K, d), reference, "means")
         precision_shape = {"full": (K, d, d), "tied": (d, d), "diag": (K, d), "spherical": (K,)}[self.covariance_type]
         if self.precisions_init is not None:
-            precisions = self._check_init_array(self.precisions_init, "precisions_init", precision_shape, reference)
+            label = f"{self.covariance_type} precision"
+            precisions = self._check_init_array(self.precisions_init, "precisions_init", precision_shape, reference,
+                                                label)
             if self.covariance_type not in MATRIX_TYPES and bool((precisions <= 0).any()):
-                raise ValueError("The parameter 'precisions_init' should be positive.")
+                raise ValueError(f"'{label}' should be positive: every entry of precisions_init must be > 0.")
             precisions_cholesky = precisions_cholesky_from_precisions(precisions, self.covariance_type)
             covariances = covariances_from_precisions_cholesky(precisions_cholesky, self.covariance_type)
         else:

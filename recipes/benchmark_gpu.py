@@ -66,8 +66,7 @@ def main(argv=None) -> int:
         queries = torch.as_tensor(np.linspace(0, 1, 10000)[:, None], device=device, dtype=model.mixture_.weights_.dtype)
         results["regression"][device] = timed(lambda: model.predict(queries))
     try:
-        from torchcgmm.robot import rotation_to_quaternion
-        from torchcgmm.robot import NullSpaceIK, Sawyer
+        from torchcgmm.robot import NullSpaceIK, Sawyer, rotation_to_quaternion
 
         for device in ("cpu", "cuda"):
             robot = Sawyer(device=device)

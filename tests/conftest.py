@@ -8,7 +8,6 @@ import torch
 
 from torchcgmm.datasets import load_bent_clusters, rotation_2d
 
-
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
 

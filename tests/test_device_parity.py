@@ -73,8 +73,7 @@ def test_regression_agrees_across_devices(device, dtype):
 @pytest.mark.parametrize("device,dtype", TARGETS)
 def test_robot_ik_agrees_across_devices(device, dtype):
     pytest.importorskip("pytorch_kinematics")
-    from torchcgmm.robot import rotation_to_quaternion
-    from torchcgmm.robot import NullSpaceIK, Sawyer
+    from torchcgmm.robot import NullSpaceIK, Sawyer, rotation_to_quaternion
 
     reference_robot, robot = Sawyer(), Sawyer(dtype=dtype, device=device)
     q = reference_robot.neutral + 0.3 * torch.sin(torch.linspace(0, 3, 20, dtype=torch.float64))[:, None]

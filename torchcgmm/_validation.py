@@ -16,7 +16,6 @@ from sklearn.utils.validation import check_array
 
 from ._device import resolve_dtype
 
-
 # --------------------------------------------------------------------------------------------
 # Parameter constraints
 # --------------------------------------------------------------------------------------------

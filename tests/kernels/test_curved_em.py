@@ -4,9 +4,6 @@ import numpy as np
 import pytest
 import torch
 
-from torchcgmm.kernels.curved import CurvedParameters
-from torchcgmm.kernels.em import Passes
-
 from tests.conftest import TRUE_BENT
 from torchcgmm.datasets import sample_curved_mixture
 from torchcgmm.kernels import (
@@ -17,6 +14,8 @@ from torchcgmm.kernels import (
     profile_log_likelihood,
     weighted_moments,
 )
+from torchcgmm.kernels.curved import CurvedParameters
+from torchcgmm.kernels.em import Passes
 
 
 def _one_component(n=4000, curvature=0.5, seed=0):

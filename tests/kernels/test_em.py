@@ -6,7 +6,6 @@ import torch
 from sklearn.mixture._gaussian_mixture import _estimate_gaussian_parameters
 
 from tests.conftest import random_curved_params
-from torchcgmm.kernels.em import Passes
 from torchcgmm.kernels import (
     curved_center,
     curved_curvatures,
@@ -21,6 +20,7 @@ from torchcgmm.kernels import (
     quadratic_features,
     weighted_moments,
 )
+from torchcgmm.kernels.em import Passes
 
 
 @pytest.fixture

@@ -14,8 +14,8 @@ from torchcgmm.kernels.em import Chunk, Passes, pass_moments
 from torchcgmm.kernels.frame_statistics import (
     MomentFrameStatistics,
     SampleFrameStatistics,
-    strided_subsample,
     sample_frame_moments,
+    strided_subsample,
 )
 from torchcgmm.kernels.moments import frame_moments, raw_moment_sums, unpack_moments
 from torchcgmm.kernels.quadratic import quadratic_features

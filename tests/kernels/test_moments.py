@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from torchcgmm.kernels.curved import CurvedParameters, curved_log_prob
-from torchcgmm.kernels.frame_statistics import MomentFrameStatistics
 from torchcgmm.kernels.curved_em import (
     moment_m_step,
     profile_objective,
@@ -24,6 +23,7 @@ from torchcgmm.kernels.em import (
     curved_variances,
     weighted_moments,
 )
+from torchcgmm.kernels.frame_statistics import MomentFrameStatistics
 from torchcgmm.kernels.moments import (
     frame_moments,
     monomial_features,

@@ -6,11 +6,11 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from torchcgmm import FuzzyGaussianMixture, GaussianMixture
-from torchcgmm.distributed import local
-
 # Shared with the test: models and data.
 from distributed_cases import CASES, case_data  # noqa: E402
+
+from torchcgmm import FuzzyGaussianMixture, GaussianMixture
+from torchcgmm.distributed import local
 
 
 def main(out_path: str) -> None:

@@ -13,14 +13,6 @@ import torch
 pytest.importorskip("pytorch_kinematics")
 
 from torchcgmm.robot import (  # noqa: E402
-    damped_pseudo_inverse,
-    interpolate_configurations,
-    null_space_projector,
-    quaternion_to_rotation,
-    rotation_error,
-    rotation_to_quaternion,
-)
-from torchcgmm.robot import (  # noqa: E402
     DH_TABLE,
     JOINT_NAMES,
     ROBOT_LOWER,
@@ -31,8 +23,14 @@ from torchcgmm.robot import (  # noqa: E402
     Retargeting,
     Sawyer,
     UnreachableTargetWarning,
+    damped_pseudo_inverse,
     dh_to_robot,
+    interpolate_configurations,
+    null_space_projector,
+    quaternion_to_rotation,
     robot_to_dh,
+    rotation_error,
+    rotation_to_quaternion,
     sawyer_urdf,
 )
 

@@ -15,7 +15,7 @@ from sklearn.base import clone
 
 from ..datasets import load_density_dataset
 from ..evaluation import relative_log_likelihood
-from .density import pyplot, fit_quietly
+from .density import fit_quietly, pyplot
 
 
 def split(name: str, new_fraction: float = 0.3, random_state: int = 0):

@@ -12,10 +12,9 @@ from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning
 
 from ..datasets import SKILLS, make_skill_demonstrations
-from ..robot import rotation_to_quaternion
 from ..metrics import root_mean_squared_norm_error
 from ..pipeline import DTWAligner
-from ..robot import NullSpaceIK, Retargeting, Sawyer, UnreachableTargetWarning
+from ..robot import NullSpaceIK, Retargeting, Sawyer, UnreachableTargetWarning, rotation_to_quaternion
 from .density import pyplot, save_figure
 
 

@@ -33,16 +33,10 @@ from .em import (
     curved_space_covariance,
     curved_variances,
     gaussian_parameters,
-    sample_frame_moments,
     hard_memberships,
     partition_rotations,
+    sample_frame_moments,
     weighted_moments,
-)
-from .gaussian import (
-    covariances_from_precisions_cholesky,
-    gaussian_log_prob,
-    precisions_cholesky_from_covariances,
-    precisions_cholesky_from_precisions,
 )
 from .frame_statistics import (
     LocalFrameStatistics,
@@ -50,6 +44,12 @@ from .frame_statistics import (
     SampleFrameStatistics,
     local_frame_moments,
     local_frame_statistics,
+)
+from .gaussian import (
+    covariances_from_precisions_cholesky,
+    gaussian_log_prob,
+    precisions_cholesky_from_covariances,
+    precisions_cholesky_from_precisions,
 )
 from .init import kmeans, kmeans_plusplus, squared_distances
 from .linalg import align_signs, canonical_signs, continuous_rotations, match_axes, sorted_eigh

@@ -21,13 +21,12 @@ from typing import NamedTuple
 import torch
 
 from .._distributed import active, reduce_sum
-
 from .curved import CurvedParameters, curved_log_prob
 from .em import (
     CurvedMoments,
     Moments,
     Passes,
-    pass_moments,
+    component_floor,
     curved_center,
     curved_curvatures,
     curved_moments,
@@ -35,12 +34,12 @@ from .em import (
     expected_complete_log_likelihood,
     freeze_components,
     partition_rotations,
+    pass_moments,
     scatter_about,
-    component_floor,
     weighted_moments,
 )
-from .linalg import continuous_rotations, sorted_eigh
 from .frame_statistics import MomentFrameStatistics, SampleFrameStatistics, strided_subsample
+from .linalg import continuous_rotations, sorted_eigh
 from .moments import moment_covariance, unpack_moments
 
 

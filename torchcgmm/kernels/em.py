@@ -24,7 +24,6 @@ import torch
 
 from .._distributed import active, reduce_sum
 from .._distributed import local as _local
-
 from .linalg import continuous_rotations, sorted_eigh
 from .quadratic import unpack_symmetric
 

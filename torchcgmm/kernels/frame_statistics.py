@@ -48,8 +48,8 @@ from .em import (
     pass_moments,
     sample_frame_moments,
 )
-from .quadratic import unpack_symmetric
 from .moments import RawMoments, frame_moments
+from .quadratic import unpack_symmetric
 
 #: Rows of the evenly strided subsample on which :class:`SampleFrameStatistics` evaluates the
 #: axis-choice proposals (the chosen proposal is then checked on all samples).

@@ -14,7 +14,7 @@ import math
 import time
 import warnings
 from abc import ABCMeta, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from numbers import Integral, Real
 from typing import NamedTuple
 
@@ -41,8 +41,8 @@ from .._validation import (
 )
 from ..kernels.em import Passes
 from ..kernels.init import kmeans, kmeans_plusplus
-from ..kernels.moments import STATISTICS_DTYPE, monomial_features, n_monomials
 from ..kernels.memberships import log_posterior, memberships
+from ..kernels.moments import STATISTICS_DTYPE, monomial_features, n_monomials
 
 
 class _LoggerConstraint:
@@ -161,7 +161,6 @@ class FitState:
     iteration: int = 0
     phase: str = "main"
     fresh_start: bool = True
-    extra: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -208,8 +207,11 @@ def initial_memberships(data: FitData, n_components: int, init_params: str, gene
 class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
     """Base class for mixture models (not for direct use).
 
-    Subclasses implement ``_initialize``, ``_estimate_weighted_log_prob``, ``_m_step``,
-    ``_get_parameters``, ``_set_parameters``, ``_n_parameters`` and ``_sample_components``.
+    Subclasses implement ``_initialize``, ``_estimate_weighted_log_prob``, ``_reference_shift``,
+    ``_n_parameters`` and ``_sample_components``, and either ``_m_step`` (the generic
+    :meth:`_e_step` hands it every row's memberships) or their own ``_e_step``; optional hooks
+    are ``_finalize``, ``_partial_fit``, ``_check_parameters``, ``_on_convergence`` and, for fits
+    out of core, ``_initialize_chunks`` and ``_finalize_chunks``.
     """
 
     _parameter_constraints: dict = {
@@ -299,9 +301,6 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         """Called when the change is below ``tol``; return False to keep iterating (e.g. to
         switch the algorithm's phase)."""
         return True
-
-    def _get_parameters(self) -> dict:
-        return {name: getattr(self, name).clone() for name in self._parameter_names}
 
     def _set_parameters(self, params: dict) -> None:
         for name, value in params.items():

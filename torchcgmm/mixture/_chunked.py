@@ -18,9 +18,9 @@ import numpy as np
 import torch
 
 from .._validation import check_data
-from ._base import FitChunk
 from ..kernels.init import squared_distances
 from ..kernels.quadratic import quadratic_features
+from ._base import FitChunk
 
 
 def is_chunk_source(X) -> bool:

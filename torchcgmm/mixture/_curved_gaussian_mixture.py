@@ -7,8 +7,8 @@ from numbers import Integral, Real
 
 import torch
 
-from .._validation import BOOLEAN, NONE, Interval, Options
 from .._distributed import reduce_sum
+from .._validation import BOOLEAN, NONE, Interval, Options
 from ..kernels.curved import CurvedParameters, curved_log_prob, curved_map_inverse
 from ..kernels.curved_em import full_em_m_step, moment_m_step, optimization_step
 from ..kernels.em import (
@@ -23,9 +23,9 @@ from ..kernels.em import (
 )
 from ..kernels.incremental import IncrementalState, incremental_step, state_from_moments
 from ..kernels.init import kmeans, kmeans_plusplus
+from ..kernels.linalg import continuous_rotations, sorted_eigh
 from ..kernels.memberships import memberships
 from ..kernels.moments import STATISTICS_DTYPE, monomial_features, n_monomials, raw_moment_sums
-from ..kernels.linalg import continuous_rotations, sorted_eigh
 from ._base import BaseMixture, FitData, FitState, initial_memberships
 
 #: A component whose summed membership falls below this fraction of the total weight is

@@ -19,9 +19,8 @@ from ..kernels.fgmm import (
 from ..kernels.incremental import gaussian_direct_update
 from ..kernels.linalg import continuous_rotations
 from ..kernels.memberships import memberships
-from ._base import BaseMixture, FitData, FitState
+from ._base import BaseMixture, FitData, FitState, initial_memberships
 from ._curved_gaussian_mixture import EMPTY_FRACTION
-from ._base import initial_memberships
 
 
 class FuzzyGaussianMixture(BaseMixture):

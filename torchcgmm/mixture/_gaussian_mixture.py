@@ -6,8 +6,8 @@ from numbers import Integral
 
 import torch
 
-from .._validation import ARRAY_LIKE, NONE, Interval, Options
 from .._distributed import reduce_sum
+from .._validation import ARRAY_LIKE, NONE, Interval, Options
 from ..kernels.em import Moments, gaussian_parameters, weighted_moments
 from ..kernels.gaussian import (
     MATRIX_TYPES,

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-
 COLUMNS = (
     ["timestamp", "trigger"]
     + [f"hand_{k}" for k in ("x", "y", "z", "qw", "qx", "qy", "qz")]

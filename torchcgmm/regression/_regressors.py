@@ -15,7 +15,6 @@ from ..kernels.regression import cgmr_predict, gmr_predict
 from ..mixture import CurvedGaussianMixture, GaussianMixture
 
 
-
 def stack_demonstrations(X):
     """Joint samples from joint data ``(N, d)``, a list of ``(T_i, d)`` demos or an ``(n, T, d)`` array.
 

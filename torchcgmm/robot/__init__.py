@@ -12,6 +12,7 @@
 Needs the ``robot`` extra (``pip install 'torchcgmm[robot]'``).
 """
 
+from ._ik import DiscontinuousMotionWarning, IKResult, NullSpaceIK, UnreachableTargetWarning, continuous_path
 from ._kinematics import (
     clip_step,
     damped_pseudo_inverse,
@@ -22,17 +23,15 @@ from ._kinematics import (
     rotation_error,
     rotation_to_quaternion,
 )
-from ._ik import DiscontinuousMotionWarning, IKResult, NullSpaceIK, UnreachableTargetWarning, continuous_path
 from ._retarget import OPENVR_TO_ROBOT, JointTrajectory, Retargeting
-from ._timing import DEFAULT_START, JointLimits, TimedSegment, approach_segment, finite_difference_accelerations, retime_path
 from ._sawyer import (
     ACCELERATION_LIMIT,
     DH_TABLE,
     EFFORT_LIMITS,
     JOINT_NAMES,
     NEUTRAL,
-    ROBOT_LOWER,
     RIGHT_HAND,
+    ROBOT_LOWER,
     ROBOT_UPPER,
     URDF_PATH,
     VELOCITY_LIMITS,
@@ -42,6 +41,14 @@ from ._sawyer import (
     robot_to_dh,
     sawyer_urdf,
     tool_transform,
+)
+from ._timing import (
+    DEFAULT_START,
+    JointLimits,
+    TimedSegment,
+    approach_segment,
+    finite_difference_accelerations,
+    retime_path,
 )
 
 __all__ = [

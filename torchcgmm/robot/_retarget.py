@@ -13,7 +13,7 @@ import torch
 
 from ._kinematics import quaternion_to_rotation, rotation_to_quaternion
 from ._sawyer import JOINT_NAMES, ROBOT_LOWER, ROBOT_UPPER, dh_to_robot, robot_to_dh
-from ._timing import DEFAULT_START, JointLimits, finite_difference_accelerations, approach_segment, retime_path
+from ._timing import DEFAULT_START, JointLimits, approach_segment, finite_difference_accelerations, retime_path
 
 #: Relative tolerance of :meth:`JointTrajectory.validate` on the speed and acceleration limits
 #: (the retiming plans within LIMIT_SLACK of them).

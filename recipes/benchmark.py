@@ -116,8 +116,8 @@ def run(cfg: DictConfig, output_dir: Path) -> dict:
         raise ValueError(f"preset={cfg.preset!r} is unknown; use preset=full or preset=quick.")
     results = {"machine": machine_limits(), "torch": torch.__version__, "threads": torch.get_num_threads()}
     results["em"] = em_grid(cfg.em, results["machine"])
-    regression_cfg = OmegaConf.merge(OmegaConf.load(ROOT.parent / "torchcgmm" / "conf" / "benchmark_regression.yaml"), cfg.regression)
-    results["regression"] = _recipe("benchmark_regression").run(regression_cfg)
+    regression_cfg = OmegaConf.merge(OmegaConf.load(ROOT.parent / "torchcgmm" / "conf" / "regression_speed.yaml"), cfg.regression)
+    results["regression"] = _recipe("regression_speed").run(regression_cfg)
     online_cfg = OmegaConf.merge(OmegaConf.load(ROOT.parent / "torchcgmm" / "conf" / "benchmark_online.yaml"), cfg.online)
     results["online"] = _recipe("benchmark_online").run(online_cfg)
     from torchcgmm.experiments.robot import ik_benchmark

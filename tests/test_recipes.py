@@ -23,8 +23,8 @@ def _recipe(name):
 
 @pytest.mark.parametrize(
     "config_name",
-    ["fit_mixtures", "benchmark_em", "density_benchmark", "online_learning", "benchmark_online", "regression_benchmark",
-     "benchmark_regression", "skill_recognition", "robot_reproduction", "skill_transfer", "benchmark"],
+    ["fit_mixtures", "benchmark_em", "density_benchmark", "online_learning", "benchmark_online", "regression_accuracy",
+     "regression_speed", "skill_recognition", "robot_reproduction", "skill_transfer", "benchmark"],
 )
 def test_every_config_composes(config_name):
     with initialize_config_dir(config_dir=CONF, version_base=None):
@@ -125,12 +125,12 @@ def test_online_benchmark_on_a_tiny_stream():
     assert result["sequential_samples_per_second"] > 0 and len(result["peak_rss_mib"]) == 2
 
 
-def test_regression_benchmark_on_synthetic_trajectories(tmp_path):
+def test_regression_accuracy_on_synthetic_trajectories(tmp_path):
     with initialize_config_dir(config_dir=CONF, version_base=None):
-        cfg = compose(config_name="regression_benchmark", overrides=[
+        cfg = compose(config_name="regression_accuracy", overrides=[
             "data.names=[]", "data.synthetic=true", "n_components=[3]", "data.n_steps=40",
             "examples=[synthetic]"])
-    out = _recipe("regression_benchmark").run(cfg, tmp_path / "run", tmp_path / "docs")
+    out = _recipe("regression_accuracy").run(cfg, tmp_path / "run", tmp_path / "docs")
     methods = {row["method"] for row in out["rows"]}
     assert {"CGMR-laplace", "CGMR-prior", "CGMR-thesis", "GMR", "GMM-GPR", "gmr package"} <= methods
     assert all(row["test"] >= 0 for row in out["rows"])

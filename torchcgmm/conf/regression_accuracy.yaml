@@ -1,6 +1,6 @@
 # Thesis Ch. 8.3: CGMM-CGMR (each weighting), GMM-GMR, GMM-GPR and the gmr package on LASA.
-#   python recipes/regression_benchmark.py
-#   python recipes/regression_benchmark.py 'data.names=[GShape,Angle]' 'n_components=[3]'
+#   python recipes/regression_accuracy.py
+#   python recipes/regression_accuracy.py 'data.names=[GShape,Angle]' 'n_components=[3]'
 defaults:
   - _self_
   - data: regression_lasa

@@ -1,7 +1,7 @@
 """Thesis Ch. 8.3 regression benchmark on LASA handwriting (and synthetic trajectories).
 
-    python recipes/regression_benchmark.py
-    python recipes/regression_benchmark.py 'data.names=[GShape,Angle]' 'n_components=[3]'
+    python recipes/regression_accuracy.py
+    python recipes/regression_accuracy.py 'data.names=[GShape,Angle]' 'n_components=[3]'
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from torchcgmm.datasets import lasa_names
 from torchcgmm.experiments import regression
 
 
-def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "python recipes/regression_benchmark.py") -> dict:
+def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "python recipes/regression_accuracy.py") -> dict:
     names = list(cfg.data.names) if cfg.data.names is not None else lasa_names()
     if cfg.data.synthetic:
         names.append("synthetic")
@@ -49,10 +49,10 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
     return {"rows": rows, "summary": summary}
 
 
-@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="regression_benchmark")
+@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="regression_accuracy")
 def main(cfg: DictConfig) -> None:
     docs_dir = Path(to_absolute_path(cfg.docs_dir))
-    command = ("python recipes/regression_benchmark.py " + " ".join(sys.argv[1:])).strip()
+    command = ("python recipes/regression_accuracy.py " + " ".join(sys.argv[1:])).strip()
     out = run(cfg, Path(HydraConfig.get().runtime.output_dir), docs_dir, command)
     for key, value in sorted(out["summary"]["median_test"].items()):
         print(f"median held-out error {key:<22} {value:8.3f}")

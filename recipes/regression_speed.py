@@ -1,6 +1,6 @@
 """Time CGMR / GMR prediction against the ``gmr`` package (1000 queries, K=10, d=10 by default).
 
-    python recipes/benchmark_regression.py
+    python recipes/regression_speed.py
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def run(cfg: DictConfig) -> dict:
     return {"seconds": seconds, "unconverged_newton": newton.n_unconverged_}
 
 
-@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="benchmark_regression")
+@hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="regression_speed")
 def main(cfg: DictConfig) -> None:
     result = run(cfg)
     base = result["seconds"]["gmr package GMR"]

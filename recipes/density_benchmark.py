@@ -1,7 +1,7 @@
 """Thesis Ch. 4 density experiments: BIC vs K, convergence, fuzziness; figures and a summary.
 
     python recipes/density_benchmark.py                            # default grid, a few minutes
-    python recipes/density_benchmark.py experiment=density_thesis  # K = 1..10, 200 iterations
+    python recipes/density_benchmark.py experiment=ch4_density  # K = 1..10, 200 iterations
     python recipes/density_benchmark.py data=density_curved 'n_components=[2,3]'
 """
 

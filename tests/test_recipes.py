@@ -72,7 +72,7 @@ def test_benchmark_runs_on_a_tiny_size():
 
 def test_density_preset_composes():
     with initialize_config_dir(config_dir=CONF, version_base=None):
-        cfg = compose(config_name="density_benchmark", overrides=["experiment=density_thesis"])
+        cfg = compose(config_name="density_benchmark", overrides=["experiment=ch4_density"])
     assert list(cfg.n_components) == list(range(1, 11)) and cfg.max_iter == 200
 
 
@@ -197,3 +197,18 @@ def test_benchmark_recipe_on_a_tiny_grid(tmp_path):
     assert "old" not in text and "| 3,000 | 3 | 4 |" in text and text.endswith("analysis\n")
     with pytest.raises(ValueError, match="preset='huge' is unknown"):
         module.run(OmegaConf.merge(cfg, {"preset": "huge"}), tmp_path)
+
+
+def test_the_robot_config_writes_out_the_ik_defaults_unchanged():
+    # conf/robot/sawyer.yaml spells NullSpaceIK's parameters out; they must stay its defaults, so that
+    # the constructor is the one place they are set.
+    import inspect
+
+    from torchcgmm.robot import NullSpaceIK
+
+    with initialize_config_dir(config_dir=str(CONF), version_base=None):
+        cfg = compose(config_name="skill_transfer")
+    written = {key: value for key, value in OmegaConf.to_container(cfg.robot.ik).items() if key != "_target_"}
+    defaults = {name: parameter.default for name, parameter in inspect.signature(NullSpaceIK).parameters.items()
+                if name != "robot"}
+    assert written == defaults

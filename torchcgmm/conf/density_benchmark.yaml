@@ -1,7 +1,7 @@
 # Thesis Ch. 4: BIC against K (Fig. 4.1), log-likelihood against iteration (Fig. 4.4) and
 # convergence against fuzziness (Fig. 4.5) for GMM, FGMM, CGMM full EM (FE) and EM+opt (EO).
 #   python recipes/density_benchmark.py                          # default, a few minutes
-#   python recipes/density_benchmark.py experiment=density_thesis  # the thesis's full grid
+#   python recipes/density_benchmark.py experiment=ch4_density  # the thesis's full grid
 defaults:
   - _self_
   - model@models.GMM: gmm

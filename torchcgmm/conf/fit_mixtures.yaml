@@ -1,6 +1,9 @@
 # Fit a CGMM and a GMM on curved data and compare their BIC and log-likelihood.
 # `python recipes/fit_mixtures.py n_components=4 data.path=my.csv`
 defaults:
+  - model@models.CGMM: cgmm
+  - model@models.CGMM_thesis: cgmm_thesis
+  - model@models.GMM: gmm
   - _self_
 
 data:
@@ -15,23 +18,19 @@ random_state: 0
 n_init: 1
 max_iter: 200
 
+# The model/ group's estimators, with this recipe's shared settings.
 models:
   CGMM:
-    _target_: torchcgmm.CurvedGaussianMixture
     n_components: ${n_components}
     random_state: ${random_state}
     n_init: ${n_init}
     max_iter: ${max_iter}
-  CGMM-thesis:             # the thesis's Alg. 2 exactly: global initialisation, PCA frame update
-    _target_: torchcgmm.CurvedGaussianMixture
+  CGMM_thesis:
     n_components: ${n_components}
-    frame_update: thesis
-    init_covariance: global
     random_state: ${random_state}
     n_init: ${n_init}
     max_iter: ${max_iter}
   GMM:
-    _target_: torchcgmm.GaussianMixture
     n_components: ${n_components}
     random_state: ${random_state}
     n_init: ${n_init}

@@ -1,6 +1,16 @@
 """Pure, batched torch kernels: no state, no Python loops over samples or components.
 
 Import torch alone. Every function documents its shapes and the thesis equation it implements.
+
+**The one ambient input: the distributed context.** The kernels that sum over samples (moments
+and their passes in ``em``, the frame statistics, the profile search's line search, k-means and
+k-means++ in ``init``) pass every such sum through ``torchcgmm._distributed.reduce_sum`` (and the
+k-means++ draws through ``gather_values``). This is by design: it lets one kernel serve the
+single-process fit and the data-parallel one, in which every rank holds a shard of the rows and
+the estimators run the same code inside ``torchcgmm.distributed``'s ``collective`` context. Outside
+that context (the default, and always out of core) each of these calls is the identity and costs
+nothing, so the kernels stay pure functions of their arguments. No kernel reads any other
+ambient state.
 """
 
 from .curved import (

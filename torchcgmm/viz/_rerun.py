@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..kernels.curved import curved_map_inverse
+
 log = logging.getLogger(__name__)
 
 
@@ -54,9 +56,9 @@ def component_curves(mixture, n_points: int = 48, width: float = 2.0):
     t = np.linspace(-width, width, n_points)
     theta = np.linspace(0, 2 * np.pi, n_points)
 
-    def inverse(z):  # z (K, n, d) → x (K, n, d)
-        y = z - curvatures[:, None, :] * z[..., :1] ** 2
-        return np.einsum("kni,kij->knj", y, rotations) + centers[:, None, :]
+    def inverse(z):  # z (K, n, d) → x (K, n, d): the kernel's f⁻¹ on (n, K, d)
+        parameters = (torch.as_tensor(np.ascontiguousarray(value)) for value in (centers, rotations, curvatures))
+        return curved_map_inverse(torch.as_tensor(z).transpose(0, 1), *parameters).transpose(0, 1).numpy()
 
     z_axis = np.zeros((K, n_points, d))
     z_axis[..., 0] = t[None] * sd[:, :1]

@@ -1,4 +1,6 @@
 # The Sawyer of Table 8.1 and the null-space IK of Alg. 6 (Eqs. 7.15-7.20).
+# ik: NullSpaceIK's own defaults, every one written out so that a run's config shows them
+# (tests/test_recipes.py checks that they stay equal to the constructor's).
 ik:
   _target_: torchcgmm.robot.NullSpaceIK
   step_size: 1.0          # alpha of Eq. 7.20
@@ -15,6 +17,7 @@ ik:
   restarts: 16            # further IK tracks where the first one misses or jumps; the path is chosen across all
   limit_margin: 0.05      # rad kept from every joint limit
   jump_threshold: 0.2     # rad between consecutive steps counts as a jump (warned, in metrics.json)
+  random_state: 0         # seeds the restarts' random starting configurations
 # The real robot's frame the hand targets refer to, in the DH flange frame: (xyz m, rpy rad).
 # Default: Rethink's right_hand (80 deg about the flange axis, 0.75 mm along it); [[0,0,0],[0,0,0]]: the DH flange.
 tool_frame: [[0.0, 0.0, 0.00075], [0.0, 0.0, 1.396266]]

@@ -628,13 +628,21 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         into sufficient statistics instead.
         """
         total, kept = 0.0, []
+        for _, resp, log_likelihood in self._chunk_memberships(data, fuzziness):
+            total = total + log_likelihood
+            kept.append(resp)
+        resp = kept[0] if len(kept) == 1 else torch.cat(kept)
+        return self._mean_log_likelihood(data, total), lambda state: self._m_step(data, resp, state)
+
+    def _chunk_memberships(self, data, fuzziness):
+        """The E-step's pass over the data (one chunk in memory): every chunk with its memberships
+        ``(n, K)`` times its sample weights and its ``Σ_n w_n log p(x_n)``."""
         for chunk in data.chunks():
             resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(chunk.X, chunk.features, data.shift),
                                               fuzziness, overwrite=True)
-            total = total + self._log_likelihood_sum(chunk, log_prob_norm)
-            kept.append(resp if chunk.sample_weight is None else resp.mul_(chunk.sample_weight[:, None]))
-        resp = kept[0] if len(kept) == 1 else torch.cat(kept)
-        return self._mean_log_likelihood(data, total), lambda state: self._m_step(data, resp, state)
+            if chunk.sample_weight is not None:
+                resp = resp.mul_(chunk.sample_weight[:, None])
+            yield chunk, resp, self._log_likelihood_sum(chunk, log_prob_norm)
 
     def _final_log_likelihood(self, data) -> float:
         total = 0.0

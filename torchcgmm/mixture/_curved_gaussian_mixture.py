@@ -414,12 +414,8 @@ class CurvedGaussianMixture(BaseMixture):
         if moments:
             data.keep_monomials(MOMENT_FIT_ELEMENTS)
         total, counts, sums, resp = 0.0, torch.zeros_like(self.weights_), None, None
-        for chunk in data.chunks():
-            resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(chunk.X, chunk.features, data.shift),
-                                              fuzziness, overwrite=True)
-            total = total + self._log_likelihood_sum(chunk, log_prob_norm)
-            if chunk.sample_weight is not None:
-                resp = resp.mul_(chunk.sample_weight[:, None])
+        for chunk, resp, log_likelihood in self._chunk_memberships(data, fuzziness):
+            total = total + log_likelihood
             counts += resp.sum(dim=0)
             if moments:  # one pass per iteration: the M-step needs nothing else
                 chunk_sums = raw_moment_sums(chunk.X_shifted / data.scale, resp, chunk.monomials)

@@ -204,12 +204,8 @@ class GaussianMixture(BaseMixture):
         """Each chunk's memberships folded into the moments (Eqs. 3.37–3.39), the only statistics the
         M-step needs: one code path for in-memory data (one chunk) and out-of-core chunks."""
         total, moments = 0.0, None
-        for chunk in data.chunks():
-            resp, log_prob_norm = memberships(self._estimate_weighted_log_prob(chunk.X, chunk.features, data.shift),
-                                              fuzziness, overwrite=True)
-            total = total + self._log_likelihood_sum(chunk, log_prob_norm)
-            if chunk.sample_weight is not None:
-                resp = resp.mul_(chunk.sample_weight[:, None])
+        for chunk, resp, log_likelihood in self._chunk_memberships(data, fuzziness):
+            total = total + log_likelihood
             chunk_moments = weighted_moments(chunk.X_shifted, resp, chunk.features)
             moments = chunk_moments if moments is None else Moments(*(a + b for a, b in zip(moments, chunk_moments)))
         return self._mean_log_likelihood(data, total), lambda state: self._m_step_from_moments(moments, data.shift)

@@ -1,5 +1,7 @@
 """DTWAligner, SkillRecognizer and LifelongSkillLearner (thesis Chs. 6.3, 7.1, Fig. 7.2)."""
 
+import re
+
 import numpy as np
 import pytest
 from sklearn.model_selection import GridSearchCV
@@ -58,6 +60,11 @@ def test_reference_choices_and_time_stamps():
     assert banded.shape == (6, len(arcs[0]), 3)
     with pytest.raises(ValueError, match="reference=9 is not a demo index"):
         DTWAligner(reference=9).fit(arcs)
+    # The parameter itself is checked declaratively, before any data.
+    for bad in ("last", -1, 1.5, True):
+        with pytest.raises(ValueError, match=re.escape("The 'reference' parameter of DTWAligner must be a str among "
+                                                       "{'first', 'medoid'} or an int in the range [0, inf). Got")):
+            DTWAligner(reference=bad).fit(arcs)
 
 
 @pytest.mark.parametrize("mixture", [GaussianMixture(3, random_state=0), CurvedGaussianMixture(3, random_state=0, max_iter=40)])

@@ -9,7 +9,7 @@ import torch
 from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils.validation import check_is_fitted
 
-from .._validation import BOOLEAN, NONE, Interval, validate_parameters
+from .._validation import BOOLEAN, NONE, Interval, Options, validate_parameters
 from ._demonstrations import _as_demos
 
 
@@ -37,6 +37,7 @@ class DTWAligner(TransformerMixin, BaseEstimator):
     """
 
     _parameter_constraints = {
+        "reference": [Options(frozenset({"first", "medoid"})), Interval(Integral, 0, None, closed="left")],
         "sakoe_chiba_radius": [NONE, Interval(Integral, 1, None, closed="left")],
         "time_step": [NONE, Interval(Real, 0, None, closed="neither")],
         "add_time": [BOOLEAN],
@@ -73,12 +74,10 @@ class DTWAligner(TransformerMixin, BaseEstimator):
                 for j in range(i + 1, len(demos)):
                     distances[i, j] = distances[j, i] = self._path(demos[i], demos[j])[1]
             index = int(distances.sum(axis=1).argmin())
-        elif isinstance(self.reference, (int, np.integer)) and not isinstance(self.reference, bool):
-            if not 0 <= self.reference < len(demos):
+        else:  # a demo index (the constraints admit nothing else)
+            if self.reference >= len(demos):
                 raise ValueError(f"reference={self.reference} is not a demo index; there are {len(demos)} demos.")
             index = int(self.reference)
-        else:
-            raise ValueError(f"reference must be 'first', 'medoid' or a demo index; got {self.reference!r}.")
         self.reference_index_ = index
         self.reference_ = demos[index]
         steps = len(self.reference_)

@@ -126,3 +126,11 @@ def test_small_fits_run_on_one_intra_op_thread_and_restore_the_setting(monkeypat
     finally:
         torch.set_num_threads(before)
     assert threads.fit_work([[0.0, 1.0]], 3) is None and threads.fit_work(X, 3) == 200 * 5 * 3
+
+
+def test_a_mixture_without_any_m_step_names_what_it_must_define():
+    class Incomplete(ScriptedMixture):
+        _m_step = BaseMixture._m_step  # neither its own _e_step nor an _m_step
+
+    with pytest.raises(NotImplementedError, match="Incomplete defines neither _e_step nor _m_step"):
+        Incomplete(max_iter=2).fit(X)

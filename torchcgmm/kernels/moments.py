@@ -58,9 +58,6 @@ class MonomialBasis(NamedTuple):
         The variable it is multiplied by.
     offsets : tuple of 6 ints
         Start column of each degree's block; ``offsets[5]`` is the total width.
-    full_indices : tuple of 4 LongTensors
-        For ``p = 1..4`` a tensor of shape ``(d,) * p`` holding the packed column of every
-        (unsorted) multi-index, so ``packed[:, full_indices[p]]`` is the symmetric moment tensor.
     homogeneous_index : LongTensor of shape ((d+1)², (d+1)²)
         The packed column of every multi-index ``(i, j, k, l)`` in ``0..d`` of the homogeneous
         coordinates ``z = (1, y)`` (index 0 is the constant), flattened as ``(ij, kl)``: so
@@ -72,7 +69,6 @@ class MonomialBasis(NamedTuple):
     parents: tuple
     variables: tuple
     offsets: tuple
-    full_indices: tuple
     homogeneous_index: torch.Tensor
 
 
@@ -95,13 +91,6 @@ def _basis_arrays(n_features: int):
         variables.append(np.array(variable, dtype=np.int64))
     sizes = [len(level) for level in levels]
     offsets = tuple(int(x) for x in np.concatenate([[0], np.cumsum(sizes)]))
-    full = []
-    for degree in range(1, 5):
-        codes = (levels[degree] * d ** np.arange(degree - 1, -1, -1)).sum(axis=1)  # sorted, increasing
-        grid = np.stack(np.meshgrid(*[np.arange(d)] * degree, indexing="ij"), axis=-1).reshape(-1, degree)
-        grid_codes = (np.sort(grid, axis=1) * d ** np.arange(degree - 1, -1, -1)).sum(axis=1)
-        position = np.searchsorted(codes, grid_codes) + offsets[degree]
-        full.append(position.reshape((d,) * degree))
     # Homogeneous multi-indices: drop the constant coordinate 0, shift the others down by one, and
     # look the sorted remainder up among the monomials of its degree.
     grid = np.stack(np.meshgrid(*[np.arange(d + 1)] * 4, indexing="ij"), axis=-1).reshape(-1, 4)
@@ -116,15 +105,14 @@ def _basis_arrays(n_features: int):
         codes = (levels[degree] * d ** np.arange(degree - 1, -1, -1)).sum(axis=1)
         homogeneous[rows] = np.searchsorted(codes, (kept * d ** np.arange(degree - 1, -1, -1)).sum(axis=1)) + offsets[degree]
     homogeneous = homogeneous.reshape((d + 1) ** 2, (d + 1) ** 2)
-    return tuple(parents), tuple(variables), offsets, tuple(full), homogeneous
+    return tuple(parents), tuple(variables), offsets, homogeneous
 
 
 @lru_cache(maxsize=None)
 def _basis(n_features: int, device: str) -> MonomialBasis:
-    parents, variables, offsets, full, homogeneous = _basis_arrays(n_features)
-    parents, variables, full = (tuple(torch.as_tensor(a, device=device) for a in arrays)
-                                for arrays in (parents, variables, full))
-    return MonomialBasis(n_features, parents, variables, offsets, full, torch.as_tensor(homogeneous, device=device))
+    parents, variables, offsets, homogeneous = _basis_arrays(n_features)
+    parents, variables = (tuple(torch.as_tensor(a, device=device) for a in arrays) for arrays in (parents, variables))
+    return MonomialBasis(n_features, parents, variables, offsets, torch.as_tensor(homogeneous, device=device))
 
 
 def monomial_basis(n_features: int, device=None) -> MonomialBasis:

@@ -8,7 +8,19 @@ through :class:`torchcgmm.robot.Sawyer`; these kernels turn them into a joint st
 from __future__ import annotations
 
 import torch
-from pytorch_kinematics import transforms
+
+
+def _pytorch_kinematics():
+    """pytorch-kinematics, imported when first needed (the ``robot`` extra)."""
+    try:
+        import pytorch_kinematics
+        import pytorch_kinematics.transforms  # noqa: F401 - the conversions below
+    except ImportError as exc:  # pragma: no cover - exercised only without the extra
+        raise ImportError(
+            "torchcgmm.robot needs pytorch-kinematics: pip install 'torchcgmm[robot]' "
+            "(or pip install pytorch-kinematics)."
+        ) from exc
+    return pytorch_kinematics
 
 
 def quaternion_to_rotation(quaternions: torch.Tensor) -> torch.Tensor:
@@ -23,7 +35,7 @@ def quaternion_to_rotation(quaternions: torch.Tensor) -> torch.Tensor:
     -------
     torch.Tensor of shape (..., 3, 3)
     """
-    return transforms.quaternion_to_matrix(quaternions)
+    return _pytorch_kinematics().transforms.quaternion_to_matrix(quaternions)
 
 
 def rotation_to_quaternion(rotations: torch.Tensor) -> torch.Tensor:
@@ -39,6 +51,7 @@ def rotation_to_quaternion(rotations: torch.Tensor) -> torch.Tensor:
     -------
     torch.Tensor of shape (..., 4)
     """
+    transforms = _pytorch_kinematics().transforms
     return transforms.standardize_quaternion(transforms.matrix_to_quaternion(rotations))
 
 

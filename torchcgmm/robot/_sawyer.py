@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from .._device import resolve_device, resolve_dtype
+from ._kinematics import _pytorch_kinematics
 
 #: Table 8.1: (a, α, d, θ-offset) per link, metres and radians.
 DH_TABLE = (
@@ -192,16 +193,6 @@ def tool_transform(tool_frame=RIGHT_HAND) -> np.ndarray:
     transform[:3, 3] = xyz
     return transform
 
-
-def _pytorch_kinematics():
-    try:
-        import pytorch_kinematics
-    except ImportError as exc:  # pragma: no cover - exercised only without the extra
-        raise ImportError(
-            "torchcgmm.robot needs pytorch-kinematics: pip install 'torchcgmm[robot]' "
-            "(or pip install pytorch-kinematics)."
-        ) from exc
-    return pytorch_kinematics
 
 
 class Sawyer:

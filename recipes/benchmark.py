@@ -30,6 +30,7 @@ from sklearn.mixture import GaussianMixture as SklearnGaussianMixture
 from tqdm import tqdm
 
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
+from torchcgmm.apps.configs import PRIMARY, BenchmarkPreset, register
 from torchcgmm.evaluation import em_flops_per_iteration, seconds_per_em_iteration
 
 log = logging.getLogger("benchmark")
@@ -44,6 +45,13 @@ def _recipe(name):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _recipe_config(name: str, overrides: DictConfig) -> DictConfig:
+    """Another recipe's config, typed by its schema, with this run's sizes on top."""
+    own = OmegaConf.load(ROOT.parent / "torchcgmm" / "conf" / f"{name}.yaml")
+    own.pop("defaults")
+    return OmegaConf.merge(OmegaConf.structured(PRIMARY[name]), own, OmegaConf.to_container(overrides))
 
 
 def machine_limits() -> dict:
@@ -110,15 +118,13 @@ def em_grid(cfg, limits) -> list:
 
 
 def run(cfg: DictConfig, output_dir: Path) -> dict:
-    if cfg.preset == "quick":
+    if cfg.preset == BenchmarkPreset.quick:  # the schema allows full or quick
         cfg = OmegaConf.merge(cfg, QUICK)
-    elif cfg.preset != "full":
-        raise ValueError(f"preset={cfg.preset!r} is unknown; use preset=full or preset=quick.")
     results = {"machine": machine_limits(), "torch": torch.__version__, "threads": torch.get_num_threads()}
     results["em"] = em_grid(cfg.em, results["machine"])
-    regression_cfg = OmegaConf.merge(OmegaConf.load(ROOT.parent / "torchcgmm" / "conf" / "regression_speed.yaml"), cfg.regression)
+    regression_cfg = _recipe_config("regression_speed", cfg.regression)
     results["regression"] = _recipe("regression_speed").run(regression_cfg)
-    online_cfg = OmegaConf.merge(OmegaConf.load(ROOT.parent / "torchcgmm" / "conf" / "benchmark_online.yaml"), cfg.online)
+    online_cfg = _recipe_config("benchmark_online", cfg.online)
     results["online"] = _recipe("benchmark_online").run(online_cfg)
     from torchcgmm.experiments.robot import ik_benchmark
 
@@ -174,6 +180,9 @@ def write_docs(results: dict, docs_dir: Path, command: str) -> Path:
         text = text.rstrip() + "\n\n## The benchmark recipe\n\n" + block + "\n"
     path.write_text(text)
     return path
+
+
+register()  # the config schemas (torchcgmm/apps/configs.py)
 
 
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="benchmark")

@@ -19,6 +19,7 @@ from sklearn.mixture import GaussianMixture as SklearnGaussianMixture
 from tqdm import tqdm
 
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
+from torchcgmm.apps.configs import register
 from torchcgmm.evaluation import em_flops_per_iteration, seconds_per_em_iteration
 
 logger = logging.getLogger("benchmark_em")
@@ -74,6 +75,9 @@ def format_table(rows: list[dict]) -> str:
             f"{r['gmm_gflops_per_second']:>8.1f}"
         )
     return "\n".join(lines)
+
+
+register()  # the config schemas (torchcgmm/apps/configs.py)
 
 
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="benchmark_em")

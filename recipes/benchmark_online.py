@@ -18,6 +18,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 from torchcgmm import CurvedGaussianMixture
+from torchcgmm.apps.configs import register
 
 
 def peak_rss_mib() -> float:
@@ -60,6 +61,9 @@ def run(cfg: DictConfig) -> dict:
         "state_bytes": int(sum(getattr(batched, n).element_size() * getattr(batched, n).numel()
                                for n in batched._parameter_names + batched._statistic_names)),
     }
+
+
+register()  # the config schemas (torchcgmm/apps/configs.py)
 
 
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="benchmark_online")

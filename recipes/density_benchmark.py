@@ -18,6 +18,7 @@ from hydra.utils import instantiate, to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from torchcgmm.apps.configs import register
 from torchcgmm.datasets import load_density_dataset
 from torchcgmm.experiments import density
 
@@ -58,6 +59,9 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
     }
     (results_dir / "density.md").write_text(density.summary_markdown(rows, fuzziness, verdicts, figures, command))
     return results
+
+
+register()  # the config schemas (torchcgmm/apps/configs.py)
 
 
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="density_benchmark")

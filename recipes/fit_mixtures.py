@@ -16,6 +16,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from torchcgmm.apps.configs import register
 from torchcgmm.datasets import load_bent_clusters
 from torchcgmm.evaluation import compare_mixtures
 
@@ -52,6 +53,9 @@ def format_table(rows: list[dict]) -> str:
             f"{r['mean_log_likelihood']:>10.4f}{r['n_iter']:>7}{str(r['converged']):>6}{r['seconds']:>7.2f}"
         )
     return "\n".join(lines)
+
+
+register()  # the config schemas (torchcgmm/apps/configs.py)
 
 
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="fit_mixtures")

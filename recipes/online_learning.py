@@ -17,6 +17,7 @@ from hydra.utils import instantiate, to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from torchcgmm.apps.configs import register
 from torchcgmm.experiments import online
 
 logger = logging.getLogger("online_learning")
@@ -47,6 +48,9 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
     figure = online.plot_rl(results, docs_dir / "figures" / "online_rl.png")
     (docs_dir / "results" / "online.md").write_text(online.summary_markdown(results, verdicts, figure, command))
     return {"runs": results, "claims": verdicts}
+
+
+register()  # the config schemas (torchcgmm/apps/configs.py)
 
 
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="online_learning")

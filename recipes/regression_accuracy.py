@@ -16,6 +16,7 @@ from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from torchcgmm.apps.configs import register
 from torchcgmm.datasets import lasa_names
 from torchcgmm.experiments import regression
 
@@ -47,6 +48,9 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
         figures["Reproductions (Figs. 8.10-8.11)"] = regression.plot_examples(examples, predictions, docs_dir / "figures" / "regression_examples.png")
     (docs_dir / "results" / "regression.md").write_text(regression.summary_markdown(rows, summary, figures, command))
     return {"rows": rows, "summary": summary}
+
+
+register()  # the config schemas (torchcgmm/apps/configs.py)
 
 
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="regression_accuracy")

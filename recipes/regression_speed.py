@@ -14,6 +14,7 @@ from omegaconf import DictConfig
 from sklearn.exceptions import ConvergenceWarning
 
 from torchcgmm import CGMR, GMR, CurvedGaussianMixture, GaussianMixture
+from torchcgmm.apps.configs import register
 
 
 def best_time(function, repeats: int) -> float:
@@ -48,6 +49,9 @@ def run(cfg: DictConfig) -> dict:
         "CGMR newton": best_time(lambda: newton.predict(T), max(1, cfg.repeats // 3)),
     }
     return {"seconds": seconds, "unconverged_newton": newton.n_unconverged_}
+
+
+register()  # the config schemas (torchcgmm/apps/configs.py)
 
 
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="regression_speed")

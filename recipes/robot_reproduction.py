@@ -18,6 +18,7 @@ from hydra.utils import instantiate, to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from torchcgmm.apps.configs import register
 from torchcgmm.experiments import robot as experiment
 
 log = logging.getLogger(__name__)
@@ -111,6 +112,9 @@ def report(results: dict, skills, command: str) -> str:
                          f"{row['max_position_error_mm']:.2g} | {row['max_elbow_error_mm']:.3g} | {row['max_joint_step']:.3f} |")
         lines.append("")
     return "\n".join(lines)
+
+
+register()  # the config schemas (torchcgmm/apps/configs.py)
 
 
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="robot_reproduction")

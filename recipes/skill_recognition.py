@@ -16,6 +16,7 @@ from hydra.utils import instantiate, to_absolute_path
 from omegaconf import DictConfig
 from tqdm import tqdm
 
+from torchcgmm.apps.configs import register
 from torchcgmm.experiments import skills
 
 
@@ -57,6 +58,9 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
     output_dir.mkdir(parents=True, exist_ok=True)
     (output_dir / "recognition_results.json").write_text(json.dumps(results, indent=2))
     return results
+
+
+register()  # the config schemas (torchcgmm/apps/configs.py)
 
 
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="skill_recognition")

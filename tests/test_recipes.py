@@ -9,9 +9,13 @@ import pytest
 hydra = pytest.importorskip("hydra")
 from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
+from omegaconf.errors import ValidationError  # noqa: E402
+
+from torchcgmm.apps.configs import register  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "torchcgmm" / "conf")
+register()  # the config schemas
 
 
 def _recipe(name):
@@ -195,8 +199,8 @@ def test_benchmark_recipe_on_a_tiny_grid(tmp_path):
     (docs / "performance.md").write_text("# Performance\n\n<!-- benchmark:start -->\nold\n<!-- benchmark:end -->\n\nanalysis\n")
     text = module.write_docs(results, docs, "python recipes/benchmark.py").read_text()
     assert "old" not in text and "| 3,000 | 3 | 4 |" in text and text.endswith("analysis\n")
-    with pytest.raises(ValueError, match="preset='huge' is unknown"):
-        module.run(OmegaConf.merge(cfg, {"preset": "huge"}), tmp_path)
+    with pytest.raises(ValidationError, match=r"Invalid value 'huge', expected one of \[full, quick\]"):
+        OmegaConf.merge(cfg, {"preset": "huge"})
 
 
 def test_the_robot_config_writes_out_the_ik_defaults_unchanged():

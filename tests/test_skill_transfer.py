@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
 import subprocess
 import sys
 import warnings
@@ -19,8 +20,11 @@ pytest.importorskip("pytorch_kinematics")
 from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.errors import ConfigCompositionException  # noqa: E402
 
+from torchcgmm.apps.configs import register  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "torchcgmm" / "conf")
+register()  # the config schemas
 TINY = ["data.skills=[CI,PP]", "data.n_demos=4", "data.n_batch=3", "model.n_components=2", "model.max_iter=10"]
 
 
@@ -64,6 +68,47 @@ def test_unknown_group_option_fails_at_composition():
         _compose(["model=bayesian"])
 
 
+@pytest.mark.parametrize("config_name,overrides,message", [
+    ("skill_transfer", ["logger.kind=tensorboard"], r"Invalid value 'tensorboard', expected one of \[file, viewer, none\]"),
+    ("skill_transfer", ["data.kind=vicon"], r"Invalid value 'vicon', expected one of \[synthetic_skills, lasa, recordings\]"),
+    ("skill_transfer", ["random_state=abc"], "Value 'abc' of type 'str' could not be converted to Integer"),
+    ("skill_transfer", ["figures=maybe"], "Value 'maybe' is not a valid bool"),
+    ("skill_transfer", ["data.n_batch=two"], "Value 'two' of type 'str' could not be converted to Integer"),
+    ("skill_transfer", ["robot.tool_frame=[1,2]"], "Invalid value assigned: int is not a ListConfig"),
+    ("skill_transfer", ["robot.export.sample_rate=fast"], "Value 'fast' of type 'str' could not be converted to Float"),
+    # A group option written for another recipe: each recipe types its data with its own schema.
+    ("density_benchmark", ["data=lasa"], "LasaSkills is not a subclass of DensityData"),
+    ("skill_transfer", ["data=density_default"], "DensityData is not a subclass of SkillData"),
+    ("online_learning", ["data=regression_lasa"], "RegressionData is not a subclass of OnlineData"),
+    ("benchmark", ["preset=fastest"], r"Invalid value 'fastest', expected one of \[full, quick\]"),
+    ("benchmark_em", ["sizes=[10000,3,6]"], "sizes"),
+    ("density_benchmark", ["max_iter=1.5"], "Value '1.5' of type 'float' could not be converted to Integer"),
+])
+def test_a_wrong_key_or_type_fails_at_composition(config_name, overrides, message):
+    with pytest.raises(ConfigCompositionException) as caught:
+        _compose(overrides, config_name)
+    chain, error = [], caught.value
+    while error is not None:
+        chain.append(str(error))
+        error = error.__cause__
+    assert re.search(message, "\n".join(chain)), chain
+
+
+@pytest.mark.parametrize("preset,message", [
+    ("data:\n  demos_per_skill: 3\n", "Key 'demos_per_skill' not in 'SyntheticSkills'"),
+    ("robot:\n  export:\n    speed: 3\n", "Key 'speed' not in 'ExportConfig'"),
+    ("logger:\n  kind: tensorboard\n", r"Invalid value 'tensorboard', expected one of \[file, viewer, none\]"),
+    ("selection:\n  n_components_range: 4\n", "n_components_range"),
+])
+def test_a_users_preset_with_a_misspelt_key_fails_at_composition(tmp_path, preset, message):
+    """A preset of the user's own (``hydra.searchpath=[file://dir] experiment=mine``): without the
+    schemas the misspelt key would be merged and silently ignored."""
+    (tmp_path / "experiment").mkdir()
+    (tmp_path / "experiment" / "mine.yaml").write_text("# @package _global_\n" + preset)
+    with pytest.raises(ConfigCompositionException, match=message):
+        _compose([f"hydra.searchpath=[file://{tmp_path}]", "experiment=mine"])
+
+
 @pytest.mark.parametrize("overrides,message", [
     (["model.n_components=0"], "The 'n_components' parameter of CurvedGaussianMixture must be an int in the range"),
     (["model=gmm", "regression=cgmr"], "regression=CGMR needs a CurvedGaussianMixture model"),
@@ -72,10 +117,9 @@ def test_unknown_group_option_fails_at_composition():
     (["data=recordings", "data.directory=/nonexistent/recordings"], "is not a directory"),
     (["data=recordings"], r"data.directory must be set \(e.g. data=recordings data.directory=/path/to/recordings\)"),
     (["data.n_batch=1"], "at least 2 demos"),
-    (["logger.kind=tensorboard"], "logger.kind='tensorboard' is unknown"),
     (["selection.n_components_range=[5,2]"], r"selection.n_components_range=\[5, 2\] must be \[smallest, largest\]"),
     (["robot.limits.acceleration=-1"], "JointLimits.acceleration must be positive for every joint"),
-    (["robot.tool_frame=[1,2]"], r"tool_frame must be \(xyz, rpy\)"),
+    (["robot.tool_frame=[[1,2]]"], r"tool_frame must be \(xyz, rpy\)"),
 ])
 def test_bad_configs_fail_before_any_work(tmp_path, overrides, message):
     recipe = _recipe()

@@ -28,6 +28,8 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from torchcgmm.apps.configs import LoggerKind, SkillSource, register
+
 log = logging.getLogger(__name__)
 
 
@@ -84,19 +86,15 @@ def prepare(cfg: DictConfig) -> dict:
         raise ConfigError(f"Invalid configuration: {exc.__cause__ or exc}") from exc
     except (ValueError, TypeError) as exc:
         raise ConfigError(f"Invalid configuration: {exc}") from exc
-    data = cfg.data
-    if data.kind not in ("synthetic_skills", "lasa", "recordings"):
-        raise ConfigError(f"data.kind={data.kind!r} is unknown; use data=synthetic_skills, data=lasa or data=recordings.")
-    if data.kind == "recordings":
+    data = cfg.data  # its keys and types, and logger's, were checked at composition (torchcgmm/apps/configs.py)
+    if data.kind == SkillSource.recordings:
         directory = Path(str(data.directory))
         if not directory.is_dir():
             raise ConfigError(f"data.directory={str(directory)!r} is not a directory; point it at <dir>/<skill>/*.csv.")
-    if data.kind == "synthetic_skills" and (data.n_demos is None or data.n_demos < data.n_batch):
+    if data.kind == SkillSource.synthetic_skills and (data.n_demos is None or data.n_demos < data.n_batch):
         raise ConfigError(f"data.n_demos={data.n_demos} must be at least data.n_batch={data.n_batch}.")
     if data.n_batch < 2:
         raise ConfigError(f"data.n_batch={data.n_batch}: the batch phase needs at least 2 demos per skill.")
-    if cfg.logger.kind not in ("file", "viewer", "none"):
-        raise ConfigError(f"logger.kind={cfg.logger.kind!r} is unknown; use logger=rerun_file, rerun_viewer or none.")
     size_range = None
     if size == "auto":
         size_range = tuple(int(k) for k in cfg.selection.n_components_range)
@@ -109,11 +107,11 @@ def prepare(cfg: DictConfig) -> dict:
 
 
 def make_logger(cfg: DictConfig, output_dir: Path):
-    if cfg.logger.kind == "none":
+    if cfg.logger.kind == LoggerKind.none:
         return None
     from torchcgmm.viz import RerunLogger
 
-    return RerunLogger(output_dir / cfg.logger.path, spawn=cfg.logger.kind == "viewer", application_id="torchcgmm_skill_transfer")
+    return RerunLogger(output_dir / cfg.logger.path, spawn=cfg.logger.kind == LoggerKind.viewer, application_id="torchcgmm_skill_transfer")
 
 
 def run(cfg: DictConfig, output_dir: Path) -> dict:
@@ -127,7 +125,7 @@ def run(cfg: DictConfig, output_dir: Path) -> dict:
     stages = tqdm(total=4, desc="skill transfer", unit="stage")
     data_cfg = cfg.data
     recordings = transfer.load_recordings(
-        data_cfg.kind, skills=data_cfg.get("skills"), names=data_cfg.get("names"), directory=data_cfg.get("directory"),
+        SkillSource(data_cfg.kind).value, skills=data_cfg.get("skills"), names=data_cfg.get("names"), directory=data_cfg.get("directory"),
         n_demos=data_cfg.get("n_demos") or 10, random_state=cfg.random_state, write_to=output_dir / "recordings")
     data = transfer.split_demonstrations(recordings, data_cfg.n_batch, cfg.random_state)
     stages.update()
@@ -143,7 +141,7 @@ def run(cfg: DictConfig, output_dir: Path) -> dict:
     stages.update()
     correct = [t == p for t, p in zip(recognition["truth"], recognition["predicted"])]
     metrics = {
-        "config": OmegaConf.to_container(cfg, resolve=True),
+        "config": OmegaConf.to_container(cfg, resolve=True, enum_to_str=True),
         "n_skills": len(data.batch),
         "n_batch_demos": int(sum(len(d) for d in data.batch.values())),
         "n_new_demos": len(data.new),
@@ -176,6 +174,9 @@ def run(cfg: DictConfig, output_dir: Path) -> dict:
     stages.update()
     stages.close()
     return metrics
+
+
+register()
 
 
 @hydra.main(version_base=None, config_path="../conf", config_name="skill_transfer")

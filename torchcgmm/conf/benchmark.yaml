@@ -2,6 +2,7 @@
 #   python recipes/benchmark.py                 # the full grid (~15 min on 2 cores)
 #   python recipes/benchmark.py preset=quick    # a minute
 defaults:
+  - benchmark_schema     # torchcgmm/apps/configs.py
   - _self_
 
 preset: full

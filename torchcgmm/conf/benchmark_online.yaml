@@ -1,5 +1,6 @@
 # partial_fit throughput (d=10, K=8, CPU) and peak memory against the number of samples streamed.
 defaults:
+  - benchmark_online_schema     # torchcgmm/apps/configs.py
   - _self_
 n_features: 10
 n_components: 8

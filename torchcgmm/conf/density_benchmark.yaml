@@ -3,6 +3,7 @@
 #   python recipes/density_benchmark.py                          # default, a few minutes
 #   python recipes/density_benchmark.py experiment=ch4_density  # the thesis's full grid
 defaults:
+  - density_benchmark_schema     # torchcgmm/apps/configs.py
   - _self_
   - model@models.GMM: gmm
   - model@models.FGMM: fgmm

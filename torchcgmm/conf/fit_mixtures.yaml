@@ -1,6 +1,7 @@
 # Fit a CGMM and a GMM on curved data and compare their BIC and log-likelihood.
 # `python recipes/fit_mixtures.py n_components=4 data.path=my.csv`
 defaults:
+  - fit_mixtures_schema     # torchcgmm/apps/configs.py
   - model@models.CGMM: cgmm
   - model@models.CGMM_thesis: cgmm_thesis
   - model@models.GMM: gmm

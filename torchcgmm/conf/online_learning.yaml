@@ -2,6 +2,7 @@
 #   python recipes/online_learning.py
 #   python recipes/online_learning.py 'fuzziness=[null,1.2]' data.names=[glyph_6]
 defaults:
+  - online_learning_schema     # torchcgmm/apps/configs.py
   - _self_
   - model@models.CGMM: cgmm
   - model@models.GMM: gmm

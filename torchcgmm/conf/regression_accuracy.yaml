@@ -2,6 +2,7 @@
 #   python recipes/regression_accuracy.py
 #   python recipes/regression_accuracy.py 'data.names=[GShape,Angle]' 'n_components=[3]'
 defaults:
+  - regression_accuracy_schema     # torchcgmm/apps/configs.py
   - _self_
   - data: regression_lasa
   - experiment: null

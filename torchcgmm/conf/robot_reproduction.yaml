@@ -1,6 +1,7 @@
 # Thesis Ch. 8.4: skill reproduction on the Sawyer (Figs. 8.12-8.13, Table 8.2) and the IK benchmark.
 #   python recipes/robot_reproduction.py
 defaults:
+  - robot_reproduction_schema     # torchcgmm/apps/configs.py
   - _self_
   - robot: sawyer
   - model@methods.CGMM-CGMR.mixture: cgmm

@@ -1,6 +1,7 @@
 # Thesis Chs. 7-8: recognition on LASA (DTW pipeline and time-indexed) and on the ten synthetic
 # skills, and lifelong learning (Figs. 8.5, 8.8).   python recipes/skill_recognition.py
 defaults:
+  - skill_recognition_schema     # torchcgmm/apps/configs.py
   - _self_
   - model@models.CGMM: cgmm
   - model@models.GMM: gmm

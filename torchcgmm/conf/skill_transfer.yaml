@@ -5,6 +5,7 @@
 #   python recipes/skill_transfer.py data=lasa logger=none
 #   python recipes/skill_transfer.py data=recordings data.directory=/path/to/my/recordings
 defaults:
+  - skill_transfer_schema     # torchcgmm/apps/configs.py
   - model: cgmm
   - regression: auto
   - data: synthetic_skills

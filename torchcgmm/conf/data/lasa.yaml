@@ -1,4 +1,7 @@
 # LASA handwriting shapes drawn as skills (real human paths, 7 demos each; docs/concepts.md, "Data that ship offline").
+defaults:
+  - lasa_schema     # torchcgmm/apps/configs.py: keys and types checked at composition
+  - _self_
 kind: lasa
 names: [GShape, Angle, Sshape, CShape, Worm]
 n_batch: 4

@@ -1,4 +1,7 @@
 # The ten synthetic arm skills (docs/concepts.md, "Data that ship offline"), generated as Vive sessions and read through perception.
+defaults:
+  - synthetic_skills_schema     # torchcgmm/apps/configs.py: keys and types checked at composition
+  - _self_
 kind: synthetic_skills
 skills: [BO, CU, CI, PP, PI, SA, SC, TE, TH, WA]
 n_demos: 10        # per skill: the first n_batch are labelled, the rest arrive one by one

@@ -1,6 +1,9 @@
 # The Sawyer of Table 8.1 and the null-space IK of Alg. 6 (Eqs. 7.15-7.20).
 # ik: NullSpaceIK's own defaults, every one written out so that a run's config shows them
 # (tests/test_recipes.py checks that they stay equal to the constructor's).
+defaults:
+  - robot_schema     # torchcgmm/apps/configs.py: keys and types checked at composition
+  - _self_
 ik:
   _target_: torchcgmm.robot.NullSpaceIK
   step_size: 1.0          # alpha of Eq. 7.20

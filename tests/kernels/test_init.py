@@ -4,7 +4,7 @@ import torch
 from sklearn.cluster import KMeans
 from sklearn.metrics import adjusted_rand_score
 
-from torchcgmm.kernels import kmeans, kmeans_plusplus
+from torchcgmm.kernels import kmeans, kmeans_blocks, kmeans_plusplus, kmeans_plusplus_blocks
 
 
 def test_same_seed_gives_identical_centres(blobs):
@@ -29,3 +29,19 @@ def test_zero_weight_samples_are_never_chosen(blobs):
     for seed in range(5):
         _, indices = kmeans_plusplus(X, 3, torch.Generator().manual_seed(seed), weights)
         assert bool((indices < 200).all())
+
+
+def test_blocks_give_the_in_memory_seeding_and_clustering(blobs):
+    """One k-means for data in memory and out of core: over uneven blocks of shuffled rows the
+    seeding picks the same rows, and Lloyd ends at the same centres and labels."""
+    X = torch.tensor(blobs)[torch.randperm(600, generator=torch.Generator().manual_seed(1))]
+    weights = torch.rand(600, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    blocks = lambda: (X[:7], X[7:250], X[250:251], X[251:])  # noqa: E731
+    for seed in range(3):
+        centers, indices = kmeans_plusplus(X, 4, torch.Generator().manual_seed(seed), weights)
+        block_centers, block_indices = kmeans_plusplus_blocks(blocks, 4, torch.Generator().manual_seed(seed), weights)
+        assert torch.equal(indices, block_indices) and torch.equal(centers, block_centers)
+        centers, labels = kmeans(X, 4, torch.Generator().manual_seed(seed), weights)
+        block_centers, block_labels = kmeans_blocks(blocks, 4, torch.Generator().manual_seed(seed), weights)
+        assert torch.equal(labels, block_labels)
+        torch.testing.assert_close(block_centers, centers, rtol=1e-12, atol=1e-12)

@@ -61,7 +61,7 @@ from .gaussian import (
     precisions_cholesky_from_covariances,
     precisions_cholesky_from_precisions,
 )
-from .init import kmeans, kmeans_plusplus, squared_distances
+from .init import RowBlocks, kmeans, kmeans_blocks, kmeans_plusplus, kmeans_plusplus_blocks, squared_distances
 from .linalg import align_signs, canonical_signs, continuous_rotations, match_axes, sorted_eigh
 from .memberships import log_fuzzy_memberships, log_posterior, memberships
 from .quadratic import (
@@ -96,7 +96,9 @@ __all__ = [
     "gaussian_parameters",
     "hard_memberships",
     "kmeans",
+    "kmeans_blocks",
     "kmeans_plusplus",
+    "kmeans_plusplus_blocks",
     "local_coordinates",
     "local_frame_moments",
     "local_frame_statistics",
@@ -108,6 +110,7 @@ __all__ = [
     "moment_m_step",
     "MomentFrameStatistics",
     "Moments",
+    "RowBlocks",
     "optimization_step",
     "optimize_frames",
     "pack_symmetric",

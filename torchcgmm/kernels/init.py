@@ -7,9 +7,11 @@ previous ones); every step inside is batched over samples.
 
 from __future__ import annotations
 
+from typing import Callable, Iterable
+
 import torch
 
-from .._distributed import active, gather_values, global_rows, reduce_sum, row_offset
+from .._distributed import active, gather_values, reduce_sum, row_offset
 
 
 def squared_distances(X: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:
@@ -41,8 +43,31 @@ def weighted_draw(probabilities: torch.Tensor, generator: torch.Generator, n: in
     return torch.multinomial(weights, n, replacement=True, generator=generator)
 
 
-def kmeans_plusplus(
-    X: torch.Tensor,
+RowBlocks = Callable[[], Iterable[torch.Tensor]]
+"""The rows of a data set as ``(n_i, d)`` blocks, in order and the same on every call: ``lambda: (X,)``
+in memory, one block per chunk out of core."""
+
+
+def _concatenated(blocks: RowBlocks, per_block) -> torch.Tensor:
+    return torch.cat([per_block(X) for X in blocks()])
+
+
+def _rows(blocks: RowBlocks, indices: torch.Tensor, n_features: int, like: torch.Tensor) -> torch.Tensor:
+    """Rows ``X[indices]`` of the blocks' union (of every rank's, in a distributed fit)."""
+    found = like.new_zeros(indices.shape[0], n_features)
+    start, offset = 0, 0
+    if active() is not None:  # this rank's first global row
+        offset, _ = row_offset(sum(X.shape[0] for X in blocks()), like.device)
+    for X in blocks():
+        local = indices - offset - start
+        inside = (local >= 0) & (local < X.shape[0])
+        found[inside] = X[local[inside]]
+        start += X.shape[0]
+    return reduce_sum(found) if active() is not None else found
+
+
+def kmeans_plusplus_blocks(
+    blocks: RowBlocks,
     n_clusters: int,
     generator: torch.Generator,
     sample_weight: torch.Tensor | None = None,
@@ -50,13 +75,18 @@ def kmeans_plusplus(
 ):
     """Greedy k-means++ seeding (Arthur & Vassilvitskii 2007, with scikit-learn's local trials).
 
+    The same seeding for data in memory and out of core: every step is a pass over the blocks, and
+    only per-row vectors (the distances to the closest centre) are kept.
+
     Parameters
     ----------
-    X : torch.Tensor of shape (N, d)
+    blocks : RowBlocks
+        The rows, as ``(n_i, d)`` blocks.
     n_clusters : int
     generator : torch.Generator
         CPU generator for every draw.
     sample_weight : torch.Tensor of shape (N,), optional
+        Over the blocks' rows in order; default ones.
     n_local_trials : int, optional
         Candidates per centre; default ``2 + int(log(K))``.
 
@@ -64,22 +94,30 @@ def kmeans_plusplus(
     -------
     centers : torch.Tensor of shape (K, d)
     indices : torch.Tensor of shape (K,)
-        Rows of ``X`` chosen as centres.
+        Rows of the blocks' union chosen as centres.
     """
-    n_samples = X.shape[0]
-    weights = torch.ones(n_samples, dtype=X.dtype, device=X.device) if sample_weight is None else sample_weight
+    like = next(iter(blocks()))
+    n_features, device = like.shape[1], like.device
+    closest = _concatenated(blocks, lambda X: X.new_zeros(X.shape[0]))
+    weights = torch.ones_like(closest) if sample_weight is None else sample_weight
     if n_local_trials is None:
         n_local_trials = 2 + int(torch.log(torch.tensor(float(n_clusters))).item())
-    indices = torch.empty(n_clusters, dtype=torch.long, device=X.device)
-    first = weighted_draw(weights, generator).to(X.device)
+    indices = torch.empty(n_clusters, dtype=torch.long, device=device)
+    first = weighted_draw(weights, generator).to(device)
     indices[0] = first[0]
-    centers = X.new_empty(n_clusters, X.shape[1])
-    centers[0] = global_rows(X, first)[0]
-    closest = squared_distances(X, centers[:1]).squeeze(1)
+    centers = like.new_empty(n_clusters, n_features)
+    centers[0] = _rows(blocks, first, n_features, like)[0]
+    closest = _concatenated(blocks, lambda X: squared_distances(X, centers[:1]).squeeze(1))
     for c in range(1, n_clusters):
-        candidates = weighted_draw(weights * closest, generator, n_local_trials).to(X.device)
-        candidate_rows = global_rows(X, candidates)
-        candidate_distances = torch.minimum(closest[:, None], squared_distances(X, candidate_rows))
+        candidates = weighted_draw(weights * closest, generator, n_local_trials).to(device)
+        candidate_rows = _rows(blocks, candidates, n_features, like)
+        start = 0
+        candidate_distances = []
+        for X in blocks():
+            candidate_distances.append(torch.minimum(closest[start:start + X.shape[0], None],
+                                                     squared_distances(X, candidate_rows)))
+            start += X.shape[0]
+        candidate_distances = torch.cat(candidate_distances)
         candidate_potentials = reduce_sum((weights[:, None] * candidate_distances).sum(dim=0))
         best = int(torch.argmin(candidate_potentials))
         indices[c] = candidates[best]
@@ -88,22 +126,36 @@ def kmeans_plusplus(
     return centers, indices
 
 
-def kmeans(
+def kmeans_plusplus(
     X: torch.Tensor,
+    n_clusters: int,
+    generator: torch.Generator,
+    sample_weight: torch.Tensor | None = None,
+    n_local_trials: int | None = None,
+):
+    """:func:`kmeans_plusplus_blocks` on ``X (N, d)`` in memory: returns ``centers (K, d)`` and
+    ``indices (K,)``."""
+    return kmeans_plusplus_blocks(lambda: (X,), n_clusters, generator, sample_weight, n_local_trials)
+
+
+def kmeans_blocks(
+    blocks: RowBlocks,
     n_clusters: int,
     generator: torch.Generator,
     sample_weight: torch.Tensor | None = None,
     max_iter: int = 100,
     tol: float = 1e-4,
 ):
-    """Lloyd's k-means from a k-means++ seeding.
+    """Lloyd's k-means from a k-means++ seeding, one pass over the blocks per iteration.
 
     An empty cluster keeps its previous centre. Stops when the centres move less than
-    ``tol`` times the mean per-feature variance of ``X`` (scikit-learn's criterion).
+    ``tol`` times the mean per-feature variance of the data (scikit-learn's criterion; the
+    variance in two passes, as ``torch.var``).
 
     Parameters
     ----------
-    X : torch.Tensor of shape (N, d)
+    blocks : RowBlocks
+        The rows, as ``(n_i, d)`` blocks.
     n_clusters : int
     generator : torch.Generator
     sample_weight : torch.Tensor of shape (N,), optional
@@ -115,23 +167,38 @@ def kmeans(
     centers : torch.Tensor of shape (K, d)
     labels : torch.Tensor of shape (N,)
     """
-    weights = torch.ones(X.shape[0], dtype=X.dtype, device=X.device) if sample_weight is None else sample_weight
-    centers, _ = kmeans_plusplus(X, n_clusters, generator, weights)
-    if active() is None:
-        threshold = tol * X.var(dim=0, unbiased=False).mean()
-    else:  # the same two-pass variance over all the shards
-        _, n_total = row_offset(X.shape[0], X.device)
-        mean = reduce_sum(X.sum(dim=0)) / n_total
-        threshold = tol * (reduce_sum((X - mean).square().sum(dim=0)) / n_total).mean()
-    labels = squared_distances(X, centers).argmin(dim=1)
+    centers, _ = kmeans_plusplus_blocks(blocks, n_clusters, generator, sample_weight)
+    weights = _concatenated(blocks, lambda X: X.new_ones(X.shape[0])) if sample_weight is None else sample_weight
+    n_local = sum(X.shape[0] for X in blocks())
+    _, n_total = row_offset(n_local, centers.device)
+    mean = reduce_sum(sum(X.sum(dim=0) for X in blocks())) / n_total
+    threshold = tol * (reduce_sum(sum((X - mean).square().sum(dim=0) for X in blocks())) / n_total).mean()
+    labels = _concatenated(blocks, lambda X: squared_distances(X, centers).argmin(dim=1))
     for _ in range(max_iter):
-        one_hot = torch.nn.functional.one_hot(labels, n_clusters).to(X.dtype) * weights[:, None]
-        counts = reduce_sum(one_hot.sum(dim=0))
-        sums = reduce_sum(one_hot.T @ X)
+        counts, sums, start = centers.new_zeros(n_clusters), torch.zeros_like(centers), 0
+        for X in blocks():
+            one_hot = torch.nn.functional.one_hot(labels[start:start + X.shape[0]], n_clusters).to(X.dtype)
+            one_hot = one_hot * weights[start:start + X.shape[0], None]
+            counts += one_hot.sum(dim=0)
+            sums += one_hot.T @ X
+            start += X.shape[0]
+        counts, sums = reduce_sum(counts), reduce_sum(sums)
         updated = torch.where(counts[:, None] > 0, sums / counts.clamp_min(1e-300)[:, None], centers)
         shift = (updated - centers).square().sum()
         centers = updated
-        labels = squared_distances(X, centers).argmin(dim=1)
+        labels = _concatenated(blocks, lambda X: squared_distances(X, centers).argmin(dim=1))
         if bool(shift <= threshold):
             break
     return centers, labels
+
+
+def kmeans(
+    X: torch.Tensor,
+    n_clusters: int,
+    generator: torch.Generator,
+    sample_weight: torch.Tensor | None = None,
+    max_iter: int = 100,
+    tol: float = 1e-4,
+):
+    """:func:`kmeans_blocks` on ``X (N, d)`` in memory: returns ``centers (K, d)`` and ``labels (N,)``."""
+    return kmeans_blocks(lambda: (X,), n_clusters, generator, sample_weight, max_iter, tol)

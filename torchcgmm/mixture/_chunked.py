@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from .._validation import check_data
-from ..kernels.init import squared_distances
+from ..kernels.init import kmeans_blocks, kmeans_plusplus_blocks
 from ..kernels.quadratic import quadratic_features
 from ._base import FitChunk
 
@@ -115,77 +115,6 @@ def scan(source, estimator_name: str, device, dtype, use_features) -> ChunkedFit
     return data
 
 
-def kmeans_chunks(data: ChunkedFitData, n_clusters: int, generator: torch.Generator, max_iter: int = 100,
-                  tol: float = 1e-4, lloyd: bool = True):
-    """:func:`torchcgmm.kernels.init.kmeans` (k-means++ seeding, then Lloyd) over chunks.
-
-    Returns
-    -------
-    centers : torch.Tensor of shape (K, d)
-        In the shifted coordinates, like the in-memory version on ``X - shift``.
-    seed_indices : torch.Tensor of shape (K,)
-        Global rows chosen by the seeding.
-    """
-    from ..kernels.init import weighted_draw
-
-    n_local_trials = 2 + int(torch.log(torch.tensor(float(n_clusters))).item())
-
-    def rows(indices):
-        found = torch.empty(len(indices), data.n_features, dtype=data.dtype, device=data.device)
-        start = 0
-        for X_shifted in data.shifted_rows():
-            local = indices - start
-            inside = (local >= 0) & (local < X_shifted.shape[0])
-            found[inside] = X_shifted[local[inside]]
-            start += X_shifted.shape[0]
-        return found
-
-    weights = torch.ones(data.n_samples, dtype=data.dtype, device=data.device)
-    indices = torch.empty(n_clusters, dtype=torch.long, device=data.device)
-    first = weighted_draw(weights, generator).to(data.device)
-    indices[0] = first[0]
-    centers = torch.empty(n_clusters, data.n_features, dtype=data.dtype, device=data.device)
-    centers[0] = rows(first)[0]
-    closest = torch.cat([squared_distances(X_shifted, centers[:1]).squeeze(1) for X_shifted in data.shifted_rows()])
-    for c in range(1, n_clusters):
-        candidates = weighted_draw(weights * closest, generator, n_local_trials).to(data.device)
-        candidate_rows = rows(candidates)
-        distances = torch.cat([torch.minimum(closest[start:start + len(X_shifted), None],
-                                             squared_distances(X_shifted, candidate_rows))
-                               for start, X_shifted in _with_offsets(data)])
-        best = int(torch.argmin(distances.sum(dim=0)))
-        indices[c] = candidates[best]
-        centers[c] = candidate_rows[best]
-        closest = distances[:, best]
-    if not lloyd:
-        return centers, indices
-    # Two-pass variance as torch.var: the shifted data have mean 0 up to rounding; recentre exactly.
-    mean = sum((X_shifted.sum(dim=0) for X_shifted in data.shifted_rows()), torch.zeros_like(data.shift)) / data.n_samples
-    squares = sum(((X_shifted - mean).square().sum(dim=0) for X_shifted in data.shifted_rows()),
-                  torch.zeros_like(data.shift))
-    threshold = tol * (squares / data.n_samples).mean()
-    for _ in range(max_iter):
-        counts = torch.zeros(n_clusters, dtype=data.dtype, device=data.device)
-        sums = torch.zeros(n_clusters, data.n_features, dtype=data.dtype, device=data.device)
-        for X_shifted in data.shifted_rows():
-            one_hot = torch.nn.functional.one_hot(squared_distances(X_shifted, centers).argmin(dim=1), n_clusters).to(data.dtype)
-            counts += one_hot.sum(dim=0)
-            sums += one_hot.T @ X_shifted
-        updated = torch.where(counts[:, None] > 0, sums / counts.clamp_min(1e-300)[:, None], centers)
-        shift = (updated - centers).square().sum()
-        centers = updated
-        if bool(shift <= threshold):
-            break
-    return centers, indices
-
-
-def _with_offsets(data: ChunkedFitData):
-    start = 0
-    for X_shifted in data.shifted_rows():
-        yield start, X_shifted
-        start += X_shifted.shape[0]
-
-
 def initial_moments(data: ChunkedFitData, n_components: int, init_params: str, generator: torch.Generator):
     """Moments of the initial hard memberships over chunks (``"kmeans"`` labels or the
     ``"k-means++"`` seeds), as :func:`torchcgmm.mixture._gaussian_mixture.initial_memberships`
@@ -194,14 +123,16 @@ def initial_moments(data: ChunkedFitData, n_components: int, init_params: str, g
 
     if init_params not in ("kmeans", "k-means++"):
         raise ValueError(f"init_params={init_params!r} is not available out of core; use 'kmeans' or 'k-means++'.")
-    centers, seeds = kmeans_chunks(data, n_components, generator, lloyd=init_params == "kmeans")
+    if init_params == "kmeans":
+        centers, labels = kmeans_blocks(data.shifted_rows, n_components, generator)
+    else:
+        centers, seeds = kmeans_plusplus_blocks(data.shifted_rows, n_components, generator)
     columns = torch.arange(n_components, device=data.device)
     total, start = None, 0
     for _, X_shifted, features, _, _ in data.chunks():
         resp = X_shifted.new_zeros(X_shifted.shape[0], n_components)
         if init_params == "kmeans":
-            labels = squared_distances(X_shifted, centers).argmin(dim=1)
-            resp[torch.arange(X_shifted.shape[0], device=data.device), labels] = 1.0
+            resp[torch.arange(X_shifted.shape[0], device=data.device), labels[start:start + X_shifted.shape[0]]] = 1.0
         else:
             local = seeds - start
             owned = (local >= 0) & (local < X_shifted.shape[0])

@@ -47,3 +47,27 @@ def test_no_layer_imports_a_later_one(layer):
     for module in modules:
         later = _imported_layers(module) - ALLOWED[layer] - INFRASTRUCTURE - {layer}
         assert not later, f"{module.relative_to(PACKAGE)} imports {sorted(later)}, a later layer (docs/architecture.md)"
+
+
+MEASURED = re.compile(r"(?<!not )\bmeasured\b(?! (?:as|in units))", re.I)
+
+
+def test_docstrings_leave_measured_results_to_docs():
+    """Docstrings say what a parameter or function does; measurements live in docs/
+    (design_measurements.md, performance.md, results/). The experiments' own table captions are exempt."""
+    import ast
+
+    offenders = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path.relative_to(PACKAGE).parts[0] == "experiments":
+            continue
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+                doc = ast.get_docstring(node) or ""
+                if MEASURED.search(doc):
+                    offenders.append(f"{path.relative_to(PACKAGE)}:{getattr(node, 'name', '<module>')}")
+        for number, line in enumerate(path.read_text().splitlines(), 1):
+            if line.lstrip().startswith("#:") and MEASURED.search(line):
+                offenders.append(f"{path.relative_to(PACKAGE)}:{number}")
+    assert not offenders, offenders

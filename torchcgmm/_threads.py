@@ -2,10 +2,7 @@
 
 On small tensors PyTorch's intra-op thread pool synchronises more than it computes, and when
 another process holds a core its threads wait at every parallel region for one that is not
-running. Measured on 2 cores: three ``CurvedGaussianMixture(3, max_iter=30)`` fits on the
-bundled bent clusters took 0.23 s with 2 threads and with 1 on a quiet machine, and 0.69 s
-(2 threads) against 0.23 s (1 thread) beside one busy-looping process. At 100,000 × 10, K = 16
-two threads are 1.3–1.6× faster, so large fits keep them (``docs/performance.md``).
+running. Large fits keep the pool, where two threads pay (the measurements: docs/design_measurements.md).
 """
 
 from __future__ import annotations
@@ -14,8 +11,7 @@ from contextlib import contextmanager
 
 import torch
 
-#: Work ``N × (d + d(d+1)/2) × K`` below which fitting runs on one intra-op thread (at 10,000 × 3,
-#: K = 6, work 540,000, two threads gave the same time as one).
+#: Work ``N × (d + d(d+1)/2) × K`` below which fitting runs on one intra-op thread.
 SMALL_WORK = 1_000_000
 
 

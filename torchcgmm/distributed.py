@@ -14,8 +14,8 @@
 Every sum over samples of the EM (memberships, moments, curved-space moments, hard-partition
 counts, the log-likelihood, the k-means initialisation) is all-reduced; the k-means++ draws use
 the shared seed over the all-gathered per-sample weights (one scalar per sample, never the data),
-so the fit equals the single-process fit on the shards concatenated in rank order (measured: to
-1e-10 and better, tests/mixture/test_distributed.py). ``predict``, ``score`` and ``partial_fit``
+so the fit equals the single-process fit on the shards concatenated in rank order, up to the
+rounding of the summation order (tests/mixture/test_distributed.py). ``predict``, ``score`` and ``partial_fit``
 stay per-process. ``FuzzyGaussianMixture`` does not support it. ``with local():`` fits only the
 local rows while a process group is up.
 """

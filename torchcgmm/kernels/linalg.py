@@ -8,8 +8,7 @@ it (sign continuity), so that a curvature ``a_k`` keeps its meaning between iter
 
 Order continuity matters: on a strongly bent cluster the variance across the bend
 (``a² Var(u_1²)``) can exceed the variance along the principal axis, and re-sorting by eigenvalue
-would swap the curved axis for the bending one (measured: one such step took the log-likelihood
-of the generating parameters from -1.96 to -4.09 per sample on the bundled bent clusters).
+would swap the curved axis for the bending one (docs/design_measurements.md, "Frame continuity").
 """
 
 from __future__ import annotations

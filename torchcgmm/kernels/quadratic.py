@@ -39,9 +39,8 @@ def quadratic_features(X_shifted: torch.Tensor) -> torch.Tensor:
     -------
     torch.Tensor of shape (N, d + d(d+1)/2)
         Columns ``d:`` hold ``x_i x_j`` for ``i ≤ j`` in row-major upper-triangular order. Stored
-        feature-major (each column contiguous, a transposed view): the M-step's ``rᵀ T(X)`` then
-        runs about 1.6× faster than on row-major features (measured in ``docs/performance.md``),
-        and the E-step's ``T(X) W`` as fast.
+        feature-major (each column contiguous, a transposed view), which makes the M-step's
+        ``rᵀ T(X)`` faster and the E-step's ``T(X) W`` no slower (docs/design_measurements.md).
     """
     rows, cols = _upper_indices(X_shifted.shape[1], X_shifted.device)
     columns = X_shifted.T

@@ -48,7 +48,7 @@ MOMENT_FIT_ELEMENTS = 1 << 25
 SAFE_SCALES = (1e-30, 1e30)
 
 #: ``fit`` warns when the columns' spreads differ by more than this factor (see ``_warn_mixed_scales``;
-#: the ten synthetic arm skills' states differ by up to 70×).
+#: why not lower: docs/design_measurements.md, "Mixed column scales").
 MIXED_SCALE_RATIO = 1000.0
 
 #: ``partial_fit`` runs the frame search once the mass absorbed since the last one reaches this
@@ -94,8 +94,7 @@ class CurvedGaussianMixture(BaseMixture):
         log-likelihood never decreases under posterior memberships. ``"thesis"``: R_k from the PCA of the hard
         partition (4.6–4.7) and C_k = f⁻¹(E[f(x)]) (4.8), as in Alg. 2. On strongly bent
         clusters the PCA's eigenvalues are nearly equal and its axes swing far from the curve, so
-        "thesis" stalls far from the optimum (measured on the bundled bent clusters, K = 3:
-        BIC ≈ 3640 with "profile" from every seed, 6100–6900 with "thesis", 6650–6730 for a GMM).
+        "thesis" stalls far from the optimum (docs/design_measurements.md).
     frame_steps : int, default=1
         Newton steps of the profile frame search per M-step (the first also proposes every
         comparable axis as the curved one; a line search keeps the objective from falling: a
@@ -139,9 +138,7 @@ class CurvedGaussianMixture(BaseMixture):
         ``"cluster"``: each component starts as the Gaussian of its initial cluster (weights,
         mean, PCA of its covariance), as :class:`~torchcgmm.GaussianMixture` does.
         ``"global"``: Alg. 2's initialisation, R_k and S_k from Cov(X) for every component and
-        π_k = 1/K. Measured (GMM BIC − CGMM BIC at K = 2, 3, 4; higher is better): curved 3-D
-        Gaussians +19/+124/−71 with "cluster" against −440/−138/−280 with "global"; better in
-        10 of 13 such cases over five Ch. 4 data sets.
+        π_k = 1/K (why "cluster" is the default: docs/design_measurements.md).
     batch_size : int, default=1
         Samples absorbed per step of :meth:`partial_fit`. 1 is the thesis's sequential Alg. 4;
         larger batches apply the same approximations to sums over the batch (memberships
@@ -286,8 +283,7 @@ class CurvedGaussianMixture(BaseMixture):
                 f"The columns of X differ in spread by a factor of {ratio:.3g}: {type(self).__name__} cannot "
                 "standardise them internally (a rotation mixes the columns), and on such data its EM can pass "
                 "through long plateaus where the default tol stops it, below a flat GaussianMixture's likelihood "
-                "(measured on bent clusters with one column × 10 to × 1e6: 0.22 nats per sample below with "
-                "tol=1e-3, 0.54 above with tol=1e-7). Standardise the columns first, e.g. with "
+                "(docs/design_measurements.md). Standardise the columns first, e.g. with "
                 "sklearn.preprocessing.StandardScaler (torchcgmm.CGMR does so itself), or lower tol.",
                 UserWarning, stacklevel=7,  # _initialize ← _fit_runs ← _fit_predict ← fit_predict ← fit ← caller
             )

@@ -216,8 +216,8 @@ def demonstrations(recording: Recording, config: ViveConfig | None = None) -> li
 
     Each demo's quaternions are continuous in time and signed so that its first one has
     ``w ≥ 0``: demos of a skill then share a hemisphere, whatever came before them in the
-    session (without this, averaging or regressing quaternions across demos can cancel them:
-    measured on the screwing skill, a regressed quaternion of norm 0.002).
+    session (without this, averaging or regressing quaternions across demos can cancel them;
+    docs/design_measurements.md).
     """
     states, _ = arm_states(recording, config)
     demos = []

@@ -261,9 +261,8 @@ class CGMR(_MixtureRegressor):
     standardize : bool, default=True
         Fit the mixture on z-scored joint data and map predictions back (ignored with
         ``prefit=True``). A CGMM is not invariant to anisotropic scaling: on LASA (time in [0, 1],
-        positions in mm) the curved axes otherwise follow space rather than time. Measured (10
-        LASA shapes, K = 3, held-out error in mm): 3.73 standardised against 5.04 raw, GMR 4.07.
-        Z-scoring hurts where a column is nearly constant: its noise becomes a unit-variance
+        positions in mm) the curved axes otherwise follow space rather than time
+        (docs/design_measurements.md). Z-scoring hurts where a column is nearly constant: its noise becomes a unit-variance
         direction that the mixture spends components on. Arm states (a hand coordinate or a
         quaternion component that barely moves) are such data: fit them in their own units, as
         the skill-transfer learner does (``docs/results/robot.md``).

@@ -112,8 +112,8 @@ def null_space_projector(jacobian: torch.Tensor) -> torch.Tensor:
     For one degree of redundancy (``n = m + 1``, the Sawyer's 6 × 7 J_E) the null space is spanned
     by the generalised cross product of J's rows, ``v_i = (−1)^i det(J without column i)``, so the
     projector is ``v vᵀ / ‖v‖²`` with no inversion at all; other shapes use an SVD. Being exact,
-    the secondary task cannot leak into the primary one (a damped ``I − J⁺J`` does leak, and
-    measured: it left 0.3–1 mm end-effector errors at equilibrium on 4 % of random targets).
+    the secondary task cannot leak into the primary one (a damped ``I − J⁺J`` does: see
+    docs/design_measurements.md).
     At a singular J (rank < m) the redundant direction is undefined and the projector is 0.
 
     Parameters

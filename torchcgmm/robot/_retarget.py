@@ -36,11 +36,8 @@ class Retargeting:
     scale : float
         λ. The default 1.4 puts the 0.32 m human upper arm at 0.45 m, inside the range of joint 4's
         distance from the base origin (0.37–0.52 m), and the hand within 0.78 m (the flange
-        reaches 1.13 m). Measured on the ten synthetic skills (first demo each): λ = 1.4 reaches
-        every step of 8 skills (SA 99 %, TH 50 %: the overhead throw needs more than the wrist's
-        range) with mean elbow distances 40–146 mm; λ = 1.6 reaches TE 59 %, TH 44 %, SA 86 % and
-        the elbow distances grow to 117–199 mm. If the recordings were already scaled in perception
-        (``ViveConfig.scale``), use 1.
+        reaches 1.13 m); how it was chosen: docs/design_measurements.md. If the recordings were
+        already scaled in perception (``ViveConfig.scale``), use 1.
     rotation : 3×3 nested sequence
         ``A``: robot base axes in terms of the states' axes.
     offset : sequence of 3 floats

@@ -14,10 +14,9 @@ human elbow is mapped onto, is joint 4's origin (frame 3 of the DH chain; it dep
 only), and ``dh_ee`` is the flange frame after link 7.
 
 Joint angles. The DH angles relate to the robot's own (``right_j0`` … ``right_j6``) as
-``q_dh = [q0, q1 − π/2, q2, π − q3, q4, q5 + π, q6]`` (measured against the kinematic joints of
-Rethink Robotics' ``sawyer_base.urdf.xacro``: over 200 random configurations the DH hand position
-is within 0.75 mm of the real arm's on average, and the hand frame differs by a constant rotation
-about the flange axis; every other offset/sign choice misses by ≥ 14 cm). The robot's joint
+``q_dh = [q0, q1 − π/2, q2, π − q3, q4, q5 + π, q6]``, found against the kinematic joints of
+Rethink Robotics' ``sawyer_base.urdf.xacro`` (docs/design_measurements.md); the hand frame then
+differs from the real one by a constant rotation about the flange axis (:data:`RIGHT_HAND`). The robot's joint
 limits are mapped into the DH convention with it, so some DH intervals exclude 0: the thesis's
 start ``φ = 0`` is outside the real robot's range, and :data:`NEUTRAL` (Intera's neutral pose)
 is the default start instead.

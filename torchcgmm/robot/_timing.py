@@ -17,8 +17,8 @@ import numpy as np
 from ._sawyer import ACCELERATION_LIMIT, NEUTRAL_ROBOT, ROBOT_LOWER, ROBOT_UPPER, VELOCITY_LIMITS
 
 #: Gridpoints of the TOPP-RA discretisation per path waypoint: the acceleration limit holds at the
-#: gridpoints, so a coarse grid lets the spline overshoot between them (2 per waypoint: up to 1.6×
-#: the limit on the synthetic skills; 8: up to 1.1×, corrected by one rescaled pass).
+#: gridpoints, so a coarse grid lets the spline overshoot between them; one rescaled pass corrects
+#: what 8 leave (docs/design_measurements.md).
 GRIDPOINTS_PER_WAYPOINT = 8
 #: A retiming whose sampled velocities or accelerations exceed the limits by more than this fraction
 #: is redone with the limits scaled down by the excess.

@@ -71,3 +71,31 @@ def test_docstrings_leave_measured_results_to_docs():
             if line.lstrip().startswith("#:") and MEASURED.search(line):
                 offenders.append(f"{path.relative_to(PACKAGE)}:{number}")
     assert not offenders, offenders
+
+
+#: The function-local imports that stay: each breaks an import cycle (the module imported imports the
+#: importing one) or keeps an optional dependency lazy (docs/architecture.md).
+CYCLES = {("kernels/frame_statistics.py", ".curved_em"), ("mixture/_base.py", "._chunked")}
+OPTIONAL = ("matplotlib", "gmr", "pytorch_kinematics", "tslearn", "toppra", "rerun")
+
+
+def test_function_local_imports_only_break_cycles_or_keep_extras_lazy():
+    import ast
+
+    offenders = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        name = str(path.relative_to(PACKAGE))
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for sub in ast.walk(node):
+                if isinstance(sub, ast.ImportFrom):
+                    module = "." * sub.level + (sub.module or "")
+                elif isinstance(sub, ast.Import):
+                    module = sub.names[0].name
+                else:
+                    continue
+                if module.split(".")[0] in OPTIONAL or (name, module) in CYCLES:
+                    continue
+                offenders.append(f"{name}:{sub.lineno} {module}")
+    assert not offenders, offenders

@@ -18,6 +18,7 @@ import contextlib
 import contextvars
 
 import torch
+import torch.distributed as dist
 
 _ACTIVE: contextvars.ContextVar = contextvars.ContextVar("torchcgmm_collective", default=None)
 
@@ -43,8 +44,6 @@ class Collective:
     """The process group a fit runs on, with the reductions the kernels need."""
 
     def __init__(self, group=None):
-        import torch.distributed as dist
-
         self.group = group
         self.rank = dist.get_rank(group)
         self.world_size = dist.get_world_size(group)

@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .mixture import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
+
 MAGIC = b"TORCHCGMM 1\n"
 _HEADER = len(MAGIC) + 32 + 8
 #: Age after which :func:`save` removes a temporary file an interrupted save of the same path left.
@@ -31,8 +33,6 @@ _SCALARS = ("converged_", "n_iter_", "best_iter_", "lower_bound_", "lower_bounds
 
 
 def _registry() -> dict:
-    from .mixture import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
-
     return {cls.__name__: cls for cls in (CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture)}
 
 

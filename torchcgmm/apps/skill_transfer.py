@@ -28,7 +28,15 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from torchcgmm import CGMR, GMR, CurvedGaussianMixture, GaussianMixture
+from torchcgmm._validation import validate_parameters
 from torchcgmm.apps.configs import LoggerKind, SkillSource, register
+from torchcgmm.experiments import robot as robot_experiment
+from torchcgmm.experiments import skills as skills_experiment
+from torchcgmm.experiments import transfer
+from torchcgmm.pipeline import DTWAligner
+from torchcgmm.robot import DEFAULT_START, Sawyer
+from torchcgmm.viz import RerunLogger
 
 log = logging.getLogger(__name__)
 
@@ -42,12 +50,6 @@ def prepare(cfg: DictConfig) -> dict:
     missing = sorted(OmegaConf.missing_keys(cfg))
     if missing:
         raise ConfigError(f"{', '.join(missing)} must be set (e.g. data=recordings data.directory=/path/to/recordings).")
-    from torchcgmm import CGMR, GMR, CurvedGaussianMixture, GaussianMixture
-    from torchcgmm._validation import validate_parameters
-    from torchcgmm.experiments import transfer
-    from torchcgmm.pipeline import DTWAligner
-    from torchcgmm.robot import DEFAULT_START, Sawyer
-
     try:
         size = cfg.model.get("n_components")
         if size == "auto":  # each skill's size by BIC over selection.n_components_range
@@ -109,16 +111,10 @@ def prepare(cfg: DictConfig) -> dict:
 def make_logger(cfg: DictConfig, output_dir: Path):
     if cfg.logger.kind == LoggerKind.none:
         return None
-    from torchcgmm.viz import RerunLogger
-
     return RerunLogger(output_dir / cfg.logger.path, spawn=cfg.logger.kind == LoggerKind.viewer, application_id="torchcgmm_skill_transfer")
 
 
 def run(cfg: DictConfig, output_dir: Path) -> dict:
-    from torchcgmm.experiments import robot as robot_experiment
-    from torchcgmm.experiments import skills as skills_experiment
-    from torchcgmm.experiments import transfer
-
     parts = prepare(cfg)  # fails here, before any work, on a bad configuration
     output_dir.mkdir(parents=True, exist_ok=True)
     logger = make_logger(cfg, output_dir)

@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import numpy as np
+from sklearn import datasets
 
 from ._synthetic import sample_curved_mixture
 
@@ -197,8 +198,6 @@ def load_sensory(name: str) -> np.ndarray:
     -------
     ndarray of shape (178, 13), (442, 10) or (569, 30)
     """
-    from sklearn import datasets
-
     loaders = {"wine": datasets.load_wine, "diabetes": datasets.load_diabetes,
                "breast_cancer": datasets.load_breast_cancer}
     if name not in loaders:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..perception import Recording, ViveConfig, demonstrations, matrix_to_quaternion
+from ._lasa import load_lasa
 
 SKILLS = ("BO", "CU", "CI", "PP", "PI", "SA", "SC", "TE", "TH", "WA")
 SKILL_NAMES = {
@@ -196,8 +197,6 @@ def lasa_recording(name: str, *, random_state=0, config: ViveConfig | None = Non
     -------
     Recording
     """
-    from ._lasa import load_lasa
-
     config = ViveConfig() if config is None else config
     rng = np.random.default_rng([1000, int(random_state), len(name)])
     demos = load_lasa(name, directory)

@@ -33,6 +33,7 @@ from ..robot import (
     finite_difference_accelerations,
     robot_to_dh,
 )
+from .density import pyplot, save_figure
 
 log = logging.getLogger(__name__)
 
@@ -250,8 +251,6 @@ def reproduce_skills(learner: LifelongSkillLearner, regressor, ik: NullSpaceIK, 
 
 def plot_references(results: dict, path: Path) -> Path:
     """Robot hand paths (x–z) against the retargeted demos, one panel per skill."""
-    from .density import pyplot, save_figure
-
     plt = pyplot()
     labels = list(results)
     columns = min(5, len(labels))

@@ -134,7 +134,7 @@ def local_frame_statistics(passes: Passes, moments: Moments | None, centers: tor
     statistics : LocalFrameStatistics
     moments : Moments
     """
-    from .curved_em import reduced_profile
+    from .curved_em import reduced_profile  # here, not at the top: curved_em imports this module
 
     n_components, n_features = centers.shape
     principal = rotations[:, 0, :]

@@ -31,7 +31,7 @@ from typing import NamedTuple
 import torch
 
 from .curved import CurvedParameters, bend, local_coordinates, unbend
-from .em import CurvedMoments, curved_space_covariance
+from .em import CurvedMoments, curved_space_covariance, scatter_about, weighted_moments
 from .linalg import sorted_eigh
 from .memberships import memberships
 
@@ -218,8 +218,6 @@ def gaussian_direct_update(
     -------
     weights : (K,), means : (K, d), covariances : like ``old_covariances``, batch_counts : (K,)
     """
-    from .em import scatter_about, weighted_moments
-
     moments = weighted_moments(X_shifted, resp)
     batch_counts = moments.counts
     total = old_counts + batch_counts

@@ -382,7 +382,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         (``algorithm="full_em"``) then hold one chunk at a time and compute the same EM iterations
         as the in-memory fit.
         """
-        from ._chunked import is_chunk_source
+        from ._chunked import is_chunk_source  # here, not at the top: _chunked imports this module
 
         if is_chunk_source(X):
             return self._fit_chunks(X, sample_weight)
@@ -394,7 +394,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
 
     def _fit_chunks(self, source, sample_weight=None):
         """Out-of-core EM over a re-iterable of chunks (see :mod:`torchcgmm.mixture._chunked`)."""
-        from ._chunked import scan
+        from ._chunked import scan  # (as above)
 
         name = type(self).__name__
         if not self._supports_chunks:

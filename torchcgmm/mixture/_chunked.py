@@ -15,18 +15,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse
 import torch
 
 from .._validation import check_data
+from ..kernels.em import Chunk, Moments, Passes, weighted_moments
 from ..kernels.init import kmeans_blocks, kmeans_plusplus_blocks
+from ..kernels.memberships import memberships
 from ..kernels.quadratic import quadratic_features
 from ._base import FitChunk
 
 
 def is_chunk_source(X) -> bool:
     """Whether ``X`` is a collection of chunks rather than one array."""
-    import scipy.sparse
-
     if isinstance(X, (np.ndarray, torch.Tensor)) or hasattr(X, "__array__") or scipy.sparse.issparse(X):
         return False
     if isinstance(X, ChunkSource):
@@ -117,10 +118,8 @@ def scan(source, estimator_name: str, device, dtype, use_features) -> ChunkedFit
 
 def initial_moments(data: ChunkedFitData, n_components: int, init_params: str, generator: torch.Generator):
     """Moments of the initial hard memberships over chunks (``"kmeans"`` labels or the
-    ``"k-means++"`` seeds), as :func:`torchcgmm.mixture._gaussian_mixture.initial_memberships`
+    ``"k-means++"`` seeds), as :func:`torchcgmm.mixture._base.initial_memberships`
     followed by ``weighted_moments``; also returns the k-means centres (shifted coordinates)."""
-    from ..kernels.em import Moments, weighted_moments
-
     if init_params not in ("kmeans", "k-means++"):
         raise ValueError(f"init_params={init_params!r} is not available out of core; use 'kmeans' or 'k-means++'.")
     if init_params == "kmeans":
@@ -145,8 +144,6 @@ def initial_moments(data: ChunkedFitData, n_components: int, init_params: str, g
 
 def data_moments(data: ChunkedFitData):
     """Moments of all the samples (one component), over chunks."""
-    from ..kernels.em import Moments, weighted_moments
-
     total = None
     for _, X_shifted, features, _, _ in data.chunks():
         moments = weighted_moments(X_shifted, X_shifted.new_ones(X_shifted.shape[0], 1), features)
@@ -158,10 +155,6 @@ def passes(data: ChunkedFitData, estimator, fuzziness, unit: float = 1.0):
     """:class:`~torchcgmm.kernels.em.Passes` over the chunks with memberships under the estimator's
     current parameters, recomputed on every pass (nothing of size N is kept); the chunks' data in
     units of ``unit`` (``(x - shift) / unit`` and its features) when it is not 1."""
-    from ..kernels.em import Chunk, Passes
-    from ..kernels.memberships import memberships
-    from ..kernels.quadratic import quadratic_features
-
     def iterate():
         for X, X_shifted, features, _, _ in data.chunks():
             resp, _ = memberships(estimator._estimate_weighted_log_prob(X, features, data.shift), fuzziness,

@@ -25,8 +25,16 @@ from ..kernels.incremental import IncrementalState, incremental_step, state_from
 from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.linalg import continuous_rotations, sorted_eigh
 from ..kernels.memberships import memberships
-from ..kernels.moments import STATISTICS_DTYPE, monomial_features, n_monomials, raw_moment_sums
+from ..kernels.moments import (
+    STATISTICS_DTYPE,
+    frame_moments,
+    monomial_features,
+    n_monomials,
+    raw_moment_sums,
+    unpack_moments,
+)
 from ._base import BaseMixture, FitData, FitState, initial_memberships
+from ._chunked import data_moments, initial_moments, passes
 
 #: A component whose summed membership falls below this fraction of the total weight is
 #: "empty": it keeps its previous parameters (frozen) until it gathers mass again.
@@ -325,8 +333,6 @@ class CurvedGaussianMixture(BaseMixture):
 
     def _initialize_chunks(self, data, generator: torch.Generator) -> None:
         """:meth:`_initialize` over chunks (``"kmeans"`` and ``"k-means++"`` initialisations)."""
-        from ._chunked import data_moments, initial_moments
-
         if self.algorithm != "full_em":
             raise NotImplementedError(
                 "Out-of-core fitting supports algorithm='full_em' (both frame updates); em_opt's first phase "
@@ -438,8 +444,6 @@ class CurvedGaussianMixture(BaseMixture):
         return self._mean_log_likelihood(data, total), m_step
 
     def _finalize_chunks(self, data) -> None:
-        from ._chunked import passes
-
         sweep = passes(data, self, self._fuzziness())
         if n_monomials(data.n_features) <= MAX_MONOMIALS:
             sums = None
@@ -556,8 +560,6 @@ class CurvedGaussianMixture(BaseMixture):
         dtype = self.weights_.dtype
         standardised = self._standardised(shift, scale)
         if sums is not None:
-            from ..kernels.moments import frame_moments, unpack_moments
-
             self.moment_sums_ = sums
             raw = unpack_moments(sums, self.centers_.shape[1])
             frame = frame_moments(raw, standardised.centers, standardised.rotations)

@@ -19,6 +19,7 @@ from ..kernels.gaussian import (
 from ..kernels.incremental import gaussian_direct_update
 from ..kernels.memberships import memberships
 from ._base import BaseMixture, FitData, initial_memberships
+from ._chunked import initial_moments
 
 
 class GaussianMixture(BaseMixture):
@@ -196,8 +197,6 @@ class GaussianMixture(BaseMixture):
 
     def _initialize_chunks(self, data, generator: torch.Generator) -> None:
         """:meth:`_initialize` over chunks ("kmeans" and "k-means++" initialisations)."""
-        from ._chunked import initial_moments
-
         self._initialize_from_moments(initial_moments(data, self.n_components, self.init_params, generator)[0], data.shift)
 
     def _e_step(self, data, fuzziness):

@@ -11,6 +11,7 @@ from sklearn.base import BaseEstimator, clone
 from sklearn.utils.validation import check_is_fitted
 
 from .._validation import BOOLEAN, Options, validate_parameters
+from ..io import load, save
 from ..mixture import CurvedGaussianMixture, select_n_components
 from ._alignment import DTWAligner
 from ._demonstrations import _as_demos
@@ -126,8 +127,6 @@ class LifelongSkillLearner(BaseEstimator):
 
     def save(self, directory) -> Path:
         """Write the skill library (one model file and one reference per skill, plus a manifest)."""
-        from ..io import save
-
         check_is_fitted(self)
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
@@ -145,8 +144,6 @@ class LifelongSkillLearner(BaseEstimator):
     @classmethod
     def load(cls, directory) -> "LifelongSkillLearner":
         """Read a library written by :meth:`save`."""
-        from ..io import load
-
         directory = Path(directory)
         manifest_path = directory / "library.json"
         if not manifest_path.is_file():

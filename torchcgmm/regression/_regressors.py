@@ -7,6 +7,8 @@ from numbers import Integral, Real
 import numpy as np
 import torch
 from sklearn.base import BaseEstimator, clone
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from sklearn.metrics import r2_score
 from sklearn.utils.validation import check_is_fitted
 
@@ -375,9 +377,6 @@ class GMMGPR(_MixtureRegressor):
         self.standardize = standardize
 
     def fit(self, X, y=None):
-        from sklearn.gaussian_process import GaussianProcessRegressor
-        from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
-
         super().fit(X, y)
         means = self.mixture_.means_.detach().cpu().numpy()
         outputs = [i for i in range(means.shape[1]) if i not in set(self.input_dims)]

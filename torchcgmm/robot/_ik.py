@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.interpolate import CubicSpline
 from sklearn.base import BaseEstimator
 
 from .._validation import BOOLEAN, NONE, InstanceOf, Interval, validate_parameters
@@ -502,8 +503,6 @@ class NullSpaceIK(BaseEstimator):
         q : torch.Tensor of shape (T', 7)
         times : ndarray of shape (T',)
         """
-        from scipy.interpolate import CubicSpline
-
         robot = self._robot()
         q = torch.as_tensor(q, dtype=robot.dtype, device=robot.device)
         times = np.asarray(times, dtype=float)

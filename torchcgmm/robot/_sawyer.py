@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from .._device import resolve_device, resolve_dtype
 from ._kinematics import _pytorch_kinematics
@@ -184,8 +185,6 @@ def _tool_frame(tool_frame) -> tuple[tuple[float, ...], tuple[float, ...]]:
 def tool_transform(tool_frame=RIGHT_HAND) -> np.ndarray:
     """The 4 × 4 transform of a tool frame ``(xyz, rpy)`` in the flange frame (URDF's fixed-axis
     roll–pitch–yaw, ``R = Rz(yaw) Ry(pitch) Rx(roll)``; scipy's ``Rotation``)."""
-    from scipy.spatial.transform import Rotation
-
     xyz, rpy = _tool_frame(tool_frame)
     transform = np.eye(4)
     transform[:3, :3] = Rotation.from_euler("xyz", rpy).as_matrix()

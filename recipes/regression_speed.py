@@ -36,8 +36,8 @@ def run(cfg: DictConfig) -> dict:
         warnings.simplefilter("ignore", ConvergenceWarning)
         cgmm = CurvedGaussianMixture(cfg.n_components, random_state=0, max_iter=10).fit(X)
         gmm = GaussianMixture(cfg.n_components, random_state=0).fit(X)
-    reference = PackageGMM(cfg.n_components, priors=gmm.weights_.numpy(), means=gmm.means_.numpy(),
-                           covariances=gmm.covariances_.numpy())
+    reference = PackageGMM(cfg.n_components, priors=np.asarray(gmm.weights_), means=np.asarray(gmm.means_),
+                           covariances=np.asarray(gmm.covariances_))
     T = rng.normal(size=(cfg.n_queries, 1))
     cgmr = CGMR(cgmm, prefit=True).fit(None)
     newton = CGMR(cgmm, prefit=True, solver="newton").fit(None)

@@ -17,6 +17,16 @@ def device(request):
 
 
 @pytest.fixture
+def tensor_view():
+    """Fitted attributes read as tensors (``torchcgmm.tensor_attributes``): for tests of the math,
+    which compare attributes with torch; tests/mixture/test_namespace.py checks the NumPy view."""
+    import torchcgmm
+
+    with torchcgmm.tensor_attributes():
+        yield
+
+
+@pytest.fixture
 def bent():
     """The bundled bent clusters (900 × 2) and their generating labels."""
     return load_bent_clusters()

@@ -18,6 +18,7 @@ def data(bent):
     return X[:600], X[600:], X
 
 
+@pytest.mark.usefixtures("tensor_view")  # compares attributes with torch
 @pytest.mark.parametrize("Estimator", [CurvedGaussianMixture, GaussianMixture, FuzzyGaussianMixture])
 def test_round_trip_predicts_and_continues_identically(tmp_path, data, Estimator):
     history, new, X = data

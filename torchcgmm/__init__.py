@@ -3,6 +3,7 @@
 Public names live here (listed in docs/api.md); the math is in :mod:`torchcgmm.kernels`.
 """
 
+from ._arrays import tensor_attributes
 from .evaluation import relative_log_likelihood
 from .io import load, save
 from .mixture import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
@@ -20,5 +21,6 @@ __all__ = [
     "load",
     "relative_log_likelihood",
     "save",
+    "tensor_attributes",
     "__version__",
 ]

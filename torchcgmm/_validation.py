@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,6 +16,17 @@ import torch
 from sklearn.utils.validation import check_array
 
 from ._device import resolve_dtype
+
+_PACKAGE_DIR = str(__import__("pathlib").Path(__file__).resolve().parent)
+
+
+def user_stacklevel() -> int:
+    """The ``stacklevel`` that makes a warning point at the first frame outside torchcgmm (the
+    user's call), however many library frames lie between; call it in the ``warnings.warn`` line."""
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_code.co_filename.startswith(_PACKAGE_DIR):
+        frame, level = frame.f_back, level + 1
+    return level
 
 # --------------------------------------------------------------------------------------------
 # Parameter constraints

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ._arrays import tensor_view
 from .mixture import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
 
 MAGIC = b"TORCHCGMM 1\n"
@@ -60,6 +61,7 @@ def _encode_params(estimator) -> tuple[dict, dict]:
     return plain, arrays
 
 
+@tensor_view
 def save(estimator, path) -> Path:
     """Write ``estimator`` (fitted or not) to ``path``.
 
@@ -110,6 +112,7 @@ def save(estimator, path) -> Path:
     return path
 
 
+@tensor_view
 def load(path, map_location=None):
     """Read an estimator written by :func:`save`.
 

@@ -7,6 +7,10 @@ import torch
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
 from torchcgmm.datasets import chunks
 
+# These tests compare fitted attributes with torch: they read them as tensors (tests/mixture/test_namespace.py
+# checks the NumPy view of a NumPy fit).
+pytestmark = pytest.mark.usefixtures("tensor_view")
+
 
 @pytest.fixture(scope="module")
 def data():
@@ -35,8 +39,8 @@ def test_npy_file_by_memory_map_and_a_list_of_chunks(tmp_path, data):
     from_file = GaussianMixture(4, random_state=0).fit(chunks(tmp_path / "points.npy", 999))
     from_list = GaussianMixture(4, random_state=0).fit([data[:2000], data[2000:]])
     memory = GaussianMixture(4, random_state=0).fit(data)
-    np.testing.assert_allclose(from_file.means_.numpy(), memory.means_.numpy(), atol=1e-9)
-    np.testing.assert_allclose(from_list.means_.numpy(), memory.means_.numpy(), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(from_file.means_), np.asarray(memory.means_), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(from_list.means_), np.asarray(memory.means_), atol=1e-9)
     assert len(chunks(tmp_path / "points.npy", 999)) == 7
 
 
@@ -99,7 +103,7 @@ def test_chunked_cgmm_equals_the_in_memory_fit(bent, name):
     # It continues incrementally like the in-memory model.
     chunked.partial_fit(X[:50])
     memory.partial_fit(X[:50])
-    np.testing.assert_allclose(chunked.centers_.numpy(), memory.centers_.numpy(), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(chunked.centers_), np.asarray(memory.centers_), atol=1e-6)
 
 
 @pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")

@@ -12,6 +12,10 @@ from tests.conftest import TRUE_BENT
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
 from torchcgmm.kernels import curved_map
 
+# These tests compare fitted attributes with torch: they read them as tensors (tests/mixture/test_namespace.py
+# checks the NumPy view of a NumPy fit).
+pytestmark = pytest.mark.usefixtures("tensor_view")
+
 
 def _fit(X, **kwargs):
     kwargs.setdefault("random_state", 0)
@@ -79,7 +83,7 @@ def test_generating_parameters_are_a_fixed_point_of_the_profile_update(bent):
         warnings.simplefilter("ignore", ConvergenceWarning)
         model.fit(X)
     assert model.score(X) >= start
-    np.testing.assert_allclose(model.curvatures_.numpy(), TRUE_BENT["curvatures"], atol=0.05)
+    np.testing.assert_allclose(np.asarray(model.curvatures_), TRUE_BENT["curvatures"], atol=0.05)
 
 
 def test_same_seed_gives_an_identical_fit(bent):
@@ -221,8 +225,8 @@ def test_the_fit_does_not_depend_on_the_data_s_units(bent, source, frame_statist
     model.fit(scaled if source == "memory" else chunks(scaled, 250))
     # Summation in other units: rounding only (measured 1e-12), amplified by the EM iterations.
     assert model.score(scaled) + 2 * np.log(scale) == pytest.approx(reference.score(X), abs=1e-6)
-    np.testing.assert_allclose(model.centers_.numpy() / scale, reference.centers_.numpy(), atol=1e-6)
-    np.testing.assert_allclose(model.curvatures_.numpy() * scale, reference.curvatures_.numpy(), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(model.centers_) / scale, np.asarray(reference.centers_), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(model.curvatures_) * scale, np.asarray(reference.curvatures_), atol=1e-5)
     for name in model._parameter_names + model._statistic_names:
         assert bool(torch.isfinite(getattr(model, name)).all()), name
 

@@ -35,6 +35,7 @@ def test_gaussian_blobs_stay_flat_and_score_like_a_gmm(blobs):
     assert fgmm.score(blobs) == pytest.approx(gmm.score(blobs), rel=1e-6)
 
 
+@pytest.mark.usefixtures("tensor_view")  # compares attributes with torch
 def test_no_nan_reaches_a_fitted_attribute(bent):
     X, _ = bent
     fgmm = _fit(X, n_components=6, fuzziness=1.05)

@@ -39,8 +39,8 @@ def test_per_iteration_log_likelihood_matches_scikit_learn(blobs, covariance_typ
         warnings.simplefilter("ignore", ConvergenceWarning)
         ours = GaussianMixture(3, **kwargs).fit(blobs)
         theirs = SklearnGaussianMixture(3, **kwargs).fit(blobs)
-    np.testing.assert_allclose(ours.means_.numpy(), theirs.means_, rtol=1e-8, atol=1e-10)
-    np.testing.assert_allclose(ours.covariances_.numpy(), theirs.covariances_, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(ours.means_), theirs.means_, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(ours.covariances_), theirs.covariances_, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(ours.score_samples(blobs), theirs.score_samples(blobs), rtol=1e-9)
     np.testing.assert_allclose(ours.predict_proba(blobs), theirs.predict_proba(blobs), atol=1e-8)
     assert ours.bic(blobs) == pytest.approx(theirs.bic(blobs), rel=1e-9)
@@ -57,6 +57,7 @@ def test_log_likelihood_never_decreases(bent):
     assert gmm.lower_bound_ == pytest.approx(gmm.score(X), rel=1e-12)
 
 
+@pytest.mark.usefixtures("tensor_view")  # compares attributes with torch
 def test_same_seed_gives_an_identical_fit(blobs):
     a = GaussianMixture(3, random_state=5, n_init=2).fit(blobs)
     b = GaussianMixture(3, random_state=5, n_init=2).fit(blobs)
@@ -78,7 +79,7 @@ def test_integer_sample_weights_equal_repeated_samples(blobs):
         warnings.simplefilter("ignore", ConvergenceWarning)
         weighted.fit(blobs, sample_weight=weights)
         repeated.fit(np.repeat(blobs, weights, axis=0))
-    np.testing.assert_allclose(weighted.means_.numpy(), repeated.means_.numpy(), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(weighted.means_), np.asarray(repeated.means_), rtol=1e-9)
     np.testing.assert_allclose(weighted.lower_bounds_, repeated.lower_bounds_, rtol=1e-10)
 
 
@@ -92,6 +93,7 @@ def test_warm_start_continues_from_the_previous_fit(blobs):
     assert gmm.lower_bounds_[0] == pytest.approx(first, rel=1e-12)
 
 
+@pytest.mark.usefixtures("tensor_view")  # compares attributes with torch
 def test_sampling_reproduces_the_mixture(blobs):
     gmm = GaussianMixture(3, random_state=0).fit(blobs)
     X, labels = gmm.sample(30000)
@@ -111,6 +113,7 @@ def test_outputs_follow_the_input_type(blobs):
     assert gmm.predict(as_tensor).dtype == torch.int64
 
 
+@pytest.mark.usefixtures("tensor_view")  # compares attributes with torch
 def test_float32_agrees_with_float64(blobs):
     double = GaussianMixture(3, random_state=0).fit(blobs)
     single = GaussianMixture(3, random_state=0, dtype="float32").fit(blobs)
@@ -119,6 +122,7 @@ def test_float32_agrees_with_float64(blobs):
     assert single.score(blobs) == pytest.approx(double.score(blobs), rel=1e-4)
 
 
+@pytest.mark.usefixtures("tensor_view")  # compares attributes with torch
 def test_to_moves_the_fitted_tensors(blobs):
     gmm = GaussianMixture(3, random_state=0).fit(blobs).to(dtype=torch.float32)
     assert all(getattr(gmm, name).dtype == torch.float32 for name in gmm._parameter_names)
@@ -134,6 +138,7 @@ def test_cuda_fit_matches_cpu(blobs):
     assert gpu.score(blobs) == pytest.approx(cpu.score(blobs), rel=1e-8)
 
 
+@pytest.mark.usefixtures("tensor_view")  # compares attributes with torch
 @pytest.mark.parametrize("covariance_type", ["full", "tied", "diag", "spherical"])
 def test_precisions_and_their_upper_factor_follow_scikit_learn(blobs, covariance_type):
     inits = _inits(blobs, 3, covariance_type)
@@ -143,8 +148,8 @@ def test_precisions_and_their_upper_factor_follow_scikit_learn(blobs, covariance
         ours, theirs = GaussianMixture(3, **kwargs), SklearnGaussianMixture(3, **kwargs)
         ours.fit(blobs)
         theirs.fit(blobs)
-    np.testing.assert_allclose(ours.precisions_.numpy(), theirs.precisions_, rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(ours.precisions_cholesky_.numpy(), theirs.precisions_cholesky_, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(ours.precisions_), theirs.precisions_, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(ours.precisions_cholesky_), theirs.precisions_cholesky_, rtol=1e-7, atol=1e-9)
     assert ours.covariances_.shape == theirs.covariances_.shape == ours.precisions_.shape
     if covariance_type == "full":
         factor = ours.precisions_cholesky_
@@ -177,6 +182,7 @@ def test_verbose_reports_progress_through_logging(blobs, caplog):
         GaussianMixture(verbose_interval=0).fit(blobs)
 
 
+@pytest.mark.usefixtures("tensor_view")  # compares attributes with torch
 @pytest.mark.parametrize("covariance_type", ["tied", "spherical"])
 def test_shared_and_isotropic_covariances_keep_their_shape_everywhere(blobs, tmp_path, covariance_type):
     from torchcgmm import GMR, load, save
@@ -197,7 +203,7 @@ def test_shared_and_isotropic_covariances_keep_their_shape_everywhere(blobs, tmp
     np.testing.assert_allclose(load(path).score_samples(blobs), model.score_samples(blobs), rtol=1e-12)
     # The out-of-core fit computes the same iterations.
     chunked = GaussianMixture(K, covariance_type=covariance_type, random_state=0).fit([blobs[:100], blobs[100:]])
-    np.testing.assert_allclose(chunked.covariances_.numpy(), GaussianMixture(
+    np.testing.assert_allclose(np.asarray(chunked.covariances_), GaussianMixture(
         K, covariance_type=covariance_type, random_state=0).fit(blobs).covariances_.numpy(), rtol=1e-9, atol=1e-12)
     # GMR conditions every component on its (shared or isotropic) covariance.
     t = blobs[:5, :1]

@@ -11,7 +11,11 @@ from sklearn.base import clone
 from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture, relative_log_likelihood
 from torchcgmm.datasets import load_density_dataset
 
-pytestmark = pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
+# These tests compare fitted attributes with torch: they read them as tensors (tests/mixture/test_namespace.py
+# checks the NumPy view of a NumPy fit).
+
+pytestmark = [pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning"),
+              pytest.mark.usefixtures("tensor_view")]
 ESTIMATORS = [CurvedGaussianMixture, GaussianMixture, FuzzyGaussianMixture]
 
 
@@ -23,18 +27,18 @@ def glyph():
 
 def _transcription(model, X_new, fuzziness):
     """Eqs. 5.2–5.10 written sample by sample and component by component in numpy."""
-    C = model.centers_.numpy().copy()
-    R = model.rotations_.numpy()
-    S = model.variances_.numpy().copy()
-    a = model.curvatures_.numpy().copy()
-    pi = model.weights_.numpy().copy()
+    C = np.asarray(model.centers_).copy()
+    R = np.asarray(model.rotations_)
+    S = np.asarray(model.variances_).copy()
+    a = np.asarray(model.curvatures_).copy()
+    pi = np.asarray(model.weights_).copy()
     # The kept statistics are in standardised units (x - statistics_shift_) / statistics_scale_;
     # the equations are written in the data's units.
     unit = float(model.statistics_scale_)
-    omega = model.memberships_sum_.numpy().copy()
-    Sigma = model.curved_covariances_.numpy().copy() * unit ** 2
-    gamma = model.curvature_numerators_.numpy().copy() * unit ** 3
-    lam = model.curvature_denominators_.numpy().copy() * unit ** 4
+    omega = np.asarray(model.memberships_sum_).copy()
+    Sigma = np.asarray(model.curved_covariances_).copy() * unit ** 2
+    gamma = np.asarray(model.curvature_numerators_).copy() * unit ** 3
+    lam = np.asarray(model.curvature_denominators_).copy() * unit ** 4
     K, d = C.shape
 
     def f(k, x, center):

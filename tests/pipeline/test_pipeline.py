@@ -103,6 +103,7 @@ def test_reject_option_labels_unexplained_demos():
     assert recognizer.predict(outlier)[0] == "none"
 
 
+@pytest.mark.usefixtures("tensor_view")  # compares attributes with torch
 def test_lifelong_learning_absorbs_new_demos_and_keeps_no_data(tmp_path):
     demos, labels = _skill_demos(n_per_skill=10, seed=1)
     batch = np.r_[0:4, 10:14, 20:24]

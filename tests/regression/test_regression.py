@@ -56,8 +56,8 @@ def test_laplace_cgmr_with_zero_curvature_equals_gmr():
 def test_gmr_equals_the_gmr_package(input_dims):
     gmr_package = pytest.importorskip("gmr")
     gmm = GaussianMixture(3, random_state=0).fit(np.concatenate(_trajectories()))
-    reference = gmr_package.GMM(3, priors=gmm.weights_.numpy(), means=gmm.means_.numpy(),
-                                covariances=gmm.covariances_.numpy())
+    reference = gmr_package.GMM(3, priors=np.asarray(gmm.weights_), means=np.asarray(gmm.means_),
+                                covariances=np.asarray(gmm.covariances_))
     T = np.random.default_rng(1).uniform(0, 1, size=(50, len(input_dims)))
     ours = GMR(gmm, prefit=True, input_dims=input_dims).fit(None).predict(T)
     np.testing.assert_allclose(ours, reference.predict(np.array(input_dims), T), rtol=1e-8, atol=1e-10)
@@ -206,6 +206,7 @@ def test_the_mean_squared_norm_error_is_eq_8_1():
         mean_squared_norm_error(reproduction, np.ones((3, 5, 2)))
 
 
+@pytest.mark.usefixtures("tensor_view")  # compares attributes with torch
 def test_kernel_level_gmr_weights_sum_to_one():
     gmm = GaussianMixture(3, random_state=0).fit(np.concatenate(_trajectories()))
     T = torch.rand(10, 1, dtype=torch.float64)

@@ -18,12 +18,13 @@ def test_gaussian_outlines_lie_on_the_two_sigma_ellipse(blobs):
     model = GaussianMixture(3, random_state=0).fit(X)
     axes, outlines = component_curves(model, n_points=16)
     assert axes.shape == (3, 16, 3) and outlines.shape == (3, 16, 3)
-    precisions = np.linalg.inv(model.covariances_.numpy())
-    centred = outlines - model.means_.numpy()[:, None]
+    precisions = np.linalg.inv(np.asarray(model.covariances_))
+    centred = outlines - np.asarray(model.means_)[:, None]
     mahalanobis = np.einsum("kni,kij,knj->kn", centred, precisions, centred)
     np.testing.assert_allclose(mahalanobis, 4.0, rtol=1e-8)
 
 
+@pytest.mark.usefixtures("tensor_view")  # compares attributes with torch
 def test_curved_axis_is_the_preimage_of_the_principal_coordinate(bent):
     X, _ = bent
     model = CurvedGaussianMixture(3, random_state=0).fit(X)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.base import clone
 
+from .._arrays import tensor_view
 from ..datasets import load_density_dataset
 from ..evaluation import relative_log_likelihood
 from .density import fit_quietly, pyplot
@@ -35,6 +36,7 @@ def split(name: str, new_fraction: float = 0.3, random_state: int = 0):
     return X[~is_new], X[is_new]
 
 
+@tensor_view
 def model_bytes(model) -> int:
     """Bytes the incremental model keeps: parameters plus incremental statistics."""
     return int(sum(getattr(model, name).element_size() * getattr(model, name).numel()

@@ -23,6 +23,7 @@ from sklearn.base import BaseEstimator, DensityMixin
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.utils.validation import check_is_fitted
 
+from .._arrays import wrap_public_methods
 from .._device import make_generator, resolve_device, resolve_dtype
 from .._distributed import active, agree, collective, distributed_requested, reduce_sum, row_offset
 from .._threads import fit_work, threads_for
@@ -37,6 +38,7 @@ from .._validation import (
     check_data,
     check_sample_weight,
     to_output,
+    user_stacklevel,
     validate_parameters,
 )
 from ..kernels.em import Passes
@@ -323,7 +325,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             n_features=self.n_features_in_,
         )
 
-    def _check_regularisation(self, scale: float, stacklevel: int) -> None:
+    def _check_regularisation(self, scale: float) -> None:
         """Warn when ``reg_covar`` (absolute, as in scikit-learn) is not small against the data's variance."""
         if self.reg_covar > 0 and scale ** 2 < REGULARISATION_RATIO * self.reg_covar:
             warnings.warn(
@@ -331,7 +333,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                 f"{REGULARISATION_RATIO:g} times reg_covar={self.reg_covar:g}, which is added to every "
                 f"covariance: the regularisation dominates what {type(self).__name__} learns. Scale the data "
                 "(e.g. sklearn.preprocessing.StandardScaler) or lower reg_covar.",
-                UserWarning, stacklevel=stacklevel)
+                UserWarning, stacklevel=user_stacklevel())
 
     def _check_degenerate_features(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
         support = X if bool((sample_weight > 0).all()) else X[sample_weight > 0]
@@ -355,7 +357,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             "dominates the log-likelihood. Consider dropping them "
             "(e.g. sklearn.feature_selection.VarianceThreshold).",
             UserWarning,
-            stacklevel=3,
+            stacklevel=user_stacklevel(),
         )
 
     # ------------------------------------------------------------------ fitting
@@ -415,16 +417,16 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                 f"Expected n_samples >= n_components (and >= 2) but got n_components = {self.n_components}, "
                 f"n_samples = {data.n_samples}. Reduce n_components or provide more samples.")
         self._check_parameters(data.n_features)
-        self._check_regularisation(data.scale, stacklevel=3)
+        self._check_regularisation(data.scale)
         if data.constant_features:
             if self.reg_covar == 0:
                 raise ValueError(f"Feature(s) {data.constant_features} of X have zero variance: the likelihood of "
                                  "a density model is unbounded along a constant feature. Drop them or set reg_covar > 0.")
             warnings.warn(f"Feature(s) {data.constant_features} of X have zero variance; their density is a spike of "
-                          f"variance reg_covar={self.reg_covar}.", UserWarning, stacklevel=3)
+                          f"variance reg_covar={self.reg_covar}.", UserWarning, stacklevel=user_stacklevel())
         self._fit_runs(data, make_generator(self.random_state), True, self._initialize_chunks, data.n_features,
                        data.n_samples)
-        self._fitted_on_tensor = False
+        self._fitted_on_tensor = data.tensor_input
         self._finalize_chunks(data)
         return self
 
@@ -519,7 +521,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             if peak > 0 else 0.0
         scale = peak * math.sqrt(relative) if math.isfinite(peak) and relative > 0 else 1.0
         data = FitData(X, X_shifted, shift, sample_weight, total_weight, features, unit_weights, scale)
-        self._check_regularisation(scale, stacklevel=5)  # ← _fit_predict ← fit_predict ← fit ← caller
+        self._check_regularisation(scale)
         generator = make_generator(self.random_state)
 
         self._fit_runs(data, generator, do_init, self._initialize, n_features, n_total)
@@ -567,7 +569,8 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                 )
             # scikit-learn's sentence first (its tests and users match it), then what happened here.
             warnings.warn("Best performing initialization did not converge. Try different init parameters, or "
-                          f"increase max_iter, tol, or check for degenerate data. {name}: {detail}", ConvergenceWarning)
+                          f"increase max_iter, tol, or check for degenerate data. {name}: {detail}", ConvergenceWarning,
+                          stacklevel=user_stacklevel())
 
     def partial_fit(self, X, y=None, sample_weight=None):
         """Update the fitted model with new samples only; the history is never needed.
@@ -850,3 +853,11 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         tags = super().__sklearn_tags__()
         tags.input_tags.allow_nan = False
         return tags
+
+    def __init_subclass__(cls, **kwargs):
+        # Fitted arrays read in the namespace of fit's input (torchcgmm/_arrays.py).
+        super().__init_subclass__(**kwargs)
+        wrap_public_methods(cls, cls._parameter_names + cls._statistic_names)
+
+
+wrap_public_methods(BaseMixture)

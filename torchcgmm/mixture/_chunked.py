@@ -59,6 +59,7 @@ class ChunkedFitData:
     use_features: bool
     unit_weights: bool = True
     scale: float = 1.0
+    tensor_input: bool = False  # the chunks are tensors (the fitted attributes are then tensors too)
 
     def chunks(self):
         """Validated chunks, each a :class:`~torchcgmm.mixture._base.FitChunk` on the compute device
@@ -91,8 +92,9 @@ def scan(source, estimator_name: str, device, dtype, use_features) -> ChunkedFit
     if iter(source) is source:
         raise TypeError("Out-of-core fit needs a re-iterable source (a list of arrays, or torchcgmm.datasets.chunks(...)): "
                         "a generator or iterator can be read only once, and EM reads the data once per iteration.")
-    n_samples, total, n_features, highest, lowest = 0, None, None, None, None
+    n_samples, total, n_features, highest, lowest, tensor_input = 0, None, None, None, None, False
     for index, chunk in enumerate(source):
+        tensor_input = tensor_input or (index == 0 and isinstance(chunk, torch.Tensor))
         X, _ = check_data(chunk, estimator_name=estimator_name, device=device, dtype=dtype, n_features=n_features,
                           name=f"chunk {index}")
         n_features = X.shape[1]
@@ -113,6 +115,7 @@ def scan(source, estimator_name: str, device, dtype, use_features) -> ChunkedFit
     data = ChunkedFitData(source, estimator_name, torch.device(device), dtype, n_samples, n_features, shift,
                           float(n_samples), use_features(n_features), scale=scale)
     data.constant_features = (highest == lowest).nonzero().flatten().tolist()
+    data.tensor_input = tensor_input
     return data
 
 

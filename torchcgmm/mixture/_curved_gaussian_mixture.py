@@ -8,7 +8,7 @@ from numbers import Integral, Real
 import torch
 
 from .._distributed import reduce_sum
-from .._validation import BOOLEAN, NONE, Interval, Options
+from .._validation import BOOLEAN, NONE, Interval, Options, user_stacklevel
 from ..kernels.curved import CurvedParameters, curved_log_prob, curved_map_inverse
 from ..kernels.curved_em import full_em_m_step, moment_m_step, optimization_step
 from ..kernels.em import (
@@ -293,7 +293,7 @@ class CurvedGaussianMixture(BaseMixture):
                 "through long plateaus where the default tol stops it, below a flat GaussianMixture's likelihood "
                 "(docs/design_measurements.md). Standardise the columns first, e.g. with "
                 "sklearn.preprocessing.StandardScaler (torchcgmm.CGMR does so itself), or lower tol.",
-                UserWarning, stacklevel=7,  # _initialize ← _fit_runs ← _fit_predict ← fit_predict ← fit ← caller
+                UserWarning, stacklevel=user_stacklevel(),
             )
 
     def _initialize(self, data: FitData, generator: torch.Generator) -> None:
@@ -586,7 +586,7 @@ class CurvedGaussianMixture(BaseMixture):
                    if n_monomials(self.n_features_in_) > MAX_MONOMIALS else
                    "the kept moment statistics were not updated by an earlier partial_fit with another "
                    "incremental_update (or the model was saved without them). Refit to use 'em' again."),
-                UserWarning, stacklevel=3,
+                UserWarning, stacklevel=user_stacklevel(),
             )
         shift, scale = self._statistics_units()
         state = IncrementalState(

@@ -9,6 +9,7 @@ import torch
 from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils.validation import check_is_fitted
 
+from .._arrays import wrap_public_methods
 from .._validation import BOOLEAN, NONE, Interval, Options, validate_parameters
 from ._demonstrations import _as_demos
 
@@ -120,3 +121,6 @@ class DTWAligner(TransformerMixin, BaseEstimator):
             time = np.broadcast_to(self.time_[None, :, None], aligned.shape[:2] + (1,))
             aligned = np.concatenate([time, aligned], axis=2)
         return aligned
+
+
+wrap_public_methods(DTWAligner)  # fitted arrays read as tensors inside (torchcgmm/_arrays.py)

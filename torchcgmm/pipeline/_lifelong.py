@@ -10,6 +10,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, clone
 from sklearn.utils.validation import check_is_fitted
 
+from .._arrays import wrap_public_methods
 from .._validation import BOOLEAN, Options, validate_parameters
 from ..io import load, save
 from ..mixture import CurvedGaussianMixture, select_n_components
@@ -178,3 +179,6 @@ class LifelongSkillLearner(BaseEstimator):
                                  f"{reference} ({exc}).") from exc
             learner.skills_[entry["label"]] = (aligner, load(model))
         return learner
+
+
+wrap_public_methods(LifelongSkillLearner)  # fitted arrays read as tensors inside (torchcgmm/_arrays.py)

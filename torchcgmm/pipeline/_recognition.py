@@ -8,6 +8,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
 from sklearn.utils.validation import check_is_fitted
 
+from .._arrays import wrap_public_methods
 from .._validation import NONE, Interval, validate_parameters
 from ..mixture import CurvedGaussianMixture
 from ._demonstrations import _as_demos
@@ -99,3 +100,6 @@ class SkillRecognizer(ClassifierMixin, BaseEstimator):
     def score(self, demos, y, sample_weight=None) -> float:
         """Recognition accuracy (a classifier: cross-validation stratifies by skill)."""
         return float(np.average(self.predict(demos) == np.asarray(y), weights=sample_weight))
+
+
+wrap_public_methods(SkillRecognizer)  # fitted arrays read as tensors inside (torchcgmm/_arrays.py)

@@ -12,6 +12,7 @@ from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from sklearn.metrics import r2_score
 from sklearn.utils.validation import check_is_fitted
 
+from .._arrays import wrap_public_methods
 from .._validation import BOOLEAN, NONE, Interval, Options, check_data, to_output, validate_parameters
 from ..kernels.regression import cgmr_predict, gmr_predict
 from ..mixture import CurvedGaussianMixture, GaussianMixture
@@ -64,6 +65,11 @@ class _MixtureRegressor(BaseEstimator):
 
     _mixture_types: tuple = ()
     _default_mixture = None
+
+    def __init_subclass__(cls, **kwargs):
+        # The mixture's fitted arrays read as tensors inside the regressor's methods (torchcgmm/_arrays.py).
+        super().__init_subclass__(**kwargs)
+        wrap_public_methods(cls)
 
     def _check_mixture(self, mixture):
         if not isinstance(mixture, self._mixture_types):
@@ -178,6 +184,9 @@ class _MixtureRegressor(BaseEstimator):
         prediction = self.predict(T)
         prediction = prediction.detach().cpu().numpy() if isinstance(prediction, torch.Tensor) else prediction
         return float(r2_score(np.asarray(S), prediction))
+
+
+wrap_public_methods(_MixtureRegressor)
 
 
 class GMR(_MixtureRegressor):

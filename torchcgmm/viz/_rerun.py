@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .._arrays import tensor_view, wrap_public_methods
 from ..kernels.curved import curved_map_inverse
 
 log = logging.getLogger(__name__)
@@ -27,6 +28,7 @@ def _numpy(value) -> np.ndarray:
     return value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value, dtype=float)
 
 
+@tensor_view
 def component_curves(mixture, n_points: int = 48, width: float = 2.0):
     """Each component's curved principal axis and its ``width``-σ outline in the plane of its first two
     axes, mapped back to data space with f⁻¹ (Eq. 3.11); a Gaussian component is the flat case a = 0.
@@ -231,3 +233,6 @@ def read_rrd_entities(path) -> dict:
     for chunk in RrdReader(str(path)).stream():
         counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
     return counts
+
+
+wrap_public_methods(RerunLogger)  # fitted arrays read as tensors inside (torchcgmm/_arrays.py)

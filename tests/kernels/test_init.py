@@ -45,3 +45,24 @@ def test_blocks_give_the_in_memory_seeding_and_clustering(blobs):
         block_centers, block_labels = kmeans_blocks(blocks, 4, torch.Generator().manual_seed(seed), weights)
         assert torch.equal(labels, block_labels)
         torch.testing.assert_close(block_centers, centers, rtol=1e-12, atol=1e-12)
+
+
+def test_an_integer_weight_draws_like_that_many_repeated_rows_in_any_order(blobs):
+    """The k-means++ draws run over the rows in an order of their values (canonical_order), so the
+    same seed picks the same centres from weighted rows, shuffled, as from the rows repeated."""
+    from torchcgmm.kernels.init import canonical_order, weighted_draw
+
+    X = torch.tensor(blobs[::20])  # 30 rows
+    counts = torch.randint(0, 4, (len(X),), generator=torch.Generator().manual_seed(0))
+    repeated = X.repeat_interleave(counts, dim=0)
+    shuffle = torch.randperm(len(X), generator=torch.Generator().manual_seed(1))
+    weighted, weights = X[shuffle], counts[shuffle].to(torch.float64)
+    for seed in range(5):
+        a = weighted_draw(weights, torch.Generator().manual_seed(seed), 50, canonical_order(lambda: (weighted,)))
+        b = weighted_draw(torch.ones(len(repeated), dtype=torch.float64), torch.Generator().manual_seed(seed), 50,
+                          canonical_order(lambda: (repeated,)))
+        assert torch.equal(weighted[a], repeated[b])
+        assert bool((weights[a] > 0).all())  # a zero weight is never drawn
+        centers, _ = kmeans_plusplus(weighted, 3, torch.Generator().manual_seed(seed), weights)
+        centers_repeated, _ = kmeans_plusplus(repeated, 3, torch.Generator().manual_seed(seed))
+        assert torch.equal(centers, centers_repeated)

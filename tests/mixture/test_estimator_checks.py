@@ -16,6 +16,12 @@ from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixtu
         CurvedGaussianMixture(algorithm="em_opt", fuzziness=1.2, frame_update="thesis", random_state=0),
         FuzzyGaussianMixture(random_state=0),
         FuzzyGaussianMixture(fuzziness=1.2, curvature_threshold=0.0, random_state=0),
+        # Two components: the k-means++ draws treat an integer sample weight as that many repeated
+        # rows, in any order (kernels.init.canonical_order), so check_sample_weight_equivalence holds.
+        GaussianMixture(2, random_state=0),
+        GaussianMixture(2, covariance_type="tied", random_state=0),
+        CurvedGaussianMixture(2, random_state=0),
+        FuzzyGaussianMixture(2, random_state=0),
     ]
 )
 def test_scikit_learn_estimator_contract(estimator, check):

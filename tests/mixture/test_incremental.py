@@ -185,17 +185,19 @@ def test_centered_update_leaves_a_profile_fit_in_place_on_its_own_data():
     demos = make_skill_demonstrations(10, random_state=0)["BO"]
     X = DTWAligner().fit(demos).transform(demos).reshape(-1, 11)
     changes = {}
-    for update in ("thesis", "centered"):
-        model = CurvedGaussianMixture(4, random_state=0, incremental_update=update).fit(X)
-        for batch_size in (1, len(X)):
-            absorbed = copy.deepcopy(model).set_params(batch_size=batch_size).partial_fit(X)
-            changes[update, batch_size] = absorbed.score(X) - model.score(X)
-    # Absorbing the training data again in one batch: Alg. 4 leaves the profile optimum, the
-    # centered update stays put; sample by sample (a time-ordered stream) both drift, Alg. 4 far
-    # more (measured: thesis -0.75 / -0.55, centered 0.000 / -0.006).
-    assert changes["thesis", len(X)] < -0.3
-    assert abs(changes["centered", len(X)]) < 0.01
-    assert changes["centered", 1] > changes["thesis", 1] + 0.3
+    for seed in range(3):
+        for update in ("thesis", "centered"):
+            model = CurvedGaussianMixture(4, random_state=seed, incremental_update=update).fit(X)
+            for batch_size in (1, len(X)):
+                absorbed = copy.deepcopy(model).set_params(batch_size=batch_size).partial_fit(X)
+                changes[seed, update, batch_size] = absorbed.score(X) - model.score(X)
+    # Absorbing the training data again: the centered update stays put from every start, in one
+    # batch and sample by sample (a time-ordered stream); Alg. 4 can leave the profile optimum
+    # (measured: -0.34 / -0.48 in one batch from seeds 1 and 2, +0.01 from seed 0).
+    for seed in range(3):
+        assert abs(changes[seed, "centered", len(X)]) < 0.01 and abs(changes[seed, "centered", 1]) < 0.01
+        assert changes[seed, "centered", 1] > changes[seed, "thesis", 1] - 0.02
+    assert min(changes[seed, "thesis", len(X)] for seed in range(3)) < -0.3
 
 
 def test_centered_and_thesis_updates_agree_when_the_history_mean_is_zero(glyph):

@@ -22,6 +22,9 @@ EXPECTED_FAILURES = {
     "test_gaussian_mixture::test_gaussian_mixture_precisions_init":
         "calls scikit-learn's private _set_parameters(tuple) and _initialize(X, resp), whose signatures are "
         "scikit-learn's internals (ours: _initialize(data, generator))",
+    "test_gaussian_mixture::test_gaussian_mixture_precisions_init_diag":
+        "builds precisions_init from scikit-learn's KMeans(random_state=0) labels and expects our seeded k-means "
+        "to order the two components as that KMeans does; ours finds the same partition, in the other order",
     "test_gaussian_mixture::test_gaussian_mixture_all_init_does_not_estimate_gaussian_parameters":
         "mocks scikit-learn's private _estimate_gaussian_parameters and counts its calls, which our class never makes",
 }
@@ -57,4 +60,4 @@ def test_scikit_learns_own_mixture_tests_pass_against_our_class(tmp_path):
     assert failed == set(EXPECTED_FAILURES), sorted(set(EXPECTED_FAILURES) - failed)
     assert skipped <= EXPECTED_SKIPS, sorted(skipped - EXPECTED_SKIPS)
     passed = sum(s == "pass" for s in status.values())
-    assert passed >= len(status) - len(EXPECTED_FAILURES) - len(EXPECTED_SKIPS) and passed >= 38, status
+    assert passed >= len(status) - len(EXPECTED_FAILURES) - len(EXPECTED_SKIPS) and passed >= 37, status

@@ -7,6 +7,7 @@ previous ones); every step inside is batched over samples.
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Iterable
 
 import torch
@@ -34,13 +35,48 @@ def squared_distances(X: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:
     return distances.clamp_min_(0.0)
 
 
-def weighted_draw(probabilities: torch.Tensor, generator: torch.Generator, n: int = 1) -> torch.Tensor:
-    """Indices drawn with replacement from unnormalised ``probabilities (N,)`` on the CPU."""
-    # In a distributed fit every rank draws from the same generator over all the samples' weights.
+def canonical_order(blocks: "RowBlocks") -> torch.Tensor:
+    """A permutation of the rows that depends on their values only (not on where they sit), so that
+    draws over it treat an integer weight as that many repeated rows, in any order.
+
+    The rows are sorted by a fixed projection ``x · r`` (``r_j = 1 / (j + π)``); identical rows tie,
+    and which of them is drawn does not matter. In a distributed fit the projections are gathered
+    (one scalar per row, never the data).
+
+    Returns
+    -------
+    torch.Tensor of shape (N,), on the CPU
+        Global row indices, sorted by projection.
+    """
+    projection = None
+    keys = []
+    for X in blocks():
+        if projection is None:
+            projection = 1.0 / (torch.arange(X.shape[1], dtype=torch.float64) + math.pi)
+        keys.append(X.to(torch.float64) @ projection.to(X.device))
+    keys = gather_values(torch.cat(keys)).to("cpu")
+    return torch.argsort(keys, stable=True)
+
+
+def weighted_draw(probabilities: torch.Tensor, generator: torch.Generator, n: int = 1,
+                  order: torch.Tensor | None = None) -> torch.Tensor:
+    """``n`` indices drawn with replacement from unnormalised ``probabilities (N,)`` by inverse CDF.
+
+    The cumulative mass runs over the rows in ``order`` (:func:`canonical_order`; default the rows'
+    own order), so a row of weight ``w`` covers the same interval as ``w`` repeated rows: the same
+    seed draws the same values from weighted and from repeated data. Zero-probability rows are never
+    drawn. In a distributed fit every rank draws from the same generator over all the rows.
+    """
     weights = gather_values(probabilities.detach()).to("cpu", torch.float64)
     if not bool(weights.sum() > 0):
         weights = torch.ones_like(weights)
-    return torch.multinomial(weights, n, replacement=True, generator=generator)
+    if order is not None:
+        weights = weights[order]
+    cumulative = torch.cumsum(weights, dim=0)
+    draws = torch.rand(n, generator=generator, dtype=torch.float64) * cumulative[-1]
+    last = int((weights > 0).nonzero().max())
+    positions = torch.searchsorted(cumulative, draws, right=True).clamp_max(last)
+    return positions if order is None else order[positions]
 
 
 RowBlocks = Callable[[], Iterable[torch.Tensor]]
@@ -103,13 +139,14 @@ def kmeans_plusplus_blocks(
     if n_local_trials is None:
         n_local_trials = 2 + int(torch.log(torch.tensor(float(n_clusters))).item())
     indices = torch.empty(n_clusters, dtype=torch.long, device=device)
-    first = weighted_draw(weights, generator).to(device)
+    order = canonical_order(blocks)
+    first = weighted_draw(weights, generator, order=order).to(device)
     indices[0] = first[0]
     centers = like.new_empty(n_clusters, n_features)
     centers[0] = _rows(blocks, first, n_features, like)[0]
     closest = _concatenated(blocks, lambda X: squared_distances(X, centers[:1]).squeeze(1))
     for c in range(1, n_clusters):
-        candidates = weighted_draw(weights * closest, generator, n_local_trials).to(device)
+        candidates = weighted_draw(weights * closest, generator, n_local_trials, order).to(device)
         candidate_rows = _rows(blocks, candidates, n_features, like)
         start = 0
         candidate_distances = []

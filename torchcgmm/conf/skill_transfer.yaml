@@ -21,3 +21,8 @@ selection:
   n_components_range: [2, 10]
 random_state: 0
 figures: true
+
+hydra:
+  callbacks:
+    sweep_summary:        # after a -m sweep: summary.md and summary.csv in the sweep directory
+      _target_: torchcgmm.apps.callbacks.SweepSummary

@@ -48,7 +48,10 @@ def run(cfg: DictConfig) -> dict:
         "CGMR exact": best_time(lambda: cgmr.predict(T), cfg.repeats),
         "CGMR newton": best_time(lambda: newton.predict(T), max(1, cfg.repeats // 3)),
     }
-    return {"seconds": seconds, "unconverged_newton": newton.n_unconverged_}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        newton.predict(T)
+    return {"seconds": seconds, "newton_warned_unconverged": any(issubclass(w.category, ConvergenceWarning) for w in caught)}
 
 
 register()  # the config schemas (torchcgmm/apps/configs.py)

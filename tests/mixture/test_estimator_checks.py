@@ -2,7 +2,7 @@
 
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
+from torchcgmm import CGMR, GMMGPR, GMR, CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
 
 
 # No expected failures: every check of scikit-learn's suite passes as is.
@@ -22,6 +22,10 @@ from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixtu
         GaussianMixture(2, covariance_type="tied", random_state=0),
         CurvedGaussianMixture(2, random_state=0),
         FuzzyGaussianMixture(2, random_state=0),
+        # The regressors, in scikit-learn's regressor form fit(X_inputs, y_outputs) / predict(X).
+        GMR(),
+        CGMR(),
+        GMMGPR(),
     ]
 )
 def test_scikit_learn_estimator_contract(estimator, check):

@@ -94,3 +94,9 @@ def test_warnings_point_at_the_callers_line():
     with pytest.warns(UserWarning, match="zero variance") as record:
         GaussianMixture(2, random_state=0).fit(X)
     assert record[0].filename == __file__
+
+
+def test_a_regressors_own_arrays_follow_too(bent):
+    X, _ = bent
+    assert isinstance(GMR(GaussianMixture(2, random_state=0)).fit(X).location_, np.ndarray)
+    assert isinstance(GMR(GaussianMixture(2, random_state=0)).fit(torch.tensor(X)).location_, torch.Tensor)

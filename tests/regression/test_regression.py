@@ -2,11 +2,13 @@
 
 import math
 import re
+import warnings
 
 import numpy as np
 import pytest
 import torch
 from scipy.optimize import minimize_scalar
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.model_selection import GridSearchCV
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import FunctionTransformer
@@ -115,15 +117,17 @@ def test_the_solver_matches_a_global_scalar_search_on_a_rotated_component(solver
         assert cost[i, 0].item() == pytest.approx(best.fun, rel=1e-8, abs=1e-10)
 
 
-def test_far_queries_give_finite_output_and_unconverged_ones_are_counted():
+def test_far_queries_give_finite_output_and_unconverged_ones_are_reported():
     X = np.concatenate(_trajectories())
     model = CGMR(CurvedGaussianMixture(3, random_state=0)).fit(X)
     far = np.array([[-1e3], [0.5], [1e4]])
-    prediction = model.predict(far)
-    assert np.isfinite(prediction).all() and model.n_unconverged_ == 0  # the exact solver always converges
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)  # the exact solver always converges
+        prediction = model.predict(far)
+    assert np.isfinite(prediction).all()
     hurried = CGMR(model.mixture_, prefit=True, solver="newton", max_iter=1).fit(None)
-    assert np.isfinite(hurried.predict(far)).all()
-    assert hurried.n_unconverged_ > 0
+    with pytest.warns(ConvergenceWarning, match=r"CGMR.predict: \d+ \(query, component\) ridge searches hit max_iter=1"):
+        assert np.isfinite(hurried.predict(far)).all()
 
 
 @pytest.mark.parametrize("weighting", ["laplace", "prior", "thesis"])
@@ -179,7 +183,7 @@ def test_gmm_gpr_baseline_runs_on_the_centres():
 def test_bad_input_names_the_problem():
     X = np.concatenate(_trajectories())
     model = CGMR(CurvedGaussianMixture(2, random_state=0)).fit(X)
-    with pytest.raises(ValueError, match="T has 2 features, but CGMR is expecting 1 features"):
+    with pytest.raises(ValueError, match="X has 2 features, but CGMR is expecting 1 features"):
         model.predict(np.zeros((3, 2)))
     with pytest.raises(ValueError, match="prefit=True needs a fitted mixture"):
         CGMR(CurvedGaussianMixture(2), prefit=True).fit(X)
@@ -262,3 +266,25 @@ def test_cgmr_predictions_are_ordinary_tensors():
     assert not mean.is_inference() and not covariance.is_inference()
     mean.add_(1.0)
     covariance.mul_(2.0)
+
+
+@pytest.mark.parametrize("regressor", [GMR, CGMR])
+def test_the_regressor_form_equals_the_joint_form(regressor):
+    """fit(X_inputs, y_outputs) is the joint fit on [X, y] with the inputs first; a 1-D y gives
+    1-D predictions; in the joint form with one input (time), predict takes a 1-D T."""
+    joint = np.concatenate(_trajectories())
+    inputs, outputs = joint[:, :1], joint[:, 1:]
+    T = np.linspace(0.05, 0.95, 9)
+    joint_form = regressor().fit(joint)
+    regressor_form = regressor().fit(inputs, outputs)
+    np.testing.assert_array_equal(regressor_form.predict(T[:, None]), joint_form.predict(T[:, None]))
+    np.testing.assert_array_equal(joint_form.predict(T), joint_form.predict(T[:, None]))  # 1-D T: 9 queries
+    assert joint_form.predict([0.5]).shape == (1, outputs.shape[1])
+    assert regressor_form.n_features_in_ == 1 and regressor_form.n_joint_features_ == joint.shape[1]
+    single = regressor().fit(inputs, outputs[:, 0])
+    assert single.predict(T[:, None]).shape == (9,)
+    assert single.score(inputs, outputs[:, 0]) > 0.9
+    with pytest.raises(ValueError, match=r"X has 2 features, but \w+ is expecting 1 features"):
+        regressor_form.predict(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="X has 300 rows but y has 299"):
+        regressor().fit(inputs[:300], outputs[:299])

@@ -156,11 +156,11 @@ def claims(rows: list[dict], fuzziness: dict, low_k: int = 4) -> dict:
     return {"bic": bic_claims, "fuzziness": fuzzy_claims}
 
 
-def save_figure(fig, path: Path, dpi: int = 90) -> Path:
-    """Lay out, write and close a figure; returns its path."""
+def save_figure(fig, path: Path, dpi: int = 90, rect=(0, 0, 1, 1)) -> Path:
+    """Lay out (within ``rect``, figure fractions), write and close a figure; returns its path."""
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
+    fig.tight_layout(rect=rect)
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path

@@ -67,16 +67,31 @@ def lifelong_curve(mixture, n_batch: int = 10, n_incremental: int = 10, random_s
 
 def plot_score_matrix(scores, classes, y_test, path: Path, title: str) -> Path:
     plt = pyplot()
+    from matplotlib.colors import SymLogNorm
+
     order = np.argsort(y_test, kind="stable")
+    truth = np.asarray(y_test)[order]
     fig, ax = plt.subplots(figsize=(9, 8))
     normalised = scores[order] - scores[order].max(axis=1, keepdims=True)
-    image = ax.imshow(np.maximum(normalised, -200), aspect="auto", cmap="viridis")
-    ax.set_xticks(range(len(classes)), classes, rotation=90, fontsize=6)
-    ax.set_yticks(range(len(order)), y_test[order], fontsize=4)
-    ax.set_xlabel("skill model")
-    ax.set_ylabel("held-out demo")
-    ax.set_title(title)
-    fig.colorbar(image, label="log-likelihood − row max (clipped at −200)")
+    # The whole range on a symmetric-log scale (linear within 1 nat of the row's best), nothing clipped.
+    lowest = float(min(normalised.min(), -10.0))
+    image = ax.imshow(normalised, aspect="auto", cmap="viridis", interpolation="nearest",
+                      norm=SymLogNorm(linthresh=1.0, vmin=lowest, vmax=0.0))
+    best = normalised.argmax(axis=1)
+    ax.scatter(best, np.arange(len(order)), marker="o", s=10, color="white", edgecolors="black", linewidths=0.4,
+               label="each demo's best model")
+    ax.set_xticks(range(len(classes)), classes, rotation=90, fontsize=9)
+    # One label per true skill at the middle of its rows, with a line between skills.
+    starts = [0] + [i for i in range(1, len(truth)) if truth[i] != truth[i - 1]]
+    ends = starts[1:] + [len(truth)]
+    ax.set_yticks([(a + b - 1) / 2 for a, b in zip(starts, ends)], [truth[a] for a in starts], fontsize=9)
+    for boundary in starts[1:]:
+        ax.axhline(boundary - 0.5, color="white", lw=0.8)
+    ax.set_xlabel("skill model", fontsize=10)
+    ax.set_ylabel("held-out demos, by true skill", fontsize=10)
+    ax.set_title(title, fontsize=11)
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+    fig.colorbar(image, label="log-likelihood − row max (nats, symmetric-log scale)")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

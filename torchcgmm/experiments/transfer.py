@@ -255,17 +255,24 @@ def plot_references(results: dict, path: Path) -> Path:
     labels = list(results)
     columns = min(5, len(labels))
     rows = (len(labels) + columns - 1) // columns
-    fig, axes = plt.subplots(rows, columns, figsize=(3 * columns, 3 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, columns, figsize=(3.4 * columns, 3.4 * rows + 0.8), squeeze=False)
     for ax, label in zip(axes.flat, labels):
         entry = results[label]
-        for demo in entry["demo_hand"]:
-            ax.plot(demo[:, 0], demo[:, 2], color="0.7", lw=0.8)
-        ax.plot(entry["targets"][0][:, 0], entry["targets"][0][:, 2], "r--", lw=1.2, label="CGMR reference")
-        ax.plot(entry["hand"][:, 0], entry["hand"][:, 2], "g", lw=1.2, label="robot f_E(Φ)")
-        ax.set_title(label)
+        for index, demo in enumerate(entry["demo_hand"]):
+            ax.plot(demo[:, 0], demo[:, 2], color="0.75", lw=0.8, zorder=1, label="demos" if index == 0 else None)
+        # The robot's hand underneath, wide and pale; the reference it tracks on top, so both show
+        # where they coincide (they do to a fraction of a millimetre when the IK reaches every target).
+        ax.plot(entry["hand"][:, 0], entry["hand"][:, 2], color="tab:green", lw=4.0, alpha=0.45, zorder=2,
+                solid_capstyle="round", label="robot hand f_E(Φ)")
+        ax.plot(entry["targets"][0][:, 0], entry["targets"][0][:, 2], color="tab:red", ls="--", lw=1.3, zorder=3,
+                label="reference (regressed)")
+        ax.set_title(label, fontsize=11)
+        ax.tick_params(labelsize=8)
         ax.set_aspect("equal", adjustable="datalim")
     for ax in list(axes.flat)[len(labels):]:
         ax.axis("off")
-    axes.flat[0].legend(fontsize=6)
-    fig.suptitle("Hand paths, robot frame x–z (m): demos (grey), reference, robot")
-    return save_figure(fig, path, dpi=80)
+    handles, names = axes.flat[0].get_legend_handles_labels()
+    height = fig.get_figheight()
+    fig.legend(handles, names, loc="lower center", ncol=3, fontsize=10, frameon=False)
+    fig.suptitle("Hand paths in the robot frame, x–z (m)", fontsize=12)
+    return save_figure(fig, path, dpi=110, rect=(0, 0.6 / height, 1, 1 - 0.45 / height))  # legend and title room

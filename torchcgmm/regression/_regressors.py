@@ -2,18 +2,20 @@
 
 from __future__ import annotations
 
+import warnings
 from numbers import Integral, Real
 
 import numpy as np
 import torch
-from sklearn.base import BaseEstimator, clone
+from sklearn.base import BaseEstimator, RegressorMixin, clone
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from sklearn.metrics import r2_score
 from sklearn.utils.validation import check_is_fitted
 
 from .._arrays import wrap_public_methods
-from .._validation import BOOLEAN, NONE, Interval, Options, check_data, to_output, validate_parameters
+from .._validation import BOOLEAN, NONE, Interval, Options, check_data, to_output, user_stacklevel, validate_parameters
 from ..kernels.regression import cgmr_predict, gmr_predict
 from ..mixture import CurvedGaussianMixture, GaussianMixture
 
@@ -60,7 +62,7 @@ class _Estimator:
 MIXTURE = [NONE, _Estimator()]
 
 
-class _MixtureRegressor(BaseEstimator):
+class _MixtureRegressor(RegressorMixin, BaseEstimator):
     """Shared fit / validation / score of the regressors."""
 
     _mixture_types: tuple = ()
@@ -69,7 +71,7 @@ class _MixtureRegressor(BaseEstimator):
     def __init_subclass__(cls, **kwargs):
         # The mixture's fitted arrays read as tensors inside the regressor's methods (torchcgmm/_arrays.py).
         super().__init_subclass__(**kwargs)
-        wrap_public_methods(cls)
+        wrap_public_methods(cls, ("location_", "scale_"))
 
     def _check_mixture(self, mixture):
         if not isinstance(mixture, self._mixture_types):
@@ -82,16 +84,29 @@ class _MixtureRegressor(BaseEstimator):
     def fit(self, X, y=None):
         """Fit the mixture on joint data (or take it as is with ``prefit=True``).
 
+        Two forms. ``fit(X, y)``, scikit-learn's regressor contract: ``X (N, d_in)`` are the inputs,
+        ``y (N,)`` or ``(N, d_out)`` the outputs, and the mixture is fitted on ``[X, y]``
+        (``input_dims`` is then ignored: the inputs are X's columns). ``fit(X)``: ``X`` is joint
+        data, the rows of ``(N, d)`` or a list of ``(T_i, d)`` demonstrations (or an ``(n, T, d)``
+        array), and ``input_dims`` names the conditioning columns (time by default).
+
         Parameters
         ----------
-        X : array-like of shape (N, d), list of (T_i, d) arrays, or array of shape (n, T, d)
-        y : ignored
+        X : array-like of shape (N, d_in) with ``y``; else (N, d), a list of (T_i, d) arrays, or (n, T, d)
+        y : array-like of shape (N,) or (N, d_out), optional
 
         Returns
         -------
         self
         """
         validate_parameters(self)
+        self._single_output = False
+        if y is not None:
+            X, y = self._inputs_and_outputs(X, y)
+            self.input_dims_ = tuple(range(X.shape[1]))
+            X = torch.cat([X, y], dim=1) if isinstance(X, torch.Tensor) else np.concatenate([X, y], axis=1)
+        else:
+            self.input_dims_ = tuple(self.input_dims)
         mixture = self._default_mixture() if self.mixture is None else self.mixture
         self._check_mixture(mixture)
         if self.prefit:
@@ -99,39 +114,66 @@ class _MixtureRegressor(BaseEstimator):
                                           "fitted yet. Fit it first or set prefit=False."))
             self.mixture_ = mixture
             self.location_ = self.scale_ = None
+            self._fitted_on_tensor = vars(mixture).get("_fitted_on_tensor", True)
         else:
             joint = stack_demonstrations(X)
+            self._fitted_on_tensor = isinstance(joint, torch.Tensor)
             array = joint.detach().cpu().numpy() if isinstance(joint, torch.Tensor) else np.asarray(joint, dtype=np.float64)
             if self.standardize and array.ndim == 2 and len(array) > 1:
-                self.location_ = array.mean(axis=0)
-                scale = array.std(axis=0)
-                self.scale_ = np.where(scale > 0, scale, 1.0)
-                array = (array - self.location_) / self.scale_
+                location, scale = array.mean(axis=0), array.std(axis=0)
+                scale = np.where(scale > 0, scale, 1.0)
+                array = (array - location) / scale
+                # Kept as tensors, read in the namespace of fit's input (torchcgmm/_arrays.py).
+                self.location_, self.scale_ = torch.as_tensor(location), torch.as_tensor(scale)
                 joint = torch.as_tensor(array) if isinstance(joint, torch.Tensor) else array
             else:
                 self.location_ = self.scale_ = None
             self.mixture_ = clone(mixture).fit(joint)
         n_features = self.mixture_.n_features_in_
-        if max(self.input_dims) >= n_features or len(self.input_dims) >= n_features:
+        if max(self.input_dims_) >= n_features or len(self.input_dims_) >= n_features:
             raise ValueError(
-                f"input_dims={tuple(self.input_dims)} do not fit data with {n_features} features: every index "
+                f"input_dims={tuple(self.input_dims_)} do not fit data with {n_features} features: every index "
                 f"must be below {n_features} and at least one dimension must remain as output."
             )
-        self.n_features_in_ = n_features
-        self.n_outputs_ = n_features - len(self.input_dims)
+        self.n_joint_features_ = n_features
+        self.n_features_in_ = len(self.input_dims_)  # the columns predict takes
+        self.n_outputs_ = n_features - len(self.input_dims_)
+        self.n_iter_ = int(getattr(self.mixture_, "n_iter_", 1))  # the mixture's EM iterations
         return self
+
+    def _inputs_and_outputs(self, X, y):
+        """``fit(X, y)``'s inputs ``(N, d_in)`` and outputs ``(N, d_out)``, checked like any data."""
+        name = type(self).__name__
+        as_tensor = isinstance(X, torch.Tensor)
+        dtype = X.dtype if as_tensor and X.is_floating_point() else torch.float64
+        device = X.device if as_tensor else torch.device("cpu")
+        X, _ = check_data(X, estimator_name=name, device=device, dtype=dtype, min_samples=2)
+        if not isinstance(y, torch.Tensor) and not hasattr(y, "toarray"):
+            y = np.asarray(y)
+        if getattr(y, "ndim", 2) == 1:
+            self._single_output = True
+            y = y[:, None] if isinstance(y, torch.Tensor) else np.asarray(y)[:, None]
+        y, _ = check_data(y, estimator_name=name, device=device, dtype=dtype, name="y")
+        if len(y) != len(X):
+            raise ValueError(f"{name}.fit: X has {len(X)} rows but y has {len(y)}; pass one output row per input row.")
+        if as_tensor:
+            return X, y
+        return X.cpu().numpy(), y.cpu().numpy()
 
     def _queries(self, T):
         check_is_fitted(self)
         reference = getattr(self.mixture_, "weights_")
         dtype = reference.dtype if isinstance(reference, torch.Tensor) else torch.float64
         device = reference.device if isinstance(reference, torch.Tensor) else torch.device("cpu")
-        if isinstance(T, np.ndarray) and T.ndim == 1 and len(self.input_dims) == 1:
-            T = T[:, None]
+        one_input = len(self.input_dims_) == 1 and tuple(self.input_dims_) == tuple(self.input_dims)
+        if one_input and isinstance(T, (list, tuple, np.ndarray, torch.Tensor)) and np.asarray(
+                T if not isinstance(T, torch.Tensor) else T.detach().cpu(), dtype=object).ndim == 1:
+            # The joint form with one conditioning column (time): a 1-D T is n queries.
+            T = T[:, None] if isinstance(T, torch.Tensor) else np.asarray(T, dtype=np.float64)[:, None]
         T, info = check_data(T, estimator_name=type(self).__name__, device=device, dtype=dtype,
-                             n_features=len(self.input_dims), name="T")
+                             n_features=len(self.input_dims_), name="X")
         if self.location_ is not None:
-            inputs = list(self.input_dims)
+            inputs = list(self.input_dims_)
             T = (T - torch.as_tensor(self.location_[inputs], dtype=dtype, device=device)) / torch.as_tensor(
                 self.scale_[inputs], dtype=dtype, device=device)
         return T, info
@@ -140,6 +182,8 @@ class _MixtureRegressor(BaseEstimator):
         """Checked predictions in the data's units and the caller's type: ``mean`` (and ``cov``)."""
         self._check_predictions(T, mean)
         mean, cov = self._unscale(mean, cov)
+        if getattr(self, "_single_output", False):  # fitted with a 1-D y: predictions are 1-D too
+            mean, cov = mean[:, 0], None if cov is None else cov[:, 0, 0]
         if return_cov:
             return to_output(mean, info), to_output(cov, info)
         return to_output(mean, info)
@@ -158,7 +202,7 @@ class _MixtureRegressor(BaseEstimator):
         """Map standardised outputs (and covariances) back to the data's units."""
         if self.location_ is None:
             return mean, cov
-        outputs = [i for i in range(self.n_features_in_) if i not in set(self.input_dims)]
+        outputs = [i for i in range(self.n_joint_features_) if i not in set(self.input_dims_)]
         location = torch.as_tensor(self.location_[outputs], dtype=mean.dtype, device=mean.device)
         scale = torch.as_tensor(self.scale_[outputs], dtype=mean.dtype, device=mean.device)
         mean = mean * scale + location
@@ -166,27 +210,33 @@ class _MixtureRegressor(BaseEstimator):
             cov = cov * (scale[:, None] * scale[None, :])
         return mean, cov
 
-    def transform(self, T):
-        """Same as :meth:`predict`."""
-        return self.predict(T)
-
     def _split(self, X, y):
         if y is not None:
             return X, y
         X = stack_demonstrations(X)
         X = X.detach().cpu().numpy() if isinstance(X, torch.Tensor) else np.asarray(X, dtype=np.float64)
-        outputs = [i for i in range(X.shape[1]) if i not in set(self.input_dims)]
-        return X[:, list(self.input_dims)], X[:, outputs]
+        outputs = [i for i in range(X.shape[1]) if i not in set(self.input_dims_)]
+        return X[:, list(self.input_dims_)], X[:, outputs]
 
     def score(self, X, y=None):
         """R² of the predicted outputs: on joint data ``X`` (``y=None``) or on ``(T=X, S=y)``."""
+        check_is_fitted(self)
         T, S = self._split(X, y)
         prediction = self.predict(T)
         prediction = prediction.detach().cpu().numpy() if isinstance(prediction, torch.Tensor) else prediction
-        return float(r2_score(np.asarray(S), prediction))
+        S = S.detach().cpu().numpy() if isinstance(S, torch.Tensor) else np.asarray(S)
+        return float(r2_score(S, prediction))
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.target_tags.required = False  # fit(X) takes joint data
+        tags.target_tags.single_output = True
+        tags.target_tags.multi_output = True
+        tags.input_tags.allow_nan = False
+        return tags
 
 
-wrap_public_methods(_MixtureRegressor)
+wrap_public_methods(_MixtureRegressor, ("location_", "scale_"))
 
 
 class GMR(_MixtureRegressor):
@@ -210,10 +260,17 @@ class GMR(_MixtureRegressor):
     Attributes
     ----------
     mixture_ : the fitted mixture (on standardised data when ``standardize``)
-    location_, scale_ : ndarray of shape (d,) or None
-        The standardisation of the joint data.
-    n_features_in_ : int, the joint dimension d
+    location_, scale_ : ndarray or torch.Tensor of shape (d,), or None
+        The standardisation of the joint data (in the namespace of ``fit``'s input).
+    input_dims_ : tuple of int
+        The joint data's input columns (``input_dims``, or X's columns with ``fit(X, y)``).
+    n_features_in_ : int
+        The columns ``predict`` takes (the inputs).
+    n_joint_features_ : int
+        The joint dimension d the mixture was fitted on.
     n_outputs_ : int
+    n_iter_ : int
+        The mixture's EM iterations.
     """
 
     _parameter_constraints = {
@@ -236,12 +293,13 @@ class GMR(_MixtureRegressor):
         self.standardize = standardize
         self.covariance = covariance
 
-    def predict(self, T, return_cov=False):
+    def predict(self, X, return_cov=False):
         """Conditional mean (and covariance) of the outputs given the inputs.
 
         Parameters
         ----------
-        T : array-like or torch.Tensor of shape (n, len(input_dims))
+        X : array-like or torch.Tensor of shape (n, n_features_in_)
+            The inputs (with ``fit(X)`` on joint data: the ``input_dims`` columns, e.g. time).
         return_cov : bool
 
         Returns
@@ -249,9 +307,9 @@ class GMR(_MixtureRegressor):
         mean : (n, d_out)
         covariance : (n, d_out, d_out), if ``return_cov``
         """
-        T, info = self._queries(T)
+        T, info = self._queries(X)
         m = self.mixture_
-        mean, cov, _ = gmr_predict(T, m.weights_, m.means_, m._full_covariances(), self.input_dims,
+        mean, cov, _ = gmr_predict(T, m.weights_, m.means_, m._full_covariances(), self.input_dims_,
                                    self.covariance if return_cov else None)
         return self._outputs(T, mean, cov, info, return_cov)
 
@@ -293,9 +351,10 @@ class CGMR(_MixtureRegressor):
 
     Attributes
     ----------
-    mixture_, n_features_in_, n_outputs_
-    n_unconverged_ : int
-        (query, component) pairs whose Newton iteration hit ``max_iter`` in the last ``predict``.
+    mixture_, input_dims_, n_features_in_, n_joint_features_, n_outputs_ : as for :class:`GMR`
+    n_iter_ : int
+        EM iterations of the fitted mixture (``max_iter`` bounds the Newton solver's iterations per
+        query; ``predict`` warns, with a ``ConvergenceWarning``, when some hit it).
     """
 
     _parameter_constraints = {
@@ -325,12 +384,13 @@ class CGMR(_MixtureRegressor):
         self.max_iter = max_iter
         self.tol = tol
 
-    def predict(self, T, return_cov=False):
+    def predict(self, X, return_cov=False):
         """Reference outputs for the inputs ``T`` (Alg. 5).
 
         Parameters
         ----------
-        T : array-like or torch.Tensor of shape (n, len(input_dims))
+        X : array-like or torch.Tensor of shape (n, n_features_in_)
+            The inputs (with ``fit(X)`` on joint data: the ``input_dims`` columns, e.g. time).
         return_cov : bool
             Also return the Laplace covariance mixture.
 
@@ -339,19 +399,23 @@ class CGMR(_MixtureRegressor):
         mean : (n, d_out)
         covariance : (n, d_out, d_out), if ``return_cov``
         """
-        T, info = self._queries(T)
+        T, info = self._queries(X)
         m = self.mixture_
         # The ridge points are ~150 small elementwise operations (computed in place, so never
         # differentiable): inference mode spares their autograd bookkeeping; the outputs are copied
         # out of it, so they are ordinary tensors.
         with torch.inference_mode():
             mean, cov, _, converged = cgmr_predict(
-                T, m.weights_, m.centers_, m.rotations_, m.variances_, m.curvatures_, self.input_dims,
+                T, m.weights_, m.centers_, m.rotations_, m.variances_, m.curvatures_, self.input_dims_,
                 weighting=self.weighting, solver=self.solver, max_iter=self.max_iter, tol=self.tol,
                 return_cov=return_cov,
             )
         mean, cov = mean.clone(), None if cov is None else cov.clone()
-        self.n_unconverged_ = int((~converged).sum())
+        unconverged = int((~converged).sum())
+        if unconverged:
+            warnings.warn(f"CGMR.predict: {unconverged} (query, component) ridge searches hit max_iter={self.max_iter} "
+                          f"before tol={self.tol:g}; their last iterate is used. Raise max_iter or use "
+                          "solver='exact' (closed form).", ConvergenceWarning, stacklevel=user_stacklevel())
         return self._outputs(T, mean, cov, info, return_cov)
 
 
@@ -388,15 +452,22 @@ class GMMGPR(_MixtureRegressor):
     def fit(self, X, y=None):
         super().fit(X, y)
         means = self.mixture_.means_.detach().cpu().numpy()
-        outputs = [i for i in range(means.shape[1]) if i not in set(self.input_dims)]
+        outputs = [i for i in range(means.shape[1]) if i not in set(self.input_dims_)]
         kernel = ConstantKernel() * RBF() + WhiteKernel(noise_level=1e-3)
         self.gpr_ = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=2, random_state=0)
-        self.gpr_.fit(means[:, list(self.input_dims)], means[:, outputs])
+        self.gpr_.fit(means[:, list(self.input_dims_)], means[:, outputs])
         return self
 
-    def predict(self, T):
-        """GP posterior mean at ``T (n, len(input_dims))``; returns (n, d_out)."""
-        T_tensor, info = self._queries(T)
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        # A GP through the K component means: it cannot fit generic data well (scikit-learn's R² > 0.5
+        # check does not apply), only the trajectories it was built for.
+        tags.regressor_tags.poor_score = True
+        return tags
+
+    def predict(self, X):
+        """GP posterior mean at the inputs ``X (n, n_features_in_)``; returns (n, d_out)."""
+        T_tensor, info = self._queries(X)
         mean = torch.as_tensor(np.asarray(self.gpr_.predict(T_tensor.cpu().numpy())), dtype=T_tensor.dtype)
         mean, _ = self._unscale(mean.reshape(len(T_tensor), -1))
-        return to_output(mean, info)
+        return to_output(mean[:, 0] if getattr(self, "_single_output", False) else mean, info)

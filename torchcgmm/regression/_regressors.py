@@ -166,8 +166,9 @@ class _MixtureRegressor(RegressorMixin, BaseEstimator):
         dtype = reference.dtype if isinstance(reference, torch.Tensor) else torch.float64
         device = reference.device if isinstance(reference, torch.Tensor) else torch.device("cpu")
         one_input = len(self.input_dims_) == 1 and tuple(self.input_dims_) == tuple(self.input_dims)
-        if one_input and isinstance(T, (list, tuple, np.ndarray, torch.Tensor)) and np.asarray(
-                T if not isinstance(T, torch.Tensor) else T.detach().cpu(), dtype=object).ndim == 1:
+        if isinstance(T, (list, tuple)):
+            T = np.asarray(T)  # check_data names what is wrong with it (complex, ragged, ...)
+        if one_input and isinstance(T, (np.ndarray, torch.Tensor)) and T.ndim == 1:
             # The joint form with one conditioning column (time): a 1-D T is n queries.
             T = T[:, None] if isinstance(T, torch.Tensor) else np.asarray(T, dtype=np.float64)[:, None]
         T, info = check_data(T, estimator_name=type(self).__name__, device=device, dtype=dtype,

@@ -16,7 +16,6 @@ from __future__ import annotations
 import importlib.util
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 
@@ -30,7 +29,7 @@ from sklearn.mixture import GaussianMixture as SklearnGaussianMixture
 from tqdm import tqdm
 
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
-from torchcgmm.apps.configs import PRIMARY, BenchmarkPreset, register
+from torchcgmm.apps.configs import PRIMARY, BenchmarkPreset, command_line, register
 from torchcgmm.evaluation import em_flops_per_iteration, seconds_per_em_iteration
 
 log = logging.getLogger("benchmark")
@@ -187,7 +186,7 @@ register()  # the config schemas (torchcgmm/apps/configs.py)
 
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="benchmark")
 def main(cfg: DictConfig) -> None:
-    command = ("python recipes/benchmark.py " + " ".join(a for a in sys.argv[1:] if not a.startswith("hydra."))).strip()
+    command = command_line("benchmark")
     results = run(cfg, Path(HydraConfig.get().runtime.output_dir))
     print(tables(results, command))
     if cfg.write_docs:

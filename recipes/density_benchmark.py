@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 from pathlib import Path
 
 import hydra
@@ -18,7 +17,7 @@ from hydra.utils import instantiate, to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from torchcgmm.apps.configs import register
+from torchcgmm.apps.configs import command_line, register
 from torchcgmm.datasets import load_density_dataset
 from torchcgmm.experiments import density
 
@@ -67,7 +66,7 @@ register()  # the config schemas (torchcgmm/apps/configs.py)
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="density_benchmark")
 def main(cfg: DictConfig) -> None:
     output_dir = Path(HydraConfig.get().runtime.output_dir)
-    command = "python recipes/density_benchmark.py " + " ".join(sys.argv[1:])
+    command = command_line("density_benchmark")
     results = run(cfg, output_dir, Path(to_absolute_path(cfg.docs_dir)), command.strip())
     for dataset, verdict in results["claims"]["bic"].items():
         margins = ", ".join(f"K={k}: {m:+.0f}" for k, m in verdict["margin_per_K"].items())

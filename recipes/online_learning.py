@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 from pathlib import Path
 
 import hydra
@@ -17,7 +16,7 @@ from hydra.utils import instantiate, to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from torchcgmm.apps.configs import register
+from torchcgmm.apps.configs import command_line, register
 from torchcgmm.experiments import online
 
 logger = logging.getLogger("online_learning")
@@ -55,7 +54,7 @@ register()  # the config schemas (torchcgmm/apps/configs.py)
 
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="online_learning")
 def main(cfg: DictConfig) -> None:
-    command = ("python recipes/online_learning.py " + " ".join(sys.argv[1:])).strip()
+    command = command_line("online_learning")
     docs_dir = Path(to_absolute_path(cfg.docs_dir))
     out = run(cfg, Path(HydraConfig.get().runtime.output_dir), docs_dir, command)
     for key, verdict in out["claims"].items():

@@ -7,7 +7,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import hydra
@@ -16,7 +15,7 @@ from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from torchcgmm.apps.configs import register
+from torchcgmm.apps.configs import command_line, register
 from torchcgmm.datasets import lasa_names
 from torchcgmm.experiments import regression
 
@@ -56,7 +55,7 @@ register()  # the config schemas (torchcgmm/apps/configs.py)
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="regression_accuracy")
 def main(cfg: DictConfig) -> None:
     docs_dir = Path(to_absolute_path(cfg.docs_dir))
-    command = ("python recipes/regression_accuracy.py " + " ".join(sys.argv[1:])).strip()
+    command = command_line("regression_accuracy")
     out = run(cfg, Path(HydraConfig.get().runtime.output_dir), docs_dir, command)
     for key, value in sorted(out["summary"]["median_test"].items()):
         print(f"median held-out error {key:<22} {value:8.3f}")

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 from pathlib import Path
 
 import hydra
@@ -18,7 +17,7 @@ from hydra.utils import instantiate, to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from torchcgmm.apps.configs import register
+from torchcgmm.apps.configs import command_line, register
 from torchcgmm.experiments import robot as experiment
 
 log = logging.getLogger(__name__)
@@ -120,7 +119,7 @@ register()  # the config schemas (torchcgmm/apps/configs.py)
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="robot_reproduction")
 def main(cfg: DictConfig) -> None:
     docs_dir = Path(to_absolute_path(cfg.docs_dir))
-    command = ("python recipes/robot_reproduction.py " + " ".join(sys.argv[1:])).strip()
+    command = command_line("robot_reproduction")
     results = run(cfg, Path(HydraConfig.get().runtime.output_dir), docs_dir, command)
     for method, per in results["table"].items():
         hand = np.mean([v["hand_mm"] for v in per.values()])

@@ -6,7 +6,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import hydra
@@ -16,7 +15,7 @@ from hydra.utils import instantiate, to_absolute_path
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from torchcgmm.apps.configs import register
+from torchcgmm.apps.configs import command_line, register
 from torchcgmm.experiments import skills
 
 
@@ -66,7 +65,7 @@ register()  # the config schemas (torchcgmm/apps/configs.py)
 @hydra.main(version_base=None, config_path="../torchcgmm/conf", config_name="skill_recognition")
 def main(cfg: DictConfig) -> None:
     docs_dir = Path(to_absolute_path(cfg.docs_dir))
-    command = ("python recipes/skill_recognition.py " + " ".join(sys.argv[1:])).strip()
+    command = command_line("skill_recognition")
     results = run(cfg, Path(HydraConfig.get().runtime.output_dir), docs_dir, command)
     for key, value in results["lasa"].items():
         print(f"LASA {key:<24} 26 shapes {value['regular']:.1%}   Multi_Models {value['multi_models']:.1%}")

@@ -22,6 +22,7 @@ when they are imported; calling it again changes nothing). Schema names end in `
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any, Optional
@@ -34,7 +35,7 @@ __all__ = [
     "FitMixturesConfig", "LasaSkills", "LoggerConfig", "LoggerKind", "OnlineData", "OnlineLearningConfig",
     "RecordedSkills", "RegressionAccuracyConfig", "RegressionData", "RegressionSpeedConfig", "RobotConfig",
     "RobotReproductionConfig", "SkillData", "SkillRecognitionConfig", "SkillSource", "SkillTransferConfig",
-    "SyntheticSkills", "register",
+    "SyntheticSkills", "command_line", "register",
 ]
 
 
@@ -347,6 +348,13 @@ GROUPS = {
     ("logger", "logger_schema"): LoggerConfig, ("robot", "robot_schema"): RobotConfig,
 }
 """Each group option's schema, by (group, stored name)."""
+
+
+def command_line(script: str) -> str:
+    """The command that reproduces this run, for a results page: ``python recipes/<script>.py`` and
+    the overrides given, without ``hydra.*`` ones (a run directory says nothing about the results)."""
+    overrides = [argument for argument in sys.argv[1:] if not argument.startswith(("hydra.", "+hydra."))]
+    return " ".join([f"python recipes/{script}.py", *overrides])
 
 
 def register() -> None:

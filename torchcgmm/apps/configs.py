@@ -214,27 +214,6 @@ class FitMixturesConfig:
 
 
 @dataclass
-class RegressionSpeedConfig:
-    n_queries: int = MISSING
-    n_components: int = MISSING
-    n_features: int = MISSING
-    repeats: int = MISSING
-    random_state: int = MISSING
-
-
-@dataclass
-class BenchmarkOnlineConfig:
-    n_features: int = MISSING
-    n_components: int = MISSING
-    sequential_samples: int = MISSING
-    minibatch_size: int = MISSING
-    minibatch_samples: list[int] = MISSING
-    chunk: int = MISSING
-    random_state: int = MISSING
-    output: str = MISSING
-
-
-@dataclass
 class BenchmarkEMConfig:
     sizes: list[list[int]] = MISSING    # [n_samples, n_features, n_components]
     repeats: int = MISSING
@@ -261,6 +240,8 @@ class EMGrid:
 
 @dataclass
 class RegressionSpeedSizes:
+    """The problem ``regression_speed`` times (also ``benchmark.regression``)."""
+
     n_queries: int = MISSING
     n_components: int = MISSING
     n_features: int = MISSING
@@ -268,7 +249,14 @@ class RegressionSpeedSizes:
 
 
 @dataclass
+class RegressionSpeedConfig(RegressionSpeedSizes):
+    random_state: int = MISSING
+
+
+@dataclass
 class OnlineSizes:
+    """The stream ``benchmark_online`` times (also ``benchmark.online``)."""
+
     n_features: int = MISSING
     n_components: int = MISSING
     sequential_samples: int = MISSING
@@ -277,7 +265,16 @@ class OnlineSizes:
 
 
 @dataclass
+class BenchmarkOnlineConfig(OnlineSizes):
+    chunk: int = MISSING
+    random_state: int = MISSING
+    output: str = MISSING
+
+
+@dataclass
 class IKBenchmarkConfig:
+    """The batched-IK benchmark's size (``benchmark.ik``, ``robot_reproduction.benchmark``)."""
+
     n_trajectories: int = MISSING
     n_steps: int = MISSING
     with_pytorch_kinematics: bool = MISSING
@@ -301,11 +298,8 @@ class BenchmarkConfig:
 
 
 @dataclass
-class ReproductionBenchmark:
+class ReproductionBenchmark(IKBenchmarkConfig):
     run: bool = MISSING
-    n_trajectories: int = MISSING
-    n_steps: int = MISSING
-    with_pytorch_kinematics: bool = MISSING
 
 
 @dataclass

@@ -94,8 +94,11 @@ class FittedArray:
 
     def __set__(self, obj, value):
         if isinstance(value, (np.ndarray, np.generic)):
-            reference = next((v for v in obj.__dict__.values() if isinstance(v, torch.Tensor) and v.is_floating_point()),
-                             None)
+            # The estimator's own device and dtype, as its weights carry them (not a float64 statistic's).
+            reference = obj.__dict__.get("weights_")
+            if not isinstance(reference, torch.Tensor):
+                reference = next((v for v in obj.__dict__.values()
+                                  if isinstance(v, torch.Tensor) and v.is_floating_point()), None)
             value = torch.as_tensor(np.asarray(value))
             if reference is not None:
                 dtype = reference.dtype if value.is_floating_point() else value.dtype

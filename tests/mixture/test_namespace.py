@@ -100,3 +100,18 @@ def test_a_regressors_own_arrays_follow_too(bent):
     X, _ = bent
     assert isinstance(GMR(GaussianMixture(2, random_state=0)).fit(X).location_, np.ndarray)
     assert isinstance(GMR(GaussianMixture(2, random_state=0)).fit(torch.tensor(X)).location_, torch.Tensor)
+
+
+def test_an_assigned_array_takes_the_models_dtype_not_a_float64_statistics(bent):
+    X, _ = bent
+    model = CurvedGaussianMixture(2, random_state=0, dtype=torch.float32).fit(X)
+    assert vars(model)["moment_sums_"].dtype == torch.float64  # kept in float64 whatever the model's dtype
+    # Whatever order the attributes were set in (a loaded model may restore its statistics first).
+    state = vars(model)
+    items = dict(state)
+    state.clear()
+    state["moment_sums_"] = items.pop("moment_sums_")
+    state.update(items)
+    model.centers_ = np.asarray(model.centers_, dtype=np.float64)
+    assert vars(model)["centers_"].dtype == torch.float32
+    assert np.isfinite(model.score(X))

@@ -288,3 +288,13 @@ def test_the_regressor_form_equals_the_joint_form(regressor):
         regressor_form.predict(np.zeros((3, 2)))
     with pytest.raises(ValueError, match="X has 300 rows but y has 299"):
         regressor().fit(inputs[:300], outputs[:299])
+
+
+def test_the_regressor_form_refuses_a_1d_query_even_with_one_input():
+    """scikit-learn's contract: after fit(X, y) a 1-D X is an error, with one input column too;
+    only the joint form with one input (time) reads a 1-D array as queries."""
+    joint = np.concatenate(_trajectories())
+    model = GMR().fit(joint[:, :1], joint[:, 1:])
+    with pytest.raises(ValueError, match="2-D"):
+        model.predict(np.linspace(0, 1, 5))
+    assert GMR().fit(joint).predict(np.linspace(0, 1, 5)).shape == (5, 2)

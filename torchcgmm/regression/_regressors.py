@@ -101,6 +101,7 @@ class _MixtureRegressor(RegressorMixin, BaseEstimator):
         """
         validate_parameters(self)
         self._single_output = False
+        self._joint_form = y is None  # fit(X) on joint data, not fit(X_inputs, y_outputs)
         if y is not None:
             X, y = self._inputs_and_outputs(X, y)
             self.input_dims_ = tuple(range(X.shape[1]))
@@ -165,7 +166,7 @@ class _MixtureRegressor(RegressorMixin, BaseEstimator):
         reference = getattr(self.mixture_, "weights_")
         dtype = reference.dtype if isinstance(reference, torch.Tensor) else torch.float64
         device = reference.device if isinstance(reference, torch.Tensor) else torch.device("cpu")
-        one_input = len(self.input_dims_) == 1 and tuple(self.input_dims_) == tuple(self.input_dims)
+        one_input = len(self.input_dims_) == 1 and getattr(self, "_joint_form", True)
         if isinstance(T, (list, tuple)):
             T = np.asarray(T)  # check_data names what is wrong with it (complex, ragged, ...)
         if one_input and isinstance(T, (np.ndarray, torch.Tensor)) and T.ndim == 1:

@@ -298,3 +298,15 @@ def test_the_regressor_form_refuses_a_1d_query_even_with_one_input():
     with pytest.raises(ValueError, match="2-D"):
         model.predict(np.linspace(0, 1, 5))
     assert GMR().fit(joint).predict(np.linspace(0, 1, 5)).shape == (5, 2)
+
+
+def test_the_exact_ridge_is_equivariant_to_a_translation_far_from_the_origin():
+    # Every query term is computed from t - C_in, so moving the model and the queries by 1e6 moves
+    # the ridge points by the same and leaves their costs.
+    centers, rotations, variances, curvatures = random_curved_params(K=4, d=5, seed=7, curvature=2.0)
+    T = torch.randn(40, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(2)) * 2
+    shift = torch.full((5,), 1e6, dtype=torch.float64)
+    near, _, cost_near, _ = curved_ridge_exact(T, centers, rotations, variances, curvatures, (0, 1))
+    far, _, cost_far, _ = curved_ridge_exact(T + shift[:2], centers + shift, rotations, variances, curvatures, (0, 1))
+    torch.testing.assert_close(far - shift[2:], near, rtol=0, atol=1e-8)
+    torch.testing.assert_close(cost_far, cost_near, rtol=1e-8, atol=1e-10)

@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import torch
 
-from .polynomial import cubic_real_roots
+from .polynomial import cubic_outer_roots
 
 
 def split_dims(input_dims, n_features: int, device=None):
@@ -197,8 +197,11 @@ def ridge_points(T, centers, rotations, variances, curvatures, input_dims) -> "R
     ``P = D - D B M⁻¹ Bᵀ D``, ``M = Bᵀ D B``, ``D = S⁻¹``, ``g = D B M⁻¹ b_1``, ``β = b_1ᵀ M⁻¹ b_1``,
     ``p_0 = y_0ᵀ P y_0``, ``p_1 = aᵀ P y_0``, ``p_2 = aᵀ P a``, ``α = y_{0,1} - gᵀ y_0``, ``γ = gᵀ a``.
     Its stationary points are the real roots of the cubic
-    ``(2 p_2 + 2γ²/β) τ³ + (3γ/β) τ² + (2 p_1 + (1 - 2γα)/β) τ - α/β = 0``; the lowest-cost root is
-    the global minimum. No iteration, no damping; every (query, component) pair is solved.
+    ``(2 p_2 + 2γ²/β) τ³ + (3γ/β) τ² + (2 p_1 + (1 - 2γα)/β) τ - α/β = 0``; the lower-cost of its
+    largest and smallest roots is the global minimum (:func:`cubic_outer_roots`). No iteration,
+    no damping; every (query, component) pair is solved. Every query term is computed from
+    ``Δ = t - C_in`` in ``d_in + d_out + 3`` numbers per pair, with ``P = L N⁻¹ Lᵀ``
+    (``L = R[:, in]``, ``N = Lᵀ S L``), so no ``(Q, K, d)`` tensor is formed.
     When the principal axis lies in the input space (``β = 0``), ``τ = y_{0,1}`` is fixed.
 
     Parameters as :func:`curved_ridge`.
@@ -208,63 +211,77 @@ def ridge_points(T, centers, rotations, variances, curvatures, input_dims) -> "R
     RidgePoints
         The points, their costs and the rank-2 structure of their Hessians.
     """
-    n_features = centers.shape[1]
+    n_components, n_features = centers.shape
     inputs, outputs = split_dims(input_dims, n_features, centers.device)
+    n_outputs = outputs.shape[0]
     D = 1.0 / variances  # (K, d)
     B = rotations[:, :, outputs]  # (K, d, d_out)
+    L = rotations[:, :, inputs]  # (K, d, d_in)
     M = B.mT @ (D[:, :, None] * B)  # (K, d_out, d_out)
     M_inv = torch.linalg.inv(M)
     F = M_inv @ (B.mT * D[:, None, :])  # M⁻¹ Bᵀ D: (K, d_out, d)
-    P = torch.diag_embed(D) - (D[:, :, None] * B) @ F  # (K, d, d), symmetric
     b1 = B[:, 0, :]  # (K, d_out)
     Mb1 = (M_inv @ b1[:, :, None])[..., 0]
     beta = (b1 * Mb1).sum(-1)  # (K,)
     g = D * (B @ Mb1[:, :, None])[..., 0]  # D B M⁻¹ b1: (K, d)
     a = curvatures
-    Pa = (P @ a[:, :, None])[..., 0]
-    p2 = (a * Pa).sum(-1)
     gamma = (g * a).sum(-1)
     Fa = (F @ a[:, :, None])[..., 0]  # (K, d_out)
+    Da = D * a
+    m = (B.mT @ Da[:, :, None])[..., 0]  # Bᵀ D a: (K, d_out)
     free = beta > torch.finfo(T.dtype).eps * torch.diagonal(M_inv, dim1=-2, dim2=-1).sum(-1)
     safe_beta = torch.where(free, beta, torch.ones_like(beta))
+    # P = D - D B M⁻¹ Bᵀ D = L N⁻¹ Lᵀ with N = Lᵀ S L (the complement of D^½ B is D^-½ L, as
+    # Bᵀ L = 0), so with N = G Gᵀ and Lᵀ L = I: wᵀ P w = |G⁻¹ Lᵀ w|², and for w = y_0 + a τ²
+    # (Lᵀ y_0 = Δ) that is |G⁻¹ Δ + ĝ τ²|² with ĝ = G⁻¹ Lᵀ a: p_0, p_1, p_2 in d_in numbers.
+    whitening = torch.linalg.solve_triangular(
+        torch.linalg.cholesky(L.mT @ (variances[:, :, None] * L)),
+        torch.eye(L.shape[-1], dtype=L.dtype, device=L.device).expand(n_components, -1, -1), upper=False)  # G⁻¹
+    bent = (whitening @ (L.mT @ a[:, :, None]))[..., 0]  # ĝ: (K, d_in)
+    p2 = bent.square().sum(-1)
 
-    # Component-major (K, Q, ·) so that every product is one batched GEMM.
-    n_components = centers.shape[0]
-    projected_centers = (rotations @ centers[:, :, None])[..., 0]  # R C: (K, d)
-    y0 = torch.baddbmm(-projected_centers[:, None, :], T[None].expand(n_components, -1, -1),
-                       rotations[:, :, inputs].mT)  # (K, Q, d)
-    # One GEMM for P y0 | g·y0 | F y0 (P symmetric).
-    projections = y0 @ torch.cat([P, g[:, :, None], F.mT], dim=2)  # (K, Q, d + 1 + d_out)
-    p0 = (projections[..., :n_features] * y0).sum(-1)
-    p1 = (projections[..., :n_features] * a[:, None, :]).sum(-1)
-    alpha = y0[..., 0] - projections[..., n_features]
-    Fy0 = projections[..., n_features + 1:]
-    beta_, gamma_, p2_, free_ = safe_beta[:, None], gamma[:, None], p2[:, None], free[:, None]
+    # Per query, in Δ = t - C_in: y_0 = L Δ - B C_out, and since (e_1 - g)ᵀ B = 0 and F B = I,
+    # every query term is linear in Δ: one batched product gives F y_0 + C_out | α | (L Δ)_1 |
+    # aᵀ D L Δ | G⁻¹ Δ, with no (Q, K, d) tensor and no cancellation against the centres.
+    first_axis = torch.zeros_like(D)
+    first_axis[:, 0] = 1.0
+    rows = torch.cat([F, (first_axis - g)[:, None], first_axis[:, None], Da[:, None]], dim=1)
+    gains = torch.cat([rows @ L, whitening], dim=1)  # (K, d_out + 3 + d_in, d_in)
+    center_inputs, center_outputs = centers[:, inputs], centers[:, outputs]
+    delta = T[:, None, :] - center_inputs[None]  # (Q, K, d_in)
+    terms = torch.einsum("qki,kci->qkc", delta, gains)
+    F_delta = terms[..., :n_outputs]
+    alpha, u1, aD_delta = terms[..., n_outputs:n_outputs + 3].unbind(-1)  # (Q, K) each
+    whitened = terms[..., n_outputs + 3:]  # G⁻¹ Δ: (Q, K, d_in)
+    p1 = (whitened * bent).sum(-1)
 
-    candidates = cubic_real_roots(
-        2.0 * p2_ + 2.0 * gamma_.square() / beta_,  # (K, 1): constant along the queries
-        3.0 * gamma_ / beta_,
-        2.0 * p1 + (1.0 - 2.0 * gamma_ * alpha) / beta_,
-        -alpha / beta_,
-    )  # (K, Q, 3)
-    tau2 = candidates.square()
-    residual = alpha[..., None] - candidates - gamma_[..., None] * tau2
-    profiled = 0.5 * (p0[..., None] + 2.0 * p1[..., None] * tau2 + p2_[..., None] * tau2.square()) + torch.where(
-        free_[..., None], 0.5 * residual.square() / beta_[..., None], 0.0)
-    best = torch.gather(candidates, -1, profiled.argmin(-1, keepdim=True)).squeeze(-1)
-    tau = torch.where(free_, best, y0[..., 0])  # (K, Q)
+    candidates = cubic_outer_roots(
+        2.0 * p2 + 2.0 * gamma.square() / safe_beta,  # (K,): constant along the queries
+        3.0 * gamma / safe_beta,
+        2.0 * p1 + (1.0 - 2.0 * gamma * alpha) / safe_beta,
+        -alpha / safe_beta,
+    )  # (2, Q, K): the quartic's minimum is at its derivative's largest or smallest root
+
+    def profiled(tau):  # C*(τ), with ½ (p_0 + 2 p_1 τ² + p_2 τ⁴) as ½ |G⁻¹ Δ + ĝ τ²|²
+        tau2 = tau.square()
+        quartic = 0.5 * (whitened + tau2[..., None] * bent).square().sum(-1)
+        return quartic + torch.where(free, 0.5 * (alpha - tau - gamma * tau2).square() / safe_beta, 0.0)
+
+    costs = profiled(candidates)
+    lower = costs[0] <= costs[1]
+    # Where the principal axis lies in the input space (β = 0), τ = y_{0,1} is fixed.
+    tau = torch.where(free, torch.where(lower, candidates[0], candidates[1]), u1 - (b1 * center_outputs).sum(-1))
+    cost = torch.where(free, torch.where(lower, costs[0], costs[1]), profiled(tau))
     tau_squared = tau.square()
-    s_free = -(Fy0 + tau_squared[..., None] * Fa[:, None, :])  # -M⁻¹ Bᵀ D (y0 + a τ²)
-    lam = torch.where(free_, (tau - y0[..., 0] - (s_free * b1[:, None, :]).sum(-1)) / beta_, 0.0)
-    points = torch.addcmul(s_free, lam[..., None], Mb1[:, None, :])  # (K, Q, d_out)
-    z = torch.baddbmm(y0, points, B.mT) + tau_squared[..., None] * a[:, None, :]
-    Dz = z * D[:, None, :]
-    cost = 0.5 * (z * Dz).sum(-1)
+    # s - C_out = -M⁻¹ Bᵀ D (L Δ + a τ²) + λ M⁻¹ b_1, with λ meeting b_1ᵀ s = τ - y_{0,1}.
+    offsets = -(F_delta + tau_squared[..., None] * Fa)
+    lam = torch.where(free, (tau - u1 - (offsets * b1).sum(-1)) / safe_beta, 0.0)
+    offsets = offsets.addcmul_(lam[..., None], Mb1)  # (Q, K, d_out)
     # Hessian in s at the optimum: H = M + U C Uᵀ with U = [b1, m], m = Bᵀ D a and
-    # C = [[c, 2τ], [2τ, 0]], c = 4 τ² aᵀ D a + 2 aᵀ D z (a rank-2 update of the constant M).
-    m = (B.mT @ (D * a)[:, :, None])[..., 0]
-    c = 4.0 * tau_squared * (a * D * a).sum(-1)[:, None] + 2.0 * (Dz * a[:, None, :]).sum(-1)
-    return RidgePoints(points.transpose(0, 1), cost.T, M, M_inv, b1, m, c.T, tau.T)
+    # C = [[c, 2τ], [2τ, 0]], c = 4 τ² aᵀ D a + 2 aᵀ D z (a rank-2 update of the constant M), where
+    # aᵀ D z = aᵀ D L Δ + τ² aᵀ D a + mᵀ (s - C_out).
+    c = 6.0 * tau_squared * (a * Da).sum(-1) + 2.0 * (aD_delta + (offsets * m).sum(-1))
+    return RidgePoints(offsets + center_outputs, cost, M, M_inv, b1, m, c, tau)
 
 
 class RidgePoints(NamedTuple):

@@ -243,7 +243,8 @@ def curved_log_prob_expanded(
     block = max(1, PROJECTION_BLOCK_ELEMENTS // (2 * n_components))
     for start in range(0, X.shape[0], block):
         rows = slice(start, start + block)
-        projections = (directions @ (X[rows] - shift).T).sub_(projection_offsets)
+        # The features' first d columns are x - shift (feature-major: contiguous rows).
+        projections = (directions @ features[rows].T[:n_features]).sub_(projection_offsets)
         u1_squared = projections[:n_components].square_()  # û_1²
         # -½ [2 û_1² v + û_1⁴ Σ b²] = û_1² (-v - ½ û_1² Σ b²)
         bend_term = projections[n_components:].addcmul_(u1_squared, bend_weight)

@@ -431,6 +431,28 @@ class ReducedProfile(NamedTuple):
     offsets: torch.Tensor
 
 
+@lru_cache(maxsize=64)
+def _identity(n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """``torch.eye(n)`` (cached: the search asks for the same few identities every step; read-only)."""
+    return torch.eye(n, dtype=dtype, device=device)
+
+
+def _log_det_positive_definite(matrices: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``log det`` of symmetric ``(…, n, n)`` matrices and whether each is positive definite: the
+    Cholesky factor's, written out for ``n ≤ 2`` (``log a + log(d - b²/a)``, the same rounding),
+    where one batched factorisation costs more than the whole formula."""
+    n = matrices.shape[-1]
+    if n == 1:
+        first = matrices[..., 0, 0]
+        return first.log(), first > 0
+    if n == 2:
+        first, off, last = matrices[..., 0, 0], matrices[..., 0, 1], matrices[..., 1, 1]
+        schur = last - off * off / first
+        return first.log() + schur.log(), (first > 0) & (schur > 0)
+    factor, info = torch.linalg.cholesky_ex(matrices)
+    return torch.diagonal(factor, dim1=-2, dim2=-1).log().sum(dim=-1) * 2.0, info == 0
+
+
 def reduced_profile(frame: CurvedMoments, reg_covar: float) -> ReducedProfile:
     """Minimise the profile objective over the axes 2..d and the centre across ``r_1`` in closed form.
 
@@ -454,31 +476,31 @@ def reduced_profile(frame: CurvedMoments, reg_covar: float) -> ReducedProfile:
     tiny = torch.finfo(frame.quartic.dtype).tiny
     e = frame.second[..., 0, 0]
     q = frame.quartic.clamp_min(tiny ** 0.5)
-    g, m = frame.cubic, frame.mean
     c = (1.0 - e.square() / q).clamp_min(torch.finfo(q.dtype).eps)
-    h = m - (e / q)[..., None] * g
-    B = frame.second - g[..., :, None] * g[..., None, :] / q[..., None, None] - h[..., :, None] * h[..., None, :] / c[..., None, None]
-    compressed = B[..., 1:, 1:]
-    eye = torch.eye(compressed.shape[-1], dtype=B.dtype, device=B.device)
-    factor, info = torch.linalg.cholesky_ex(compressed + reg_covar * eye)
-    log_det = torch.diagonal(factor, dim1=-2, dim2=-1).log().sum(dim=-1) * 2.0
+    # Only the block of axes 2..d enters: B_⊥ = M_⊥ - g_⊥g_⊥ᵀ/q - h_⊥h_⊥ᵀ/c.
+    g = frame.cubic[..., 1:]
+    h = frame.mean[..., 1:] - (e / q)[..., None] * g
+    compressed = (frame.second[..., 1:, 1:] - g[..., :, None] * g[..., None, :] / q[..., None, None]
+                  - h[..., :, None] * h[..., None, :] / c[..., None, None])
+    log_det, positive = _log_det_positive_definite(compressed + reg_covar * _identity(compressed.shape[-1], q.dtype, q.device))
     value = (e.clamp_min(0.0) + reg_covar).log() + log_det
     # Undefined (not positive definite, or a singular frame whose log-determinant is -inf): inf.
-    value = value.masked_fill(info != 0, math.inf).nan_to_num(nan=math.inf, posinf=math.inf, neginf=math.inf)
-    return ReducedProfile(value, compressed, h[..., 1:] / c[..., None])
+    value = value.masked_fill(~positive, math.inf).nan_to_num(nan=math.inf, posinf=math.inf, neginf=math.inf)
+    return ReducedProfile(value, compressed, h / c[..., None])
 
 
 def _plane_rotations(angles: torch.Tensor) -> torch.Tensor:
     """``exp(A)`` for the generator turning axis 1 by ``angles (…, d-1)`` towards axes 2..d: the
-    rotation by ``φ = |θ|`` in the plane of ``e_1`` and ``v = (0, θ/φ)``,
-    ``I + sin φ (e_1 vᵀ - v e_1ᵀ) + (cos φ - 1)(e_1 e_1ᵀ + v vᵀ)``."""
-    n_features = angles.shape[-1] + 1
-    phi = angles.norm(dim=-1, keepdim=True)[..., None]
-    v = torch.nn.functional.pad(angles, (1, 0)) / phi[..., 0].clamp_min(torch.finfo(angles.dtype).tiny)
-    eye = torch.eye(n_features, dtype=angles.dtype, device=angles.device)
-    first_row = eye[:, :1] * v[..., None, :]  # e_1 vᵀ
-    plane = eye[:, :1] * eye[:1, :] + v[..., :, None] * v[..., None, :]
-    return eye + phi.sin() * (first_row - first_row.mT) + (phi.cos() - 1.0) * plane
+    rotation by ``φ = |θ|`` in the plane of ``e_1`` and ``v = θ/φ``, written by blocks:
+    ``[[cos φ, sin φ vᵀ], [-sin φ v, I + (cos φ - 1) v vᵀ]]``."""
+    phi = torch.linalg.vector_norm(angles, dim=-1, keepdim=True)
+    v = angles / phi.clamp_min(torch.finfo(angles.dtype).tiny)
+    cos, sin = phi.cos(), phi.sin()
+    turned = sin * v
+    lower = (cos - 1.0)[..., None] * (v[..., :, None] * v[..., None, :]) + _identity(angles.shape[-1], angles.dtype,
+                                                                                      angles.device)
+    return torch.cat([torch.cat([cos, turned], dim=-1)[..., None, :], torch.cat([-turned[..., :, None], lower], dim=-1)],
+                     dim=-2)
 
 
 #: The axis-choice candidates of :func:`search_frames` make an axis the curved one only if its
@@ -606,7 +628,8 @@ def search_frames(
 
         def frames_at(steps):
             """Frames at scaled steps (K, S, n_free) from the current (centres, rotations)."""
-            turned = _plane_rotations(steps[..., :-1] * ratio) @ rotations[:, None]  # (K, S, d, d)
+            turns = _plane_rotations(steps[..., :-1] * ratio)  # (K, S, d, d)
+            turned = (turns.reshape(n_components, -1, n_features) @ rotations).view_as(turns)
             return centers[:, None] + steps[..., -1:] * along, turned
 
         model = statistics.local_model(centers, rotations, reg_covar)

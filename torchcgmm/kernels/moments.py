@@ -146,7 +146,7 @@ def monomial_features(Y: torch.Tensor, basis: MonomialBasis | None = None) -> to
 
 
 def raw_moment_sums(
-    Y: torch.Tensor,
+    Y: torch.Tensor | None,
     resp: torch.Tensor,
     features: torch.Tensor | None = None,
     *,
@@ -156,7 +156,7 @@ def raw_moment_sums(
 
     Parameters
     ----------
-    Y : torch.Tensor of shape (N, d)
+    Y : torch.Tensor of shape (N, d), or None with ``features``
         Samples about the common shift.
     resp : torch.Tensor of shape (N, K)
         Memberships times sample weights.
@@ -255,17 +255,18 @@ def frame_moments(raw: RawMoments, centers_shifted: torch.Tensor, rotations: tor
     n_components, n_candidates, n_features = centers.shape
     width = n_features + 1
     H = raw.expectations  # (K, (d+1)², (d+1)²)
-    w = (rotations @ centers[..., None])  # (K, S, d, 1)
+    w = (rotations * centers[..., None, :]).sum(-1, keepdim=True)  # R (C - c): (K, S, d, 1)
     affine = torch.cat([-w, rotations], dim=-1)  # (K, S, d, d+1): u = A z
     principal = affine[..., 0, :]
     pairs = (principal[..., :, None] * principal[..., None, :]).reshape(n_components, n_candidates, width * width)
     contracted = pairs @ H  # (K, S, (d+1)²): Σ_kl a_k a_l H_{kl, ·}
     quartic = (contracted * pairs).sum(dim=-1)
-    cubic = (affine @ contracted[..., :width, None])[..., 0]  # A E[u_1² z]
-    expected_z = H[:, 0, :width]  # E[z]
+    cubic = (affine * contracted[..., None, :width]).sum(-1)  # A E[u_1² z]
+    # A E[z zᵀ] as one batched product over the candidates; its column 0 is A E[z] (z_0 = 1).
     second_z = H[:, 0].reshape(n_components, width, width)  # E[z zᵀ]
-    mean = (affine @ expected_z[:, None, :, None])[..., 0]
-    second = affine @ second_z[:, None] @ affine.mT
+    left = (affine.reshape(n_components, n_candidates * n_features, width) @ second_z).view_as(affine)
+    mean = left[..., 0]
+    second = left @ affine.mT
     moments = CurvedMoments(mean, second, cubic, quartic)
     return CurvedMoments(*(value[:, 0] for value in moments)) if single else moments
 

@@ -69,6 +69,12 @@ INCREMENTAL_ROUNDS = 5
 MEMBERSHIP_TOL = 1e-3
 
 
+def _scaled_rows(X_shifted: torch.Tensor, scale: float, monomials: torch.Tensor | None) -> torch.Tensor | None:
+    """The rows :func:`raw_moment_sums` builds its monomials from, ``(x - c) / scale``; ``None``
+    where the monomials are kept (the sums are then one GEMM on them, and the rows unused)."""
+    return None if monomials is not None else X_shifted / scale
+
+
 def _working_unit(scale: float) -> float:
     """The unit the sample-based curved M-steps work in: 1 within :data:`SAFE_SCALES`, else the data's scale."""
     return 1.0 if SAFE_SCALES[0] < scale < SAFE_SCALES[1] else scale
@@ -386,7 +392,7 @@ class CurvedGaussianMixture(BaseMixture):
     def _moment_sums(self, data, resp: torch.Tensor) -> torch.Tensor:
         """The (K, C(d+4, 4)) raw moment sums of in-memory data under memberships ``resp``."""
         data.keep_monomials(MOMENT_FIT_ELEMENTS)
-        return raw_moment_sums(data.X_shifted / data.scale, resp, data.monomials)
+        return raw_moment_sums(_scaled_rows(data.X_shifted, data.scale, data.monomials), resp, data.monomials)
 
     def _moment_step(self, sums: torch.Tensor, shift: torch.Tensor, scale: float, empty: float,
                      match_axes: bool, frame_steps: int | None = None) -> None:
@@ -420,7 +426,8 @@ class CurvedGaussianMixture(BaseMixture):
             total = total + log_likelihood
             counts += resp.sum(dim=0)
             if moments:  # one pass per iteration: the M-step needs nothing else
-                chunk_sums = raw_moment_sums(chunk.X_shifted / data.scale, resp, chunk.monomials)
+                chunk_sums = raw_moment_sums(_scaled_rows(chunk.X_shifted, data.scale, chunk.monomials), resp,
+                                             chunk.monomials)
                 sums = chunk_sums if sums is None else sums.add_(chunk_sums)
 
         def m_step(state):

@@ -52,10 +52,13 @@ class MonomialBasis(NamedTuple):
     Attributes
     ----------
     n_features : int
-    parents : tuple of 4 LongTensors
-        For degree ``p = 1..4``: the degree-``p-1`` monomial each degree-``p`` one extends.
-    variables : tuple of 4 LongTensors
-        The variable it is multiplied by.
+    prefixes : tuple of 4 tuples of d ints
+        The features are built in a *grouped* order: the monomials of degree ``p`` sorted by their
+        last (largest) variable ``j``, so those of degree ``p - 1`` whose last variable is ``≤ j``
+        are a prefix of their block, ``prefixes[p - 1][j]`` rows long, and the block of ``j`` is
+        that prefix times ``y_j`` (one product, no gather).
+    canonical_order : LongTensor of shape (C(d+4, 4),)
+        The grouped row of each packed (lexicographic) monomial.
     offsets : tuple of 6 ints
         Start column of each degree's block; ``offsets[5]`` is the total width.
     homogeneous_index : LongTensor of shape ((d+1)², (d+1)²)
@@ -66,8 +69,8 @@ class MonomialBasis(NamedTuple):
     """
 
     n_features: int
-    parents: tuple
-    variables: tuple
+    prefixes: tuple
+    canonical_order: torch.Tensor
     offsets: tuple
     homogeneous_index: torch.Tensor
 
@@ -76,19 +79,18 @@ class MonomialBasis(NamedTuple):
 def _basis_arrays(n_features: int):
     d = n_features
     levels = [np.zeros((1, 0), dtype=np.int64)]
-    parents, variables = [], []
     for degree in range(1, 5):
         previous = levels[-1]
         last = previous[:, -1] if degree > 1 else np.zeros(1, dtype=np.int64)
-        rows, parent, variable = [], [], []
-        for index, monomial in enumerate(previous):
-            for j in range(int(last[index]), d):
-                rows.append(np.append(monomial, j))
-                parent.append(index)
-                variable.append(j)
+        rows = [np.append(monomial, j) for index, monomial in enumerate(previous) for j in range(int(last[index]), d)]
         levels.append(np.array(rows, dtype=np.int64).reshape(-1, degree))
-        parents.append(np.array(parent, dtype=np.int64))
-        variables.append(np.array(variable, dtype=np.int64))
+    # The grouped order of the features (see MonomialBasis.prefixes).
+    grouped, prefixes = [[()]], []
+    for degree in range(1, 5):
+        lasts = [monomial[-1] if monomial else -1 for monomial in grouped[-1]]  # ascending
+        counts = tuple(int(np.searchsorted(lasts, j, side="right")) for j in range(d))
+        grouped.append([monomial + (j,) for j, count in enumerate(counts) for monomial in grouped[-1][:count]])
+        prefixes.append(counts)
     sizes = [len(level) for level in levels]
     offsets = tuple(int(x) for x in np.concatenate([[0], np.cumsum(sizes)]))
     # Homogeneous multi-indices: drop the constant coordinate 0, shift the others down by one, and
@@ -105,19 +107,39 @@ def _basis_arrays(n_features: int):
         codes = (levels[degree] * d ** np.arange(degree - 1, -1, -1)).sum(axis=1)
         homogeneous[rows] = np.searchsorted(codes, (kept * d ** np.arange(degree - 1, -1, -1)).sum(axis=1)) + offsets[degree]
     homogeneous = homogeneous.reshape((d + 1) ** 2, (d + 1) ** 2)
-    return tuple(parents), tuple(variables), offsets, homogeneous
+    packed = {tuple(int(v) for v in monomial): offsets[degree] + index
+              for degree, level in enumerate(levels) for index, monomial in enumerate(level)}
+    canonical_order = np.empty(offsets[-1], dtype=np.int64)
+    canonical_order[[packed[monomial] for level in grouped for monomial in level]] = np.arange(offsets[-1])
+    return tuple(prefixes), canonical_order, offsets, homogeneous
 
 
 @lru_cache(maxsize=None)
 def _basis(n_features: int, device: str) -> MonomialBasis:
-    parents, variables, offsets, homogeneous = _basis_arrays(n_features)
-    parents, variables = (tuple(torch.as_tensor(a, device=device) for a in arrays) for arrays in (parents, variables))
-    return MonomialBasis(n_features, parents, variables, offsets, torch.as_tensor(homogeneous, device=device))
+    prefixes, canonical_order, offsets, homogeneous = _basis_arrays(n_features)
+    return MonomialBasis(n_features, prefixes, torch.as_tensor(canonical_order, device=device), offsets,
+                         torch.as_tensor(homogeneous, device=device))
 
 
 def monomial_basis(n_features: int, device=None) -> MonomialBasis:
     """The (cached) :class:`MonomialBasis` of degree ≤ 4 in ``n_features`` variables on ``device``."""
     return _basis(int(n_features), str(torch.device(device if device is not None else "cpu")))
+
+
+def _grouped_monomial_features(Y: torch.Tensor, basis: MonomialBasis) -> torch.Tensor:
+    """Every monomial of degree ≤ 4 of every sample, ``(C(d+4, 4), N)``, in the grouped order of
+    :attr:`MonomialBasis.prefixes`: written into one buffer, each block a product of a prefix of
+    the block before and one variable's row."""
+    n_features = Y.shape[1]
+    features = Y.new_empty(basis.offsets[-1], Y.shape[0])
+    features[0] = 1.0
+    features[1:n_features + 1] = Y.T
+    for degree in range(2, 5):
+        previous, start = basis.offsets[degree - 1], basis.offsets[degree]
+        for j, count in enumerate(basis.prefixes[degree - 1]):
+            torch.mul(features[previous:previous + count], features[1 + j], out=features[start:start + count])
+            start += count
+    return features
 
 
 def monomial_features(Y: torch.Tensor, basis: MonomialBasis | None = None) -> torch.Tensor:
@@ -132,17 +154,23 @@ def monomial_features(Y: torch.Tensor, basis: MonomialBasis | None = None) -> to
     Returns
     -------
     torch.Tensor of shape (C(d+4, 4), N)
-        Row ``m`` holds monomial ``m`` of every sample (rows contiguous: built degree by degree
-        as one row gather and one product per degree).
+        Row ``m`` holds packed monomial ``m`` of every sample (rows contiguous).
     """
     basis = basis if basis is not None else monomial_basis(Y.shape[1], Y.device)
-    columns = Y.T.contiguous()
-    blocks = [columns.new_ones(1, Y.shape[0])]
-    previous = blocks[0]
-    for parents, variables in zip(basis.parents, basis.variables):
-        previous = previous[parents] * columns[variables]
-        blocks.append(previous)
-    return torch.cat(blocks, dim=0)
+    return _grouped_monomial_features(Y, basis)[basis.canonical_order]
+
+
+#: From this many components on, :func:`raw_moment_sums` multiplies ``rᵀ Fᵀ`` rather than ``(F r)ᵀ``
+#: (docs/design_measurements.md, "Moment sums").
+TRANSPOSED_SUMS_COMPONENTS = 12
+
+
+def _weighted_sums(features: torch.Tensor, resp: torch.Tensor) -> torch.Tensor:
+    """``(K, C)`` sums ``Σ_i r_ik F_ci`` of monomial-major features; one orientation for every
+    caller, so in-memory and chunked fits sum in the same order."""
+    if resp.shape[1] >= TRANSPOSED_SUMS_COMPONENTS:
+        return resp.T @ features.T
+    return (features @ resp).T
 
 
 def raw_moment_sums(
@@ -172,19 +200,19 @@ def raw_moment_sums(
     """
     resp64 = resp.to(STATISTICS_DTYPE)
     if features is not None:
-        return (features @ resp64).T
+        return _weighted_sums(features, resp64)
     Y64 = Y.to(STATISTICS_DTYPE)
     basis = monomial_basis(Y.shape[1], Y.device)
     width = basis.offsets[-1]
     rows = max(1, block_elements // width)
     total = None
     for start in range(0, Y.shape[0], rows):
-        block = monomial_features(Y64[start:start + rows], basis)
-        sums = (block @ resp64[start:start + rows]).T  # the layout of the kept-features GEMM
+        block = _grouped_monomial_features(Y64[start:start + rows], basis)
+        sums = _weighted_sums(block, resp64[start:start + rows])
         total = sums if total is None else total.add_(sums)
     if total is None:
-        total = resp64.new_zeros(resp.shape[1], width)
-    return total
+        return resp64.new_zeros(resp.shape[1], width)
+    return total[:, basis.canonical_order]
 
 
 class RawMoments(NamedTuple):

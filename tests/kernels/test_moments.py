@@ -237,7 +237,7 @@ def test_reduced_profile_is_infinite_where_the_frame_is_undefined():
 
 
 def test_the_moment_m_step_returns_ordinary_tensors():
-    # It runs in inference mode; what it returns must take in-place updates and autograd as usual.
+    # It runs on the host in NumPy; what it returns must take in-place updates and autograd as usual.
     X, Q = _bent()
     params = CurvedParameters(X.mean(0, keepdim=True), Q[None].clone(), torch.ones(1, 2, dtype=torch.float64),
                               torch.zeros(1, 2, dtype=torch.float64))
@@ -245,3 +245,60 @@ def test_the_moment_m_step_returns_ordinary_tensors():
     for value in new:
         assert not value.is_inference()
         value.add_(0.0)
+
+
+def _namespaced(value):
+    return CurvedParameters(*(v.numpy() for v in value)) if isinstance(value, CurvedParameters) else value.numpy()
+
+
+@pytest.mark.parametrize("n_features", [2, 3, 5])
+def test_the_frame_search_gives_the_same_frames_in_numpy_and_in_torch(n_features):
+    # One code path for both namespaces: NumPy on the host for moment sums, torch for passes.
+    generator = torch.Generator().manual_seed(n_features)
+    X = torch.randn(400, n_features, dtype=torch.float64, generator=generator) @ torch.diag(
+        torch.linspace(1.0, 0.3, n_features, dtype=torch.float64))
+    X[:, 1] += 0.5 * X[:, 0].square()
+    resp = torch.softmax(torch.randn(400, 3, dtype=torch.float64, generator=generator), dim=1)
+    raw = unpack_moments(raw_moment_sums(X, resp), n_features)
+    centers, rotations = _random_frames(3, n_features, generator)
+    params = CurvedParameters(0.3 * centers, rotations, torch.rand(3, n_features, dtype=torch.float64, generator=generator)
+                              + 0.1, torch.zeros(3, n_features, dtype=torch.float64))
+    on_torch = search_frames(MomentFrameStatistics(raw), params, reg_covar=1e-6, newton_steps=2)
+    with np.errstate(all="ignore"):
+        on_numpy = search_frames(MomentFrameStatistics(type(raw)(*(v.numpy() for v in raw))), _namespaced(params),
+                                 reg_covar=1e-6, newton_steps=2)
+    assert isinstance(on_numpy[0], np.ndarray) and isinstance(on_torch[0], torch.Tensor)
+    # The two namespaces round differently (1e-16 of values of order 1); the Newton step divides
+    # stencil differences by h² = 1e-6, so the frames may differ by about 1e-10.
+    for a, b in zip((*on_torch[:2], *on_torch[2]), (*on_numpy[:2], *on_numpy[2])):
+        np.testing.assert_allclose(a.numpy(), b, rtol=1e-7, atol=1e-8)
+
+
+def test_the_moment_m_step_keeps_the_parameters_dtype():
+    X, Q = _bent()
+    params = CurvedParameters(X.mean(0, keepdim=True), Q[None].clone(), torch.ones(1, 2, dtype=torch.float64),
+                              torch.zeros(1, 2, dtype=torch.float64))
+    single = CurvedParameters(*(value.float() for value in params))
+    sums = raw_moment_sums(X, torch.ones(len(X), 1, dtype=torch.float64))
+    new, new_single = moment_m_step(sums, params, reg_covar=1e-6), moment_m_step(sums, single, reg_covar=1e-6)
+    assert all(value.dtype == torch.float32 for value in new_single)
+    for a, b in zip(new, new_single):
+        torch.testing.assert_close(b.double(), a, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+def test_the_log_determinant_and_definiteness_match_cholesky(n):
+    from torchcgmm.kernels.curved_em import _log_det_positive_definite
+
+    generator = torch.Generator().manual_seed(n)
+    A = torch.randn(40, n, n, dtype=torch.float64, generator=generator)
+    matrices = A @ A.mT + 0.1 * torch.eye(n, dtype=torch.float64)
+    matrices[:10] -= 3.0 * torch.eye(n, dtype=torch.float64)  # some indefinite
+    matrices[10, 0, 0] = float("nan")
+    factor, info = torch.linalg.cholesky_ex(matrices)
+    for xp_matrices in (matrices, matrices.numpy()):
+        with np.errstate(all="ignore"):
+            log_det, positive = _log_det_positive_definite(xp_matrices)
+        log_det, positive = torch.as_tensor(log_det), torch.as_tensor(positive)
+        torch.testing.assert_close(positive, (info == 0) & torch.isfinite(matrices).flatten(1).all(1))
+        torch.testing.assert_close(log_det[positive], 2 * torch.diagonal(factor, dim1=-2, dim2=-1).log().sum(-1)[positive])

@@ -18,9 +18,11 @@ import math
 from functools import lru_cache
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from .._distributed import active, reduce_sum
+from ._namespace import arange, clip_min, copy, flip_last, identity, namespace, norm_last, to_numpy, to_torch
 from .curved import CurvedParameters, curved_log_prob
 from .em import (
     CurvedMoments,
@@ -431,26 +433,26 @@ class ReducedProfile(NamedTuple):
     offsets: torch.Tensor
 
 
-@lru_cache(maxsize=64)
-def _identity(n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    """``torch.eye(n)`` (cached: the search asks for the same few identities every step; read-only)."""
-    return torch.eye(n, dtype=dtype, device=device)
+def _log_det_positive_definite(matrices):
+    """``log det`` of symmetric ``(…, n, n)`` matrices and whether each is positive definite.
 
-
-def _log_det_positive_definite(matrices: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``log det`` of symmetric ``(…, n, n)`` matrices and whether each is positive definite: the
-    Cholesky factor's, written out for ``n ≤ 2`` (``log a + log(d - b²/a)``, the same rounding),
-    where one batched factorisation costs more than the whole formula."""
+    Written out for ``n ≤ 2`` as the Cholesky factor gives it (``log a + log(d - b²/a)``), where
+    one batched factorisation costs more than the whole formula; for larger ``n`` from the
+    eigenvalues (a matrix with a non-finite entry is not positive definite).
+    """
+    xp = namespace(matrices)
     n = matrices.shape[-1]
     if n == 1:
         first = matrices[..., 0, 0]
-        return first.log(), first > 0
+        return xp.log(first), first > 0
     if n == 2:
         first, off, last = matrices[..., 0, 0], matrices[..., 0, 1], matrices[..., 1, 1]
         schur = last - off * off / first
-        return first.log() + schur.log(), (first > 0) & (schur > 0)
-    factor, info = torch.linalg.cholesky_ex(matrices)
-    return torch.diagonal(factor, dim1=-2, dim2=-1).log().sum(dim=-1) * 2.0, info == 0
+        return xp.log(first) + xp.log(schur), (first > 0) & (schur > 0)
+    finite = xp.isfinite(matrices.reshape(*matrices.shape[:-2], n * n)).all(axis=-1)
+    eigenvalues = xp.linalg.eigvalsh(xp.where(finite[..., None, None], matrices, identity(n, matrices)))
+    positive = finite & (eigenvalues[..., 0] > 0)
+    return xp.log(clip_min(eigenvalues, xp.finfo(eigenvalues.dtype).tiny)).sum(axis=-1), positive
 
 
 def reduced_profile(frame: CurvedMoments, reg_covar: float) -> ReducedProfile:
@@ -473,19 +475,20 @@ def reduced_profile(frame: CurvedMoments, reg_covar: float) -> ReducedProfile:
     -------
     ReducedProfile
     """
-    tiny = torch.finfo(frame.quartic.dtype).tiny
+    xp = namespace(frame.quartic)
+    info = xp.finfo(frame.quartic.dtype)
     e = frame.second[..., 0, 0]
-    q = frame.quartic.clamp_min(tiny ** 0.5)
-    c = (1.0 - e.square() / q).clamp_min(torch.finfo(q.dtype).eps)
+    q = clip_min(frame.quartic, info.tiny ** 0.5)
+    c = clip_min(1.0 - xp.square(e) / q, info.eps)
     # Only the block of axes 2..d enters: B_⊥ = M_⊥ - g_⊥g_⊥ᵀ/q - h_⊥h_⊥ᵀ/c.
     g = frame.cubic[..., 1:]
     h = frame.mean[..., 1:] - (e / q)[..., None] * g
     compressed = (frame.second[..., 1:, 1:] - g[..., :, None] * g[..., None, :] / q[..., None, None]
                   - h[..., :, None] * h[..., None, :] / c[..., None, None])
-    log_det, positive = _log_det_positive_definite(compressed + reg_covar * _identity(compressed.shape[-1], q.dtype, q.device))
-    value = (e.clamp_min(0.0) + reg_covar).log() + log_det
+    log_det, positive = _log_det_positive_definite(compressed + reg_covar * identity(compressed.shape[-1], q))
+    value = xp.log(clip_min(e, 0.0) + reg_covar) + log_det
     # Undefined (not positive definite, or a singular frame whose log-determinant is -inf): inf.
-    value = value.masked_fill(~positive, math.inf).nan_to_num(nan=math.inf, posinf=math.inf, neginf=math.inf)
+    value = xp.where(positive & xp.isfinite(value), value, math.inf)
     return ReducedProfile(value, compressed, h / c[..., None])
 
 
@@ -493,14 +496,14 @@ def _plane_rotations(angles: torch.Tensor) -> torch.Tensor:
     """``exp(A)`` for the generator turning axis 1 by ``angles (…, d-1)`` towards axes 2..d: the
     rotation by ``φ = |θ|`` in the plane of ``e_1`` and ``v = θ/φ``, written by blocks:
     ``[[cos φ, sin φ vᵀ], [-sin φ v, I + (cos φ - 1) v vᵀ]]``."""
-    phi = torch.linalg.vector_norm(angles, dim=-1, keepdim=True)
-    v = angles / phi.clamp_min(torch.finfo(angles.dtype).tiny)
-    cos, sin = phi.cos(), phi.sin()
+    xp = namespace(angles)
+    phi = norm_last(angles)
+    v = angles / clip_min(phi, xp.finfo(angles.dtype).tiny)
+    cos, sin = xp.cos(phi), xp.sin(phi)
     turned = sin * v
-    lower = (cos - 1.0)[..., None] * (v[..., :, None] * v[..., None, :]) + _identity(angles.shape[-1], angles.dtype,
-                                                                                      angles.device)
-    return torch.cat([torch.cat([cos, turned], dim=-1)[..., None, :], torch.cat([-turned[..., :, None], lower], dim=-1)],
-                     dim=-2)
+    lower = (cos - 1.0)[..., None] * (v[..., :, None] * v[..., None, :]) + identity(angles.shape[-1], angles)
+    return xp.concatenate([xp.concatenate([cos, turned], axis=-1)[..., None, :],
+                           xp.concatenate([-turned[..., :, None], lower], axis=-1)], axis=-2)
 
 
 #: The axis-choice candidates of :func:`search_frames` make an axis the curved one only if its
@@ -559,9 +562,28 @@ def _search_constants(n_features: int, dtype: torch.dtype, device: torch.device,
 
 
 @lru_cache(maxsize=64)
+def _numpy_search_constants(n_features: int, stencil_step: float) -> _SearchConstants:
+    """:func:`_search_constants` as float64 ndarrays (cached)."""
+    return _SearchConstants(*(to_numpy(value) for value in _search_constants(
+        n_features, torch.float64, torch.device("cpu"), stencil_step)))
+
+
+def _constants_like(like, n_features: int, stencil_step: float) -> _SearchConstants:
+    if isinstance(like, np.ndarray):
+        return _numpy_search_constants(n_features, stencil_step)
+    return _search_constants(n_features, like.dtype, like.device, stencil_step)
+
+
+@lru_cache(maxsize=64)
 def _fractions(fractions: tuple, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """A line-search round's step fractions as a (1, S, 1) tensor (cached)."""
     return torch.tensor(fractions, dtype=dtype, device=device)[None, :, None]
+
+
+def _fractions_like(fractions: tuple, like):
+    if isinstance(like, np.ndarray):
+        return np.asarray(fractions, dtype=like.dtype)[None, :, None]
+    return _fractions(fractions, like.dtype, like.device)
 
 
 def search_frames(
@@ -610,36 +632,39 @@ def search_frames(
     frame : CurvedMoments
         The exact frame moments at the returned frames.
     """
-    dtype = statistics.dtype
-    centers, rotations = params.centers.to(dtype), params.rotations.to(dtype)
+    # In the statistics' namespace and dtype: ndarrays for moments on the host, tensors for passes.
+    centers, rotations, variances = (value if isinstance(value, np.ndarray) else value.to(statistics.dtype)
+                                     for value in (params.centers, params.rotations, params.variances))
+    xp = namespace(centers)
     n_components, n_features = centers.shape
     if n_features == 1 or newton_steps == 0:
         return centers, rotations, statistics.exact(centers, rotations)
     n_free = n_features
-    tiny = torch.finfo(dtype).tiny
-    constants = _search_constants(n_features, dtype, centers.device, stencil_step)
+    tiny = xp.finfo(centers.dtype).tiny
+    constants = _constants_like(centers, n_features, stencil_step)
     n_stencil = constants.stencil.shape[0]
-    variances = params.variances.to(dtype).clamp_min(tiny)
-    pick = torch.arange(n_components, device=centers.device)
+    variances = clip_min(variances, tiny)
+    pick = arange(n_components, centers)
     for iteration in range(newton_steps):
         # Steps are in units of the spreads: angle towards axis j in √(s_j/s_1), position in √s_1.
-        ratio = (variances[:, 1:] / variances[:, :1]).sqrt()[:, None, :]  # (K, 1, d-1)
-        along = variances[:, None, :1].sqrt() * rotations[:, None, 0, :]  # (K, 1, d)
+        ratio = xp.sqrt(variances[:, 1:] / variances[:, :1])[:, None, :]  # (K, 1, d-1)
+        along = xp.sqrt(variances[:, None, :1]) * rotations[:, None, 0, :]  # (K, 1, d)
 
         def frames_at(steps):
             """Frames at scaled steps (K, S, n_free) from the current (centres, rotations)."""
             turns = _plane_rotations(steps[..., :-1] * ratio)  # (K, S, d, d)
-            turned = (turns.reshape(n_components, -1, n_features) @ rotations).view_as(turns)
+            turned = (turns.reshape(n_components, -1, n_features) @ rotations).reshape(turns.shape)
             return centers[:, None] + steps[..., -1:] * along, turned
 
         model = statistics.local_model(centers, rotations, reg_covar)
-        moved, turned = frames_at(constants.stencil.expand(n_components, -1, -1))
+        moved, turned = frames_at(xp.broadcast_to(constants.stencil, (n_components,) + constants.stencil.shape))
         propose = iteration == 0
         if propose:
             swapped = rotations[:, constants.order]  # (K, d-1, d, d): each other axis as the curved one
             if statistics.exact_model:  # the proposals in the stencil's batch
-                moved = torch.cat([moved, centers[:, None].expand(-1, n_features - 1, -1)], dim=1)
-                turned = torch.cat([turned, swapped], dim=1)
+                moved = xp.concatenate([moved, xp.broadcast_to(centers[:, None], (n_components, n_features - 1, n_features))],
+                                       axis=1)
+                turned = xp.concatenate([turned, swapped], axis=1)
         local, correction = model(moved, turned)
         stencil_profile = reduced_profile(local, reg_covar)
         values = stencil_profile.value
@@ -648,14 +673,19 @@ def search_frames(
         if correction is not None:
             values = values + correction
         f0 = values[:, 0]
-        values = torch.where(torch.isfinite(values), values, f0[:, None])
+        values = xp.where(xp.isfinite(values), values, f0[:, None])
         gradient = values @ constants.gradient
         hessian = (values @ constants.hessian).reshape(n_components, n_free, n_free)
-        factor, info = torch.linalg.cholesky_ex(hessian)
-        newton = -torch.cholesky_solve(gradient[..., None], factor)[..., 0]
-        descent = -gradient / torch.diagonal(hessian, dim1=-2, dim2=-1).abs().clamp_min(1.0)
-        step = torch.where((info == 0)[:, None] & torch.isfinite(newton).all(dim=1, keepdim=True), newton, descent)
-        step = step * (max_step / step.norm(dim=1, keepdim=True).clamp_min(max_step))
+        # The Newton step where the Hessian is positive definite (from its eigen-decomposition, which
+        # a non-finite Hessian skips), else a scaled gradient step.
+        finite = xp.isfinite(values).all(axis=1)
+        curvature, axes = xp.linalg.eigh(xp.where(finite[:, None, None], hessian, identity(n_free, hessian)))
+        positive = finite & (curvature[:, 0] > 0)
+        safe_curvature = xp.where(positive[:, None], curvature, 1.0)
+        newton = -(axes @ ((gradient[:, None, :] @ axes)[:, 0, :] / safe_curvature)[:, :, None])[..., 0]
+        descent = -gradient / clip_min(xp.abs(xp.linalg.diagonal(hessian)), 1.0)
+        step = xp.where(positive[:, None] & xp.isfinite(newton).all(axis=1, keepdims=True), newton, descent)
+        step = step * (max_step / clip_min(norm_last(step), max_step))
         if propose:
             # Which axis is the curved one: only an axis of comparable spread may become it (a
             # parabola bent along its thin axis folds onto a few samples and does not generalise,
@@ -664,12 +694,13 @@ def search_frames(
                 proposed_current = f0
             else:
                 proposed = reduced_profile(statistics.proposals(
-                    centers[:, None].expand(-1, n_features, -1), torch.cat([rotations[:, None], swapped], dim=1)),
-                    reg_covar).value
+                    xp.broadcast_to(centers[:, None], (n_components, n_features, n_features)),
+                    xp.concatenate([rotations[:, None], swapped], axis=1)), reg_covar).value
                 proposed_current, proposed = proposed[:, 0], proposed[:, 1:]
             comparable = variances[:, 1:] >= SWAP_VARIANCE_RATIO * variances[:, :1]
-            candidates = torch.where(comparable & torch.isfinite(proposed), proposed, math.inf)
-            best_proposed, best_swap = candidates.min(dim=1)
+            candidates = xp.where(comparable & xp.isfinite(proposed), proposed, math.inf)
+            best_swap = xp.argmin(candidates, axis=1)
+            best_proposed = candidates[pick, best_swap]
             # A proposal is checked on the exact statistics only where it beats the current frame
             # on the proposals' statistics.
             eligible = best_proposed < proposed_current - statistics.proposal_margin
@@ -684,67 +715,74 @@ def search_frames(
                        stencil_profile.compressed[:, :1], stencil_profile.offsets[:, :1])]
         # A step whose predicted gain is negligible is not worth a pass (near convergence, rounding
         # alone decides whether it is kept).
-        predicted = -(gradient * step).sum(dim=1) - 0.5 * (step[:, None, :] @ hessian @ step[:, :, None])[:, 0, 0]
+        predicted = -(gradient * step).sum(axis=1) - 0.5 * (step[:, None, :] @ hessian @ step[:, :, None])[:, 0, 0]
         pending = predicted > NEGLIGIBLE_GAIN
         if propose:
             pending = pending | eligible
         for round_index, round_fractions in enumerate(statistics.line_search_rounds):
             if not bool(pending.any()):
                 break
-            fractions = _fractions(round_fractions, dtype, centers.device)
-            moved, turned = frames_at(fractions * step[:, None, :])
-            valid = pending[:, None].expand(-1, len(round_fractions))
+            moved, turned = frames_at(_fractions_like(round_fractions, centers) * step[:, None, :])
+            valid = xp.broadcast_to(pending[:, None], (n_components, len(round_fractions)))
             if round_index == 0 and propose:
-                moved = torch.cat([moved, centers[:, None]], dim=1)
-                turned = torch.cat([turned, swapped[pick, best_swap][:, None]], dim=1)
-                valid = torch.cat([valid, eligible[:, None]], dim=1)
+                moved = xp.concatenate([moved, centers[:, None]], axis=1)
+                turned = xp.concatenate([turned, swapped[pick, best_swap][:, None]], axis=1)
+                valid = xp.concatenate([valid, eligible[:, None]], axis=1)
             # Statistics whose exact evaluation is cheap evaluate every component.
-            components = None if statistics.exact_model or bool(pending.all()) else pending.nonzero()[:, 0]
+            components = None if statistics.exact_model or bool(pending.all()) else xp.where(pending)[0]
             if components is None:
                 frames = statistics.exact(moved, turned)
             else:
                 evaluated = statistics.exact(moved[components], turned[components], components)
-                frames = CurvedMoments(*(
-                    base.expand(-1, moved.shape[1], *base.shape[2:]).clone().index_copy_(0, components, value)
-                    for base, value in zip(current, evaluated)))
+                filled = []
+                for base, value in zip(current, evaluated):
+                    merged = copy(xp.broadcast_to(base, (n_components, moved.shape[1]) + tuple(base.shape[2:])))
+                    merged[components] = value
+                    filled.append(merged)
+                frames = CurvedMoments(*filled)
             profile = reduced_profile(frames, reg_covar)
-            values = torch.where(valid & torch.isfinite(profile.value), profile.value, math.inf)
+            values = xp.where(valid & xp.isfinite(profile.value), profile.value, math.inf)
             candidates.append((moved, turned, None if statistics.exact_model else frames, values, profile.compressed,
                                profile.offsets))
-            pending = pending & ~(values < f0[:, None]).any(dim=1)
-        moved, turned = (torch.cat([c[i] for c in candidates], dim=1) for i in (0, 1))
-        scores, compressed, offsets = (torch.cat([c[i] for c in candidates], dim=1) for i in (3, 4, 5))
-        scores = torch.where(torch.isfinite(scores), scores, math.inf)
-        best = scores.argmin(dim=1)
+            pending = pending & ~(values < f0[:, None]).any(axis=1)
+        moved, turned = (xp.concatenate([c[i] for c in candidates], axis=1) for i in (0, 1))
+        scores, compressed, offsets = (xp.concatenate([c[i] for c in candidates], axis=1) for i in (3, 4, 5))
+        scores = xp.where(xp.isfinite(scores), scores, math.inf)
+        best = xp.argmin(scores, axis=1)
         compressed, offsets = compressed[pick, best], offsets[pick, best]
         frame_rotations, frame_centers = turned[pick, best], moved[pick, best]
         # Closed-form axes 2..d (decreasing variance) and centre offset across r_1.
-        _, vectors = torch.linalg.eigh(compressed)
-        new_rotations = torch.cat([frame_rotations[:, :1], vectors.flip(-1).mT @ frame_rotations[:, 1:]], dim=1)
+        vectors = flip_last(xp.linalg.eigh(compressed)[1])
+        axes = vectors.mT @ frame_rotations[:, 1:]  # (K, d-1, d)
+        # Sign continuity: each new axis points the way the current frame's axis of the same rank
+        # does, so that no result depends on the eigen-solver's sign convention.
+        signs = xp.where((axes * rotations[:, 1:]).sum(axis=-1) < 0, -1.0, 1.0)  # (K, d-1)
+        vectors, axes = vectors * signs[:, None, :], axes * signs[..., None]
+        new_rotations = xp.concatenate([frame_rotations[:, :1], axes], axis=1)
         new_centers = frame_centers + (offsets[:, None, :] @ frame_rotations[:, 1:, :])[:, 0]
         if statistics.exact_model:
             new_frame = None  # recomputed below at the final frames
         else:
             # The frame moments follow by the same change of frame, u' = Q(u - (0, δ)) with
             # Q = diag(1, Vᵀ), with no pass over the samples.
-            frames = CurvedMoments(*(torch.cat(parts, dim=1) for parts in zip(*(c[2] for c in candidates))))
+            frames = CurvedMoments(*(xp.concatenate(parts, axis=1) for parts in zip(*(c[2] for c in candidates))))
             chosen = CurvedMoments(*(value[pick, best] for value in frames))
-            Q = torch.zeros_like(frame_rotations)
+            Q = xp.zeros_like(frame_rotations)
             Q[:, 0, 0] = 1.0
-            Q[:, 1:, 1:] = vectors.flip(-1).mT
-            delta = torch.cat([torch.zeros_like(offsets[:, :1]), offsets], dim=1)
+            Q[:, 1:, 1:] = vectors.mT
+            delta = xp.concatenate([xp.zeros_like(offsets[:, :1]), offsets], axis=1)
             moved_mean = chosen.mean - delta
             outer = chosen.mean[:, :, None] * delta[:, None, :]
             moved_second = chosen.second - outer - outer.mT + delta[:, :, None] * delta[:, None, :]
             moved_cubic = chosen.cubic - chosen.second[:, :1, 0] * delta
             new_frame = CurvedMoments((Q @ moved_mean[..., None])[..., 0], Q @ moved_second @ Q.mT,
                                       (Q @ moved_cubic[..., None])[..., 0], chosen.quartic)
-        ok = torch.isfinite(scores[pick, best]) & torch.isfinite(new_rotations).flatten(1).all(dim=1) \
-            & torch.isfinite(new_centers).all(dim=1)
-        centers = torch.where(ok[:, None], new_centers, centers)
-        rotations = torch.where(ok[:, None, None], new_rotations, rotations)
+        ok = (xp.isfinite(scores[pick, best]) & xp.isfinite(new_rotations.reshape(n_components, -1)).all(axis=1)
+              & xp.isfinite(new_centers).all(axis=1))
+        centers = xp.where(ok[:, None], new_centers, centers)
+        rotations = xp.where(ok[:, None, None], new_rotations, rotations)
         frame = new_frame if new_frame is not None and bool(ok.all()) else statistics.exact(centers, rotations)
-        variances = torch.diagonal(frame.second, dim1=-2, dim2=-1).clamp_min(tiny)
+        variances = clip_min(xp.linalg.diagonal(frame.second), tiny)
     return centers, rotations, frame
 
 
@@ -792,27 +830,27 @@ def moment_m_step(
     CurvedParameters
         Centres relative to ``c``, in original units.
     """
-    # Nothing here is differentiated: inference mode spares the autograd bookkeeping of the ~300
-    # small operations of the search (their dispatch is the cost at small N). The merge below runs
-    # outside it, so the returned parameters are ordinary tensors.
-    with torch.inference_mode():
-        n_features = params.centers.shape[1]
-        raw = unpack_moments(packed_sums, n_features)
-        dtype = packed_sums.dtype
-        reg = reg_covar / scale ** 2
-        scaled = CurvedParameters(*(value.to(dtype) for value in params)).in_units(scale)
-        if not match_axes:
-            means, covariances = moment_covariance(raw)
-            variances, rotations = continuous_rotations(covariances, scaled.rotations, match=False)
-            scaled = scaled._replace(centers=means, rotations=rotations, variances=variances.clamp_min(0.0) + reg)
-        centers, rotations, frame = search_frames(MomentFrameStatistics(raw), scaled, reg_covar=reg, newton_steps=frame_steps)
+    # The whole step runs in NumPy on the host: its inputs are the (K, C(d+4, 4)) sums alone, and the
+    # frame search is a few hundred operations on (K, S, d, d) arrays of a few numbers each, whose
+    # cost is the dispatch of each operation (a torch call or a device launch), not its arithmetic.
+    n_features = params.centers.shape[1]
+    host = CurvedParameters(*(to_numpy(value).astype(np.float64) for value in params))
+    raw = unpack_moments(to_numpy(packed_sums).astype(np.float64), n_features)
+    reg = reg_covar / scale ** 2
+    scaled = host.in_units(scale)
+    if not match_axes:
+        means, covariances = moment_covariance(raw)
+        variances, rotations = (to_numpy(value) for value in continuous_rotations(
+            torch.from_numpy(covariances), torch.from_numpy(scaled.rotations), match=False))
+        scaled = scaled._replace(centers=means, rotations=rotations, variances=np.maximum(variances, 0.0) + reg)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # undefined frames score inf
+        centers, rotations, frame = search_frames(MomentFrameStatistics(raw), scaled, reg_covar=reg,
+                                                  newton_steps=frame_steps)
         curvatures = curved_curvatures(frame, scaled.curvatures)
-        # Fewer than 2(d + 1) points: a parabola through them interpolates rather than estimates, so the
-        # component stays flat (as a rotation needs d + 1 points).
-        curved = raw.counts >= 2 * (n_features + 1)
-        curvatures = torch.where(curved[:, None], curvatures, torch.zeros_like(curvatures))
+        # Fewer than 2(d + 1) points: a parabola through them interpolates rather than estimates, so
+        # the component stays flat (as a rotation needs d + 1 points).
+        curvatures = np.where((raw.counts >= 2 * (n_features + 1))[:, None], curvatures, 0.0)
         variances = curved_variances(frame, curvatures, reg, variance_update)
-        out = params.centers.dtype
-        new = CurvedParameters(*(value.to(out) for value in CurvedParameters(centers, rotations, variances,
-                                                                             curvatures).in_units(1.0 / scale)))
-    return freeze_components(raw.counts > empty_threshold, new, params)
+    new = CurvedParameters(centers, rotations, variances, curvatures).in_units(1.0 / scale)
+    new = freeze_components(raw.counts > empty_threshold, new, host)
+    return CurvedParameters(*(to_torch(value, params.centers).to(params.centers.dtype) for value in new))

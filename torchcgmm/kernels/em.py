@@ -24,6 +24,7 @@ import torch
 
 from .._distributed import active, reduce_sum
 from .._distributed import local as _local
+from ._namespace import clip_min, is_numpy, namespace, to_numpy
 from .linalg import continuous_rotations, sorted_eigh
 from .quadratic import unpack_symmetric
 
@@ -320,10 +321,11 @@ def curved_variances(
     """
     covariance = curved_space_covariance(frame, curvatures)
     if variance_update == "eigen":
-        variances = sorted_eigh(covariance)[0]
+        variances = sorted_eigh(torch.from_numpy(covariance) if is_numpy(covariance) else covariance)[0]
+        variances = to_numpy(variances) if is_numpy(covariance) else variances
     else:
-        variances = torch.diagonal(covariance, dim1=-2, dim2=-1)
-    return variances.clamp_min(0.0) + reg_covar
+        variances = namespace(covariance).linalg.diagonal(covariance)
+    return clip_min(variances, 0.0) + reg_covar
 
 
 #: Largest bend of a component, in units of its spread along the principal axis: ``|a_j| σ_1 ≤ MAX_BEND``
@@ -353,14 +355,14 @@ def curved_curvatures(frame: CurvedMoments, previous: torch.Tensor, max_bend: fl
     torch.Tensor of shape (K, d)
         Column 0 is zero.
     """
-    tiny = torch.finfo(frame.quartic.dtype).tiny
+    xp = namespace(frame.quartic)
+    tiny = xp.finfo(frame.quartic.dtype).tiny
     defined = frame.quartic > tiny ** 0.5
-    curvatures = -frame.cubic / torch.where(defined, frame.quartic, torch.ones_like(frame.quartic))[:, None]
-    spread = frame.second[:, 0, 0].clamp_min(tiny).sqrt()
-    bound = (max_bend / spread)[:, None]
-    curvatures = torch.maximum(torch.minimum(curvatures, bound), -bound)
+    curvatures = -frame.cubic / xp.where(defined, frame.quartic, 1.0)[:, None]
+    bound = (max_bend / xp.sqrt(clip_min(frame.second[:, 0, 0], tiny)))[:, None]
+    curvatures = xp.maximum(xp.minimum(curvatures, bound), -bound)
     curvatures[:, 0] = 0.0
-    return torch.where(defined[:, None], curvatures, previous)
+    return xp.where(defined[:, None], curvatures, previous)
 
 
 def expected_complete_log_likelihood(frame: CurvedMoments, counts: torch.Tensor, curvatures, variances):
@@ -445,9 +447,10 @@ def freeze_components(active: torch.Tensor, new, old):
     The type of ``new``.
     """
     # One finiteness test for all the fields: a component keeps all its old parameters or none.
-    values = torch.cat([value.reshape(value.shape[0], -1) for value in new], dim=1)
-    keep = active & torch.isfinite(values).all(dim=1)
-    return type(new)(*(torch.where(keep.reshape((-1,) + (1,) * (value.dim() - 1)), value, previous)
+    xp = namespace(active)
+    values = xp.concatenate([value.reshape(value.shape[0], -1) for value in new], axis=1)
+    keep = active & xp.isfinite(values).all(axis=1)
+    return type(new)(*(xp.where(keep.reshape((-1,) + (1,) * (value.ndim - 1)), value, previous)
                        for value, previous in zip(new, old)))
 
 

@@ -32,6 +32,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from ._namespace import cast, is_numpy, namespace
 from .em import CurvedMoments, component_floor
 
 #: The statistics are always summed in this dtype (see the module docstring).
@@ -240,17 +241,26 @@ def unpack_moments(packed: torch.Tensor, n_features: int) -> RawMoments:
 
     Parameters
     ----------
-    packed : torch.Tensor of shape (K, C(d+4, 4))
+    packed : torch.Tensor or ndarray of shape (K, C(d+4, 4))
     n_features : int
 
     Returns
     -------
     RawMoments
+        In the namespace of ``packed``.
     """
-    basis = monomial_basis(n_features, packed.device)
     counts = packed[:, 0]
-    expectations = packed[:, basis.homogeneous_index] / (counts + component_floor(packed.dtype))[:, None, None]
-    return RawMoments(counts, expectations)
+    if is_numpy(packed):
+        index = _numpy_homogeneous_index(n_features)
+        floor = component_floor(torch.float64 if packed.dtype == np.float64 else torch.float32)
+    else:
+        index, floor = monomial_basis(n_features, packed.device).homogeneous_index, component_floor(packed.dtype)
+    return RawMoments(counts, packed[:, index] / (counts + floor)[:, None, None])
+
+
+@lru_cache(maxsize=None)
+def _numpy_homogeneous_index(n_features: int) -> np.ndarray:
+    return _basis_arrays(n_features)[3]
 
 
 def frame_moments(raw: RawMoments, centers_shifted: torch.Tensor, rotations: torch.Tensor) -> CurvedMoments:
@@ -264,7 +274,7 @@ def frame_moments(raw: RawMoments, centers_shifted: torch.Tensor, rotations: tor
     Parameters
     ----------
     raw : RawMoments
-        About the common shift ``c``.
+        About the common shift ``c``; tensors or ndarrays (the result is in the same namespace).
     centers_shifted : torch.Tensor of shape (K, d) or (K, S, d)
         ``C_k - c``; with a candidate dimension ``S``, the moments of ``S`` frames per component.
     rotations : torch.Tensor of shape (K, d, d) or (K, S, d, d)
@@ -276,23 +286,23 @@ def frame_moments(raw: RawMoments, centers_shifted: torch.Tensor, rotations: tor
         ``E[u]``, ``E[uuᵀ]``, ``E[u_1² u]`` and ``E[u_1⁴]``, normalised by ``n_k + 10 ε``, with the
         leading dimensions of ``centers_shifted``.
     """
-    dtype = raw.expectations.dtype
-    single = centers_shifted.dim() == 2
-    centers = centers_shifted.to(dtype)[:, None] if single else centers_shifted.to(dtype)
-    rotations = rotations.to(dtype)[:, None] if single else rotations.to(dtype)
+    xp = namespace(raw.expectations)
+    H = raw.expectations  # (K, (d+1)², (d+1)²)
+    single = centers_shifted.ndim == 2
+    centers = cast(centers_shifted, H)[:, None] if single else cast(centers_shifted, H)
+    rotations = cast(rotations, H)[:, None] if single else cast(rotations, H)
     n_components, n_candidates, n_features = centers.shape
     width = n_features + 1
-    H = raw.expectations  # (K, (d+1)², (d+1)²)
-    w = (rotations * centers[..., None, :]).sum(-1, keepdim=True)  # R (C - c): (K, S, d, 1)
-    affine = torch.cat([-w, rotations], dim=-1)  # (K, S, d, d+1): u = A z
+    w = (rotations * centers[..., None, :]).sum(axis=-1, keepdims=True)  # R (C - c): (K, S, d, 1)
+    affine = xp.concatenate([-w, rotations], axis=-1)  # (K, S, d, d+1): u = A z
     principal = affine[..., 0, :]
     pairs = (principal[..., :, None] * principal[..., None, :]).reshape(n_components, n_candidates, width * width)
     contracted = pairs @ H  # (K, S, (d+1)²): Σ_kl a_k a_l H_{kl, ·}
-    quartic = (contracted * pairs).sum(dim=-1)
-    cubic = (affine * contracted[..., None, :width]).sum(-1)  # A E[u_1² z]
+    quartic = (contracted * pairs).sum(axis=-1)
+    cubic = (affine * contracted[..., None, :width]).sum(axis=-1)  # A E[u_1² z]
     # A E[z zᵀ] as one batched product over the candidates; its column 0 is A E[z] (z_0 = 1).
     second_z = H[:, 0].reshape(n_components, width, width)  # E[z zᵀ]
-    left = (affine.reshape(n_components, n_candidates * n_features, width) @ second_z).view_as(affine)
+    left = (affine.reshape(n_components, n_candidates * n_features, width) @ second_z).reshape(affine.shape)
     mean = left[..., 0]
     second = left @ affine.mT
     moments = CurvedMoments(mean, second, cubic, quartic)

@@ -10,6 +10,7 @@ from sklearn.exceptions import ConvergenceWarning
 
 from tests.conftest import TRUE_BENT
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
+from torchcgmm.mixture import MixedScaleWarning
 from torchcgmm.kernels import curved_map
 
 # These tests compare fitted attributes with torch: they read them as tensors (tests/mixture/test_namespace.py
@@ -203,7 +204,7 @@ def test_the_frame_search_on_moments_and_on_samples_reach_the_same_optimum(bent,
 def test_columns_of_very_different_spread_get_a_warning_naming_the_fix(bent):
     # A rotation mixes the columns, so they cannot be standardised internally and mapped back.
     X, _ = bent
-    with pytest.warns(UserWarning, match=r"differ in spread by a factor of 8.69e\+05.*StandardScaler"):
+    with pytest.warns(MixedScaleWarning, match=r"differ in spread by a factor of 8.69e\+05.*StandardScaler.*tol=1e-5"):
         _fit(X * np.array([1e6, 1.0]), n_components=3)
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)

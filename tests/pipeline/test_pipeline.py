@@ -202,3 +202,21 @@ def test_a_corrupt_library_names_the_file_and_the_problem(tmp_path, corrupt, mes
     corrupt(directory)
     with pytest.raises(ValueError, match=message):
         LifelongSkillLearner.load(directory)
+
+
+def test_the_learner_fits_skills_in_their_own_units_without_the_mixed_scale_advice():
+    # A skill with a near-constant column: the CGMM alone advises standardising (which would turn
+    # that column into unit-variance noise); the learner fits in the states' units on purpose.
+    import warnings
+
+    from torchcgmm.mixture import MixedScaleWarning
+
+    demos, labels = _skill_demos(n_per_skill=4, seed=3)
+    steady = [np.column_stack([demo, 1.0 + 1e-5 * np.sin(np.arange(len(demo)))]) for demo in demos]
+    aligned = DTWAligner().fit(steady[:4]).transform(steady[:4])
+    with pytest.warns(MixedScaleWarning, match="differ in spread"):
+        CurvedGaussianMixture(2, random_state=0, max_iter=5).fit(aligned.reshape(-1, aligned.shape[-1]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MixedScaleWarning)
+        learner = LifelongSkillLearner(CurvedGaussianMixture(2, random_state=0, max_iter=5)).fit(steady, labels)
+    assert set(learner.skills_) == set(labels)

@@ -2,10 +2,10 @@
 
 from ._base import BaseMixture
 from ._chunked import ChunkSource
-from ._curved_gaussian_mixture import CurvedGaussianMixture
+from ._curved_gaussian_mixture import CurvedGaussianMixture, MixedScaleWarning
 from ._fuzzy_gaussian_mixture import FuzzyGaussianMixture
 from ._gaussian_mixture import GaussianMixture
 from ._selection import SizeSelection, select_n_components
 
-__all__ = ["BaseMixture", "ChunkSource", "CurvedGaussianMixture", "FuzzyGaussianMixture", "GaussianMixture", "SizeSelection",
-           "select_n_components"]
+__all__ = ["BaseMixture", "ChunkSource", "CurvedGaussianMixture", "FuzzyGaussianMixture", "GaussianMixture", "MixedScaleWarning",
+           "SizeSelection", "select_n_components"]

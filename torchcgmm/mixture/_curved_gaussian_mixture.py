@@ -69,6 +69,11 @@ INCREMENTAL_ROUNDS = 5
 MEMBERSHIP_TOL = 1e-3
 
 
+class MixedScaleWarning(UserWarning):
+    """``CurvedGaussianMixture.fit`` on columns whose spreads differ by more than
+    :data:`MIXED_SCALE_RATIO` (a curved Gaussian is not invariant to scaling one column)."""
+
+
 def _scaled_rows(X_shifted: torch.Tensor, scale: float, monomials: torch.Tensor | None) -> torch.Tensor | None:
     """The rows :func:`raw_moment_sums` builds its monomials from, ``(x - c) / scale``; ``None``
     where the monomials are kept (the sums are then one GEMM on them, and the rows unused)."""
@@ -297,9 +302,12 @@ class CurvedGaussianMixture(BaseMixture):
                 f"The columns of X differ in spread by a factor of {ratio:.3g}: {type(self).__name__} cannot "
                 "standardise them internally (a rotation mixes the columns), and on such data its EM can pass "
                 "through long plateaus where the default tol stops it, below a flat GaussianMixture's likelihood "
-                "(docs/design_measurements.md). Standardise the columns first, e.g. with "
-                "sklearn.preprocessing.StandardScaler (torchcgmm.CGMR does so itself), or lower tol.",
-                UserWarning, stacklevel=user_stacklevel(),
+                "(docs/design_measurements.md, \"Mixed column scales\"). Standardise the columns first, e.g. with "
+                "sklearn.preprocessing.StandardScaler (torchcgmm.CGMR does so itself), or lower tol (e.g. tol=1e-5) "
+                "so that EM crosses the plateaus. Where the scales are meant (near-constant columns that "
+                "standardising would turn into unit-variance noise), silence this with "
+                "warnings.simplefilter('ignore', torchcgmm.mixture.MixedScaleWarning).",
+                MixedScaleWarning, stacklevel=user_stacklevel(),
             )
 
     def _initialize(self, data: FitData, generator: torch.Generator) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from numbers import Integral
 from pathlib import Path
 
@@ -13,7 +14,7 @@ from sklearn.utils.validation import check_is_fitted
 from .._arrays import wrap_public_methods
 from .._validation import BOOLEAN, Options, validate_parameters
 from ..io import load, save
-from ..mixture import CurvedGaussianMixture, select_n_components
+from ..mixture import CurvedGaussianMixture, MixedScaleWarning, select_n_components
 from ._alignment import DTWAligner
 from ._demonstrations import _as_demos
 
@@ -88,12 +89,18 @@ class LifelongSkillLearner(BaseEstimator):
             if logger is not None and hasattr(logger, "for_skill"):  # each skill logs under its own path
                 model.set_params(logger=logger.for_skill(label))
             joint = aligned.reshape(-1, aligned.shape[-1])
-            if self.n_components == "bic":
-                low, high = self.n_components_range
-                selection = select_n_components(model, joint, range(low, high + 1))
-                model, self.bic_[label] = selection.model, selection.bic
-            else:
-                model.fit(joint)
+            with warnings.catch_warnings():
+                # A skill is fitted in its states' own units on purpose: standardising would turn
+                # near-constant columns (a steady quaternion component, a hand coordinate the skill
+                # does not move) into unit-variance noise (docs/design_measurements.md, "Mixed column
+                # scales"), so the mixture's advice to standardise does not apply here.
+                warnings.simplefilter("ignore", MixedScaleWarning)
+                if self.n_components == "bic":
+                    low, high = self.n_components_range
+                    selection = select_n_components(model, joint, range(low, high + 1))
+                    model, self.bic_[label] = selection.model, selection.bic
+                else:
+                    model.fit(joint)
             self.skills_[label] = (skill_aligner, model)
         self.history_ = []
         return self

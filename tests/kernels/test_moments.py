@@ -302,3 +302,21 @@ def test_the_log_determinant_and_definiteness_match_cholesky(n):
         log_det, positive = torch.as_tensor(log_det), torch.as_tensor(positive)
         torch.testing.assert_close(positive, (info == 0) & torch.isfinite(matrices).flatten(1).all(1))
         torch.testing.assert_close(log_det[positive], 2 * torch.diagonal(factor, dim1=-2, dim2=-1).log().sum(-1)[positive])
+
+
+@pytest.mark.parametrize("n_features, n_components", [(3, 6), (5, 6), (10, 16)])
+def test_the_moment_m_step_gives_the_same_parameters_on_the_host_and_in_torch(n_features, n_components):
+    # Including the signs of axes 2..d, which follow the current frame's (or, where the ranks
+    # changed, the largest entry) rather than either eigen-solver's convention.
+    generator = torch.Generator().manual_seed(n_features)
+    X = torch.randn(3000, n_features, dtype=torch.float64, generator=generator)
+    resp = torch.softmax(torch.randn(3000, n_components, dtype=torch.float64, generator=generator), dim=1)
+    centers, rotations = _random_frames(n_components, n_features, generator)
+    params = CurvedParameters(0.3 * centers, rotations, torch.ones(n_components, n_features, dtype=torch.float64),
+                              torch.zeros(n_components, n_features, dtype=torch.float64))
+    sums = raw_moment_sums(X, resp)
+    on_host = moment_m_step(sums, params, reg_covar=1e-6, host_search=True)
+    in_torch = moment_m_step(sums, params, reg_covar=1e-6, host_search=False)
+    # Stencil differences over h² = 1e-6 turn rounding (1e-16) into about 1e-10.
+    for a, b in zip(on_host, in_torch):
+        torch.testing.assert_close(a, b, rtol=1e-7, atol=1e-8)

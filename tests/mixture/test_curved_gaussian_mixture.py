@@ -10,8 +10,8 @@ from sklearn.exceptions import ConvergenceWarning
 
 from tests.conftest import TRUE_BENT
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
-from torchcgmm.mixture import MixedScaleWarning
 from torchcgmm.kernels import curved_map
+from torchcgmm.mixture import MixedScaleWarning
 
 # These tests compare fitted attributes with torch: they read them as tensors (tests/mixture/test_namespace.py
 # checks the NumPy view of a NumPy fit).

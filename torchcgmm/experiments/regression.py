@@ -189,15 +189,29 @@ def summary_markdown(rows, summary, figures, command) -> str:
             cells.append(f"{len(fast)} ({max(ratios.values(), default=math.nan):.1f}×)"
                          + (f": {', '.join(fast[:3])}" if fast else ""))
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    multi = {method: {r["K"]: r["step_ratio"] for r in rows if r["method"] == method and r["shape"] == "Multi_Models_1"}
+             for method in ("CGMR-laplace", "GMR")}
+    fast_ks = [k for k in ks if multi["CGMR-laplace"].get(k, 0.0) > 1.5]
+    steps = ", ".join(f"{multi['CGMR-laplace'][k]:.1f}× at K = {k}" for k in ks if k in multi["CGMR-laplace"])
+    gmr_steps = ", ".join(f"{multi['GMR'][k]:.1f}×" for k in ks if k in multi["GMR"])
+    large = [k for k in ks if k >= 5 and f"CGMR-laplace|{k}" in summary["median_ratio_vs_gmr"]]
+    large_ratios = [summary["median_ratio_vs_gmr"][f"CGMR-laplace|{k}"] for k in large]
+    large_wins = ", ".join(str(summary["wins_vs_gmr"][f"CGMR-laplace|{k}"]) for k in large)
     lines += ["",
               "- **Several start modes** (Multi_Models_*): every time-indexed regression averages modes the demos "
               "take at the same time, so both references start between them. A CGMM component bent along the "
               "trajectory has a thinner marginal in t at its ends than a Gaussian (its density falls like "
               "exp(−τ⁴) along the parabola), so CGMR's weights move from one mode's components to the other's "
-              "within a few steps, and the reference swings across the gap faster than the data "
-              "(Multi_Models_1, K = 3, measured at 200 time steps: 4.1 mm per step over the first steps, where the demos move at most 0.06 mm and GMR 0.25 mm).",
-              "- **At K ≥ 5** CGMR's median is within ×0.96–1.01 of GMR's and it wins on about half the shapes: "
-              "with enough flat components to tile a LASA curve, the curvature has little left to explain.",
+              "within a few steps, and the reference can swing across the gap faster than the data. On "
+              f"Multi_Models_1 CGMR's fastest step is {steps} the fastest training demo's (GMR: {gmr_steps}); "
+              + (f"above 1.5× at K = {', '.join(str(k) for k in fast_ks)}." if fast_ks else "never above 1.5×."),
+              ]
+    if large:
+        lines.append(f"- **At K ≥ 5** CGMR's median is ×{min(large_ratios):.2f}–{max(large_ratios):.2f} GMR's and it "
+                     f"wins on {large_wins} shapes (K = {', '.join(str(k) for k in large)})"
+                     + (": with enough flat components to tile a LASA curve, the curvature has little left to "
+                        "explain." if max(large_ratios) < 1.1 and min(large_ratios) > 0.9 else "."))
+    lines += [
               "", "## Claims", "",
               f"- At K = 3, CGMM-CGMR (Laplace) has a lower held-out error than GMM-GMR on {k3} shapes.",
               f"- Its median held-out error is at most ×{worst:.3f} GMM-GMR's over all K "

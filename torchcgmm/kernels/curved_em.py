@@ -469,6 +469,7 @@ def reduced_profile(frame: CurvedMoments, reg_covar: float) -> ReducedProfile:
     Parameters
     ----------
     frame : CurvedMoments with leading dimensions (K, S)
+        Tensors or ndarrays (the result is in the same namespace).
     reg_covar : float
 
     Returns
@@ -514,6 +515,10 @@ SWAP_VARIANCE_RATIO = 0.25
 #: A Newton step of :func:`search_frames` whose predicted decrease of the reduced objective
 #: (``Σ_j log s_j``, twice the nats per sample) is below this is not line-searched: the frame stays.
 NEGLIGIBLE_GAIN = 1e-12
+
+#: The new axis j of :func:`search_frames` takes the sign of the current axis j where their cosine
+#: exceeds this in magnitude, else the sign that makes its largest entry positive.
+SIGN_CONTINUITY_DOT = 0.1
 
 #: Largest number of free frame parameters (``d``) for which :func:`search_frames` forms the full
 #: finite-difference Hessian.
@@ -613,7 +618,9 @@ def search_frames(
     Parameters
     ----------
     statistics : MomentFrameStatistics or SampleFrameStatistics
-        What the objective is evaluated on (:mod:`torchcgmm.kernels.frame_statistics`).
+        What the objective is evaluated on (:mod:`torchcgmm.kernels.frame_statistics`). The
+        search runs in the namespace of ``params``: ndarrays with moment statistics held as
+        ndarrays (:func:`moment_m_step` searches on the host), tensors otherwise.
     params : CurvedParameters
         Current parameters, centres relative to the statistics' shift.
     reg_covar : float
@@ -626,9 +633,10 @@ def search_frames(
 
     Returns
     -------
-    centers_shifted : torch.Tensor of shape (K, d)
-    rotations : torch.Tensor of shape (K, d, d)
-        Axes 2..d sorted by decreasing variance.
+    centers_shifted : array of shape (K, d)
+    rotations : array of shape (K, d, d)
+        Axes 2..d sorted by decreasing variance, each signed as the current frame's axis of the
+        same rank.
     frame : CurvedMoments
         The exact frame moments at the returned frames.
     """
@@ -755,8 +763,12 @@ def search_frames(
         vectors = flip_last(xp.linalg.eigh(compressed)[1])
         axes = vectors.mT @ frame_rotations[:, 1:]  # (K, d-1, d)
         # Sign continuity: each new axis points the way the current frame's axis of the same rank
-        # does, so that no result depends on the eigen-solver's sign convention.
-        signs = xp.where((axes * rotations[:, 1:]).sum(axis=-1) < 0, -1.0, 1.0)  # (K, d-1)
+        # does, or where the two are nearly orthogonal (the ranks changed), its entry of largest
+        # magnitude is positive; so no result depends on the eigen-solver's sign convention.
+        dots = (axes * rotations[:, 1:]).sum(axis=-1)  # (K, d-1)
+        largest = xp.argmax(xp.abs(axes), axis=-1)
+        entries = axes[pick[:, None], arange(n_features - 1, axes)[None, :], largest]
+        signs = xp.where(xp.where(xp.abs(dots) > SIGN_CONTINUITY_DOT, dots, entries) < 0, -1.0, 1.0)
         vectors, axes = vectors * signs[:, None, :], axes * signs[..., None]
         new_rotations = xp.concatenate([frame_rotations[:, :1], axes], axis=1)
         new_centers = frame_centers + (offsets[:, None, :] @ frame_rotations[:, 1:, :])[:, 0]
@@ -786,6 +798,11 @@ def search_frames(
     return centers, rotations, frame
 
 
+#: Largest number of features for which :func:`moment_m_step` runs on the host in NumPy (beyond it,
+#: in torch beside the sums; docs/design_measurements.md, "The moment M-step on the host").
+HOST_SEARCH_FEATURES = 6
+
+
 def moment_m_step(
     packed_sums: torch.Tensor,
     params: CurvedParameters,
@@ -796,6 +813,7 @@ def moment_m_step(
     match_axes: bool = True,
     frame_steps: int = 1,
     scale: float = 1.0,
+    host_search: bool | None = None,
 ) -> CurvedParameters:
     """The profile M-step of the full EM from raw moment sums alone (the compute step).
 
@@ -824,33 +842,50 @@ def moment_m_step(
     scale : float
         The isotropic scale the sums were taken in (an exact change of units for a curved
         Gaussian: ``C → C / scale``, ``s → s / scale²``, ``a → a · scale``).
+    host_search : bool, optional
+        Run the step in NumPy on the host (``True``) or in torch beside the sums (``False``);
+        by default on the host up to :data:`HOST_SEARCH_FEATURES` features.
 
     Returns
     -------
     CurvedParameters
         Centres relative to ``c``, in original units.
     """
-    # The whole step runs in NumPy on the host: its inputs are the (K, C(d+4, 4)) sums alone, and the
-    # frame search is a few hundred operations on (K, S, d, d) arrays of a few numbers each, whose
+    # Small steps run in NumPy on the host: the inputs are the (K, C(d+4, 4)) sums alone, and at
+    # small d the frame search is a few hundred operations on arrays of a few numbers each, whose
     # cost is the dispatch of each operation (a torch call or a device launch), not its arithmetic.
+    # Larger d have (K, S, (d+1)², (d+1)²) contractions, which torch's batched GEMMs do faster.
     n_features = params.centers.shape[1]
-    host = CurvedParameters(*(to_numpy(value).astype(np.float64) for value in params))
-    raw = unpack_moments(to_numpy(packed_sums).astype(np.float64), n_features)
-    reg = reg_covar / scale ** 2
-    scaled = host.in_units(scale)
-    if not match_axes:
-        means, covariances = moment_covariance(raw)
-        variances, rotations = (to_numpy(value) for value in continuous_rotations(
-            torch.from_numpy(covariances), torch.from_numpy(scaled.rotations), match=False))
-        scaled = scaled._replace(centers=means, rotations=rotations, variances=np.maximum(variances, 0.0) + reg)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # undefined frames score inf
+    host = host_search if host_search is not None else n_features <= HOST_SEARCH_FEATURES
+    if host:
+        current = CurvedParameters(*(to_numpy(value).astype(np.float64) for value in params))
+        packed = to_numpy(packed_sums).astype(np.float64)
+    else:
+        current = CurvedParameters(*(value.to(packed_sums.dtype) for value in params))
+        packed = packed_sums
+    xp = namespace(packed)
+    # Nothing here is differentiated: in torch, inference mode spares the autograd bookkeeping.
+    with torch.inference_mode(), np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        raw = unpack_moments(packed, n_features)
+        reg = reg_covar / scale ** 2
+        scaled = current.in_units(scale)
+        if not match_axes:
+            means, covariances = moment_covariance(raw)
+            variances, rotations = continuous_rotations(torch.as_tensor(covariances), torch.as_tensor(scaled.rotations),
+                                                        match=False)
+            if host:
+                variances, rotations = to_numpy(variances), to_numpy(rotations)
+            scaled = scaled._replace(centers=means, rotations=rotations, variances=clip_min(variances, 0.0) + reg)
         centers, rotations, frame = search_frames(MomentFrameStatistics(raw), scaled, reg_covar=reg,
                                                   newton_steps=frame_steps)
         curvatures = curved_curvatures(frame, scaled.curvatures)
         # Fewer than 2(d + 1) points: a parabola through them interpolates rather than estimates, so
         # the component stays flat (as a rotation needs d + 1 points).
-        curvatures = np.where((raw.counts >= 2 * (n_features + 1))[:, None], curvatures, 0.0)
+        curvatures = xp.where((raw.counts >= 2 * (n_features + 1))[:, None], curvatures, 0.0)
         variances = curved_variances(frame, curvatures, reg, variance_update)
-    new = CurvedParameters(centers, rotations, variances, curvatures).in_units(1.0 / scale)
-    new = freeze_components(raw.counts > empty_threshold, new, host)
-    return CurvedParameters(*(to_torch(value, params.centers).to(params.centers.dtype) for value in new))
+        new = CurvedParameters(centers, rotations, variances, curvatures).in_units(1.0 / scale)
+        new = freeze_components(raw.counts > empty_threshold, new, current)
+    # Ordinary tensors (outside inference mode) in the parameters' device and dtype.
+    if host:
+        return CurvedParameters(*(to_torch(value, params.centers).to(params.centers.dtype) for value in new))
+    return CurvedParameters(*(value.to(params.centers.dtype).clone() for value in new))

@@ -2,8 +2,10 @@
 for both (the profile frame search and the frame moments: see docs/concepts.md, "Moment statistics").
 
 Everything else those kernels call is common to both namespaces (``where``, ``concatenate``,
-``isfinite``, ``clip``, ``linalg.eigh``, ``linalg.vector_norm``, reductions with ``axis=`` and
-``keepdims=``, ``@``, indexing), so a kernel takes its namespace from its inputs.
+``isfinite``, ``linalg.eigh``, ``linalg.diagonal``, reductions with ``axis=`` and ``keepdims=``,
+``@``, ``.mT``, indexing), so a kernel takes its namespace from its inputs. Two helpers exist for
+speed alone: ``np.clip`` and ``np.linalg.vector_norm`` cost several times ``np.maximum`` and a
+sum of squares on the small arrays of the frame search.
 """
 
 from __future__ import annotations

@@ -308,5 +308,7 @@ def test_the_exact_ridge_is_equivariant_to_a_translation_far_from_the_origin():
     shift = torch.full((5,), 1e6, dtype=torch.float64)
     near, _, cost_near, _ = curved_ridge_exact(T, centers, rotations, variances, curvatures, (0, 1))
     far, _, cost_far, _ = curved_ridge_exact(T + shift[:2], centers + shift, rotations, variances, curvatures, (0, 1))
+    # What remains is the rounding of t + 1e6 itself (an ulp there is 1.2e-10): measured 2e-10 on
+    # the points and 3e-10 relative on the costs, 30x inside these bounds.
     torch.testing.assert_close(far - shift[2:], near, rtol=0, atol=1e-8)
-    torch.testing.assert_close(cost_far, cost_near, rtol=1e-8, atol=1e-10)
+    torch.testing.assert_close(cost_far, cost_near, rtol=1e-8, atol=1e-9)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from .._distributed import active, reduce_sum
@@ -29,10 +30,10 @@ from .linalg import continuous_rotations, sorted_eigh
 from .quadratic import unpack_symmetric
 
 
-def component_floor(dtype: torch.dtype) -> float:
+def component_floor(dtype) -> float:
     """The ``10 ε`` that scikit-learn adds to every ``n_k`` so that an empty component divides by
-    a tiny number instead of zero."""
-    return 10.0 * torch.finfo(dtype).eps
+    a tiny number instead of zero (``dtype``: a torch or a NumPy dtype)."""
+    return 10.0 * (np.finfo(dtype) if isinstance(dtype, np.dtype) else torch.finfo(dtype)).eps
 
 
 class Moments(NamedTuple):

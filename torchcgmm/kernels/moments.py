@@ -250,12 +250,9 @@ def unpack_moments(packed: torch.Tensor, n_features: int) -> RawMoments:
         In the namespace of ``packed``.
     """
     counts = packed[:, 0]
-    if is_numpy(packed):
-        index = _numpy_homogeneous_index(n_features)
-        floor = component_floor(torch.float64 if packed.dtype == np.float64 else torch.float32)
-    else:
-        index, floor = monomial_basis(n_features, packed.device).homogeneous_index, component_floor(packed.dtype)
-    return RawMoments(counts, packed[:, index] / (counts + floor)[:, None, None])
+    index = (_numpy_homogeneous_index(n_features) if is_numpy(packed)
+             else monomial_basis(n_features, packed.device).homogeneous_index)
+    return RawMoments(counts, packed[:, index] / (counts + component_floor(packed.dtype))[:, None, None])
 
 
 @lru_cache(maxsize=None)

@@ -35,6 +35,21 @@ def test_round_trip_predicts_and_continues_identically(tmp_path, data, Estimator
         assert torch.equal(getattr(loaded, name), getattr(model, name)), name
 
 
+@pytest.mark.usefixtures("tensor_view")
+def test_a_standardised_model_round_trips_its_units(tmp_path, data):
+    history, new, X = data
+    scale = np.array([100.0, 1.0])
+    model = CurvedGaussianMixture(3, random_state=0, standardize=True).fit(history * scale)
+    loaded = torchcgmm.load(torchcgmm.save(model, tmp_path / "model.tcgmm"))
+    assert torch.equal(loaded.feature_scale_, model.feature_scale_) and not bool((model.feature_scale_ == 1).all())
+    np.testing.assert_array_equal(loaded.score_samples(X * scale), model.score_samples(X * scale))
+    np.testing.assert_array_equal(loaded.sample(50)[0], model.sample(50)[0])
+    model.partial_fit(new * scale)
+    loaded.partial_fit(new * scale)
+    for name in model._parameter_names + model._statistic_names:
+        assert torch.equal(getattr(loaded, name), getattr(model, name)), name
+
+
 def test_array_parameters_round_trip(tmp_path, data):
     history, _, _ = data
     means = np.array([[0.0, 0.0], [4.5, 1.0], [1.5, 4.5]])

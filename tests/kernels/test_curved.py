@@ -15,6 +15,7 @@ from torchcgmm.kernels import (
     curved_log_prob,
     curved_map,
     curved_map_inverse,
+    curved_mean_and_covariance,
     quadratic_features,
     unbend,
 )
@@ -109,3 +110,24 @@ def test_density_follows_input_dtype_and_device(device):
     out = curved_log_prob(X, centers, rotations, variances, curvatures)
     assert out.dtype == torch.float32 and out.device.type == device.type
     assert bool(torch.isfinite(out).all())
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_the_mean_and_covariance_are_the_moments_of_the_curved_gaussian(d):
+    # Oracle: Gauss-Hermite quadrature over z ~ N(0, diag(s)), exact here because x = f⁻¹(z) is a
+    # polynomial of degree 2 in z (its covariance one of degree 4; 4 nodes integrate degree 7).
+    centers, rotations, variances, curvatures = random_curved_params(K=3, d=d, seed=d)
+    curvatures = curvatures * 3.0  # strongly bent: the bend adds E[u] = -a s_1 and 2 s_1² a aᵀ
+    nodes, node_weights = np.polynomial.hermite_e.hermegauss(4)
+    node_weights = node_weights / node_weights.sum()
+    grid = np.stack(np.meshgrid(*[nodes] * d, indexing="ij"), axis=-1).reshape(-1, d)
+    grid_weights = np.prod(np.stack(np.meshgrid(*[node_weights] * d, indexing="ij"), axis=-1).reshape(-1, d), axis=1)
+    means, covariances = curved_mean_and_covariance(centers, rotations, variances, curvatures)
+    for k in range(3):
+        z = torch.as_tensor(grid) * variances[k].sqrt()
+        x = curved_map_inverse(z[:, None], centers[k:k + 1], rotations[k:k + 1], curvatures[k:k + 1])[:, 0].numpy()
+        mean = grid_weights @ x
+        covariance = (grid_weights[:, None] * (x - mean)).T @ (x - mean)
+        np.testing.assert_allclose(means[k].numpy(), mean, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(covariances[k].numpy(), covariance, rtol=1e-10, atol=1e-12)
+    assert float((means - centers).abs().max()) > 1e-2  # the bend really moves the mean

@@ -149,6 +149,7 @@ def test_invalid_common_parameters(Estimator, X, params, message):
         ({"incremental_update": "alg4"}, "The 'incremental_update' parameter of CurvedGaussianMixture must be a str among {'centered', 'em', 'thesis'}. Got 'alg4' instead."),
         ({"n_iter_no_change": 0}, "The 'n_iter_no_change' parameter of CurvedGaussianMixture must be None or an int in the range [1, inf). Got 0 instead."),
         ({"monotone": "yes"}, "The 'monotone' parameter of CurvedGaussianMixture must be an instance of 'bool'. Got 'yes' instead."),
+        ({"standardize": "yes"}, "The 'standardize' parameter of CurvedGaussianMixture must be an instance of 'bool'. Got 'yes' instead."),
         ({"init_covariance": "eye"}, "The 'init_covariance' parameter of CurvedGaussianMixture must be a str among {'cluster', 'global'}. Got 'eye' instead."),
     ],
 )

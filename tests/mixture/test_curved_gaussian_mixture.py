@@ -1,5 +1,6 @@
 """torchcgmm.CurvedGaussianMixture: reductions, guarantees and behaviour on curved data."""
 
+import math
 import warnings
 
 import numpy as np
@@ -201,14 +202,97 @@ def test_the_frame_search_on_moments_and_on_samples_reach_the_same_optimum(bent,
     assert moments.score(X) == pytest.approx(subsample.score(X), abs=2e-3)
 
 
-def test_columns_of_very_different_spread_get_a_warning_naming_the_fix(bent):
-    # A rotation mixes the columns, so they cannot be standardised internally and mapped back.
+def test_columns_of_different_spread_get_a_warning_naming_the_fix(bent):
+    # A curved Gaussian is not invariant to scaling one column: x 5 on column 0 already costs the
+    # bent clusters most of what the CGMM gains over a GMM (docs/design_measurements.md).
     X, _ = bent
-    with pytest.warns(MixedScaleWarning, match=r"differ in spread by a factor of 8.69e\+05.*StandardScaler.*tol=1e-5"):
-        _fit(X * np.array([1e6, 1.0]), n_components=3)
+    for factor, ratio in ((5.0, "4.35"), (1e6, "8.69e\\+05")):
+        with pytest.warns(MixedScaleWarning, match=rf"differ in spread by a factor of {ratio}.*Set standardize=True"):
+            _fit(X * np.array([factor, 1.0]), n_components=3)
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
-        _fit(X * np.array([100.0, 1.0]), n_components=3)
+        _fit(X, n_components=3)  # spreads 1.2x apart
+        _fit(X * np.array([1e6, 1.0]), n_components=3, standardize=True)
+
+
+def _standard_units(X):
+    """The weighted mean and spread that ``standardize=True`` computes (unit weights)."""
+    X = torch.as_tensor(X)
+    mean = X.sum(dim=0) / X.shape[0]
+    return mean, ((X - mean).square().sum(dim=0) / X.shape[0]).sqrt()
+
+
+@pytest.mark.parametrize("factor", [1.0, 100.0, 1e6])
+def test_standardize_fits_the_standardised_data_and_reports_densities_of_the_data(bent, factor):
+    X, _ = bent
+    X = X * np.array([factor, 1.0])
+    model = _fit(X, n_components=3, standardize=True)
+    mean, scale = _standard_units(X)
+    Z = ((torch.as_tensor(X) - mean) / scale).numpy()
+    inner = _fit(Z, n_components=3)
+    jacobian = -float(scale.log().sum())
+    torch.testing.assert_close(model.feature_mean_, mean, rtol=1e-12, atol=0.0)
+    torch.testing.assert_close(model.feature_scale_, scale, rtol=1e-12, atol=0.0)
+    for name in model._parameter_names:  # the same EM on the same standardised data
+        torch.testing.assert_close(getattr(model, name), getattr(inner, name), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(model.score_samples(X), inner.score_samples(Z) + jacobian, rtol=1e-10)
+    assert model.lower_bound_ == pytest.approx(inner.lower_bound_ + jacobian, rel=1e-10)
+    assert model.lower_bound_ == pytest.approx(model.score(X), rel=1e-9)
+    np.testing.assert_allclose(model.predict_proba(X), inner.predict_proba(Z), atol=1e-10)
+    assert model.bic(X) == pytest.approx(inner.bic(Z) - 2.0 * len(X) * jacobian, rel=1e-10)
+    samples, labels = model.sample(500)
+    inner_samples, inner_labels = inner.sample(500)
+    np.testing.assert_array_equal(labels, inner_labels)
+    torch.testing.assert_close(torch.as_tensor(samples), torch.as_tensor(inner_samples) * scale + mean, rtol=1e-9,
+                               atol=1e-9 * factor)
+
+
+def test_standardize_makes_the_fit_independent_of_each_column_s_units(bent):
+    # Without it, column 0 x 100 leaves the CGMM below a flat GMM; with it, 1.7 nats per sample above.
+    X, _ = bent
+    scaled = X * np.array([100.0, 1.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MixedScaleWarning)
+        plain = _fit(scaled, n_components=3).score(scaled)
+    standardised = _fit(scaled, n_components=3, standardize=True).score(scaled)
+    reference = _fit(X, n_components=3, standardize=True).score(X) - math.log(100.0)
+    flat = GaussianMixture(3, random_state=0).fit(scaled).score(scaled)
+    assert standardised == pytest.approx(reference, abs=1e-8)
+    assert standardised > flat + 1.0 > plain + 1.0
+
+
+def test_standardize_out_of_core_and_partial_fit_use_the_units_of_fit(bent):
+    from torchcgmm.datasets import chunks
+
+    X, _ = bent
+    X = X * np.array([100.0, 1.0])
+    memory = _fit(X, n_components=3, standardize=True)
+    chunked = _fit(chunks(X, 250), n_components=3, standardize=True)
+    torch.testing.assert_close(chunked.feature_scale_, memory.feature_scale_, rtol=1e-12, atol=0.0)
+    assert chunked.score(X) == pytest.approx(memory.score(X), abs=1e-8)
+    # partial_fit standardises the new data with fit's units, which stay fixed.
+    mean, scale = _standard_units(X[:600])
+    online = _fit(X[:600], n_components=3, standardize=True)
+    inner = _fit(((torch.as_tensor(X[:600]) - mean) / scale).numpy(), n_components=3)
+    online.partial_fit(X[600:])
+    inner.partial_fit(((torch.as_tensor(X[600:]) - mean) / scale).numpy())
+    torch.testing.assert_close(online.feature_scale_, scale, rtol=1e-12, atol=0.0)
+    for name in online._parameter_names:
+        torch.testing.assert_close(getattr(online, name), getattr(inner, name), rtol=1e-8, atol=1e-10)
+    # warm_start continues in the first fit's units.
+    warm = _fit(X[:600], n_components=3, standardize=True, warm_start=True, max_iter=5)
+    first = warm.feature_scale_.clone()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        warm.fit(X)
+    torch.testing.assert_close(warm.feature_scale_, first, rtol=0.0, atol=0.0)
+
+
+def test_without_standardize_the_units_are_the_identity_and_change_nothing(bent):
+    X, _ = bent
+    model = _fit(X, n_components=3)
+    assert bool((model.feature_mean_ == 0).all()) and bool((model.feature_scale_ == 1).all())
+    assert model._log_jacobian() == 0.0
 
 
 @pytest.mark.parametrize("source", ["memory", "chunks"])

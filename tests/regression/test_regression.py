@@ -39,14 +39,15 @@ def _flat_cgmm(K=4, d=3, seed=1):
     return model
 
 
-def test_laplace_cgmr_with_zero_curvature_equals_gmr():
+@pytest.mark.parametrize("weighting", ["laplace", "moments"])
+def test_cgmr_with_zero_curvature_equals_gmr(weighting):
     cgmm = _flat_cgmm()
     gmm = GaussianMixture(4)
     gmm.weights_, gmm.means_ = cgmm.weights_, cgmm.centers_
     gmm.covariances_ = cgmm.rotations_.mT @ torch.diag_embed(cgmm.variances_) @ cgmm.rotations_
     gmm.n_features_in_, gmm.converged_ = 3, True
     T = np.random.default_rng(0).normal(scale=3, size=(80, 1))
-    cgmr = CGMR(cgmm, prefit=True, weighting="laplace").fit(None)
+    cgmr = CGMR(cgmm, prefit=True, weighting=weighting).fit(None)
     gmr = GMR(gmm, prefit=True).fit(None)
     mean_c, cov_c = cgmr.predict(T, return_cov=True)
     mean_g, cov_g = gmr.predict(T, return_cov=True)
@@ -130,7 +131,7 @@ def test_far_queries_give_finite_output_and_unconverged_ones_are_reported():
         assert np.isfinite(hurried.predict(far)).all()
 
 
-@pytest.mark.parametrize("weighting", ["laplace", "prior", "thesis"])
+@pytest.mark.parametrize("weighting", ["laplace", "moments", "prior", "thesis"])
 def test_cgmr_fits_curved_trajectories(weighting):
     demos = _trajectories()
     model = CGMR(CurvedGaussianMixture(4, random_state=0), weighting=weighting).fit(demos)
@@ -244,6 +245,25 @@ def test_standardisation_makes_cgmr_equivariant_to_column_scales():
     np.testing.assert_allclose(rescaled / np.array([1000.0, 0.01]), plain, rtol=0, atol=1e-6 * np.abs(plain).max())
     raw = CGMR(CurvedGaussianMixture(3, random_state=0), standardize=False).fit(demos)
     assert raw.location_ is None and raw.predict(t).shape == plain.shape
+
+
+def test_a_mixture_fitted_with_standardize_is_regressed_in_its_own_units():
+    # CGMR composes the mixture's units with its own: fitting the mixture standardised (in CGMR, or
+    # beforehand with prefit=True) predicts what CGMR's own standardisation does.
+    demos = _trajectories()
+    t = demos[0][:, :1]
+    own = CGMR(CurvedGaussianMixture(3, random_state=0)).fit(demos).predict(t)
+    inner = CGMR(CurvedGaussianMixture(3, random_state=0, standardize=True), standardize=False).fit(demos)
+    both = CGMR(CurvedGaussianMixture(3, random_state=0, standardize=True)).fit(demos)
+    mixture = CurvedGaussianMixture(3, random_state=0, standardize=True).fit(np.concatenate(demos))
+    prefit = CGMR(mixture, prefit=True).fit(demos)
+    # The two standardisations (NumPy's std, torch's weighted spread) differ in their last bits,
+    # which EM may amplify: agreement on the outputs' scale (measured: 2e-8 on outputs of order 1).
+    for model in (inner, both, prefit):
+        np.testing.assert_allclose(model.predict(t), own, rtol=0, atol=1e-6 * np.abs(own).max())
+    np.testing.assert_allclose(np.asarray(prefit.scale_), np.asarray(mixture.feature_scale_), rtol=1e-12)
+    # Without the fold, the mixture's standardised parameters would be read in the data's units.
+    assert not np.allclose(np.asarray(mixture.feature_scale_), 1.0)
 
 
 @pytest.mark.parametrize("Regressor, Mixture", [(GMR, GaussianMixture), (CGMR, CurvedGaussianMixture)])

@@ -35,6 +35,18 @@ def test_curved_axis_is_the_preimage_of_the_principal_coordinate(bent):
     assert model.curvatures_[:, 1].abs().max() > 0.01  # the curves really bend
 
 
+def test_a_standardised_model_s_curves_are_drawn_in_the_data_s_units(bent):
+    X, _ = bent
+    scale = np.array([100.0, 1.0])
+    standardised = CurvedGaussianMixture(3, random_state=0, standardize=True).fit(X * scale)
+    mean, spread = np.asarray(standardised.feature_mean_), np.asarray(standardised.feature_scale_)
+    inner = CurvedGaussianMixture(3, random_state=0).fit((X * scale - mean) / spread)
+    axes, outlines = component_curves(standardised, n_points=9)
+    inner_axes, inner_outlines = component_curves(inner, n_points=9)
+    np.testing.assert_allclose(axes, inner_axes * spread + mean, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(outlines, inner_outlines * spread + mean, rtol=1e-8, atol=1e-8)
+
+
 def test_estimator_hooks_write_em_and_incremental_timelines(tmp_path, bent):
     X, _ = bent
     logger = RerunLogger(tmp_path / "fit.rrd")

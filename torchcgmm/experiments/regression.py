@@ -42,6 +42,7 @@ def methods(K: int, random_state: int = 0) -> dict:
     gmm = GaussianMixture(K, random_state=random_state)
     return {
         "CGMR-laplace": CGMR(cgmm, weighting="laplace"),
+        "CGMR-moments": CGMR(cgmm, weighting="moments"),
         "CGMR-prior": CGMR(cgmm, weighting="prior"),
         "CGMR-thesis": CGMR(cgmm, weighting="thesis"),
         "GMR": GMR(gmm),
@@ -181,7 +182,7 @@ def summary_markdown(rows, summary, figures, command) -> str:
               "Steps faster than the data: shapes whose reproduction moves more than 1.5× the fastest step of "
               "any training demo (the worst ratio in brackets).", "",
               "| method | " + " | ".join(f"K={k}" for k in ks) + " |", "| --- | " + " | ".join("---" for _ in ks) + " |"]
-    for method in ("CGMR-laplace", "GMR"):
+    for method in [m for m in ("CGMR-laplace", "CGMR-moments", "GMR") if m in methods_]:
         cells = []
         for k in ks:
             ratios = {r["shape"]: r["step_ratio"] for r in rows if r["method"] == method and r["K"] == k}
@@ -190,7 +191,7 @@ def summary_markdown(rows, summary, figures, command) -> str:
                          + (f": {', '.join(fast[:3])}" if fast else ""))
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     multi = {method: {r["K"]: r["step_ratio"] for r in rows if r["method"] == method and r["shape"] == "Multi_Models_1"}
-             for method in ("CGMR-laplace", "GMR")}
+             for method in ("CGMR-laplace", "CGMR-moments", "GMR")}
     fast_ks = [k for k in ks if multi["CGMR-laplace"].get(k, 0.0) > 1.5]
     steps = ", ".join(f"{multi['CGMR-laplace'][k]:.1f}× at K = {k}" for k in ks if k in multi["CGMR-laplace"])
     gmr_steps = ", ".join(f"{multi['GMR'][k]:.1f}×" for k in ks if k in multi["GMR"])
@@ -206,6 +207,18 @@ def summary_markdown(rows, summary, figures, command) -> str:
               f"Multi_Models_1 CGMR's fastest step is {steps} the fastest training demo's (GMR: {gmr_steps}); "
               + (f"above 1.5× at K = {', '.join(str(k) for k in fast_ks)}." if fast_ks else "never above 1.5×."),
               ]
+    if multi["CGMR-moments"]:
+        moment_steps = ", ".join(f"{multi['CGMR-moments'][k]:.1f}×" for k in ks if k in multi["CGMR-moments"])
+        moment_ratios = [summary["median_ratio_vs_gmr"].get(f"CGMR-moments|{k}", math.nan) for k in ks]
+        laplace_ratios = [summary["median_ratio_vs_gmr"].get(f"CGMR-laplace|{k}", math.nan) for k in ks]
+        lines.append(
+            "- **Weights from each component's exact mean and covariance** (`weighting=\"moments\"`: a Gaussian "
+            "marginal in t, as GMR's, with the curved ridge points kept) move the weights as smoothly as GMR's: "
+            f"Multi_Models_1's fastest step is then {moment_steps} the fastest demo's (K = "
+            f"{', '.join(str(k) for k in ks)}). Their median error against GMR's is "
+            f"×{min(moment_ratios):.2f}–{max(moment_ratios):.2f} (Laplace: ×{min(laplace_ratios):.2f}–"
+            f"{max(laplace_ratios):.2f}); the Laplace weighting stays the default because on the main job's arm "
+            "skills it is the more accurate (docs/design_measurements.md, \"CGMR weighting\").")
     if large:
         lines.append(f"- **At K ≥ 5** CGMR's median is ×{min(large_ratios):.2f}–{max(large_ratios):.2f} GMR's and it "
                      f"wins on {large_wins} shapes (K = {', '.join(str(k) for k in large)})"

@@ -20,6 +20,7 @@ from .curved import (
     curved_log_prob_expanded,
     curved_map,
     curved_map_inverse,
+    curved_mean_and_covariance,
     local_coordinates,
     unbend,
 )
@@ -83,6 +84,7 @@ __all__ = [
     "curved_curvatures",
     "curved_log_prob",
     "curved_log_prob_expanded",
+    "curved_mean_and_covariance",
     "curved_map",
     "curved_map_inverse",
     "curved_moments",

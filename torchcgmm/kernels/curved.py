@@ -141,6 +141,34 @@ def curved_map_inverse(
     return torch.einsum("...ki,kij->...kj", y, rotations) + centers
 
 
+def curved_mean_and_covariance(
+    centers: torch.Tensor, rotations: torch.Tensor, variances: torch.Tensor, curvatures: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each curved component's exact mean and covariance (the moment-matched Gaussian).
+
+    With ``z ~ N(0, diag(s))`` and ``u = A⁻¹(z) = z - a z_1²`` (Eq. 3.16), ``E[u] = -a s_1`` and
+    ``Cov(u) = diag(s) + 2 s_1² a aᵀ`` (``E[z_1⁴] = 3 s_1²``, odd moments vanish); ``x = Rᵀ u + C``.
+
+    Parameters
+    ----------
+    centers : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+    variances : torch.Tensor of shape (K, d)
+    curvatures : torch.Tensor of shape (K, d)
+
+    Returns
+    -------
+    means : torch.Tensor of shape (K, d)
+    covariances : torch.Tensor of shape (K, d, d)
+    """
+    first = variances[:, :1]
+    local_mean = -curvatures * first
+    local_covariance = torch.diag_embed(variances) + 2.0 * first[..., None] ** 2 * curvatures[:, :, None] * curvatures[:, None, :]
+    means = centers + torch.einsum("kji,kj->ki", rotations, local_mean)
+    covariances = rotations.mT @ local_covariance @ rotations
+    return means, 0.5 * (covariances + covariances.mT)
+
+
 def curved_log_prob(
     X: torch.Tensor,
     centers: torch.Tensor,

@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import torch
 
+from .curved import curved_mean_and_covariance
 from .polynomial import cubic_outer_roots
 
 
@@ -331,7 +332,9 @@ def cgmr_predict(T, weights, centers, rotations, variances, curvatures, input_di
 
     Weights (docs/concepts.md, "Regression"): ``"thesis"`` ``ω ∝ N_c(x̂)`` (Eq. 7.13); ``"prior"`` ``ω ∝ π N_c(x̂)``;
     ``"laplace"`` ``ω ∝ π N_c(x̂) |H|^(-½) (2π)^(d_out/2)``, the Laplace approximation of the
-    component's marginal density of t, which equals GMR's weight exactly when a = 0.
+    component's marginal density of t, which equals GMR's weight exactly when a = 0;
+    ``"moments"`` ``ω ∝ π N(t | μ_t, Σ_tt)`` with the component's exact mean and covariance
+    (:func:`~torchcgmm.kernels.curved.curved_mean_and_covariance`), which also equals GMR's when a = 0.
 
     Parameters
     ----------
@@ -339,7 +342,7 @@ def cgmr_predict(T, weights, centers, rotations, variances, curvatures, input_di
     weights, centers, rotations, variances, curvatures
         The CGMM's parameters.
     input_dims : sequence of int
-    weighting : {"thesis", "prior", "laplace"}
+    weighting : {"thesis", "prior", "laplace", "moments"}
     solver : {"exact", "newton"}
         :func:`curved_ridge_exact` (closed form, global) or :func:`curved_ridge` (damped Newton).
     return_cov : bool
@@ -366,6 +369,10 @@ def cgmr_predict(T, weights, centers, rotations, variances, curvatures, input_di
     log_w = log_density.clone()
     if weighting in ("prior", "laplace"):
         log_w = log_w + weights.log()
+    if weighting == "moments":
+        inputs, _ = split_dims(input_dims, d, T.device)
+        means, covariances = curved_mean_and_covariance(centers, rotations, variances, curvatures)
+        log_w = weights.log() + _gaussian_log_density(T, means[:, inputs], covariances[:, inputs][:, :, inputs])
     if weighting == "laplace":
         if structured is not None:
             log_det = structured.log_det_hessian()

@@ -239,6 +239,11 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
     _statistic_names: tuple = ()
     #: Statistics that stay float64 whatever the estimator's dtype (moved by :meth:`to`, never cast).
     _float64_statistic_names: tuple = ()
+    #: Whether the estimator has a ``standardize`` parameter. ``fit`` then sets ``feature_mean_``
+    #: and ``feature_scale_`` (list them in ``_statistic_names``; 0 and 1 with ``standardize=False``)
+    #: and the model is fitted to, and evaluated on, ``y = (x - feature_mean_) / feature_scale_``;
+    #: the densities of x carry the Jacobian ``-Σ log feature_scale_`` and samples map back.
+    _standardizes_features = False
 
     # ------------------------------------------------------------------ hooks for subclasses
 
@@ -260,11 +265,16 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         return use_quadratic_features(n_features, self.n_components)
 
     def _weighted_log_prob(self, X: torch.Tensor) -> torch.Tensor:
+        """``log π_k + log p(x | θ_k)`` of ``X`` in the model's units (:meth:`_validate_predict_data`),
+        as densities of the data (with :meth:`_log_jacobian`)."""
         with threads_for(fit_work(X, self.n_components)):  # small queries on one thread
             if not self._use_features(X.shape[1]):
-                return self._estimate_weighted_log_prob(X)
-            shift = self._reference_shift()
-            return self._estimate_weighted_log_prob(X, quadratic_features(X - shift), shift)
+                log_prob = self._estimate_weighted_log_prob(X)
+            else:
+                shift = self._reference_shift()
+                log_prob = self._estimate_weighted_log_prob(X, quadratic_features(X - shift), shift)
+        jacobian = self._log_jacobian()
+        return log_prob + jacobian if jacobian else log_prob
 
     def _m_step(self, data: FitData, resp: torch.Tensor, state: FitState) -> None:
         """Update the parameters from memberships ``resp (N, K)`` (already times sample weights): the
@@ -314,16 +324,74 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         device = resolve_device(self.device, X)
         return device, resolve_dtype(self.dtype, device)
 
-    def _validate_predict_data(self, X):
+    def _validate_predict_data(self, X, standardize: bool = True):
+        """Validated ``X`` (as a tensor on the model's device and dtype) and its input info; with
+        ``standardize`` in the units the model works in (see :meth:`_standardized`)."""
         check_is_fitted(self)
         reference = self.weights_
-        return check_data(
+        X, info = check_data(
             X,
             estimator_name=type(self).__name__,
             device=reference.device,
             dtype=reference.dtype,
             n_features=self.n_features_in_,
         )
+        return (self._standardized(X) if standardize else X), info
+
+    # ------------------------------------------------------------------ per-feature standardisation
+
+    def _feature_units(self):
+        """``(feature_mean_, feature_scale_)`` when the fitted model works in standardised units,
+        else None (``standardize=False``, or a model saved before these attributes existed)."""
+        mean, scale = self.__dict__.get("feature_mean_"), self.__dict__.get("feature_scale_")
+        if mean is None or scale is None or (not bool(mean.ne(0).any()) and not bool(scale.ne(1).any())):
+            return None
+        return mean, scale
+
+    def _standardized(self, X: torch.Tensor) -> torch.Tensor:
+        """``(X - feature_mean_) / feature_scale_``: data in the units the model works in."""
+        units = self._feature_units()
+        return X if units is None else (X - units[0]) / units[1]
+
+    def _unstandardized(self, Y: torch.Tensor) -> torch.Tensor:
+        """Data units from the model's: ``Y * feature_scale_ + feature_mean_``."""
+        units = self._feature_units()
+        return Y if units is None else Y * units[1] + units[0]
+
+    def _log_jacobian(self) -> float:
+        """``-Σ log feature_scale_``: log p(x) = log p(y) plus this (0 without standardisation)."""
+        units = self._feature_units()
+        return 0.0 if units is None else -float(units[1].log().sum())
+
+    def _fit_chunk_feature_units(self, source, name: str, device, dtype):
+        """As :meth:`_fit_feature_units` for a chunk source (two more passes with ``standardize=True``):
+        the source the fit then reads, and whether the input's chunks are tensors (None: unchanged)."""
+        from ._chunked import StandardizedChunks, chunk_feature_units  # (_chunked imports this module)
+
+        if not self.standardize:
+            return source, None
+        center, spread, tensor_input = chunk_feature_units(source, name, device, dtype)
+        usable = torch.isfinite(center) & torch.isfinite(spread) & (spread > 0)
+        self.feature_mean_ = torch.where(usable, center, torch.zeros_like(center))
+        self.feature_scale_ = torch.where(usable, spread, torch.ones_like(spread))
+        return StandardizedChunks(source, self.feature_mean_, self.feature_scale_, name, device, dtype), tensor_input
+
+    def _fit_feature_units(self, X: torch.Tensor, sample_weight: torch.Tensor, keep: bool) -> torch.Tensor:
+        """Set ``feature_mean_``/``feature_scale_`` from the training data (weighted, over every rank
+        of a distributed fit; ``keep``: a warm start continues in the previous units) and return
+        ``X`` in the model's units. A column of zero or non-finite spread keeps the scale 1."""
+        if not self._standardizes_features:
+            return X
+        if not (keep and "feature_scale_" in self.__dict__):
+            mean, scale = torch.zeros_like(X[0]), torch.ones_like(X[0])
+            if self.standardize:
+                total = reduce_sum(sample_weight.sum())
+                center = reduce_sum((sample_weight[:, None] * X).sum(dim=0)) / total
+                spread = (reduce_sum((sample_weight[:, None] * (X - center).square()).sum(dim=0)) / total).sqrt()
+                usable = torch.isfinite(center) & torch.isfinite(spread) & (spread > 0)
+                mean, scale = torch.where(usable, center, mean), torch.where(usable, spread, scale)
+            self.feature_mean_, self.feature_scale_ = mean, scale
+        return self._standardized(X)
 
     def _check_regularisation(self, scale: float) -> None:
         """Warn when ``reg_covar`` (absolute, as in scikit-learn) is not small against the data's variance."""
@@ -411,7 +479,15 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                                       "give each rank its shard as one array.")
         validate_parameters(self)
         device, dtype = self._compute_device_dtype()
+        tensor_input = None
+        if self._standardizes_features:
+            source, tensor_input = self._fit_chunk_feature_units(source, name, device, dtype)
         data = scan(source, name, device, dtype, self._use_features)
+        if tensor_input is not None:  # the chunks the fit reads are standardised tensors; the input's kind counts
+            data.tensor_input = tensor_input
+        elif self._standardizes_features:
+            self.feature_mean_ = torch.zeros(data.n_features, device=device, dtype=dtype)
+            self.feature_scale_ = torch.ones(data.n_features, device=device, dtype=dtype)
         if data.n_samples < max(2, self.n_components):
             raise ValueError(
                 f"Expected n_samples >= n_components (and >= 2) but got n_components = {self.n_components}, "
@@ -501,6 +577,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                     "the same columns or set warm_start=False."
                 )
             self.to(device=device, dtype=dtype)
+        X = self._fit_feature_units(X, sample_weight, keep=not do_init)
         total_weight = float(reduce_sum(sample_weight.sum()))
         shift = reduce_sum((sample_weight[:, None] * X).sum(dim=0)) / total_weight
         X_shifted = X - shift
@@ -538,7 +615,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         for _ in range(self.n_init if do_init else 1):
             if do_init:
                 initialize(data, generator)
-            previous = -math.inf if do_init else self.lower_bound_
+            previous = -math.inf if do_init else self.lower_bound_ - self._log_jacobian()
             result = self._run(data, previous, fresh_start=do_init)
             # A later run must win by more than rounding: runs that reach the same optimum (often
             # with the components permuted) then give the first, whatever the summation order.
@@ -549,8 +626,10 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         self.converged_ = best.converged
         self.n_iter_ = best.n_iter
         self.best_iter_ = best.best_iter
-        self.lower_bound_ = best.lower_bound
-        self.lower_bounds_ = best.lower_bounds
+        # The runs' bounds are in the model's units; reported, they are log-likelihoods of the data.
+        jacobian = self._log_jacobian()
+        self.lower_bound_ = best.lower_bound + jacobian if jacobian else best.lower_bound
+        self.lower_bounds_ = [value + jacobian for value in best.lower_bounds] if jacobian else best.lower_bounds
         self.n_features_in_ = n_features
         self.n_samples_seen_ = n_total
         if not best.converged and self.max_iter > 0:
@@ -592,11 +671,11 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         if not hasattr(self, "converged_"):
             return self.fit(X, sample_weight=sample_weight)
         validate_parameters(self)
-        X, info = self._validate_predict_data(X)
+        X, info = self._validate_predict_data(X, standardize=False)
         weights = check_sample_weight(sample_weight, X.shape[0], X.device, X.dtype, allow_all_zero=True)
         if bool((weights > 0).any()):
             with threads_for(fit_work(X, self.n_components)):
-                self._partial_fit(X, weights)
+                self._partial_fit(self._standardized(X), weights)
         self.n_samples_seen_ = getattr(self, "n_samples_seen_", 0) + int(X.shape[0])
         logger = getattr(self, "logger", None)
         if logger is not None:
@@ -791,7 +870,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         weights = self.weights_.detach().to("cpu", torch.float64)
         labels = torch.multinomial(weights, int(n_samples), replacement=True, generator=generator)
         labels = labels.sort().values.to(self.weights_.device)
-        samples = self._sample_components(labels, generator)
+        samples = self._unstandardized(self._sample_components(labels, generator))
         if getattr(self, "_fitted_on_tensor", False):
             return samples, labels
         return samples.cpu().numpy(), labels.cpu().numpy()

@@ -87,6 +87,50 @@ class ChunkedFitData:
         return passes(self, estimator, fuzziness, unit)
 
 
+class StandardizedChunks:
+    """A chunk source read in a model's units: each chunk validated, then ``(X - mean) / scale``
+    (``standardize=True``; re-iterable whenever ``source`` is)."""
+
+    def __init__(self, source, mean: torch.Tensor, scale: torch.Tensor, estimator_name: str, device, dtype):
+        self.source, self.mean, self.scale = source, mean, scale
+        self.estimator_name, self.device, self.dtype = estimator_name, device, dtype
+
+    def __iter__(self):
+        for index, chunk in enumerate(self.source):
+            X, _ = check_data(chunk, estimator_name=self.estimator_name, device=self.device, dtype=self.dtype,
+                              n_features=self.mean.shape[0], name=f"chunk {index}")
+            yield (X - self.mean) / self.scale
+
+
+def chunk_feature_units(source, estimator_name: str, device, dtype):
+    """Each column's mean and root-mean-square spread about it over a chunk source (two passes).
+
+    Returns
+    -------
+    mean, spread : torch.Tensor of shape (d,)
+    tensor_input : bool
+        Whether the first chunk is a tensor (the fitted attributes are then tensors too).
+    """
+    if iter(source) is source:
+        raise TypeError("Out-of-core fit needs a re-iterable source (a list of arrays, or torchcgmm.datasets.chunks(...)): "
+                        "a generator or iterator can be read only once, and EM reads the data once per iteration.")
+    n_samples, total, n_features, tensor_input = 0, None, None, False
+    for index, chunk in enumerate(source):
+        tensor_input = tensor_input or (index == 0 and isinstance(chunk, torch.Tensor))
+        X, _ = check_data(chunk, estimator_name=estimator_name, device=device, dtype=dtype, n_features=n_features,
+                          name=f"chunk {index}")
+        n_features = X.shape[1]
+        n_samples += X.shape[0]
+        total = X.sum(dim=0) if total is None else total + X.sum(dim=0)
+    if n_features is None:
+        raise ValueError("The chunk source yielded no chunks; pass at least one (n, d) array.")
+    mean = total / n_samples
+    squares = sum((check_data(chunk, estimator_name=estimator_name, device=device, dtype=dtype, n_features=n_features,
+                              name=f"chunk {index}")[0] - mean).square().sum(dim=0)
+                  for index, chunk in enumerate(source))
+    return mean, (squares / n_samples).sqrt(), tensor_input
+
+
 def scan(source, estimator_name: str, device, dtype, use_features) -> ChunkedFitData:
     """First pass: validate every chunk, count the samples, find the mean and any constant feature."""
     if iter(source) is source:

@@ -55,9 +55,9 @@ MOMENT_FIT_ELEMENTS = 1 << 25
 #: standard units (``u_1⁴`` of data at 1e100 would overflow, of data at 1e-100 underflow).
 SAFE_SCALES = (1e-30, 1e30)
 
-#: ``fit`` warns when the columns' spreads differ by more than this factor (see ``_warn_mixed_scales``;
-#: why not lower: docs/design_measurements.md, "Mixed column scales").
-MIXED_SCALE_RATIO = 1000.0
+#: Without ``standardize=True``, ``fit`` warns when the columns' spreads differ by more than this
+#: factor (``_warn_mixed_scales``; what such spreads cost: docs/design_measurements.md, "Mixed column scales").
+MIXED_SCALE_RATIO = 3.0
 
 #: ``partial_fit`` runs the frame search once the mass absorbed since the last one reaches this
 #: fraction of the kept mass (smaller batches update a, S and π at the current frame in closed form).
@@ -100,6 +100,17 @@ class CurvedGaussianMixture(BaseMixture):
     Parameters
     ----------
     n_components : int, default=1
+    standardize : bool, default=False
+        Fit the mixture to each column standardised, ``y = (x - feature_mean_) / feature_scale_``
+        (the training data's weighted mean and spread). A curved Gaussian is not invariant to
+        scaling one column (a rotation mixes the columns, and a parabola stretched along a direction
+        other than its axes is not a parabola of the family), so on columns of different spreads it
+        fits far worse than on the same data standardised (docs/design_measurements.md, "Mixed
+        column scales"). Every method takes and returns data in its own units: densities include
+        the Jacobian ``-Σ log feature_scale_``, ``sample`` maps back, ``partial_fit`` absorbs new
+        data in the units of ``fit``; ``centers_``, ``rotations_``, ``variances_`` and
+        ``curvatures_`` (and every kept statistic) are those of the standardised data.
+        :class:`~torchcgmm.CGMR` folds the units into its own.
     algorithm : {"full_em", "em_opt"}, default="full_em"
         ``"full_em"``: Alg. 2, every parameter updated in every iteration in the order
         memberships → π → R (hard-partition PCA, 4.6–4.7) → C (4.8) → S (4.9–4.10) → a (4.13).
@@ -202,6 +213,10 @@ class CurvedGaussianMixture(BaseMixture):
     curved_means_ : torch.Tensor of shape (n_components, n_features)
         m_k = E_ψ[f_k(x)], used by ``incremental_update="centered"``.
     n_samples_seen_ : int
+    feature_mean_, feature_scale_ : torch.Tensor of shape (n_features,)
+        The units the model works in, ``y = (x - feature_mean_) / feature_scale_``: the training
+        data's weighted mean and spread with ``standardize=True`` (a column of zero spread keeps
+        the scale 1), 0 and 1 otherwise.
 
     Notes on partial_fit
     --------------------
@@ -233,16 +248,20 @@ class CurvedGaussianMixture(BaseMixture):
         "variance_update": [Options(frozenset({"diagonal", "eigen"}))],
         "monotone": [BOOLEAN],
         "n_iter_no_change": [NONE, Interval(Integral, 1, None, closed="left")],
+        "standardize": [BOOLEAN],
     }
     _parameter_names = ("weights_", "centers_", "rotations_", "variances_", "curvatures_")
+    _standardizes_features = True
     _statistic_names = ("memberships_sum_", "curved_covariances_", "curvature_numerators_", "curvature_denominators_",
-                        "curved_means_", "moment_sums_", "statistics_shift_", "statistics_scale_")
+                        "curved_means_", "moment_sums_", "statistics_shift_", "statistics_scale_", "feature_mean_",
+                        "feature_scale_")
     _float64_statistic_names = ("moment_sums_", "statistics_shift_", "statistics_scale_")
 
     def __init__(
         self,
         n_components=1,
         *,
+        standardize=False,
         algorithm="full_em",
         frame_update="profile",
         frame_steps=1,
@@ -266,6 +285,7 @@ class CurvedGaussianMixture(BaseMixture):
         logger=None,
     ):
         self.n_components = n_components
+        self.standardize = standardize
         self.algorithm = algorithm
         self.frame_update = frame_update
         self.frame_steps = frame_steps
@@ -291,21 +311,21 @@ class CurvedGaussianMixture(BaseMixture):
     # ------------------------------------------------------------------ hooks
 
     def _warn_mixed_scales(self, spreads: torch.Tensor) -> None:
-        """A curved Gaussian's units are isotropic (a rotation mixes the columns), so columns whose
-        spreads differ by orders of magnitude cannot be whitened internally and map back exactly."""
+        """A curved Gaussian is not invariant to scaling one column (a rotation mixes the columns):
+        without ``standardize=True``, columns of different spreads cost it much of its fit."""
         spreads = spreads[spreads > 0]
         if spreads.numel() < 2:
             return
         ratio = float(spreads.max() / spreads.min())
         if ratio > MIXED_SCALE_RATIO:
             warnings.warn(
-                f"The columns of X differ in spread by a factor of {ratio:.3g}: {type(self).__name__} cannot "
-                "standardise them internally (a rotation mixes the columns), and on such data its EM can pass "
-                "through long plateaus where the default tol stops it, below a flat GaussianMixture's likelihood "
-                "(docs/design_measurements.md, \"Mixed column scales\"). Standardise the columns first, e.g. with "
-                "sklearn.preprocessing.StandardScaler (torchcgmm.CGMR does so itself), or lower tol (e.g. tol=1e-5) "
-                "so that EM crosses the plateaus. Where the scales are meant (near-constant columns that "
-                "standardising would turn into unit-variance noise), silence this with "
+                f"The columns of X differ in spread by a factor of {ratio:.3g}: a curved Gaussian is not invariant "
+                f"to scaling one column, and on such data {type(self).__name__} can fit far worse than on the same "
+                "data standardised, even below a flat GaussianMixture (docs/design_measurements.md, \"Mixed column "
+                "scales\"). Set standardize=True (the model then works on each column standardised; every method "
+                "still takes and returns data in its own units). torchcgmm.CGMR standardises its data itself. "
+                "Where the scales are meant (near-constant columns that standardising would turn into "
+                "unit-variance noise), silence this with "
                 "warnings.simplefilter('ignore', torchcgmm.mixture.MixedScaleWarning).",
                 MixedScaleWarning, stacklevel=user_stacklevel(),
             )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from numbers import Real
 
 import numpy as np
@@ -10,7 +11,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from .._arrays import wrap_public_methods
 from .._validation import NONE, Interval, validate_parameters
-from ..mixture import CurvedGaussianMixture
+from ..mixture import CurvedGaussianMixture, MixedScaleWarning
 from ._demonstrations import _as_demos
 
 
@@ -58,7 +59,12 @@ class SkillRecognizer(ClassifierMixin, BaseEstimator):
         self.models_ = {}
         for label in self.classes_:
             members = [demo for demo, l in zip(demos, labels) if l == label]
-            self.models_[label] = clone(mixture).fit(np.concatenate(members))
+            with warnings.catch_warnings():
+                # Skills are fitted in their states' own units, as LifelongSkillLearner fits them
+                # (standardising turns near-constant columns into unit-variance noise; pass a mixture
+                # with standardize=True to standardise): the mixture's advice does not apply here.
+                warnings.simplefilter("ignore", MixedScaleWarning)
+                self.models_[label] = clone(mixture).fit(np.concatenate(members))
         self.n_features_in_ = demos[0].shape[1]
         return self
 

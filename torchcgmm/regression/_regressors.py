@@ -130,6 +130,7 @@ class _MixtureRegressor(RegressorMixin, BaseEstimator):
             else:
                 self.location_ = self.scale_ = None
             self.mixture_ = clone(mixture).fit(joint)
+        self._fold_mixture_units()
         n_features = self.mixture_.n_features_in_
         if max(self.input_dims_) >= n_features or len(self.input_dims_) >= n_features:
             raise ValueError(
@@ -141,6 +142,19 @@ class _MixtureRegressor(RegressorMixin, BaseEstimator):
         self.n_outputs_ = n_features - len(self.input_dims_)
         self.n_iter_ = int(getattr(self.mixture_, "n_iter_", 1))  # the mixture's EM iterations
         return self
+
+    def _fold_mixture_units(self) -> None:
+        """A mixture fitted with ``standardize=True`` works on its data standardised: fold its units
+        into the regressor's (``location_``, ``scale_``), through which queries and predictions map."""
+        mean = getattr(self.mixture_, "feature_mean_", None)
+        scale = getattr(self.mixture_, "feature_scale_", None)
+        if mean is None or scale is None or (not bool((mean != 0).any()) and not bool((scale != 1).any())):
+            return
+        mean, scale = (torch.as_tensor(value).detach().to("cpu", torch.float64) for value in (mean, scale))
+        if self.location_ is None:
+            self.location_, self.scale_ = mean, scale
+        else:
+            self.location_, self.scale_ = self.location_ + self.scale_ * mean, self.scale_ * scale
 
     def _inputs_and_outputs(self, X, y):
         """``fit(X, y)``'s inputs ``(N, d_in)`` and outputs ``(N, d_out)``, checked like any data."""
@@ -263,7 +277,8 @@ class GMR(_MixtureRegressor):
     ----------
     mixture_ : the fitted mixture (on standardised data when ``standardize``)
     location_, scale_ : ndarray or torch.Tensor of shape (d,), or None
-        The standardisation of the joint data (in the namespace of ``fit``'s input).
+        The standardisation of the joint data (in the namespace of ``fit``'s input), composed with
+        the mixture's own units where it was fitted with ``standardize=True``.
     input_dims_ : tuple of int
         The joint data's input columns (``input_dims``, or X's columns with ``fit(X, y)``).
     n_features_in_ : int
@@ -337,10 +352,14 @@ class CGMR(_MixtureRegressor):
         direction that the mixture spends components on. Arm states (a hand coordinate or a
         quaternion component that barely moves) are such data: fit them in their own units, as
         the skill-transfer learner does (``docs/results/robot.md``).
-    weighting : {"laplace", "prior", "thesis"}, default="laplace"
+    weighting : {"laplace", "moments", "prior", "thesis"}, default="laplace"
         ``"thesis"``: ω ∝ N_c(x̂) (Eq. 7.13); ``"prior"``: ω ∝ π N_c(x̂); ``"laplace"``:
         ω ∝ π N_c(x̂) |H|^(-½) (2π)^(d_out/2), which equals GMR exactly when the curvatures are
-        0 (tested). Why the default departs from the thesis: ``docs/concepts.md``, "Regression".
+        0 (tested); ``"moments"``: ω ∝ π N(t | μ_k,t, Σ_k,tt) with each component's exact mean
+        and covariance (:func:`~torchcgmm.kernels.curved_mean_and_covariance`), GMR's weight of
+        the moment-matched Gaussian, smoother in t than the Laplace weight of a bent component.
+        Why the default departs from the thesis, and when "moments" helps: ``docs/concepts.md``,
+        "Regression".
     solver : {"exact", "newton"}, default="exact"
         ``"exact"``: the ridge point in closed form (:func:`~torchcgmm.kernels.regression.curved_ridge_exact`:
         for a fixed principal coordinate the problem is a constrained quadratic, and the profiled
@@ -364,7 +383,7 @@ class CGMR(_MixtureRegressor):
         "input_dims": [_InputDims()],
         "prefit": [BOOLEAN],
         "standardize": [BOOLEAN],
-        "weighting": [Options(frozenset({"laplace", "prior", "thesis"}))],
+        "weighting": [Options(frozenset({"laplace", "moments", "prior", "thesis"}))],
         "solver": [Options(frozenset({"exact", "newton"}))],
         "max_iter": [Interval(Integral, 1, None, closed="left")],
         "tol": [Interval(Real, 0.0, None, closed="left")],

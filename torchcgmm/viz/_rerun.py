@@ -68,7 +68,11 @@ def component_curves(mixture, n_points: int = 48, width: float = 2.0):
     z_outline[..., 0] = width * np.cos(theta)[None] * sd[:, :1]
     if d > 1:
         z_outline[..., 1] = width * np.sin(theta)[None] * sd[:, 1:2]
-    return inverse(z_axis), inverse(z_outline)
+    axes, outlines = inverse(z_axis), inverse(z_outline)
+    if getattr(mixture, "feature_scale_", None) is not None:  # a model fitted with standardize=True
+        mean, scale = _numpy(mixture.feature_mean_), _numpy(mixture.feature_scale_)
+        axes, outlines = axes * scale + mean, outlines * scale + mean
+    return axes, outlines
 
 
 #: The entity-path root of one skill's stages (see the table in :mod:`torchcgmm.viz`).

@@ -5,3 +5,4 @@ algorithm: full_em
 frame_update: profile
 max_iter: 100
 random_state: 0
+standardize: false   # true: fit each column standardised (docs/design_measurements.md, "Mixed column scales")

@@ -15,6 +15,8 @@ CASES = {
     "gmm_random_init": lambda: GaussianMixture(2, init_params="random", random_state=2, max_iter=20),
     "cgmm_em_opt": lambda: CurvedGaussianMixture(3, algorithm="em_opt", random_state=0, max_iter=30),
     "cgmm_subsampled": lambda: CurvedGaussianMixture(2, random_state=0, max_iter=8),
+    # The units (mean and spread of every column) are all-reduced: a rank's own would differ.
+    "cgmm_standardized": lambda: CurvedGaussianMixture(3, random_state=0, max_iter=25, standardize=True),
 }
 
 
@@ -23,6 +25,8 @@ def case_data(name: str) -> np.ndarray:
     if name == "cgmm_subsampled":  # more rows than the profile search's 8192-sample cap
         rng = np.random.default_rng(0)
         return np.concatenate([X + rng.normal(scale=0.05, size=X.shape) for _ in range(10)])
+    if name == "cgmm_standardized":
+        return X * np.array([100.0, 1.0])
     if name.startswith("gmm"):
         rng = np.random.default_rng(1)
         centers = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 1.0], [0.0, 5.0, -1.0]])

@@ -22,7 +22,8 @@ def main(out_path: str) -> None:
         bounds = np.linspace(0, len(X), world + 1).astype(int)
         bounds[1] += 37  # uneven shards
         model = factory().fit(X[bounds[rank]:bounds[rank + 1]])
-        for attribute in model._parameter_names + ("lower_bound_", "n_iter_", "n_samples_seen_"):
+        for attribute in model._parameter_names + ("lower_bound_", "n_iter_", "n_samples_seen_") + (
+                ("feature_mean_", "feature_scale_") if hasattr(model, "feature_scale_") else ()):
             value = getattr(model, attribute)
             results[f"{name}/{attribute}"] = value.numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
     try:

@@ -33,14 +33,15 @@ def distributed_results(tmp_path_factory):
 # profile search on the all-reduced moment sums picks among candidate frames, which amplifies their
 # summation-order rounding (1e-16 relative) to 3e-9 on the parameters; em_opt's second phase
 # likewise (3e-8). 1e-6 bounds both with room for another machine's rounding.
-TOLERANCE = {"cgmm_em_opt": 1e-6, "cgmm_profile": 1e-6, "cgmm_subsampled": 1e-6}
+TOLERANCE = {"cgmm_em_opt": 1e-6, "cgmm_profile": 1e-6, "cgmm_subsampled": 1e-6, "cgmm_standardized": 1e-6}
 
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_two_ranks_equal_one_process(distributed_results, name):
     model = CASES[name]().fit(case_data(name))
     tolerance = TOLERANCE.get(name, 1e-10)
-    for attribute in model._parameter_names + ("lower_bound_", "n_iter_", "n_samples_seen_"):
+    units = ("feature_mean_", "feature_scale_") if hasattr(model, "feature_scale_") else ()
+    for attribute in model._parameter_names + ("lower_bound_", "n_iter_", "n_samples_seen_") + units:
         expected = getattr(model, attribute)
         expected = expected.numpy() if isinstance(expected, torch.Tensor) else np.asarray(expected)
         np.testing.assert_allclose(distributed_results[f"{name}/{attribute}"], expected, rtol=0, atol=tolerance,

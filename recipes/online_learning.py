@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import statistics
 from pathlib import Path
 
 import hydra
@@ -38,15 +39,25 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
         history, new = splits[name]
         results[(name, model_name, label)] = online.online_run(model, history, new, cfg.record_every)
     verdicts = online.claims(results)
+    # Where a verdict may hang on the initialisation: the same runs over several seeds.
+    spreads = {}
+    for name in [n for n in cfg.seed_check.names if n in cfg.data.names]:
+        for model_name, spec in tqdm(cfg.models.items(), desc=f"seed check {name}"):
+            model = instantiate(spec).set_params(n_components=cfg.n_components)
+            if "fuzziness" in model.get_params():
+                model.set_params(fuzziness=None)
+            spreads[(name, model_name)] = online.seed_spread(model, *splits[name], range(cfg.seed_check.n_seeds),
+                                                             cfg.record_every)
     output_dir.mkdir(parents=True, exist_ok=True)
     serialisable = {"/".join(key): run for key, run in results.items()}
     (output_dir / "online_results.json").write_text(json.dumps(
-        {"runs": serialisable, "claims": verdicts, "config": OmegaConf.to_container(cfg)}, indent=2))
+        {"runs": serialisable, "claims": verdicts, "seed_check": {"/".join(key): v for key, v in spreads.items()},
+         "config": OmegaConf.to_container(cfg)}, indent=2))
     (docs_dir / "figures").mkdir(parents=True, exist_ok=True)
     (docs_dir / "results").mkdir(parents=True, exist_ok=True)
     figure = online.plot_rl(results, docs_dir / "figures" / "online_rl.png")
-    (docs_dir / "results" / "online.md").write_text(online.summary_markdown(results, verdicts, figure, command))
-    return {"runs": results, "claims": verdicts}
+    (docs_dir / "results" / "online.md").write_text(online.summary_markdown(results, verdicts, figure, command, spreads))
+    return {"runs": results, "claims": verdicts, "seed_check": spreads}
 
 
 register()  # the config schemas (torchcgmm/apps/configs.py)
@@ -61,6 +72,9 @@ def main(cfg: DictConfig) -> None:
         print(f"{key:<34} RL(X_new) {verdict['rl_new']:6.3f} (>= {verdict['threshold']}: "
               f"{'held' if verdict['rl_new_held'] else 'NOT held'}), dL(X_his) {verdict['history_change']:+.3f} "
               f"(batch {verdict['batch_history_change']:+.3f})")
+    for (name, model_name), values in out["seed_check"].items():
+        print(f"seed check {name}/{model_name:<24} RL(X_new) median {statistics.median(values):6.3f} over "
+              f"{len(values)} seeds (min {min(values):.3f}, max {max(values):.3f})")
     print(f"summary: {docs_dir / 'results' / 'online.md'}")
 
 

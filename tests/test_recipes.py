@@ -108,7 +108,8 @@ def test_online_learning_on_one_glyph(tmp_path):
     with initialize_config_dir(config_dir=CONF, version_base=None):
         cfg = compose(config_name="online_learning", overrides=[
             "data.names=[glyph_6]", "fuzziness=[null,1.2]", "n_components=3", "record_every=100",
-            "models.CGMM.max_iter=30", "models.GMM.max_iter=30"])
+            "models.CGMM.max_iter=30", "models.GMM.max_iter=30", "seed_check.names=[glyph_6,wine]",
+            "seed_check.n_seeds=2"])
     out = _recipe("online_learning").run(cfg, tmp_path / "run", tmp_path / "docs")
     assert set(out["runs"]) == {("glyph_6", "CGMM", "posterior"), ("glyph_6", "CGMM", "m=1.2"),
                                 ("glyph_6", "GMM", "posterior")}
@@ -116,8 +117,13 @@ def test_online_learning_on_one_glyph(tmp_path):
     assert run["steps"][-1] == 503 and run["n_history"] == 831
     assert run["final_rl"]["new"] > 0.5
     assert run["bytes_incremental"] < run["bytes_batch"] / 10
-    assert "Tables 5.1" in (tmp_path / "docs" / "results" / "online.md").read_text()
+    summary = (tmp_path / "docs" / "results" / "online.md").read_text()
+    assert "Tables 5.1" in summary
     assert (tmp_path / "docs" / "figures" / "online_rl.png").stat().st_size > 1000
+    # The seed check runs on the named sets that the run has (wine is not among them here).
+    assert set(out["seed_check"]) == {("glyph_6", "CGMM"), ("glyph_6", "GMM")}
+    assert all(len(values) == 2 for values in out["seed_check"].values())
+    assert "## Seed dependence" in summary and "| glyph_6 | CGMM |" in summary
 
 
 def test_online_benchmark_on_a_tiny_stream():

@@ -34,7 +34,7 @@ __all__ = [
     "BenchmarkConfig", "BenchmarkEMConfig", "BenchmarkOnlineConfig", "DensityBenchmarkConfig", "DensityData",
     "FitMixturesConfig", "LasaSkills", "LoggerConfig", "LoggerKind", "OnlineData", "OnlineLearningConfig",
     "RecordedSkills", "RegressionAccuracyConfig", "RegressionData", "RegressionSpeedConfig", "RobotConfig",
-    "RobotReproductionConfig", "SkillData", "SkillRecognitionConfig", "SkillSource", "SkillTransferConfig",
+    "RobotReproductionConfig", "SeedCheck", "SkillData", "SkillRecognitionConfig", "SkillSource", "SkillTransferConfig",
     "SyntheticSkills", "command_line", "register",
 ]
 
@@ -91,6 +91,14 @@ class OnlineData:
 
     names: list[str] = MISSING
     new_fraction: float = MISSING
+
+
+@dataclass
+class SeedCheck:
+    """The online-learning recipe's seed check: RL(X_new) over ``n_seeds`` seeds on the sets named."""
+
+    names: list[str] = MISSING
+    n_seeds: int = MISSING
 
 
 @dataclass
@@ -182,6 +190,7 @@ class OnlineLearningConfig:
     fuzziness: list[Optional[float]] = MISSING
     record_every: int = MISSING
     random_state: int = MISSING
+    seed_check: SeedCheck = MISSING
     docs_dir: str = MISSING
 
 

@@ -73,6 +73,13 @@ def online_run(model, X_history, X_new, record_every: int = 10) -> dict:
     }
 
 
+def seed_spread(model, X_history, X_new, seeds, record_every: int = 10) -> list[float]:
+    """RL(X_new) at the end of :func:`online_run` for each seed (the history, batch and online models
+    all fitted with ``random_state=seed``): how much a verdict depends on the initialisation."""
+    return [online_run(clone(model).set_params(random_state=int(seed)), X_history, X_new, record_every)["final_rl"]["new"]
+            for seed in seeds]
+
+
 def claims(results: dict) -> dict:
     """RL(X_new) ≥ 0.9 on glyph data and > 0.5 on the sensory stand-ins after all new data; and
     the history kept: the online model's mean log-likelihood on X_his is within 0.1 nats per
@@ -114,7 +121,22 @@ def plot_rl(results: dict, path: Path) -> Path:
     return path
 
 
-def summary_markdown(results: dict, verdicts: dict, figure: Path, command: str) -> str:
+def seed_markdown(spreads: dict, thresholds: dict) -> list[str]:
+    """The seed-check section: RL(X_new) per seed, its median and how many seeds reach the threshold."""
+    if not spreads:
+        return []
+    lines = ["", "## Seed dependence", "",
+             "RL(X_new) with posterior memberships at seeds 0, 1, …: the history, batch and online models all "
+             "fitted with that seed.", "",
+             "| data set | model | RL(X_new) per seed | median | seeds ≥ threshold |", "| --- | --- | --- | --- | --- |"]
+    for (dataset, model), values in sorted(spreads.items()):
+        threshold = thresholds[dataset]
+        lines.append(f"| {dataset} | {model} | {', '.join(f'{v:.2f}' for v in values)} | {np.median(values):.3f} | "
+                     f"{sum(v >= threshold for v in values)}/{len(values)} (≥ {threshold}) |")
+    return lines
+
+
+def summary_markdown(results: dict, verdicts: dict, figure: Path, command: str, seed_spreads: dict | None = None) -> str:
     lines = [
         "# Online learning (thesis Ch. 5): what held", "",
         f"Produced by `{command}`. History: the regular glyph (or spring); new: the points only the bold "
@@ -147,6 +169,8 @@ def summary_markdown(results: dict, verdicts: dict, figure: Path, command: str) 
         if not (v["rl_new_held"] and v["history_held"]):
             lines.append(f"- {key}: RL(X_new) = {v['rl_new']:.3f} (threshold {v['threshold']}), ΔL on X_his = "
                          f"{v['history_change']:+.3f} (batch model: {v['batch_history_change']:+.3f})")
+    thresholds = {key.split("/")[0]: v["threshold"] for key, v in verdicts.items()}
+    lines += seed_markdown(seed_spreads or {}, thresholds)
     lines += ["", "RL(X_his) is plotted with the thesis's formula; its denominator L(Θ_all|X_his) − L(Θ_his|X_his) is "
               "negative when the history model fits its own data best, so values above 0 there mean likelihood lost on "
               "the history.", "", f"![RL curves](../figures/{figure.name})", ""]

@@ -72,6 +72,22 @@ def test_monomial_features_are_every_monomial_of_degree_at_most_four(n_features)
     torch.testing.assert_close(features, torch.stack(expected), rtol=1e-14, atol=0)
 
 
+@pytest.mark.parametrize("n_features", [1, 3, 10])
+def test_the_gathered_and_the_grouped_monomials_are_the_same_bits(n_features, monkeypatch):
+    # A few rows (sequential partial_fit) gather each degree's prefixes; many rows take the grouped
+    # products. Both multiply the same two numbers for every monomial, so fits do not depend on the path.
+    from torchcgmm.kernels import moments
+
+    Y = torch.randn(40, n_features, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) * 3.0
+    monkeypatch.setattr(moments, "GATHERED_MONOMIAL_ROWS", 40)
+    gathered = monomial_features(Y)
+    monkeypatch.setattr(moments, "GATHERED_MONOMIAL_ROWS", 39)
+    grouped = monomial_features(Y)
+    assert torch.equal(gathered, grouped)
+    assert torch.equal(raw_moment_sums(None, torch.ones(40, 2, dtype=torch.float64), gathered),
+                       raw_moment_sums(Y, torch.ones(40, 2, dtype=torch.float64)))
+
+
 @pytest.mark.parametrize("n_features", [1, 2, 4])
 def test_raw_moments_unpack_to_the_symmetric_tensors_of_an_einsum_oracle(n_features):
     generator = torch.Generator().manual_seed(1)

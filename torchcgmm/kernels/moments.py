@@ -62,6 +62,11 @@ class MonomialBasis(NamedTuple):
         The grouped row of each packed (lexicographic) monomial.
     offsets : tuple of 6 ints
         Start column of each degree's block; ``offsets[5]`` is the total width.
+    factors : tuple of 3 pairs of LongTensors
+        For the degrees 2, 3, 4 in packed order: the packed row of each monomial's prefix (its
+        variables but the last) and the row ``1 + j`` of its last variable ``y_j``, so that
+        ``packed[block] = packed[prefix] * packed[variable]``: the same products, in the same
+        order, as the grouped construction (bit for bit).
     homogeneous_index : LongTensor of shape ((d+1)², (d+1)²)
         The packed column of every multi-index ``(i, j, k, l)`` in ``0..d`` of the homogeneous
         coordinates ``z = (1, y)`` (index 0 is the constant), flattened as ``(ij, kl)``: so
@@ -73,6 +78,7 @@ class MonomialBasis(NamedTuple):
     prefixes: tuple
     canonical_order: torch.Tensor
     offsets: tuple
+    factors: tuple
     homogeneous_index: torch.Tensor
 
 
@@ -112,13 +118,17 @@ def _basis_arrays(n_features: int):
               for degree, level in enumerate(levels) for index, monomial in enumerate(level)}
     canonical_order = np.empty(offsets[-1], dtype=np.int64)
     canonical_order[[packed[monomial] for level in grouped for monomial in level]] = np.arange(offsets[-1])
-    return tuple(prefixes), canonical_order, offsets, homogeneous
+    factors = tuple((np.array([packed[tuple(int(v) for v in monomial[:-1])] for monomial in levels[degree]], dtype=np.int64),
+                     1 + levels[degree][:, -1]) for degree in range(2, 5))
+    return tuple(prefixes), canonical_order, offsets, homogeneous, factors
 
 
 @lru_cache(maxsize=None)
 def _basis(n_features: int, device: str) -> MonomialBasis:
-    prefixes, canonical_order, offsets, homogeneous = _basis_arrays(n_features)
-    return MonomialBasis(n_features, prefixes, torch.as_tensor(canonical_order, device=device), offsets,
+    prefixes, canonical_order, offsets, homogeneous, factors = _basis_arrays(n_features)
+    factors = tuple((torch.as_tensor(prefix, device=device), torch.as_tensor(variable, device=device))
+                    for prefix, variable in factors)
+    return MonomialBasis(n_features, prefixes, torch.as_tensor(canonical_order, device=device), offsets, factors,
                          torch.as_tensor(homogeneous, device=device))
 
 
@@ -143,6 +153,11 @@ def _grouped_monomial_features(Y: torch.Tensor, basis: MonomialBasis) -> torch.T
     return features
 
 
+#: :func:`monomial_features` of at most this many rows gathers each degree's prefixes in one product
+#: (sequential ``partial_fit``); more rows take the grouped construction (no gathered copies).
+GATHERED_MONOMIAL_ROWS = 256
+
+
 def monomial_features(Y: torch.Tensor, basis: MonomialBasis | None = None) -> torch.Tensor:
     """Every monomial of degree ≤ 4 of every sample, monomial-major.
 
@@ -158,7 +173,17 @@ def monomial_features(Y: torch.Tensor, basis: MonomialBasis | None = None) -> to
         Row ``m`` holds packed monomial ``m`` of every sample (rows contiguous).
     """
     basis = basis if basis is not None else monomial_basis(Y.shape[1], Y.device)
-    return _grouped_monomial_features(Y, basis)[basis.canonical_order]
+    if Y.shape[0] > GATHERED_MONOMIAL_ROWS:
+        return _grouped_monomial_features(Y, basis)[basis.canonical_order]
+    # A few rows: built in packed order, one gathered product per degree (the grouped construction's
+    # products, bit for bit, without its ~3d small products, whose dispatch costs more than their work).
+    n_features = Y.shape[1]
+    features = Y.new_empty(basis.offsets[-1], Y.shape[0])
+    features[0] = 1.0
+    features[1:n_features + 1] = Y.T
+    for degree, (prefix, variable) in zip(range(2, 5), basis.factors):
+        torch.mul(features[prefix], features[variable], out=features[basis.offsets[degree]:basis.offsets[degree + 1]])
+    return features
 
 
 #: From this many components on, :func:`raw_moment_sums` multiplies ``rᵀ Fᵀ`` rather than ``(F r)ᵀ``

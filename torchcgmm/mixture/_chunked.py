@@ -102,37 +102,9 @@ class StandardizedChunks:
             yield (X - self.mean) / self.scale
 
 
-def chunk_feature_units(source, estimator_name: str, device, dtype):
-    """Each column's mean and root-mean-square spread about it over a chunk source (two passes).
-
-    Returns
-    -------
-    mean, spread : torch.Tensor of shape (d,)
-    tensor_input : bool
-        Whether the first chunk is a tensor (the fitted attributes are then tensors too).
-    """
-    if iter(source) is source:
-        raise TypeError("Out-of-core fit needs a re-iterable source (a list of arrays, or torchcgmm.datasets.chunks(...)): "
-                        "a generator or iterator can be read only once, and EM reads the data once per iteration.")
-    n_samples, total, n_features, tensor_input = 0, None, None, False
-    for index, chunk in enumerate(source):
-        tensor_input = tensor_input or (index == 0 and isinstance(chunk, torch.Tensor))
-        X, _ = check_data(chunk, estimator_name=estimator_name, device=device, dtype=dtype, n_features=n_features,
-                          name=f"chunk {index}")
-        n_features = X.shape[1]
-        n_samples += X.shape[0]
-        total = X.sum(dim=0) if total is None else total + X.sum(dim=0)
-    if n_features is None:
-        raise ValueError("The chunk source yielded no chunks; pass at least one (n, d) array.")
-    mean = total / n_samples
-    squares = sum((check_data(chunk, estimator_name=estimator_name, device=device, dtype=dtype, n_features=n_features,
-                              name=f"chunk {index}")[0] - mean).square().sum(dim=0)
-                  for index, chunk in enumerate(source))
-    return mean, (squares / n_samples).sqrt(), tensor_input
-
-
-def scan(source, estimator_name: str, device, dtype, use_features) -> ChunkedFitData:
-    """First pass: validate every chunk, count the samples, find the mean and any constant feature."""
+def _first_pass(source, estimator_name: str, device, dtype):
+    """Validate every chunk of a re-iterable source: its sample count, column sums, extremes and
+    whether its first chunk is a tensor (the fitted attributes are then tensors too)."""
     if iter(source) is source:
         raise TypeError("Out-of-core fit needs a re-iterable source (a list of arrays, or torchcgmm.datasets.chunks(...)): "
                         "a generator or iterator can be read only once, and EM reads the data once per iteration.")
@@ -149,6 +121,29 @@ def scan(source, estimator_name: str, device, dtype, use_features) -> ChunkedFit
         lowest = low if lowest is None else torch.minimum(lowest, low)
     if n_features is None:
         raise ValueError("The chunk source yielded no chunks; pass at least one (n, d) array.")
+    return n_samples, total, n_features, highest, lowest, tensor_input
+
+
+def chunk_feature_units(source, estimator_name: str, device, dtype):
+    """Each column's mean and root-mean-square spread about it over a chunk source (two passes).
+
+    Returns
+    -------
+    mean, spread : torch.Tensor of shape (d,)
+    tensor_input : bool
+        Whether the first chunk is a tensor (the fitted attributes are then tensors too).
+    """
+    n_samples, total, n_features, _, _, tensor_input = _first_pass(source, estimator_name, device, dtype)
+    mean = total / n_samples
+    squares = sum((check_data(chunk, estimator_name=estimator_name, device=device, dtype=dtype, n_features=n_features,
+                              name=f"chunk {index}")[0] - mean).square().sum(dim=0)
+                  for index, chunk in enumerate(source))
+    return mean, (squares / n_samples).sqrt(), tensor_input
+
+
+def scan(source, estimator_name: str, device, dtype, use_features) -> ChunkedFitData:
+    """First pass: validate every chunk, count the samples, find the mean and any constant feature."""
+    n_samples, total, n_features, highest, lowest, tensor_input = _first_pass(source, estimator_name, device, dtype)
     shift = total / n_samples
     # Root-mean-square about the mean, relative to the largest deviation so that no scale overflows.
     peak = float(torch.maximum((highest - shift).abs(), (lowest - shift).abs()).max())

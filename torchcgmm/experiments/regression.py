@@ -203,7 +203,9 @@ def summary_markdown(rows, summary, figures, command) -> str:
               "take at the same time, so both references start between them. A CGMM component bent along the "
               "trajectory has a thinner marginal in t at its ends than a Gaussian (its density falls like "
               "exp(−τ⁴) along the parabola), so CGMR's weights move from one mode's components to the other's "
-              "within a few steps, and the reference can swing across the gap faster than the data. On "
+              "within a few steps, and the reference can swing across the gap faster than the data. These "
+              "weights are the fitted mixture's exact posterior p(k | t), not an artefact of the Laplace "
+              "approximation (docs/design_measurements.md, \"CGMR weighting\"). On "
               f"Multi_Models_1 CGMR's fastest step is {steps} the fastest training demo's (GMR: {gmr_steps}); "
               + (f"above 1.5× at K = {', '.join(str(k) for k in fast_ks)}." if fast_ks else "never above 1.5×."),
               ]

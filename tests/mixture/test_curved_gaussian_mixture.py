@@ -248,7 +248,8 @@ def test_standardize_fits_the_standardised_data_and_reports_densities_of_the_dat
 
 
 def test_standardize_makes_the_fit_independent_of_each_column_s_units(bent):
-    # Without it, column 0 x 100 leaves the CGMM below a flat GMM; with it, 1.7 nats per sample above.
+    # Without it, column 0 x 100 leaves the CGMM at a flat GMM's level; with it, 1.7 nats per sample above
+    # (measured here: standardised - flat = 1.73, standardised - plain = 1.95).
     X, _ = bent
     scaled = X * np.array([100.0, 1.0])
     with warnings.catch_warnings():
@@ -258,7 +259,7 @@ def test_standardize_makes_the_fit_independent_of_each_column_s_units(bent):
     reference = _fit(X, n_components=3, standardize=True).score(X) - math.log(100.0)
     flat = GaussianMixture(3, random_state=0).fit(scaled).score(scaled)
     assert standardised == pytest.approx(reference, abs=1e-8)
-    assert standardised > flat + 1.0 > plain + 1.0
+    assert standardised > flat + 1.0 and standardised > plain + 1.0
 
 
 def test_standardize_out_of_core_and_partial_fit_use_the_units_of_fit(bent):

@@ -258,7 +258,9 @@ def test_standardize_makes_the_fit_independent_of_each_column_s_units(bent):
     standardised = _fit(scaled, n_components=3, standardize=True).score(scaled)
     reference = _fit(X, n_components=3, standardize=True).score(X) - math.log(100.0)
     flat = GaussianMixture(3, random_state=0).fit(scaled).score(scaled)
-    assert standardised == pytest.approx(reference, abs=1e-8)
+    # The two inputs standardise to data that differ in their last bits, which the frame search may
+    # amplify (as between chunked and in-memory fits): rel=1e-7, the chunked CGMM tests' bound.
+    assert standardised == pytest.approx(reference, rel=1e-7)
     assert standardised > flat + 1.0 and standardised > plain + 1.0
 
 
@@ -270,7 +272,7 @@ def test_standardize_out_of_core_and_partial_fit_use_the_units_of_fit(bent):
     memory = _fit(X, n_components=3, standardize=True)
     chunked = _fit(chunks(X, 250), n_components=3, standardize=True)
     torch.testing.assert_close(chunked.feature_scale_, memory.feature_scale_, rtol=1e-12, atol=0.0)
-    assert chunked.score(X) == pytest.approx(memory.score(X), abs=1e-8)
+    assert chunked.score(X) == pytest.approx(memory.score(X), rel=1e-7)  # as tests/mixture/test_chunked.py
     # partial_fit standardises the new data with fit's units, which stay fixed.
     mean, scale = _standard_units(X[:600])
     online = _fit(X[:600], n_components=3, standardize=True)

@@ -84,3 +84,22 @@ def test_empty_component_is_frozen_without_nan(frame_update):
     for name, value, old in zip(new._fields, new, params):
         assert bool(torch.isfinite(value).all()), name
         torch.testing.assert_close(value[1], old[1])
+
+
+def test_log_det_of_tensors_by_cholesky_equals_the_eigenvalues_and_flags_what_is_not_positive_definite():
+    from torchcgmm.kernels.curved_em import _log_det_positive_definite
+
+    generator = torch.Generator().manual_seed(0)
+    factors = torch.randn(40, 5, 7, dtype=torch.float64, generator=generator)
+    matrices = factors @ factors.mT / 7
+    log_det, positive = _log_det_positive_definite(matrices)
+    reference, reference_positive = _log_det_positive_definite(matrices.numpy())  # the ndarray path: eigenvalues
+    assert positive.all() and reference_positive.all()
+    assert np.allclose(log_det.numpy(), reference, rtol=1e-12, atol=1e-12)
+    bad = matrices[:5].clone()
+    bad[0, 4, 4] = -1.0                               # indefinite
+    bad[1, 2, 3] = bad[1, 3, 2] = float("nan")        # NaN
+    bad[2, 0, 0] = float("inf")                       # inf
+    bad[3] = 0.0                                      # singular
+    _, flags = _log_det_positive_definite(bad)
+    assert flags.tolist() == [False, False, False, False, True]

@@ -7,6 +7,7 @@ from sklearn.mixture._gaussian_mixture import _estimate_gaussian_parameters
 
 from tests.conftest import random_curved_params
 from torchcgmm.kernels import (
+    blocks,
     curved_center,
     curved_curvatures,
     curved_log_prob,
@@ -124,3 +125,32 @@ def test_hard_memberships_are_weighted_one_hot():
     labels, one_hot = hard_memberships(resp, torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64))
     assert labels.tolist() == [1, 0, 0]
     torch.testing.assert_close(one_hot, torch.tensor([[0, 1], [2, 0], [3, 0]], dtype=torch.float64))
+
+
+@pytest.mark.parametrize("n_rows", [100, 2048, 5000, 33333])
+def test_weighted_column_sums_equal_the_plain_product(n_rows):
+    # Row-major and feature-major columns (the quadratic features' layout), with a remainder batch.
+    generator = torch.Generator().manual_seed(n_rows)
+    weights = torch.rand(16, n_rows, dtype=torch.float64, generator=generator)
+    features = torch.randn(12, n_rows, dtype=torch.float64, generator=generator).T  # stride (1, n)
+    for columns in (features[:, :10], features[:, :10].contiguous()):
+        expected = weights @ columns
+        assert torch.allclose(blocks.weighted_column_sums(weights, columns), expected, rtol=1e-12, atol=1e-12)
+
+
+def test_row_dots_equal_vecdot():
+    generator = torch.Generator().manual_seed(0)
+    a, b = (torch.randn(16, 3000, dtype=torch.float64, generator=generator) for _ in range(2))
+    assert torch.allclose(blocks.row_dots(a, b), torch.linalg.vecdot(a, b), rtol=1e-12, atol=1e-12)
+
+
+def test_block_buffer_is_reused_per_role_and_grows():
+    like = torch.zeros(1, dtype=torch.float64)
+    first = blocks.block_buffer(like, 4, 10, "test role")
+    again = blocks.block_buffer(like, 4, 8, "test role")
+    assert again.data_ptr() == first.data_ptr() and again.shape == (4, 8) and again.is_contiguous()
+    other = blocks.block_buffer(like, 4, 8, "another test role")
+    assert other.data_ptr() != first.data_ptr()
+    grown = blocks.block_buffer(like, 4, 1000, "test role")
+    assert grown.shape == (4, 1000) and grown.is_contiguous()
+    assert blocks.block_buffer(like.float(), 4, 8, "test role").dtype == torch.float32

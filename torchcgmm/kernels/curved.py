@@ -22,6 +22,7 @@ from typing import NamedTuple
 
 import torch
 
+from .blocks import block_buffer
 from .quadratic import quadratic_coefficients
 
 
@@ -267,12 +268,20 @@ def curved_log_prob_expanded(
     )
     projection_offsets = (directions * torch.cat([centers_shifted, centers_shifted], dim=0)).sum(dim=1)[:, None]
     bend_weight = -0.5 * bend.square().sum(dim=1)[:, None]
-    # In blocks of rows: the (2K, rows) projections stay small enough to be reused from the heap.
+    # In blocks of rows: every block's (2K, rows) projections go to one reused buffer
+    # (kernels.blocks), but where gradients are recorded (out= records none).
     block = max(1, PROJECTION_BLOCK_ELEMENTS // (2 * n_components))
+    differentiable = torch.is_grad_enabled() and (directions.requires_grad or features.requires_grad)
     for start in range(0, X.shape[0], block):
         rows = slice(start, start + block)
         # The features' first d columns are x - shift (feature-major: contiguous rows).
-        projections = (directions @ features[rows].T[:n_features]).sub_(projection_offsets)
+        if differentiable:
+            projections = (directions @ features[rows].T[:n_features]).sub_(projection_offsets)
+        else:
+            n_rows = features[rows].shape[0]
+            projections = torch.mm(directions, features[rows].T[:n_features],
+                                   out=block_buffer(directions, 2 * n_components, n_rows, "curved projections"))
+            projections.sub_(projection_offsets)
         u1_squared = projections[:n_components].square_()  # û_1²
         # -½ [2 û_1² v + û_1⁴ Σ b²] = û_1² (-v - ½ û_1² Σ b²)
         bend_term = projections[n_components:].addcmul_(u1_squared, bend_weight)

@@ -437,8 +437,9 @@ def _log_det_positive_definite(matrices):
     """``log det`` of symmetric ``(…, n, n)`` matrices and whether each is positive definite.
 
     Written out for ``n ≤ 2`` as the Cholesky factor gives it (``log a + log(d - b²/a)``), where
-    one batched factorisation costs more than the whole formula; for larger ``n`` from the
-    eigenvalues (a matrix with a non-finite entry is not positive definite).
+    one batched factorisation costs more than the whole formula; for larger ``n`` from a batched
+    Cholesky factorisation of tensors, or the eigenvalues of ndarrays (a matrix with a non-finite
+    entry is not positive definite).
     """
     xp = namespace(matrices)
     n = matrices.shape[-1]
@@ -449,6 +450,16 @@ def _log_det_positive_definite(matrices):
         first, off, last = matrices[..., 0, 0], matrices[..., 0, 1], matrices[..., 1, 1]
         schur = last - off * off / first
         return xp.log(first) + xp.log(schur), (first > 0) & (schur > 0)
+    if not isinstance(matrices, np.ndarray):
+        # One batched Cholesky factorisation, far cheaper than the eigenvalues (the frame search's
+        # stencils hold K × 66 such matrices at d = 10; docs/design_measurements.md, "Reused block
+        # buffers"). LAPACK's factorisation stops at the first pivot that is not positive, NaN
+        # included, and reports it in ``info``.
+        factor, info = torch.linalg.cholesky_ex(matrices)
+        diagonal = torch.diagonal(factor, dim1=-2, dim2=-1)
+        positive = (info == 0) & torch.isfinite(diagonal).all(dim=-1)
+        safe = torch.where(positive[..., None], diagonal, 1.0)
+        return 2.0 * safe.log().sum(dim=-1), positive
     finite = xp.isfinite(matrices.reshape(*matrices.shape[:-2], n * n)).all(axis=-1)
     eigenvalues = xp.linalg.eigvalsh(xp.where(finite[..., None, None], matrices, identity(n, matrices)))
     positive = finite & (eigenvalues[..., 0] > 0)

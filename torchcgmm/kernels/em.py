@@ -26,6 +26,7 @@ import torch
 from .._distributed import active, reduce_sum
 from .._distributed import local as _local
 from ._namespace import clip_min, is_numpy, namespace, to_numpy
+from .blocks import block_buffer, row_dots, weighted_column_sums
 from .linalg import continuous_rotations, sorted_eigh
 from .quadratic import unpack_symmetric
 
@@ -521,16 +522,20 @@ def sample_frame_moments(passes: Passes, moments: Moments, centers: torch.Tensor
         for start in range(0, chunk.X_shifted.shape[0], block):
             rows = slice(start, start + block)
             resp = chunk.resp[rows].T[:, None, :]  # (K, 1, rows)
-            projection = principal @ chunk.X_shifted[rows].T  # component-major (S K, rows)
             if differentiable:
+                projection = principal @ chunk.X_shifted[rows].T  # component-major (S K, rows)
                 u1_squared = (projection - offsets).square()
                 weights = (u1_squared.view(n_components, n_frames, -1) * resp).view_as(u1_squared)
                 quartic = (weights * u1_squared).sum(dim=1, keepdim=True)
             else:
-                u1_squared = projection.sub_(offsets).square_()
-                weights = (u1_squared.view(n_components, n_frames, -1) * resp).view_as(u1_squared)
-                quartic = torch.linalg.vecdot(weights, u1_squared)[:, None]
-            totals.append(torch.cat([weights @ columns[rows], weights.sum(dim=1, keepdim=True), quartic], dim=1))
+                n_rows = resp.shape[-1]
+                projection = block_buffer(principal, principal.shape[0], n_rows, "frame projections")
+                u1_squared = torch.mm(principal, chunk.X_shifted[rows].T, out=projection).sub_(offsets).square_()
+                weights = block_buffer(principal, principal.shape[0], n_rows, "frame weights")
+                torch.mul(u1_squared.view(n_components, n_frames, -1), resp, out=weights.view(n_components, n_frames, -1))
+                quartic = row_dots(weights, u1_squared)[:, None]
+            totals.append(torch.cat([weighted_column_sums(weights, columns[rows]), weights.sum(dim=1, keepdim=True),
+                                     quartic], dim=1))
     totals = reduce_sum(torch.stack(totals).sum(dim=0)).reshape(n_components, n_frames, n_features + 2)
     weighted_first = totals[..., :n_features] - totals[..., n_features:n_features + 1] * centers
     cubic = (rotations @ weighted_first[..., None])[..., 0] / counts[..., None]

@@ -37,6 +37,7 @@ from typing import Callable, NamedTuple
 import torch
 
 from .._distributed import reduce_sum, row_offset
+from .blocks import block_buffer, row_dots, weighted_column_sums
 from .em import (
     BLOCK_ELEMENTS,
     CurvedMoments,
@@ -148,18 +149,20 @@ def local_frame_statistics(passes: Passes, moments: Moments | None, centers: tor
         for start in range(0, chunk.X_shifted.shape[0], block):
             rows = slice(start, start + block)
             resp = chunk.resp[rows].T  # component-major (K, rows)
-            u1 = (principal @ chunk.X_shifted[rows].T).sub_(offsets[:, None])
+            n_rows = resp.shape[1]
+            u1 = torch.mm(principal, chunk.X_shifted[rows].T, out=block_buffer(principal, n_components, n_rows, "u1"))
+            u1.sub_(offsets[:, None])
             if moments is None:  # [r; r u_1] in one (2K, rows) buffer: one GEMM for both
-                stacked = u1.new_empty(2 * n_components, u1.shape[1])
+                stacked = block_buffer(principal, 2 * n_components, n_rows, "stacked memberships")
                 stacked[:n_components].copy_(resp)
                 weights = torch.mul(resp, u1, out=stacked[n_components:])
             else:
-                stacked = weights = resp * u1
+                stacked = weights = torch.mul(resp, u1, out=block_buffer(principal, n_components, n_rows, "stacked memberships"))
             item = _packed_moments(chunk, stacked, rows)
             stacked_total = item if stacked_total is None else stacked_total.add_(item)
-            u1_cubed = (weights * u1).mul_(u1)
-            sums = torch.cat([u1_cubed @ columns[rows], u1_cubed.sum(dim=1, keepdim=True),
-                              torch.linalg.vecdot(u1_cubed, u1)[:, None]], dim=1)
+            u1_cubed = torch.mul(weights, u1, out=block_buffer(principal, n_components, n_rows, "u1 cubed")).mul_(u1)
+            sums = torch.cat([weighted_column_sums(u1_cubed, columns[rows]), u1_cubed.sum(dim=1, keepdim=True),
+                              row_dots(u1_cubed, u1)[:, None]], dim=1)
             cubed_sums = sums if cubed_sums is None else cubed_sums + sums
     stacked_total = _unpack_moments(reduce_sum(stacked_total), n_features)
     cubed_sums = reduce_sum(cubed_sums)

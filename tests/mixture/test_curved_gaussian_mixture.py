@@ -333,3 +333,47 @@ def test_a_reg_covar_that_dominates_the_data_s_variance_gets_a_warning_naming_th
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         _fit(X * 1e-6, n_components=3, max_iter=2, reg_covar=1e-16)  # the fix: no warning
+
+
+def _record_axis_screens(monkeypatch):
+    """The ``screen_axes`` flag of every Newton frame search, in order."""
+    import torchcgmm.kernels.curved_em as curved_em
+
+    flags, search = [], curved_em.search_frames
+
+    def recording(*args, screen_axes=True, **kwargs):
+        flags.append(screen_axes)
+        return search(*args, screen_axes=screen_axes, **kwargs)
+
+    monkeypatch.setattr(curved_em, "search_frames", recording)
+    return flags
+
+
+@pytest.mark.parametrize("n_samples, expected", [
+    (9000, [True, False, False, False, True, False, False, False, True]),  # screened on a subsample
+    (3000, [True] * 9),                                                     # on all rows: every M-step
+])
+def test_the_axis_screen_runs_at_intervals_only_where_it_is_a_subsample(monkeypatch, n_samples, expected):
+    from torchcgmm.kernels.frame_statistics import PROPOSAL_SAMPLES
+    from torchcgmm.mixture._curved_gaussian_mixture import AXIS_SCREEN_INTERVAL
+
+    assert AXIS_SCREEN_INTERVAL == 4 and PROPOSAL_SAMPLES == 8192
+    X = np.random.default_rng(0).normal(size=(n_samples, 3)) * [1.5, 1.0, 0.8]
+    flags = _record_axis_screens(monkeypatch)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        CurvedGaussianMixture(2, frame_statistics="samples", max_iter=9, tol=0.0, n_iter_no_change=None,
+                              random_state=0).fit(X)
+    assert flags == expected
+
+
+def test_a_fit_on_a_subsampled_screen_screens_the_axes_again_before_it_declares_convergence(monkeypatch):
+    import torchcgmm.mixture._curved_gaussian_mixture as module
+
+    X = np.random.default_rng(1).normal(size=(9000, 3)) * [1.5, 1.0, 0.8]
+    monkeypatch.setattr(module, "AXIS_SCREEN_INTERVAL", 50)  # no scheduled screen after the first
+    flags = _record_axis_screens(monkeypatch)
+    model = CurvedGaussianMixture(2, frame_statistics="samples", tol=1e-3, random_state=0).fit(X)
+    assert model.converged_
+    assert flags[0] and len(flags) >= 3
+    assert True in flags[-2:] and True in flags[1:]  # a screen in one of the last two M-steps

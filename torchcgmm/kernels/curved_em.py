@@ -172,6 +172,7 @@ def full_em_m_step(
     frame_update: str = "profile",
     frame_steps: int = 1,
     frame_search: str = "newton",
+    screen_axes: bool = True,
 ) -> CurvedParameters:
     """One M-step of the full EM (Alg. 2).
 
@@ -212,6 +213,9 @@ def full_em_m_step(
         ``"newton"``: :func:`search_frames` on :class:`~torchcgmm.kernels.frame_statistics.SampleFrameStatistics`
         (exact objective, all samples); ``"lbfgs"``: :func:`optimize_frames` (L-BFGS on a strided
         subsample, the step checked on all samples), the update before the Newton search.
+    screen_axes : bool
+        Whether the Newton search screens the axis-swap proposals (``search_frames``'s
+        ``screen_axes``).
 
     Returns
     -------
@@ -234,7 +238,8 @@ def full_em_m_step(
             variances = variances.clamp_min(0.0) + reg_covar
         if frame_search == "newton":
             current = CurvedParameters(centers, rotations, variances, params.curvatures)
-            centers, rotations, frame = search_frames(statistics, current, reg_covar=reg_covar, newton_steps=frame_steps)
+            centers, rotations, frame = search_frames(statistics, current, reg_covar=reg_covar, newton_steps=frame_steps,
+                                                      screen_axes=screen_axes)
             moments = statistics.moments
         else:
             centers, rotations = optimize_frames(passes, moments, centers, rotations, reg_covar=reg_covar,
@@ -610,6 +615,7 @@ def search_frames(
     newton_steps: int = 1,
     stencil_step: float = 1e-3,
     max_step: float = 0.5,
+    screen_axes: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor, CurvedMoments]:
     """Maximise the profile objective over every component's frame ``(R_k, C_k)``.
 
@@ -641,6 +647,10 @@ def search_frames(
         Finite-difference step in the scaled coordinates.
     max_step : float
         Trust radius of a Newton step in the scaled coordinates.
+    screen_axes : bool
+        Evaluate the axis-choice proposals in the first step (False: the Newton steps only; the
+        estimator screens them at intervals where they cost a pass, see
+        :data:`~torchcgmm.mixture._curved_gaussian_mixture.AXIS_SCREEN_INTERVAL`).
 
     Returns
     -------
@@ -677,7 +687,7 @@ def search_frames(
 
         model = statistics.local_model(centers, rotations, reg_covar)
         moved, turned = frames_at(xp.broadcast_to(constants.stencil, (n_components,) + constants.stencil.shape))
-        propose = iteration == 0
+        propose = iteration == 0 and screen_axes
         if propose:
             swapped = rotations[:, constants.order]  # (K, d-1, d, d): each other axis as the curved one
             if statistics.exact_model:  # the proposals in the stencil's batch

@@ -363,6 +363,13 @@ class SampleFrameStatistics:
         return sample_frame_moments(*self._subsample(), centers, rotations)
 
 
+def subsamples_proposals(passes: Passes, max_samples: int = PROPOSAL_SAMPLES) -> bool:
+    """Whether :class:`SampleFrameStatistics` screens the axis-swap proposals on a strict
+    subsample of these passes' rows (more than ``max_samples`` rows, over all ranks in memory)."""
+    n_total = row_offset(passes.n_samples, None)[1] if passes.in_memory else passes.n_samples
+    return n_total > max_samples
+
+
 def strided_subsample(passes: Passes, moments: Moments, max_samples: int) -> tuple[Passes, Moments]:
     """Every stride-th row of the data, at most ``max_samples``, as one chunk, and its moments.
 

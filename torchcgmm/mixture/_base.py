@@ -163,6 +163,10 @@ class FitState:
     iteration: int = 0
     phase: str = "main"
     fresh_start: bool = True
+    #: The last iteration whose M-step screened the CGMM's axis-swap proposals (0: none yet).
+    axes_screened_at: int = 0
+    #: Screen them in the next M-step whatever the interval (set before convergence is declared).
+    screen_axes_next: bool = False
 
 
 @dataclass

@@ -21,6 +21,7 @@ from ..kernels.em import (
     pass_moments,
     weighted_moments,
 )
+from ..kernels.frame_statistics import subsamples_proposals
 from ..kernels.incremental import IncrementalState, incremental_step, state_from_moments
 from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.linalg import continuous_rotations, sorted_eigh
@@ -50,6 +51,12 @@ MAX_MONOMIALS = 50_000
 #: monomials per iteration costs more than the same Newton search on passes over the samples, which
 #: larger fits use instead (see docs/performance.md); ``partial_fit`` always uses the moments.
 MOMENT_FIT_ELEMENTS = 1 << 25
+
+#: On the samples, where the axis-swap proposals are screened on a subsample, they are screened in
+#: the first M-step of a run, every this many M-steps after it, and once more before the fit
+#: declares convergence (:meth:`CurvedGaussianMixture._screens_axes`; docs/design_measurements.md,
+#: "The axis screen at intervals").
+AXIS_SCREEN_INTERVAL = 4
 
 #: Data scales (root-mean-square about the mean) outside this range run the sample-based M-steps in
 #: standard units (``u_1⁴`` of data at 1e100 would overflow, of data at 1e-100 underflow).
@@ -463,14 +470,17 @@ class CurvedGaussianMixture(BaseMixture):
             empty = EMPTY_FRACTION * data.total_weight
             if moments:
                 self._moment_step(reduce_sum(sums), data.shift, data.scale, empty, match_axes)
+                state.axes_screened_at = state.iteration  # the moment search screens them in every step
                 return
             # At extreme data scales the curved updates run in standard units (see SAFE_SCALES).
             unit = _working_unit(data.scale)
+            membership_passes = data.membership_passes(resp, self, fuzziness, unit)
             params = full_em_m_step(
-                data.membership_passes(resp, self, fuzziness, unit), self._parameters_shifted(data.shift).in_units(unit),
+                membership_passes, self._parameters_shifted(data.shift).in_units(unit),
                 reg_covar=self.reg_covar / unit ** 2, variance_update=self.variance_update, monotone=self.monotone,
                 empty_threshold=empty, match_axes=match_axes, frame_update=self.frame_update,
                 frame_steps=self.frame_steps, frame_search=self._frame_search(),
+                screen_axes=self._screens_axes(state, membership_passes),
             )
             floored = reduce_sum(counts) + component_floor(counts.dtype)
             self.weights_ = floored / floored.sum()  # Eq. 4.5 (after the passes, which use this E-step's π)
@@ -507,9 +517,31 @@ class CurvedGaussianMixture(BaseMixture):
             state.phase = "curved"
         return "flat" if state.phase == "main" else "curved"
 
+    def _screens_axes(self, state: FitState, membership_passes) -> bool:
+        """Whether this M-step's frame search screens the axis-swap proposals.
+
+        On the samples, where the proposals are screened on a strided subsample
+        (:func:`~torchcgmm.kernels.frame_statistics.subsamples_proposals`), the screen and the
+        exact check of what it finds cost about a fifth of an iteration: it runs in the first
+        M-step of a run, every :data:`AXIS_SCREEN_INTERVAL`-th after it, and once more before the
+        fit declares convergence (:meth:`_on_convergence`). Everywhere else (moment statistics, a
+        screen on all rows, the thesis update and L-BFGS, which have no proposals) every M-step.
+        """
+        screen = (self.frame_update != "profile" or self._frame_search() != "newton" or state.screen_axes_next
+                  or state.axes_screened_at == 0 or state.iteration - state.axes_screened_at >= AXIS_SCREEN_INTERVAL
+                  or not subsamples_proposals(membership_passes))
+        if screen:
+            state.axes_screened_at, state.screen_axes_next = state.iteration, False
+        return screen
+
     def _on_convergence(self, state: FitState) -> bool:
         if self.algorithm == "em_opt" and state.phase == "main":
             state.phase = "curved"  # Alg. 3: the flat EM converged, start the optimisation
+            return False
+        if state.axes_screened_at and state.iteration - state.axes_screened_at > 1:
+            # The axis-swap proposals were last screened before the previous M-step: screen them
+            # once more, and stop only if the fit still converges after it.
+            state.screen_axes_next = True
             return False
         return True
 
@@ -541,6 +573,7 @@ class CurvedGaussianMixture(BaseMixture):
         unit = _working_unit(data.scale)
         X_shifted, features = data.in_standard_units() if unit != 1.0 else (data.X_shifted, data.features)
         params, reg_covar = params.in_units(unit), self.reg_covar / unit ** 2
+        state.axes_screened_at = state.iteration  # Alg. 3's M-steps screen in every step
         if self.frame_update == "profile":
             params = full_em_m_step(
                 Passes.of(X_shifted, hard, data.sample_weight, features), params,

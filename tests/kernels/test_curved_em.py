@@ -95,7 +95,7 @@ def test_log_det_of_tensors_by_cholesky_equals_the_eigenvalues_and_flags_what_is
     log_det, positive = _log_det_positive_definite(matrices)
     reference, reference_positive = _log_det_positive_definite(matrices.numpy())  # the ndarray path: eigenvalues
     assert positive.all() and reference_positive.all()
-    assert np.allclose(log_det.numpy(), reference, rtol=1e-12, atol=1e-12)
+    assert np.allclose(log_det.numpy(), reference, rtol=1e-10, atol=1e-10)  # two factorisations of well-conditioned 5 × 5
     bad = matrices[:5].clone()
     bad[0, 4, 4] = -1.0                               # indefinite
     bad[1, 2, 3] = bad[1, 3, 2] = float("nan")        # NaN

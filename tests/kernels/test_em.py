@@ -135,13 +135,16 @@ def test_weighted_column_sums_equal_the_plain_product(n_rows):
     features = torch.randn(12, n_rows, dtype=torch.float64, generator=generator).T  # stride (1, n)
     for columns in (features[:, :10], features[:, :10].contiguous()):
         expected = weights @ columns
-        assert torch.allclose(blocks.weighted_column_sums(weights, columns), expected, rtol=1e-12, atol=1e-12)
+        # Summation order differs: bounded against the sums of the terms' magnitudes.
+        scale = (weights.abs() @ columns.abs()).max()
+        assert (blocks.weighted_column_sums(weights, columns) - expected).abs().max() <= 1e-12 * scale
 
 
 def test_row_dots_equal_vecdot():
     generator = torch.Generator().manual_seed(0)
     a, b = (torch.randn(16, 3000, dtype=torch.float64, generator=generator) for _ in range(2))
-    assert torch.allclose(blocks.row_dots(a, b), torch.linalg.vecdot(a, b), rtol=1e-12, atol=1e-12)
+    scale = (a.abs() * b.abs()).sum(dim=1).max()  # summation order differs
+    assert (blocks.row_dots(a, b) - torch.linalg.vecdot(a, b)).abs().max() <= 1e-12 * scale
 
 
 def test_block_buffer_is_reused_per_role_and_grows():

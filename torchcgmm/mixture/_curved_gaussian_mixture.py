@@ -521,8 +521,9 @@ class CurvedGaussianMixture(BaseMixture):
         """Whether this M-step's frame search screens the axis-swap proposals.
 
         On the samples, where the proposals are screened on a strided subsample
-        (:func:`~torchcgmm.kernels.frame_statistics.subsamples_proposals`), the screen and the
-        exact check of what it finds cost about a fifth of an iteration: it runs in the first
+        (:func:`~torchcgmm.kernels.frame_statistics.subsamples_proposals`), the screen costs a
+        pass over that subsample and, for what it finds, a second frame in the exact line search
+        (docs/design_measurements.md, "The axis screen at intervals"): it runs in the first
         M-step of a run, every :data:`AXIS_SCREEN_INTERVAL`-th after it, and once more before the
         fit declares convergence (:meth:`_on_convergence`). Everywhere else (moment statistics, a
         screen on all rows, the thesis update and L-BFGS, which have no proposals) every M-step.

@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
 from torchcgmm.apps.configs import PRIMARY, BenchmarkPreset, command_line, register
-from torchcgmm.evaluation import em_flops_per_iteration, seconds_per_em_iterations
+from torchcgmm.evaluation import em_flops_per_iteration, seconds_per_em_iteration
 
 log = logging.getLogger("benchmark")
 ROOT = Path(__file__).resolve().parent
@@ -95,21 +95,21 @@ def em_grid(cfg, limits) -> list:
         timing = dict(short=cfg.short_iterations, long=long,
                       repeats=cfg.large_repeats if n >= cfg.large_samples else cfg.repeats)
         X = make_data(n, d, k, 0)
-        # Every estimator of the row timed side by side (seconds_per_em_iterations): each round times
-        # them all in turn, so that a slow spell of the machine does not fall on one column only.
-        estimators = {"sklearn": SklearnGaussianMixture(k, random_state=0), "gmm": GaussianMixture(k, random_state=0)}
+        row = {"n_samples": n, "n_features": d, "n_components": k,
+               "sklearn": seconds_per_em_iteration(SklearnGaussianMixture(k, random_state=0), X, **timing),
+               "gmm": seconds_per_em_iteration(GaussianMixture(k, random_state=0), X, **timing)}
         if n <= cfg.cgmm_max_samples:
-            estimators["cgmm_thesis"] = CurvedGaussianMixture(k, frame_update="thesis", n_iter_no_change=None,
-                                                              random_state=0)
-            estimators["cgmm_profile"] = CurvedGaussianMixture(k, n_iter_no_change=None, random_state=0)
+            row["cgmm_thesis"] = seconds_per_em_iteration(
+                CurvedGaussianMixture(k, frame_update="thesis", n_iter_no_change=None, random_state=0), X, **timing)
+            row["cgmm_profile"] = seconds_per_em_iteration(
+                CurvedGaussianMixture(k, n_iter_no_change=None, random_state=0), X, **timing)
             # The Newton search on both statistics, and the update before them (L-BFGS on a ≤ 8192-row
             # subsample), side by side.
             for key, statistics in (("cgmm_moments", "moments"), ("cgmm_samples", "samples"),
                                     ("cgmm_subsample", "subsample")):
-                estimators[key] = CurvedGaussianMixture(k, n_iter_no_change=None, frame_statistics=statistics,
-                                                        random_state=0)
-        row = {"n_samples": n, "n_features": d, "n_components": k,
-               **seconds_per_em_iterations(estimators, X, **timing)}
+                row[key] = seconds_per_em_iteration(
+                    CurvedGaussianMixture(k, n_iter_no_change=None, frame_statistics=statistics, random_state=0), X,
+                    **timing)
         row["flop_bound"] = em_flops_per_iteration(n, d, k) / (limits["peak_gemm_gflops"] * 1e9)
         row["bandwidth_bound"] = em_bytes_per_iteration(n, d, k) / (limits["copy_bandwidth_gb_per_s"] * 1e9)
         rows.append(row)

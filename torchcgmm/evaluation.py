@@ -104,8 +104,7 @@ def seconds_per_em_iteration(estimator, X, short: int = 2, long: int = 7, repeat
     ``tol=0``) and divides the difference of the best-of-``repeats`` times by ``long - short``,
     so that validation, feature construction and initialisation cancel out (if the difference
     is not positive, the long fit's mean time per iteration is returned). Works for
-    torchcgmm's and scikit-learn's mixtures alike; :func:`seconds_per_em_iterations` times
-    several estimators side by side.
+    torchcgmm's and scikit-learn's mixtures alike.
 
     Parameters
     ----------
@@ -120,54 +119,26 @@ def seconds_per_em_iteration(estimator, X, short: int = 2, long: int = 7, repeat
     float
         Seconds per iteration.
     """
-    return seconds_per_em_iterations({"estimator": estimator}, X, short, long, repeats)["estimator"]
-
-
-def seconds_per_em_iterations(estimators: dict, X, short: int = 2, long: int = 7, repeats: int = 3) -> dict:
-    """:func:`seconds_per_em_iteration` of several estimators, timed side by side.
-
-    Each round times every estimator's ``short`` and ``long`` fits in turn, and each estimator
-    keeps its best of the ``repeats`` rounds: a slow spell of a shared machine then falls on all
-    of them alike instead of on whichever estimator was being timed, so the ratios between them
-    carry over from run to run better than their single times.
-
-    Parameters
-    ----------
-    estimators : dict
-        Name to unfitted mixture estimator.
-    X : array-like of shape (n_samples, n_features)
-    short, long : int
-    repeats : int
-
-    Returns
-    -------
-    dict
-        Name to seconds per iteration.
-    """
-    models, snapshots = {}, {}
-    best = {name: {short: np.inf, long: np.inf} for name in estimators}
+    model = clone(estimator).set_params(max_iter=1, tol=0.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        for name, estimator in estimators.items():
-            model = clone(estimator).set_params(max_iter=1, tol=0.0)
-            model.fit(X)
-            snapshots[name] = {k: v for k, v in vars(model).items() if k.endswith("_")}
-            models[name] = model.set_params(warm_start=True)
-        for _ in range(repeats):
-            for name, model in models.items():
-                for n_iter in (short, long):
-                    for key, value in snapshots[name].items():
-                        setattr(model, key, value.clone() if hasattr(value, "clone") else value)
-                    model.set_params(max_iter=n_iter)
-                    start = time.perf_counter()
-                    model.fit(X)
-                    best[name][n_iter] = min(best[name][n_iter], time.perf_counter() - start)
-    seconds = {}
-    for name, timings in best.items():
-        difference = (timings[long] - timings[short]) / (long - short)
-        # Below the timer's resolution the difference can vanish: fall back to the plain mean.
-        seconds[name] = difference if difference > 0 else timings[long] / long
-    return seconds
+        model.fit(X)
+        snapshot = {k: v for k, v in vars(model).items() if k.endswith("_")}
+        model.set_params(warm_start=True)
+        timings = {}
+        for n_iter in (short, long):
+            best = np.inf
+            for _ in range(repeats):
+                for key, value in snapshot.items():
+                    setattr(model, key, value.clone() if hasattr(value, "clone") else value)
+                model.set_params(max_iter=n_iter)
+                start = time.perf_counter()
+                model.fit(X)
+                best = min(best, time.perf_counter() - start)
+            timings[n_iter] = best
+    difference = (timings[long] - timings[short]) / (long - short)
+    # Below the timer's resolution the difference can vanish: fall back to the plain mean.
+    return difference if difference > 0 else timings[long] / long
 
 
 def em_flops_per_iteration(n_samples: int, n_features: int, n_components: int) -> float:

@@ -30,13 +30,14 @@ from tqdm import tqdm
 
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
 from torchcgmm.apps.configs import PRIMARY, BenchmarkPreset, command_line, register
-from torchcgmm.evaluation import em_flops_per_iteration, seconds_per_em_iteration
+from torchcgmm.evaluation import em_flops_per_iteration, seconds_per_em_iteration, seconds_per_fit
 
 log = logging.getLogger("benchmark")
 ROOT = Path(__file__).resolve().parent
 QUICK = {"em": {"n_samples": [10000, 50000], "n_features": [3, 10], "n_components": [6], "cgmm_max_samples": 50000,
                 "repeats": 1, "short_iterations": 1, "long_iterations": 3, "small_long_iterations": 6}, "ik": {"n_trajectories": 4, "n_steps": 60, "with_pytorch_kinematics": False},
-         "online": {"sequential_samples": 500, "minibatch_samples": [20000]}, "regression": {"repeats": 2}}
+         "online": {"sequential_samples": 500, "minibatch_samples": [20000]}, "regression": {"repeats": 2},
+         "whole_fit": {"n_samples": 20000, "repeats": 1}}
 
 
 def _recipe(name):
@@ -116,11 +117,22 @@ def em_grid(cfg, limits) -> list:
     return rows
 
 
+def whole_fits(cfg) -> dict:
+    """Whole fits from scratch (k-means, EM, the kept statistics) of scikit-learn's GMM, ours and the CGMM."""
+    X = make_data(cfg.n_samples, cfg.n_features, cfg.n_components, 0)
+    k = cfg.n_components
+    fits = {"sklearn": SklearnGaussianMixture(k, random_state=0), "gmm": GaussianMixture(k, random_state=0),
+            "cgmm": CurvedGaussianMixture(k, random_state=0)}
+    return {"n_samples": cfg.n_samples, "n_features": cfg.n_features, "n_components": k, "repeats": cfg.repeats,
+            "fits": {name: seconds_per_fit(estimator, X, cfg.repeats)._asdict() for name, estimator in fits.items()}}
+
+
 def run(cfg: DictConfig, output_dir: Path) -> dict:
     if cfg.preset == BenchmarkPreset.quick:  # the schema allows full or quick
         cfg = OmegaConf.merge(cfg, QUICK)
     results = {"machine": machine_limits(), "torch": torch.__version__, "threads": torch.get_num_threads()}
     results["em"] = em_grid(cfg.em, results["machine"])
+    results["whole_fit"] = whole_fits(cfg.whole_fit)
     regression_cfg = _recipe_config("regression_speed", cfg.regression)
     results["regression"] = _recipe("regression_speed").run(regression_cfg)
     online_cfg = _recipe_config("benchmark_online", cfg.online)
@@ -149,6 +161,16 @@ def tables(results: dict, command: str) -> str:
                      f"{1e3 * r['gmm']:.2f} | **{r['sklearn'] / r['gmm']:.1f}×** | {1e3 * r['flop_bound']:.2f} | "
                      f"{1e3 * r['bandwidth_bound']:.2f} | {ratio('cgmm_thesis')} | **{ratio('cgmm_profile')}** | "
                      f"{ratio('cgmm_moments')} | {ratio('cgmm_samples')} | {ratio('cgmm_subsample')} |")
+    whole = results["whole_fit"]
+    fits = whole["fits"]
+    lines += ["", f"Whole fits from scratch at {whole['n_samples']:,} × {whole['n_features']}, K = {whole['n_components']} "
+              "(k-means, EM to the default tol, the kept statistics; best of "
+              f"{whole['repeats']}): " + ", ".join(
+                  f"{name} {fit['seconds']:.2f} s ({fit['n_iter']} iterations, log-likelihood {fit['mean_log_likelihood']:.4f})"
+                  for name, fit in (("scikit-learn", fits["sklearn"]), ("torchcgmm GMM", fits["gmm"]),
+                                    ("CGMM", fits["cgmm"]))),
+              f"CGMM / scikit-learn = {fits['cgmm']['seconds'] / fits['sklearn']['seconds']:.2f}×, "
+              f"CGMM / torchcgmm GMM = {fits['cgmm']['seconds'] / fits['gmm']['seconds']:.2f}×"]
     seconds = results["regression"]["seconds"]
     names = list(seconds)
     lines += ["", "Regression, 1000 queries (ms): " + ", ".join(f"{n} {1e3 * seconds[n]:.2f}" for n in names)]

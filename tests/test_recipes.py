@@ -74,6 +74,18 @@ def test_benchmark_runs_on_a_tiny_size():
     assert "sk/GMM" in module.format_table(rows)
 
 
+def test_benchmark_times_whole_fits_on_a_tiny_size():
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(config_name="benchmark", overrides=["whole_fit.n_samples=1500", "whole_fit.n_features=3",
+                                                          "whole_fit.n_components=3", "whole_fit.repeats=1"])
+    whole = _recipe("benchmark").whole_fits(cfg.whole_fit)
+    assert set(whole["fits"]) == {"sklearn", "gmm", "cgmm"}
+    for fit in whole["fits"].values():
+        assert fit["seconds"] > 0 and fit["n_iter"] >= 1
+    # The curved model is not worse on its training data than the flat one it generalises.
+    assert whole["fits"]["cgmm"]["mean_log_likelihood"] >= whole["fits"]["gmm"]["mean_log_likelihood"] - 0.01
+
+
 def test_density_preset_composes():
     with initialize_config_dir(config_dir=CONF, version_base=None):
         cfg = compose(config_name="density_benchmark", overrides=["experiment=ch4_density"])

@@ -6,6 +6,7 @@ import logging
 import time
 import warnings
 from dataclasses import asdict, dataclass
+from typing import NamedTuple
 
 import numpy as np
 from sklearn.base import clone
@@ -139,6 +140,42 @@ def seconds_per_em_iteration(estimator, X, short: int = 2, long: int = 7, repeat
     difference = (timings[long] - timings[short]) / (long - short)
     # Below the timer's resolution the difference can vanish: fall back to the plain mean.
     return difference if difference > 0 else timings[long] / long
+
+
+class WholeFit(NamedTuple):
+    """Best-of-repeats wall time of a whole ``fit`` (:func:`seconds_per_fit`)."""
+
+    seconds: float
+    n_iter: int
+    mean_log_likelihood: float
+
+
+def seconds_per_fit(estimator, X, repeats: int = 3) -> WholeFit:
+    """Wall time of a whole ``fit`` from scratch, initialisation included (best of ``repeats``).
+
+    Each repeat fits a fresh clone of ``estimator`` on ``X``; ``n_iter`` and the mean
+    log-likelihood per sample (``score``) are those of the last fit, so a faster fit that stops
+    elsewhere shows it. Works for torchcgmm's and scikit-learn's mixtures alike.
+
+    Parameters
+    ----------
+    estimator : mixture estimator (unfitted)
+    X : array-like of shape (n_samples, n_features)
+    repeats : int
+
+    Returns
+    -------
+    WholeFit
+    """
+    best, model = np.inf, None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        for _ in range(repeats):
+            model = clone(estimator)
+            start = time.perf_counter()
+            model.fit(X)
+            best = min(best, time.perf_counter() - start)
+    return WholeFit(best, int(model.n_iter_), float(model.score(X)))
 
 
 def em_flops_per_iteration(n_samples: int, n_features: int, n_components: int) -> float:

@@ -66,3 +66,50 @@ def test_an_integer_weight_draws_like_that_many_repeated_rows_in_any_order(blobs
         centers, _ = kmeans_plusplus(weighted, 3, torch.Generator().manual_seed(seed), weights)
         centers_repeated, _ = kmeans_plusplus(repeated, 3, torch.Generator().manual_seed(seed))
         assert torch.equal(centers, centers_repeated)
+
+
+def _reference_lloyd(X, weights, centers, max_iter=100, tol=1e-4):
+    """Lloyd's iterations as a plain one-hot GEMM, the textbook form kmeans_blocks computes."""
+    from torchcgmm.kernels import squared_distances
+
+    threshold = tol * X.var(dim=0, unbiased=False).mean()
+    labels = squared_distances(X, centers).argmin(dim=1)
+    for _ in range(max_iter):
+        one_hot = torch.nn.functional.one_hot(labels, centers.shape[0]).to(X.dtype) * weights[:, None]
+        counts = one_hot.sum(dim=0)
+        updated = torch.where(counts[:, None] > 0, (one_hot.T @ X) / counts.clamp_min(1e-300)[:, None], centers)
+        shift = (updated - centers).square().sum()
+        centers = updated
+        labels = squared_distances(X, centers).argmin(dim=1)
+        if bool(shift <= threshold):
+            break
+    return centers, labels
+
+
+def test_lloyd_matches_the_one_hot_reference_over_blocked_reductions():
+    """The centre sums are row reductions over blocks (kernels.blocks.weighted_column_sums, engaged
+    from 2,048 rows), not one GEMM: same labels as the textbook one-hot update, centres within the
+    sums' rounding."""
+    generator = torch.Generator().manual_seed(0)
+    means = 4.0 * torch.randn(8, 5, generator=generator, dtype=torch.float64)
+    X = means[torch.randint(0, 8, (6000,), generator=generator)] + torch.randn(6000, 5, generator=generator,
+                                                                               dtype=torch.float64)
+    for weights in (None, torch.rand(6000, generator=generator, dtype=torch.float64) + 0.5):
+        for seed in range(3):
+            seeds, _ = kmeans_plusplus(X, 8, torch.Generator().manual_seed(seed), weights)
+            centers, labels = kmeans(X, 8, torch.Generator().manual_seed(seed), weights)
+            reference_centers, reference_labels = _reference_lloyd(
+                X, torch.ones(6000, dtype=torch.float64) if weights is None else weights, seeds)
+            assert torch.equal(labels, reference_labels)
+            scale = X.abs().max()
+            assert float((centers - reference_centers).abs().max()) <= 1e-12 * float(scale)
+
+
+def test_kept_row_norms_give_the_same_distances():
+    from torchcgmm.kernels import squared_distances
+
+    generator = torch.Generator().manual_seed(1)
+    X = torch.randn(3000, 4, generator=generator, dtype=torch.float64)
+    centers = torch.randn(6, 4, generator=generator, dtype=torch.float64)
+    kept = X.square().sum(dim=1, keepdim=True)
+    assert torch.equal(squared_distances(X, centers, kept), squared_distances(X, centers))

@@ -295,9 +295,20 @@ class BenchmarkPreset(str, Enum):
 
 
 @dataclass
+class WholeFitSize:
+    """The size whose whole fits (initialisation included) ``benchmark.whole_fit`` times."""
+
+    n_samples: int = MISSING
+    n_features: int = MISSING
+    n_components: int = MISSING
+    repeats: int = MISSING
+
+
+@dataclass
 class BenchmarkConfig:
     preset: BenchmarkPreset = MISSING
     em: EMGrid = field(default_factory=EMGrid)
+    whole_fit: WholeFitSize = field(default_factory=WholeFitSize)
     regression: RegressionSpeedSizes = field(default_factory=RegressionSpeedSizes)
     online: OnlineSizes = field(default_factory=OnlineSizes)
     ik: IKBenchmarkConfig = field(default_factory=IKBenchmarkConfig)

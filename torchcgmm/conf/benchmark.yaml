@@ -18,6 +18,7 @@ em:
   small_long_iterations: 22
   large_samples: 1000000
   large_repeats: 1
+whole_fit: {n_samples: 100000, n_features: 10, n_components: 16, repeats: 3}   # fit from scratch, k-means included
 regression: {n_queries: 1000, n_components: 10, n_features: 10, repeats: 5}
 online: {n_features: 10, n_components: 8, sequential_samples: 2000, minibatch_size: 1000, minibatch_samples: [100000]}
 ik: {n_trajectories: 10, n_steps: 200, with_pytorch_kinematics: true}

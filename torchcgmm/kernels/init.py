@@ -13,22 +13,25 @@ from typing import Callable, Iterable
 import torch
 
 from .._distributed import active, gather_values, reduce_sum, row_offset
+from .blocks import weighted_column_sums
 
 
-def squared_distances(X: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:
+def squared_distances(X: torch.Tensor, centers: torch.Tensor, row_norms: torch.Tensor | None = None) -> torch.Tensor:
     """Squared Euclidean distances, clamped at 0.
 
     Parameters
     ----------
     X : torch.Tensor of shape (N, d)
     centers : torch.Tensor of shape (K, d)
+    row_norms : torch.Tensor of shape (N, 1), optional
+        ``X.square().sum(dim=1, keepdim=True)``, when the caller keeps it between calls.
 
     Returns
     -------
     torch.Tensor of shape (N, K)
     """
     distances = (
-        X.square().sum(dim=1, keepdim=True)
+        (_row_norms(X) if row_norms is None else row_norms)
         - 2.0 * (X @ centers.T)
         + centers.square().sum(dim=1)[None, :]
     )
@@ -88,6 +91,11 @@ def _concatenated(blocks: RowBlocks, per_block) -> torch.Tensor:
     return torch.cat([per_block(X) for X in blocks()])
 
 
+def _row_norms(X: torch.Tensor) -> torch.Tensor:
+    """``(n, 1)`` squared norms of a block's rows, as :func:`squared_distances` computes them."""
+    return X.square().sum(dim=1, keepdim=True)
+
+
 def _rows(blocks: RowBlocks, indices: torch.Tensor, n_features: int, like: torch.Tensor) -> torch.Tensor:
     """Rows ``X[indices]`` of the blocks' union (of every rank's, in a distributed fit)."""
     found = like.new_zeros(indices.shape[0], n_features)
@@ -144,6 +152,7 @@ def kmeans_plusplus_blocks(
     indices[0] = first[0]
     centers = like.new_empty(n_clusters, n_features)
     centers[0] = _rows(blocks, first, n_features, like)[0]
+    row_norms = _concatenated(blocks, _row_norms)  # once: every round's distances reuse them
     closest = _concatenated(blocks, lambda X: squared_distances(X, centers[:1]).squeeze(1))
     for c in range(1, n_clusters):
         candidates = weighted_draw(weights * closest, generator, n_local_trials, order).to(device)
@@ -151,8 +160,8 @@ def kmeans_plusplus_blocks(
         start = 0
         candidate_distances = []
         for X in blocks():
-            candidate_distances.append(torch.minimum(closest[start:start + X.shape[0], None],
-                                                     squared_distances(X, candidate_rows)))
+            rows = slice(start, start + X.shape[0])
+            candidate_distances.append(torch.minimum(closest[rows, None], squared_distances(X, candidate_rows, row_norms[rows])))
             start += X.shape[0]
         candidate_distances = torch.cat(candidate_distances)
         candidate_potentials = reduce_sum((weights[:, None] * candidate_distances).sum(dim=0))
@@ -210,20 +219,33 @@ def kmeans_blocks(
     _, n_total = row_offset(n_local, centers.device)
     mean = reduce_sum(sum(X.sum(dim=0) for X in blocks())) / n_total
     threshold = tol * (reduce_sum(sum((X - mean).square().sum(dim=0) for X in blocks())) / n_total).mean()
-    labels = _concatenated(blocks, lambda X: squared_distances(X, centers).argmin(dim=1))
+    # The rows' squared norms once (a per-row vector, like the labels): every iteration's distances reuse them.
+    row_norms = _concatenated(blocks, _row_norms)
+
+    def nearest():
+        start, labels = 0, []
+        for X in blocks():
+            labels.append(squared_distances(X, centers, row_norms[start:start + X.shape[0]]).argmin(dim=1))
+            start += X.shape[0]
+        return torch.cat(labels)
+
+    labels = nearest()
+    cluster_ids = torch.arange(n_clusters, device=centers.device)[:, None]
     for _ in range(max_iter):
         counts, sums, start = centers.new_zeros(n_clusters), torch.zeros_like(centers), 0
         for X in blocks():
-            one_hot = torch.nn.functional.one_hot(labels[start:start + X.shape[0]], n_clusters).to(X.dtype)
-            one_hot = one_hot * weights[start:start + X.shape[0], None]
-            counts += one_hot.sum(dim=0)
-            sums += one_hot.T @ X
+            rows = slice(start, start + X.shape[0])
+            # Cluster-major (K, n) weighted indicators: the sums are a reduction over the rows
+            # (kernels.blocks.weighted_column_sums), not a GEMM with an inner dimension of n.
+            members = (labels[None, rows] == cluster_ids).to(X.dtype).mul_(weights[None, rows])
+            counts += members.sum(dim=1)
+            sums += weighted_column_sums(members, X)
             start += X.shape[0]
         counts, sums = reduce_sum(counts), reduce_sum(sums)
         updated = torch.where(counts[:, None] > 0, sums / counts.clamp_min(1e-300)[:, None], centers)
         shift = (updated - centers).square().sum()
         centers = updated
-        labels = _concatenated(blocks, lambda X: squared_distances(X, centers).argmin(dim=1))
+        labels = nearest()
         if bool(shift <= threshold):
             break
     return centers, labels

@@ -204,7 +204,7 @@ def raw_moment_sums(
     resp: torch.Tensor,
     features: torch.Tensor | None = None,
     *,
-    block_elements: int = 1 << 19,
+    block_elements: int = 1 << 21,
 ) -> torch.Tensor:
     """Weighted sums of every monomial of degree ≤ 4: ``Σ_i r_ik y_i^α`` (the update step).
 

@@ -1,0 +1,33 @@
+"""The timing helpers the benchmark recipes report (torchcgmm.evaluation)."""
+
+import math
+
+import numpy as np
+import pytest
+from sklearn.mixture import GaussianMixture as SklearnGaussianMixture
+
+from torchcgmm import CurvedGaussianMixture, GaussianMixture
+from torchcgmm.evaluation import WholeFit, seconds_per_em_iteration, seconds_per_fit
+
+
+@pytest.fixture
+def points():
+    rng = np.random.default_rng(0)
+    return np.concatenate([rng.normal(loc, 0.5, size=(200, 2)) for loc in (-3.0, 0.0, 3.0)])
+
+
+@pytest.mark.parametrize("estimator", [GaussianMixture(3, random_state=0), CurvedGaussianMixture(3, random_state=0),
+                                       SklearnGaussianMixture(3, random_state=0)])
+def test_a_whole_fit_reports_the_fit_it_timed(points, estimator):
+    timed = seconds_per_fit(estimator, points, repeats=2)
+    direct = estimator.__class__(**estimator.get_params()).fit(points)
+    assert isinstance(timed, WholeFit)
+    assert timed.seconds > 0 and math.isfinite(timed.seconds)
+    assert timed.n_iter == direct.n_iter_
+    assert timed.mean_log_likelihood == pytest.approx(direct.score(points), rel=1e-12)
+    assert not hasattr(estimator, "n_iter_")  # the estimator passed in stays unfitted
+
+
+def test_one_em_iteration_is_timed_from_warm_started_fits(points):
+    seconds = seconds_per_em_iteration(GaussianMixture(3, random_state=0), points, short=1, long=3, repeats=1)
+    assert seconds > 0 and math.isfinite(seconds)

@@ -27,6 +27,7 @@ from torchcgmm.kernels.frame_statistics import MomentFrameStatistics
 from torchcgmm.kernels.moments import (
     frame_moments,
     monomial_features,
+    monomial_features_any_order,
     n_monomials,
     raw_moment_sums,
     unpack_moments,
@@ -86,6 +87,25 @@ def test_the_gathered_and_the_grouped_monomials_are_the_same_bits(n_features, mo
     assert torch.equal(gathered, grouped)
     assert torch.equal(raw_moment_sums(None, torch.ones(40, 2, dtype=torch.float64), gathered),
                        raw_moment_sums(Y, torch.ones(40, 2, dtype=torch.float64)))
+
+
+@pytest.mark.parametrize("n_rows", [40, 300])
+@pytest.mark.parametrize("n_components", [3, 16])
+def test_sums_over_monomials_in_any_order_are_the_packed_sums(n_rows, n_components):
+    """A partial_fit batch keeps its monomials in the order they are built in and permutes the
+    (K, C) sums instead of the (C, N) monomials: the same sums, up to the GEMM's summation order."""
+    generator = torch.Generator().manual_seed(2)
+    Y = torch.randn(n_rows, 10, dtype=torch.float64, generator=generator) * 3.0
+    resp = torch.rand(n_rows, n_components, dtype=torch.float64, generator=generator)
+    features, order = monomial_features_any_order(Y)
+    assert (order is None) == (n_rows <= 256)  # GATHERED_MONOMIAL_ROWS: a few rows are built packed
+    packed = monomial_features(Y)
+    sums = raw_moment_sums(None, resp, features, order=order)
+    expected = raw_moment_sums(None, resp, packed)
+    magnitude = resp.T @ packed.abs().T  # Σ |r y^α|: what bounds a reordering's rounding
+    assert float(((sums - expected).abs() - 64 * torch.finfo(Y.dtype).eps * magnitude).max()) <= 0.0
+    if order is not None:
+        assert not torch.equal(features, packed)  # the grouped order really is another order
 
 
 @pytest.mark.parametrize("n_features", [1, 2, 4])

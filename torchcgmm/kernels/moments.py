@@ -186,6 +186,32 @@ def monomial_features(Y: torch.Tensor, basis: MonomialBasis | None = None) -> to
     return features
 
 
+def monomial_features_any_order(Y: torch.Tensor, basis: MonomialBasis | None = None):
+    """:func:`monomial_features` in whichever order is cheaper to build, and the permutation to the packed one.
+
+    Beyond :data:`GATHERED_MONOMIAL_ROWS` rows the monomials stay in the grouped order of
+    :attr:`MonomialBasis.prefixes`: gathering ``(C(d+4, 4), N)`` rows into the packed order costs
+    more than building them, and a ``(K, C(d+4, 4))`` sum over them permutes afterwards for almost
+    nothing (a ``partial_fit`` batch).
+
+    Parameters
+    ----------
+    Y : torch.Tensor of shape (N, d)
+    basis : MonomialBasis, optional
+
+    Returns
+    -------
+    features : torch.Tensor of shape (C(d+4, 4), N)
+    order : torch.Tensor of shape (C(d+4, 4),) or None
+        ``raw_moment_sums(..., features, order=order)`` sums in the packed order; None where
+        ``features`` already is.
+    """
+    basis = basis if basis is not None else monomial_basis(Y.shape[1], Y.device)
+    if Y.shape[0] > GATHERED_MONOMIAL_ROWS:
+        return _grouped_monomial_features(Y, basis), basis.canonical_order
+    return monomial_features(Y, basis), None
+
+
 #: From this many components on, :func:`raw_moment_sums` multiplies ``rᵀ Fᵀ`` rather than ``(F r)ᵀ``
 #: (docs/design_measurements.md, "Moment sums").
 TRANSPOSED_SUMS_COMPONENTS = 12
@@ -204,6 +230,7 @@ def raw_moment_sums(
     resp: torch.Tensor,
     features: torch.Tensor | None = None,
     *,
+    order: torch.Tensor | None = None,
     block_elements: int = 1 << 21,
 ) -> torch.Tensor:
     """Weighted sums of every monomial of degree ≤ 4: ``Σ_i r_ik y_i^α`` (the update step).
@@ -217,6 +244,9 @@ def raw_moment_sums(
     features : torch.Tensor of shape (C(d+4, 4), N), optional
         ``monomial_features(Y)`` in float64, when the caller keeps them between iterations;
         otherwise they are built block by block (at most ``block_elements`` numbers at a time).
+    order : torch.Tensor of shape (C(d+4, 4),), optional
+        With ``features`` in another order, the permutation of their sums to the packed one
+        (:func:`monomial_features_any_order`).
     block_elements : int
 
     Returns
@@ -226,7 +256,8 @@ def raw_moment_sums(
     """
     resp64 = resp.to(STATISTICS_DTYPE)
     if features is not None:
-        return _weighted_sums(features, resp64)
+        sums = _weighted_sums(features, resp64)
+        return sums if order is None else sums[:, order]
     Y64 = Y.to(STATISTICS_DTYPE)
     basis = monomial_basis(Y.shape[1], Y.device)
     width = basis.offsets[-1]

@@ -29,7 +29,7 @@ from ..kernels.memberships import memberships
 from ..kernels.moments import (
     STATISTICS_DTYPE,
     frame_moments,
-    monomial_features,
+    monomial_features_any_order,
     n_monomials,
     raw_moment_sums,
     unpack_moments,
@@ -701,10 +701,10 @@ class CurvedGaussianMixture(BaseMixture):
             search = since_search >= FRAME_SEARCH_FRACTION * float(kept[:, 0].sum())
             steps = None if search else 0
             since_search = 0.0 if search else since_search
-            monomials = monomial_features(((batch - shift) / scale).to(STATISTICS_DTYPE))
+            monomials, order = monomial_features_any_order(((batch - shift) / scale).to(STATISTICS_DTYPE))
             resp = memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)[0] * weights[:, None]
             for _ in range(INCREMENTAL_ROUNDS):
-                total = kept + raw_moment_sums(batch, resp, monomials)
+                total = kept + raw_moment_sums(batch, resp, monomials, order=order)
                 self._moment_step(total, shift, scale, EMPTY_FRACTION * float(total[:, 0].sum()), True, steps)
                 updated = memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)[0]
                 updated = updated * weights[:, None]
@@ -714,7 +714,7 @@ class CurvedGaussianMixture(BaseMixture):
                 resp = updated
                 if settled:
                     break
-            kept = kept + raw_moment_sums(batch, resp, monomials)
+            kept = kept + raw_moment_sums(batch, resp, monomials, order=order)
         if since_search > 0:
             self._moment_step(kept, shift, scale, EMPTY_FRACTION * float(kept[:, 0].sum()), True)
         self._set_kept_statistics(shift, scale, kept)

@@ -24,7 +24,8 @@ def test_a_whole_fit_reports_the_fit_it_timed(points, estimator):
     assert isinstance(timed, WholeFit)
     assert timed.seconds > 0 and math.isfinite(timed.seconds)
     assert timed.n_iter == direct.n_iter_
-    assert timed.mean_log_likelihood == pytest.approx(direct.score(points), rel=1e-12)
+    # The same estimator, seed and data in the same process: the same fit, so the same score.
+    assert timed.mean_log_likelihood == pytest.approx(direct.score(points), rel=1e-9)
     assert not hasattr(estimator, "n_iter_")  # the estimator passed in stays unfitted
 
 

@@ -101,8 +101,10 @@ def test_lloyd_matches_the_one_hot_reference_over_blocked_reductions():
             reference_centers, reference_labels = _reference_lloyd(
                 X, torch.ones(6000, dtype=torch.float64) if weights is None else weights, seeds)
             assert torch.equal(labels, reference_labels)
-            scale = X.abs().max()
-            assert float((centers - reference_centers).abs().max()) <= 1e-12 * float(scale)
+            # Two summation orders of at most N terms, each below max|x| in magnitude: the worst-case
+            # bound of recursive summation (N ε max|x| on a mean), whatever the machine's rounding.
+            bound = X.shape[0] * torch.finfo(X.dtype).eps * float(X.abs().max())
+            assert float((centers - reference_centers).abs().max()) <= bound
 
 
 def test_kept_row_norms_give_the_same_distances():

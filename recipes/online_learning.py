@@ -51,7 +51,7 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
     output_dir.mkdir(parents=True, exist_ok=True)
     serialisable = {"/".join(key): run for key, run in results.items()}
     (output_dir / "online_results.json").write_text(json.dumps(
-        {"runs": serialisable, "claims": verdicts, "seed_check": {"/".join(key): v for key, v in spreads.items()},
+        {"runs": serialisable, "claims": verdicts, "seed_check": {"/".join(key): v._asdict() for key, v in spreads.items()},
          "config": OmegaConf.to_container(cfg)}, indent=2))
     (docs_dir / "figures").mkdir(parents=True, exist_ok=True)
     (docs_dir / "results").mkdir(parents=True, exist_ok=True)
@@ -72,9 +72,10 @@ def main(cfg: DictConfig) -> None:
         print(f"{key:<34} RL(X_new) {verdict['rl_new']:6.3f} (>= {verdict['threshold']}: "
               f"{'held' if verdict['rl_new_held'] else 'NOT held'}), dL(X_his) {verdict['history_change']:+.3f} "
               f"(batch {verdict['batch_history_change']:+.3f})")
-    for (name, model_name), values in out["seed_check"].items():
-        print(f"seed check {name}/{model_name:<24} RL(X_new) median {statistics.median(values):6.3f} over "
-              f"{len(values)} seeds (min {min(values):.3f}, max {max(values):.3f})")
+    for (name, model_name), check in out["seed_check"].items():
+        for reference, values in (("Θ_all", check.rl_new), ("warm refit", check.rl_new_warm_refit)):
+            print(f"seed check {name}/{model_name:<24} RL(X_new) against {reference:<10} median "
+                  f"{statistics.median(values):6.3f} over {len(values)} seeds (min {min(values):.3f}, max {max(values):.3f})")
     print(f"summary: {docs_dir / 'results' / 'online.md'}")
 
 

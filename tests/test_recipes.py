@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -134,8 +135,9 @@ def test_online_learning_on_one_glyph(tmp_path):
     assert (tmp_path / "docs" / "figures" / "online_rl.png").stat().st_size > 1000
     # The seed check runs on the named sets that the run has (wine is not among them here).
     assert set(out["seed_check"]) == {("glyph_6", "CGMM"), ("glyph_6", "GMM")}
-    assert all(len(values) == 2 for values in out["seed_check"].values())
-    assert "## Seed dependence" in summary and "| glyph_6 | CGMM |" in summary
+    assert all(len(check.rl_new) == 2 and len(check.rl_new_warm_refit) == 2 for check in out["seed_check"].values())
+    assert "## Seed dependence" in summary and "| glyph_6 | CGMM | warm refit |" in summary
+    assert math.isfinite(run["final_rl_warm_refit"])
 
 
 def test_online_benchmark_on_a_tiny_stream():

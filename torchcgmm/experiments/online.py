@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from sklearn.base import clone
@@ -44,10 +45,17 @@ def model_bytes(model) -> int:
 
 
 def online_run(model, X_history, X_new, record_every: int = 10) -> dict:
-    """Fit on the history, absorb X_new sample by sample, record RL curves and final tables."""
+    """Fit on the history, absorb X_new sample by sample, record RL curves and final tables.
+
+    Besides Θ_all (a batch fit from its own initialisation, the thesis's reference), the batch EM on
+    all the data started from Θ_his is fitted too: ``final_rl_warm_refit`` is RL(X_new) against it,
+    the optimum an incremental EM that starts from Θ_his can be compared with when the data's
+    likelihood has several basins.
+    """
     X_all = np.concatenate([X_history, X_new])
     history_model, _ = fit_quietly(clone(model), X_history)
     full_model, _ = fit_quietly(clone(model), X_all)
+    warm_refit, _ = fit_quietly(copy.deepcopy(history_model).set_params(warm_start=True), X_all)
     online = copy.deepcopy(history_model)
     steps, curves = [0], {"new": [0.0], "history": [0.0], "all": [0.0]}
     targets = {"new": X_new, "history": X_history, "all": X_all}
@@ -67,17 +75,28 @@ def online_run(model, X_history, X_new, record_every: int = 10) -> dict:
     return {
         "steps": steps, "rl": curves, "table": table,
         "final_rl": {key: values[-1] for key, values in curves.items()},
+        "final_rl_warm_refit": relative_log_likelihood(online, history_model, warm_refit, X_new),
         "bytes_incremental": model_bytes(online),
         "bytes_batch": int(X_all.nbytes) + model_bytes(full_model),
         "n_history": len(X_history), "n_new": len(X_new),
     }
 
 
-def seed_spread(model, X_history, X_new, seeds, record_every: int = 10) -> list[float]:
+class SeedSpread(NamedTuple):
+    """RL(X_new) at the end of :func:`online_run`, one value per seed."""
+
+    #: Against Θ_all, the batch fit from its own initialisation (the thesis's RL).
+    rl_new: list[float]
+    #: Against the batch EM on all the data started from Θ_his.
+    rl_new_warm_refit: list[float]
+
+
+def seed_spread(model, X_history, X_new, seeds, record_every: int = 10) -> SeedSpread:
     """RL(X_new) at the end of :func:`online_run` for each seed (the history, batch and online models
     all fitted with ``random_state=seed``): how much a verdict depends on the initialisation."""
-    return [online_run(clone(model).set_params(random_state=int(seed)), X_history, X_new, record_every)["final_rl"]["new"]
+    runs = [online_run(clone(model).set_params(random_state=int(seed)), X_history, X_new, record_every)
             for seed in seeds]
+    return SeedSpread([run["final_rl"]["new"] for run in runs], [run["final_rl_warm_refit"] for run in runs])
 
 
 def claims(results: dict) -> dict:
@@ -127,12 +146,17 @@ def seed_markdown(spreads: dict, thresholds: dict) -> list[str]:
         return []
     lines = ["", "## Seed dependence", "",
              "RL(X_new) with posterior memberships at seeds 0, 1, …: the history, batch and online models all "
-             "fitted with that seed.", "",
-             "| data set | model | RL(X_new) per seed | median | seeds ≥ threshold |", "| --- | --- | --- | --- | --- |"]
-    for (dataset, model), values in sorted(spreads.items()):
+             "fitted with that seed. *Against Θ_all*: the thesis's RL, whose batch fit starts from its own "
+             "initialisation; *against the warm refit*: RL with the batch EM on all the data started from Θ_his "
+             "in its place, the optimum an incremental EM from Θ_his can reach where the likelihood has several "
+             "basins.", "",
+             "| data set | model | reference | RL(X_new) per seed | median | seeds ≥ threshold |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for (dataset, model), check in sorted(spreads.items()):
         threshold = thresholds[dataset]
-        lines.append(f"| {dataset} | {model} | {', '.join(f'{v:.2f}' for v in values)} | {np.median(values):.3f} | "
-                     f"{sum(v >= threshold for v in values)}/{len(values)} (≥ {threshold}) |")
+        for reference, values in (("Θ_all", check.rl_new), ("warm refit", check.rl_new_warm_refit)):
+            lines.append(f"| {dataset} | {model} | {reference} | {', '.join(f'{v:.2f}' for v in values)} | "
+                         f"{np.median(values):.3f} | {sum(v >= threshold for v in values)}/{len(values)} (≥ {threshold}) |")
     return lines
 
 

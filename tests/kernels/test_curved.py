@@ -19,7 +19,7 @@ from torchcgmm.kernels import (
     quadratic_features,
     unbend,
 )
-from torchcgmm.kernels.curved import curved_log_prob_expanded
+from torchcgmm.kernels.curved import curved_log_prob_expanded, curved_log_prob_local, local_coordinates
 
 
 @settings(max_examples=40, deadline=None)
@@ -88,6 +88,16 @@ def test_expanded_density_equals_direct(curvature):
         X, centers, rotations, variances, curvatures, quadratic_features(X - shift), shift
     )
     torch.testing.assert_close(expanded, direct, rtol=1e-9, atol=1e-8)
+
+
+@pytest.mark.parametrize("curvature", [0.0, 3.0])
+def test_the_density_from_local_coordinates_equals_direct(curvature):
+    centers, rotations, variances, curvatures = random_curved_params(K=5, d=3, seed=8, curvature=curvature)
+    X = torch.randn(300, 3, dtype=torch.float64) * 3 + 1.0
+    direct = curved_log_prob(X, centers, rotations, variances, curvatures)
+    local = curved_log_prob_local(local_coordinates(X, centers, rotations), variances, curvatures)
+    # Two routes (whitened before or after the bend) of a few roundings on values up to ~1e3.
+    torch.testing.assert_close(local, direct, rtol=1e-10, atol=1e-10)
 
 
 @pytest.mark.parametrize("scale", [1e-100, 1e150])

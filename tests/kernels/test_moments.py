@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from torchcgmm.kernels.curved import CurvedParameters, curved_log_prob
+from torchcgmm.kernels.curved import CurvedParameters, curved_log_prob, local_coordinates
 from torchcgmm.kernels.curved_em import (
+    frame_closed_form,
     moment_m_step,
     profile_objective,
     reduced_profile,
@@ -21,10 +22,12 @@ from torchcgmm.kernels.em import (
     curved_curvatures,
     curved_moments,
     curved_variances,
+    frame_moment_sums,
     weighted_moments,
 )
 from torchcgmm.kernels.frame_statistics import MomentFrameStatistics
 from torchcgmm.kernels.moments import (
+    frame_moment_sums_from_raw,
     frame_moments,
     monomial_features,
     monomial_features_any_order,
@@ -145,6 +148,45 @@ def test_frame_moments_from_raw_moments_equal_the_sums_over_samples(n_features):
     stacked = frame_moments(raw, centers[:, None].expand(-1, 3, -1), rotations[:, None].expand(-1, 3, -1, -1))
     for value, oracle in zip(stacked, expected):
         torch.testing.assert_close(value[:, 1], oracle, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("n_features", [1, 3, 10])
+def test_frame_moment_sums_of_samples_add_to_those_from_raw_moments(n_features):
+    # The sums partial_fit keeps at fixed frames: taken on the samples' local coordinates, they are
+    # frame_moments times n_k + 10 eps, and the sums of two batches are those of their union.
+    generator = torch.Generator().manual_seed(5)
+    Y = 2.0 * torch.randn(300, n_features, dtype=torch.float64, generator=generator) + 1.0
+    resp = torch.rand(300, 4, dtype=torch.float64, generator=generator)
+    centers, rotations = _random_frames(4, n_features, generator)
+    u = local_coordinates(Y, centers, rotations)
+    direct = frame_moment_sums(u[:120], resp[:120]) + frame_moment_sums(u[120:], resp[120:])
+    from_raw = frame_moment_sums_from_raw(unpack_moments(raw_moment_sums(Y, resp), n_features), centers, rotations)
+    # As above: the raw route's binomial expansion about |w| ≈ 3 loses digits (1e-13 measured).
+    for value, oracle in zip(direct, from_raw):
+        torch.testing.assert_close(value, oracle, rtol=1e-9, atol=1e-9)
+    expected = curved_moments(Passes.of(Y, resp), weighted_moments(Y, resp), centers, rotations)
+    for value, oracle in zip(direct.normalised(), expected):
+        torch.testing.assert_close(value, oracle, rtol=1e-9, atol=1e-9)
+    with pytest.raises(AssertionError):  # the sums are not normalised
+        torch.testing.assert_close(direct.mean, expected.mean, rtol=1e-9, atol=1e-9)
+
+
+def test_the_closed_form_at_fixed_frames_is_the_moment_m_step_without_a_search():
+    # frame_closed_form on frame moments equals moment_m_step with frame_steps=0 (the frames kept).
+    generator = torch.Generator().manual_seed(6)
+    Y = torch.randn(500, 3, dtype=torch.float64, generator=generator)
+    Y[:, 1] += 0.5 * Y[:, 0] ** 2
+    resp = torch.softmax(torch.randn(500, 3, dtype=torch.float64, generator=generator), dim=1)
+    centers, rotations = _random_frames(3, 3, generator)
+    params = CurvedParameters(centers, rotations, torch.ones(3, 3, dtype=torch.float64),
+                              torch.zeros(3, 3, dtype=torch.float64))
+    sums = frame_moment_sums(local_coordinates(Y, centers, rotations), resp)
+    closed = frame_closed_form(sums.normalised(), sums.counts, params, reg_covar=1e-6)
+    for host in (True, False):
+        stepped = moment_m_step(raw_moment_sums(Y, resp), params, reg_covar=1e-6, frame_steps=0, host_search=host)
+        for value, oracle in zip(closed, stepped):
+            torch.testing.assert_close(value, oracle, rtol=1e-9, atol=1e-12)
+    assert bool((closed.curvatures[:, 1:].abs() > 1e-3).any())  # the case bends
 
 
 def test_reduced_profile_is_the_profile_objective_at_its_closed_form_frame():

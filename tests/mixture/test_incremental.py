@@ -304,3 +304,56 @@ def test_components_of_a_few_points_sample_within_the_data():
         assert np.abs(samples).max() < 15.0
         for name in model._parameter_names + model._statistic_names:
             assert bool(torch.isfinite(getattr(model, name)).all()), name
+
+
+def _partial_fit_on_raw_sums(model, X):
+    """Reference for the default ``partial_fit``: every round's M-step from the raw moment sums of
+    everything kept plus the batch, with the frame search once ``FRAME_SEARCH_FRACTION`` of new mass
+    has arrived and ``frame_steps=0`` (the frames kept) otherwise."""
+    from torchcgmm.kernels.memberships import memberships
+    from torchcgmm.kernels.moments import raw_moment_sums
+    from torchcgmm.mixture import _curved_gaussian_mixture as module
+
+    shift, scale = model._statistics_units()
+    kept, since, X = model.moment_sums_, 0.0, torch.as_tensor(X)
+    for start in range(0, len(X), model.batch_size):
+        batch = X[start:start + model.batch_size]
+        since += len(batch)
+        search = since >= module.FRAME_SEARCH_FRACTION * float(kept[:, 0].sum())
+        since = 0.0 if search else since
+        Y = (batch - shift) / scale
+        resp = memberships(model._estimate_weighted_log_prob(batch))[0]
+        for _ in range(module.INCREMENTAL_ROUNDS):
+            total = kept + raw_moment_sums(Y, resp)
+            model._moment_step(total, shift, scale, module.EMPTY_FRACTION * float(total[:, 0].sum()), True,
+                               None if search else 0)
+            updated = memberships(model._estimate_weighted_log_prob(batch))[0]
+            settled = float((updated - resp).abs().sum()) < module.MEMBERSHIP_TOL * len(batch)
+            resp = updated
+            if settled:
+                break
+        kept = kept + raw_moment_sums(Y, resp)
+    if since > 0:
+        model._moment_step(kept, shift, scale, module.EMPTY_FRACTION * float(kept[:, 0].sum()), True)
+    model._set_kept_statistics(shift, scale, kept)
+    return model
+
+
+@pytest.mark.parametrize("n_features, batch_size", [(2, 1), (8, 1), (8, 7)])
+def test_partial_fit_at_fixed_frames_is_the_m_step_on_the_raw_sums(n_features, batch_size):
+    # Between frame searches partial_fit updates a, S and pi on frame moment sums at the kept frames
+    # and folds the batches into the raw sums later: the same incremental EM as taking every round's
+    # M-step from the raw sums. Only the rounding differs (the raw sums are added in another order),
+    # and the frame search's finite-difference stencil (step 1e-3) amplifies that: measured 2e-8 at
+    # most on the rotations at d = 8, 1e-13 at d = 2 (searched on the host).
+    rng = np.random.default_rng(n_features)
+    centers = rng.normal(scale=3.0, size=(3, n_features))
+    labels = rng.integers(0, 3, 1200)
+    X = centers[labels] + rng.normal(size=(1200, n_features))
+    X[:, 1] += 0.3 * (X[:, 0] - centers[labels, 0]) ** 2
+    base = CurvedGaussianMixture(3, random_state=0).fit(X[:960])
+    model = copy.deepcopy(base).set_params(batch_size=batch_size).partial_fit(X[960:])
+    reference = _partial_fit_on_raw_sums(copy.deepcopy(base).set_params(batch_size=batch_size), X[960:])
+    for name in ("weights_", "centers_", "rotations_", "variances_", "curvatures_", "moment_sums_"):
+        torch.testing.assert_close(getattr(model, name), getattr(reference, name), rtol=1e-6, atol=1e-6, msg=name)
+    assert not torch.allclose(model.variances_, base.variances_, rtol=1e-6)  # the batches moved the model

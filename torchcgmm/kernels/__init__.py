@@ -18,6 +18,7 @@ from .curved import (
     bend,
     curved_log_prob,
     curved_log_prob_expanded,
+    curved_log_prob_local,
     curved_map,
     curved_map_inverse,
     curved_mean_and_covariance,
@@ -26,6 +27,7 @@ from .curved import (
 )
 from .curved_em import (
     fit_curved_gaussians,
+    frame_closed_form,
     full_em_m_step,
     moment_m_step,
     optimization_step,
@@ -36,6 +38,7 @@ from .curved_em import (
 )
 from .em import (
     CurvedMoments,
+    FrameMomentSums,
     Moments,
     Passes,
     curved_center,
@@ -43,6 +46,7 @@ from .em import (
     curved_moments,
     curved_space_covariance,
     curved_variances,
+    frame_moment_sums,
     gaussian_parameters,
     hard_memberships,
     partition_rotations,
@@ -84,6 +88,7 @@ __all__ = [
     "curved_curvatures",
     "curved_log_prob",
     "curved_log_prob_expanded",
+    "curved_log_prob_local",
     "curved_mean_and_covariance",
     "curved_map",
     "curved_map_inverse",
@@ -93,6 +98,9 @@ __all__ = [
     "CurvedMoments",
     "CurvedParameters",
     "fit_curved_gaussians",
+    "frame_closed_form",
+    "frame_moment_sums",
+    "FrameMomentSums",
     "full_em_m_step",
     "gaussian_log_prob",
     "gaussian_parameters",

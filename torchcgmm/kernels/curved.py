@@ -214,6 +214,29 @@ def curved_log_prob(
     return -0.5 * (mahalanobis + log_det + n_features * math.log(2.0 * math.pi))
 
 
+def curved_log_prob_local(u: torch.Tensor, variances: torch.Tensor, curvatures: torch.Tensor) -> torch.Tensor:
+    """:func:`curved_log_prob` from the local coordinates ``u = R_k(x - C_k)`` (Eq. 3.8).
+
+    Where the frames stay fixed over several E-steps (``partial_fit``'s rounds at fixed frames),
+    ``u`` is computed once and every E-step is elementwise in it.
+
+    Parameters
+    ----------
+    u : torch.Tensor of shape (N, K, d)
+        :func:`local_coordinates`.
+    variances : torch.Tensor of shape (K, d)
+        Strictly positive.
+    curvatures : torch.Tensor of shape (K, d)
+
+    Returns
+    -------
+    torch.Tensor of shape (N, K)
+    """
+    z = bend(u, curvatures)
+    mahalanobis = (z.square() / variances).sum(dim=-1)
+    return -0.5 * (mahalanobis + variances.log().sum(dim=1) + u.shape[-1] * math.log(2.0 * math.pi))
+
+
 #: Largest number of (2K, rows) projections one block of :func:`curved_log_prob_expanded` holds.
 PROJECTION_BLOCK_ELEMENTS = 1 << 19
 

@@ -824,6 +824,38 @@ def search_frames(
 HOST_SEARCH_FEATURES = 6
 
 
+def frame_closed_form(frame: CurvedMoments, counts, params: CurvedParameters, *, reg_covar: float,
+                      variance_update: str = "diagonal") -> CurvedParameters:
+    """``a_k`` and ``S_k`` in closed form at fixed frames ``(R_k, C_k)`` (Eqs. 4.10, 4.13).
+
+    ``a_k`` is bounded (:func:`~torchcgmm.kernels.em.curved_curvatures`) and 0 for a component
+    of fewer than ``2(d + 1)`` points: a parabola through them interpolates rather than estimates
+    (as a rotation needs ``d + 1`` points).
+
+    Parameters
+    ----------
+    frame : CurvedMoments
+        At the frames of ``params``, normalised by ``n_k + 10 ε``.
+    counts : array of shape (K,)
+        ``n_k``.
+    params : CurvedParameters
+        The frames, and the curvatures kept where ``E[u_1⁴]`` vanishes; in the units of ``frame``.
+    reg_covar : float
+    variance_update : {"diagonal", "eigen"}
+
+    Returns
+    -------
+    CurvedParameters
+        ``params`` with the new variances and curvatures (not yet frozen).
+    """
+    xp = namespace(frame.quartic)
+    n_features = params.centers.shape[-1]
+    curvatures = curved_curvatures(frame, params.curvatures)
+    curvatures = xp.where((counts >= 2 * (n_features + 1))[:, None], curvatures, 0.0)
+    variances = curved_variances(frame, curvatures, reg_covar, variance_update)
+    return params._replace(variances=variances, curvatures=curvatures)
+
+
 def moment_m_step(
     packed_sums: torch.Tensor,
     params: CurvedParameters,
@@ -884,7 +916,6 @@ def moment_m_step(
     else:
         current = CurvedParameters(*(value.to(packed_sums.dtype) for value in params))
         packed = packed_sums
-    xp = namespace(packed)
     # Nothing here is differentiated: in torch, inference mode spares the autograd bookkeeping.
     with torch.inference_mode(), np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         raw = unpack_moments(packed, n_features)
@@ -899,12 +930,8 @@ def moment_m_step(
             scaled = scaled._replace(centers=means, rotations=rotations, variances=clip_min(variances, 0.0) + reg)
         centers, rotations, frame = search_frames(MomentFrameStatistics(raw), scaled, reg_covar=reg,
                                                   newton_steps=frame_steps)
-        curvatures = curved_curvatures(frame, scaled.curvatures)
-        # Fewer than 2(d + 1) points: a parabola through them interpolates rather than estimates, so
-        # the component stays flat (as a rotation needs d + 1 points).
-        curvatures = xp.where((raw.counts >= 2 * (n_features + 1))[:, None], curvatures, 0.0)
-        variances = curved_variances(frame, curvatures, reg, variance_update)
-        new = CurvedParameters(centers, rotations, variances, curvatures).in_units(1.0 / scale)
+        new = frame_closed_form(frame, raw.counts, scaled._replace(centers=centers, rotations=rotations),
+                                reg_covar=reg, variance_update=variance_update).in_units(1.0 / scale)
         new = freeze_components(raw.counts > empty_threshold, new, current)
     # Ordinary tensors (outside inference mode) in the parameters' device and dtype.
     if host:

@@ -202,6 +202,60 @@ def curved_moments(
     return CurvedMoments(*(value[:, 0] for value in frames))
 
 
+class FrameMomentSums(NamedTuple):
+    """Membership-weighted sums in each component's frame ``u = R_k(y - C_k)`` (not normalised:
+    the sums of two batches at the same frames add).
+
+    Attributes
+    ----------
+    counts : (K,)           Σ r
+    mean : (K, d)           Σ r u
+    second : (K, d, d)      Σ r uuᵀ
+    cubic : (K, d)          Σ r u_1² u
+    quartic : (K,)          Σ r u_1⁴
+    """
+
+    counts: torch.Tensor
+    mean: torch.Tensor
+    second: torch.Tensor
+    cubic: torch.Tensor
+    quartic: torch.Tensor
+
+    def __add__(self, other: "FrameMomentSums") -> "FrameMomentSums":
+        return FrameMomentSums(*(a + b for a, b in zip(self, other)))
+
+    def normalised(self) -> CurvedMoments:
+        """The moments ``E[·]`` (Eqs. 4.8–4.13), divided by ``n_k + 10 ε`` as everywhere else."""
+        floored = self.counts + component_floor(self.counts.dtype)
+        return CurvedMoments(self.mean / floored[:, None], self.second / floored[:, None, None],
+                             self.cubic / floored[:, None], self.quartic / floored)
+
+
+def frame_moment_sums(u: torch.Tensor, resp: torch.Tensor) -> FrameMomentSums:
+    """The sums behind Eqs. 4.8–4.13 at one fixed frame per component, taken on samples.
+
+    :func:`~torchcgmm.kernels.moments.frame_moments` gives the same moments, normalised, from
+    raw moment sums.
+
+    Parameters
+    ----------
+    u : torch.Tensor of shape (n, K, d)
+        The samples' local coordinates ``u = R_k(y - C_k)``
+        (:func:`~torchcgmm.kernels.curved.local_coordinates`).
+    resp : torch.Tensor of shape (n, K)
+        Memberships times sample weights.
+
+    Returns
+    -------
+    FrameMomentSums
+    """
+    weighted = resp[..., None] * u
+    u1_squared = u[..., 0].square()
+    bent = resp * u1_squared
+    return FrameMomentSums(resp.sum(dim=0), weighted.sum(dim=0), torch.einsum("nki,nkj->kij", weighted, u),
+                           torch.einsum("nk,nki->ki", bent, u), (bent * u1_squared).sum(dim=0))
+
+
 class Chunk(NamedTuple):
     """One pass item: data, memberships (times sample weights), weights and optional features."""
 

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from ._namespace import cast, is_numpy, namespace
-from .em import CurvedMoments, component_floor
+from .em import CurvedMoments, FrameMomentSums, component_floor
 
 #: The statistics are always summed in this dtype (see the module docstring).
 STATISTICS_DTYPE = torch.float64
@@ -360,6 +360,27 @@ def frame_moments(raw: RawMoments, centers_shifted: torch.Tensor, rotations: tor
     second = left @ affine.mT
     moments = CurvedMoments(mean, second, cubic, quartic)
     return CurvedMoments(*(value[:, 0] for value in moments)) if single else moments
+
+
+def frame_moment_sums_from_raw(raw: RawMoments, centers_shifted: torch.Tensor, rotations: torch.Tensor) -> FrameMomentSums:
+    """:class:`~torchcgmm.kernels.em.FrameMomentSums` at one frame per component from raw moments
+    (:func:`frame_moments` times ``n_k + 10 ε``), to which the sums of later batches at the same
+    frames add (:func:`~torchcgmm.kernels.em.frame_moment_sums`).
+
+    Parameters
+    ----------
+    raw : RawMoments
+    centers_shifted : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+
+    Returns
+    -------
+    FrameMomentSums
+    """
+    moments = frame_moments(raw, centers_shifted, rotations)
+    floored = raw.counts + component_floor(raw.counts.dtype)
+    return FrameMomentSums(raw.counts, moments.mean * floored[:, None], moments.second * floored[:, None, None],
+                           moments.cubic * floored[:, None], moments.quartic * floored)
 
 
 def moment_covariance(raw: RawMoments) -> tuple[torch.Tensor, torch.Tensor]:

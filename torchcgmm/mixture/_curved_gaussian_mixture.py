@@ -9,12 +9,20 @@ import torch
 
 from .._distributed import reduce_sum
 from .._validation import BOOLEAN, NONE, Interval, Options, user_stacklevel
-from ..kernels.curved import CurvedParameters, curved_log_prob, curved_map_inverse
-from ..kernels.curved_em import full_em_m_step, moment_m_step, optimization_step
+from ..kernels.curved import (
+    CurvedParameters,
+    curved_log_prob,
+    curved_log_prob_local,
+    curved_map_inverse,
+    local_coordinates,
+)
+from ..kernels.curved_em import frame_closed_form, full_em_m_step, moment_m_step, optimization_step
 from ..kernels.em import (
+    FrameMomentSums,
     Passes,
     component_floor,
     curved_moments,
+    frame_moment_sums,
     freeze_components,
     gaussian_parameters,
     hard_memberships,
@@ -28,6 +36,7 @@ from ..kernels.linalg import continuous_rotations, sorted_eigh
 from ..kernels.memberships import memberships
 from ..kernels.moments import (
     STATISTICS_DTYPE,
+    frame_moment_sums_from_raw,
     frame_moments,
     monomial_features_any_order,
     n_monomials,
@@ -74,6 +83,15 @@ FRAME_SEARCH_FRACTION = 0.01
 #: stops earlier once the batch's memberships move by less than ``MEMBERSHIP_TOL`` per unit weight).
 INCREMENTAL_ROUNDS = 5
 MEMBERSHIP_TOL = 1e-3
+
+
+def _absorb(sums: torch.Tensor, pending: list) -> torch.Tensor:
+    """``sums`` plus the raw moment sums of the pending ``(Y, memberships)`` batches, in one pass."""
+    if not pending:
+        return sums
+    Y = torch.cat([rows for rows, _ in pending])
+    resp = torch.cat([weights for _, weights in pending])
+    return sums + raw_moment_sums(Y, resp)
 
 
 class MixedScaleWarning(UserWarning):
@@ -683,41 +701,101 @@ class CurvedGaussianMixture(BaseMixture):
         """Incremental EM on the kept moment sums (Neal & Hinton, 1998).
 
         For each batch: EM rounds with the history's statistics fixed, each round the batch's
-        memberships under the current parameters added to the kept sums and the full profile
-        M-step (rotations included) run on the total; then the batch's sums join the kept ones.
+        memberships under the current parameters added to the kept sums and the profile M-step
+        (rotations included) run on the total; then the batch's sums join the kept ones.
+
+        A batch of under :data:`FRAME_SEARCH_FRACTION` of the kept mass moves the optimal frames by
+        as little: its rounds update ``a``, ``S`` and ``π`` in closed form at the current frames
+        (an ECM step, :meth:`_fixed_frame_step`), on the frame moment sums of what is kept plus
+        the batch's own, and the frame search runs once that much mass has arrived (and at the
+        end of the call). At fixed frames a round is elementwise in the batch's local coordinates,
+        computed once, and the kept moment sums, which are linear in the batches, take such
+        batches at the next frame search in one pass, not one by one.
         """
         fuzziness = self._fuzziness()
         shift, scale = self._statistics_units()
         kept = self.moment_sums_
+        kept_mass = float(kept[:, 0].sum())
+        pending = []  # (Y, memberships) of batches absorbed at fixed frames, not yet in `kept`
+        at_frames = frames = None  # the frame moment sums of everything kept, at the frames `frames`
+
+        def fix_frames(Y):
+            """The batch's local coordinates at the current frames, and the kept sums there."""
+            nonlocal kept, pending, at_frames, frames
+            if at_frames is None:
+                kept, pending = _absorb(kept, pending), []
+                standardised = self._standardised(shift, scale)
+                frames = (standardised.centers.to(STATISTICS_DTYPE), standardised.rotations.to(STATISTICS_DTYPE))
+                at_frames = frame_moment_sums_from_raw(unpack_moments(kept, X.shape[1]), *frames)
+            return local_coordinates(Y, *frames)
+
         since_search = 0.0  # mass absorbed since the last frame search
         for start in range(0, X.shape[0], self.batch_size):
             batch, weights = X[start:start + self.batch_size], sample_weight[start:start + self.batch_size]
             if not bool((weights > 0).any()):
                 continue  # a zero weight is an absent sample
-            # A batch of under FRAME_SEARCH_FRACTION of the kept mass moves the optimal frame by as
-            # little: it updates a, S and π in closed form at the current frame, and the frame search
-            # runs once that much mass has arrived (and at the end of the call).
-            since_search += float(weights.sum())
-            search = since_search >= FRAME_SEARCH_FRACTION * float(kept[:, 0].sum())
-            steps = None if search else 0
-            since_search = 0.0 if search else since_search
-            monomials, order = monomial_features_any_order(((batch - shift) / scale).to(STATISTICS_DTYPE))
-            resp = memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)[0] * weights[:, None]
+            batch_mass = float(weights.sum())
+            since_search += batch_mass
+            search = since_search >= FRAME_SEARCH_FRACTION * kept_mass
+            kept_mass += batch_mass
+            Y = ((batch - shift) / scale).to(STATISTICS_DTYPE)
+            u = None if search else fix_frames(Y)  # the local coordinates at the fixed frames
+            if search:
+                since_search = 0.0
+                kept, pending = _absorb(kept, pending), []
+                monomials, order = monomial_features_any_order(Y)
+            resp = self._batch_memberships(batch, u, scale, fuzziness) * weights[:, None]
             for _ in range(INCREMENTAL_ROUNDS):
-                total = kept + raw_moment_sums(batch, resp, monomials, order=order)
-                self._moment_step(total, shift, scale, EMPTY_FRACTION * float(total[:, 0].sum()), True, steps)
-                updated = memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)[0]
-                updated = updated * weights[:, None]
+                if search:
+                    total = kept + raw_moment_sums(batch, resp, monomials, order=order)
+                    self._moment_step(total, shift, scale, EMPTY_FRACTION * float(total[:, 0].sum()), True)
+                    at_frames = None
+                else:
+                    total = at_frames + frame_moment_sums(u, resp)
+                    self._fixed_frame_step(total, frames, scale, EMPTY_FRACTION * float(total.counts.sum()))
+                updated = self._batch_memberships(batch, u, scale, fuzziness) * weights[:, None]
                 # The rounds stop once the batch's memberships settle (what they exist for); the
                 # M-step itself keeps improving the whole objective, so no score settles.
-                settled = float((updated - resp).abs().sum()) < MEMBERSHIP_TOL * float(weights.sum())
+                settled = float((updated - resp).abs().sum()) < MEMBERSHIP_TOL * batch_mass
                 resp = updated
                 if settled:
                     break
-            kept = kept + raw_moment_sums(batch, resp, monomials, order=order)
+            if search:
+                kept = kept + raw_moment_sums(batch, resp, monomials, order=order)
+            else:  # the frames are those of `at_frames`: the batch joins them, and `kept` later
+                at_frames = at_frames + frame_moment_sums(u, resp)
+                pending.append((Y, resp))
+        kept = _absorb(kept, pending)
         if since_search > 0:
             self._moment_step(kept, shift, scale, EMPTY_FRACTION * float(kept[:, 0].sum()), True)
         self._set_kept_statistics(shift, scale, kept)
+
+    def _batch_memberships(self, batch: torch.Tensor, u: torch.Tensor | None, scale: float, fuzziness) -> torch.Tensor:
+        """A ``partial_fit`` batch's memberships: from its local coordinates ``u`` at fixed frames
+        (standardised units, which shift every component's log-density by the same constant, so
+        the memberships are the same), else from the samples."""
+        if u is None:
+            return memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)[0]
+        dtype = u.dtype
+        log_prob = curved_log_prob_local(u, self.variances_.to(dtype) / scale ** 2, self.curvatures_.to(dtype) * scale)
+        return memberships(log_prob.add_(self.weights_.to(dtype).log()), fuzziness, overwrite=True)[0]
+
+    def _fixed_frame_step(self, sums: FrameMomentSums, frames: tuple, scale: float, empty: float) -> None:
+        """The M-step at the current frames from their frame moment sums (standardised units): π
+        (Eq. 4.5), then ``a`` and ``S`` in closed form (:func:`~torchcgmm.kernels.curved_em.frame_closed_form`).
+
+        ``frames`` are the standardised ``(C_k, R_k)`` of the sums, which stay as they are."""
+        dtype = self.weights_.dtype
+        current = CurvedParameters(*frames, self.variances_.to(sums.counts.dtype) / scale ** 2,
+                                   self.curvatures_.to(sums.counts.dtype) * scale)
+        new = frame_closed_form(sums.normalised(), sums.counts, current, reg_covar=self.reg_covar / scale ** 2,
+                                variance_update=self.variance_update)
+        # A component that is empty, or whose update is not finite, keeps its parameters.
+        keep = (sums.counts > empty) & torch.isfinite(torch.cat([new.variances, new.curvatures], dim=1)).all(dim=1)
+        floored = sums.counts.to(dtype) + component_floor(dtype)
+        self.weights_ = floored / floored.sum()
+        self.variances_ = torch.where(keep[:, None], new.variances.to(dtype) * scale ** 2, self.variances_)
+        self.curvatures_ = torch.where(keep[:, None], new.curvatures.to(dtype) / scale, self.curvatures_)
 
     def _n_parameters(self) -> int:
         K, d = self.centers_.shape

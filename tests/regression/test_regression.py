@@ -233,6 +233,59 @@ def test_the_rank_two_log_determinant_matches_slogdet():
     torch.testing.assert_close(points.log_det_hessian(), torch.linalg.slogdet(points.hessian())[1])
 
 
+def test_the_ridge_mixture_without_the_points_is_the_mixture_of_the_points():
+    from torchcgmm.kernels.regression import ridge_model, ridge_points
+
+    centers, rotations, variances, curvatures = random_curved_params(K=4, d=6, seed=4, curvature=1.2)
+    T = torch.randn(30, 2, dtype=torch.float64)
+    points = ridge_points(T, centers, rotations, variances, curvatures, (0, 3))
+    h = torch.softmax(torch.randn(30, 4, dtype=torch.float64), dim=1)
+    # Two summation orders of terms of order 1-10.
+    torch.testing.assert_close(points.weighted_mean(h), torch.einsum("qk,qko->qo", h, points.points),
+                               rtol=1e-12, atol=1e-12)
+    # A model computed once gives the same points (it is the same arithmetic).
+    model = ridge_model(centers, rotations, variances, curvatures, (0, 3))
+    again = ridge_points(T, centers, rotations, variances, curvatures, (0, 3), model=model)
+    assert torch.equal(again.points, points.points) and torch.equal(again.cost, points.cost)
+
+
+def test_cgmr_recomputes_the_kept_ridge_model_when_the_mixture_changes():
+    demos = _trajectories()
+    X = np.concatenate(demos)
+    t = demos[0][:, :1]
+    cgmr = CGMR(CurvedGaussianMixture(3, random_state=0)).fit(demos)
+
+    def fresh():
+        import copy
+
+        return CGMR(copy.deepcopy(cgmr.mixture_), prefit=True, standardize=False).fit(None)
+
+    previous = cgmr.predict(t)
+    batch = (X[:50] - cgmr.location_) / cgmr.scale_  # the mixture's standardised units
+    with tensor_attributes():
+        mixture = cgmr.mixture_
+        assert mixture.variances_._version == 0
+        mixture.variances_ = 2.0 * mixture.variances_  # another tensor of the same version
+        changes = [lambda: mixture.curvatures_.mul_(0.5),  # in place: the same tensor, a new version
+                   lambda: mixture.partial_fit(batch)]  # new tensors
+    for change in [None, *changes]:
+        if change is not None:
+            with tensor_attributes():
+                change()
+        predicted = cgmr.predict(t)
+        assert not np.allclose(predicted, previous)
+        np.testing.assert_allclose(predicted, _in_data_units(cgmr, fresh(), t), rtol=1e-12, atol=1e-12)
+        previous = predicted
+
+
+def _in_data_units(cgmr, standardised, t):
+    """``standardised`` (a CGMR on the standardised mixture of ``cgmr``) predicting at ``t`` in
+    ``cgmr``'s data units."""
+    inputs, outputs = list(cgmr.input_dims_), [i for i in range(len(cgmr.location_)) if i not in cgmr.input_dims_]
+    scaled = standardised.predict((t - cgmr.location_[inputs]) / cgmr.scale_[inputs])
+    return scaled * cgmr.scale_[outputs] + cgmr.location_[outputs]
+
+
 def test_standardisation_makes_cgmr_equivariant_to_column_scales():
     demos = _trajectories()
     scaled = [demo * np.array([1.0, 1000.0, 0.01]) for demo in demos]

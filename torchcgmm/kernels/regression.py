@@ -188,7 +188,88 @@ def curved_ridge(
     return s, hessian, cost, converged
 
 
-def ridge_points(T, centers, rotations, variances, curvatures, input_dims) -> "RidgePoints":
+class RidgeModel(NamedTuple):
+    """What :func:`ridge_points` needs of a mixture's parameters, computed without the queries
+    (:func:`ridge_model`; the symbols of :func:`ridge_points`)."""
+
+    center_inputs: torch.Tensor  # (K, d_in)
+    center_outputs: torch.Tensor  # (K, d_out)
+    M: torch.Tensor  # (K, d_out, d_out): Bᵀ D B
+    M_inv: torch.Tensor  # (K, d_out, d_out)
+    log_det_M: torch.Tensor  # (K,)
+    b1: torch.Tensor  # (K, d_out)
+    m: torch.Tensor  # (K, d_out): Bᵀ D a
+    Mb1: torch.Tensor  # (K, d_out): M⁻¹ b_1
+    Fa: torch.Tensor  # (K, d_out): M⁻¹ Bᵀ D a
+    FL: torch.Tensor  # (K, d_out, d_in): M⁻¹ Bᵀ D L
+    gains: torch.Tensor  # (K, 5 + d_in, d_in): the query terms' rows (e_1 - g, e_1, D a, b_1ᵀ F, mᵀ F) L and G⁻¹
+    bent: torch.Tensor  # (K, d_in): ĝ = G⁻¹ Lᵀ a
+    p2: torch.Tensor  # (K,)
+    gamma: torch.Tensor  # (K,)
+    free: torch.Tensor  # (K,) bool: β > 0 (the principal axis is not in the input space)
+    all_free: bool
+    safe_beta: torch.Tensor  # (K,): β, or 1 where not free
+    aDa: torch.Tensor  # (K,): aᵀ D a
+    Fa_b1: torch.Tensor  # (K,)
+    Fa_m: torch.Tensor  # (K,)
+    Mb1_m: torch.Tensor  # (K,)
+
+
+def ridge_model(centers, rotations, variances, curvatures, input_dims) -> RidgeModel:
+    """The query-independent part of :func:`ridge_points`, for the parameters of a CGMM.
+
+    Parameters as :func:`curved_ridge` (without ``T``).
+
+    Returns
+    -------
+    RidgeModel
+    """
+    n_components, n_features = centers.shape
+    inputs, outputs = split_dims(input_dims, n_features, centers.device)
+    D = 1.0 / variances  # (K, d)
+    B = rotations[:, :, outputs]  # (K, d, d_out)
+    L = rotations[:, :, inputs]  # (K, d, d_in)
+    M = B.mT @ (D[:, :, None] * B)  # (K, d_out, d_out)
+    # M = Bᵀ D B is positive definite: one Cholesky factor gives M⁻¹ and log |M| (for the Laplace weight).
+    M_factor = torch.linalg.cholesky(M)
+    M_inv = torch.cholesky_inverse(M_factor)
+    log_det_M = 2.0 * torch.diagonal(M_factor, dim1=-2, dim2=-1).log().sum(-1)
+    F = M_inv @ (B.mT * D[:, None, :])  # M⁻¹ Bᵀ D: (K, d_out, d)
+    b1 = B[:, 0, :]  # (K, d_out)
+    Mb1 = (M_inv @ b1[:, :, None])[..., 0]
+    beta = (b1 * Mb1).sum(-1)  # (K,)
+    g = D * (B @ Mb1[:, :, None])[..., 0]  # D B M⁻¹ b1: (K, d)
+    a = curvatures
+    gamma = (g * a).sum(-1)
+    Fa = (F @ a[:, :, None])[..., 0]  # (K, d_out)
+    Da = D * a
+    free = beta > torch.finfo(centers.dtype).eps * torch.diagonal(M_inv, dim1=-2, dim2=-1).sum(-1)
+    safe_beta = torch.where(free, beta, torch.ones_like(beta))
+    # P = D - D B M⁻¹ Bᵀ D = L N⁻¹ Lᵀ with N = Lᵀ S L (the complement of D^½ B is D^-½ L, as
+    # Bᵀ L = 0), so with N = G Gᵀ and Lᵀ L = I: wᵀ P w = |G⁻¹ Lᵀ w|², and for w = y_0 + a τ²
+    # (Lᵀ y_0 = Δ) that is |G⁻¹ Δ + ĝ τ²|² with ĝ = G⁻¹ Lᵀ a: p_0, p_1, p_2 in d_in numbers.
+    whitening = torch.linalg.solve_triangular(
+        torch.linalg.cholesky(L.mT @ (variances[:, :, None] * L)),
+        torch.eye(L.shape[-1], dtype=L.dtype, device=L.device).expand(n_components, -1, -1), upper=False)  # G⁻¹
+    bent = (whitening @ (L.mT @ a[:, :, None]))[..., 0]  # ĝ: (K, d_in)
+    # Per query, in Δ = t - C_in: y_0 = L Δ - B C_out, and since (e_1 - g)ᵀ B = 0 and F B = I,
+    # every query term is linear in Δ: α | (L Δ)_1 | aᵀ D L Δ | b_1ᵀ F L Δ | mᵀ F L Δ | G⁻¹ Δ from one
+    # (K, 5 + d_in, d_in) matrix of gains, with no cancellation against the centres.
+    m = (B.mT @ Da[:, :, None])[..., 0]  # Bᵀ D a: (K, d_out)
+    first_axis = torch.zeros_like(D)
+    first_axis[:, 0] = 1.0
+    rows = torch.cat([(first_axis - g)[:, None], first_axis[:, None], Da[:, None],
+                      b1[:, None] @ F, m[:, None] @ F], dim=1)  # (K, 5, d)
+    gains = torch.cat([rows @ L, whitening], dim=1)  # (K, 5 + d_in, d_in)
+    return RidgeModel(
+        centers[:, inputs], centers[:, outputs], M, M_inv, log_det_M, b1, m, Mb1, Fa, F @ L, gains, bent,
+        bent.square().sum(-1), gamma, free, bool(free.all()), safe_beta, (a * Da).sum(-1), (Fa * b1).sum(-1),
+        (Fa * m).sum(-1), (Mb1 * m).sum(-1),
+    )
+
+
+def ridge_points(T, centers, rotations, variances, curvatures, input_dims, *,
+                 model: RidgeModel | None = None) -> "RidgePoints":
     """Each component's conditional maximum in closed form (the optimum :func:`curved_ridge` seeks).
 
     With ``y = y_0(t) + B s`` (``B = R[:, out]``), fixing the principal coordinate ``y_1 = τ`` makes
@@ -201,63 +282,36 @@ def ridge_points(T, centers, rotations, variances, curvatures, input_dims) -> "R
     ``(2 p_2 + 2γ²/β) τ³ + (3γ/β) τ² + (2 p_1 + (1 - 2γα)/β) τ - α/β = 0``; the lower-cost of its
     largest and smallest roots is the global minimum (:func:`cubic_outer_roots`). No iteration,
     no damping; every (query, component) pair is solved. Every query term is computed from
-    ``Δ = t - C_in`` in ``d_in + d_out + 3`` numbers per pair, with ``P = L N⁻¹ Lᵀ``
+    ``Δ = t - C_in`` in ``5 + d_in`` numbers per pair, with ``P = L N⁻¹ Lᵀ``
     (``L = R[:, in]``, ``N = Lᵀ S L``), so no ``(Q, K, d)`` tensor is formed.
     When the principal axis lies in the input space (``β = 0``), ``τ = y_{0,1}`` is fixed.
 
-    Parameters as :func:`curved_ridge`.
+    Parameters as :func:`curved_ridge`, and
+
+    model : RidgeModel, optional
+        :func:`ridge_model` of the same parameters, when the caller keeps it between calls (it
+        depends on the parameters alone); computed here otherwise.
 
     Returns
     -------
     RidgePoints
         The points, their costs and the rank-2 structure of their Hessians.
     """
-    n_components, n_features = centers.shape
-    inputs, outputs = split_dims(input_dims, n_features, centers.device)
-    n_outputs = outputs.shape[0]
-    D = 1.0 / variances  # (K, d)
-    B = rotations[:, :, outputs]  # (K, d, d_out)
-    L = rotations[:, :, inputs]  # (K, d, d_in)
-    M = B.mT @ (D[:, :, None] * B)  # (K, d_out, d_out)
-    M_inv = torch.linalg.inv(M)
-    F = M_inv @ (B.mT * D[:, None, :])  # M⁻¹ Bᵀ D: (K, d_out, d)
-    b1 = B[:, 0, :]  # (K, d_out)
-    Mb1 = (M_inv @ b1[:, :, None])[..., 0]
-    beta = (b1 * Mb1).sum(-1)  # (K,)
-    g = D * (B @ Mb1[:, :, None])[..., 0]  # D B M⁻¹ b1: (K, d)
-    a = curvatures
-    gamma = (g * a).sum(-1)
-    Fa = (F @ a[:, :, None])[..., 0]  # (K, d_out)
-    Da = D * a
-    m = (B.mT @ Da[:, :, None])[..., 0]  # Bᵀ D a: (K, d_out)
-    free = beta > torch.finfo(T.dtype).eps * torch.diagonal(M_inv, dim1=-2, dim2=-1).sum(-1)
-    safe_beta = torch.where(free, beta, torch.ones_like(beta))
-    # P = D - D B M⁻¹ Bᵀ D = L N⁻¹ Lᵀ with N = Lᵀ S L (the complement of D^½ B is D^-½ L, as
-    # Bᵀ L = 0), so with N = G Gᵀ and Lᵀ L = I: wᵀ P w = |G⁻¹ Lᵀ w|², and for w = y_0 + a τ²
-    # (Lᵀ y_0 = Δ) that is |G⁻¹ Δ + ĝ τ²|² with ĝ = G⁻¹ Lᵀ a: p_0, p_1, p_2 in d_in numbers.
-    whitening = torch.linalg.solve_triangular(
-        torch.linalg.cholesky(L.mT @ (variances[:, :, None] * L)),
-        torch.eye(L.shape[-1], dtype=L.dtype, device=L.device).expand(n_components, -1, -1), upper=False)  # G⁻¹
-    bent = (whitening @ (L.mT @ a[:, :, None]))[..., 0]  # ĝ: (K, d_in)
-    p2 = bent.square().sum(-1)
-
-    # Per query, in Δ = t - C_in: y_0 = L Δ - B C_out, and since (e_1 - g)ᵀ B = 0 and F B = I,
-    # every query term is linear in Δ: one batched product gives F y_0 + C_out | α | (L Δ)_1 |
-    # aᵀ D L Δ | G⁻¹ Δ, with no (Q, K, d) tensor and no cancellation against the centres.
-    first_axis = torch.zeros_like(D)
-    first_axis[:, 0] = 1.0
-    rows = torch.cat([F, (first_axis - g)[:, None], first_axis[:, None], Da[:, None]], dim=1)
-    gains = torch.cat([rows @ L, whitening], dim=1)  # (K, d_out + 3 + d_in, d_in)
-    center_inputs, center_outputs = centers[:, inputs], centers[:, outputs]
-    delta = T[:, None, :] - center_inputs[None]  # (Q, K, d_in)
-    terms = torch.einsum("qki,kci->qkc", delta, gains)
-    F_delta = terms[..., :n_outputs]
-    alpha, u1, aD_delta = terms[..., n_outputs:n_outputs + 3].unbind(-1)  # (Q, K) each
-    whitened = terms[..., n_outputs + 3:]  # G⁻¹ Δ: (Q, K, d_in)
+    if model is None:
+        model = ridge_model(centers, rotations, variances, curvatures, input_dims)
+    free, safe_beta, gamma, bent = model.free, model.safe_beta, model.gamma, model.bent
+    delta = T[:, None, :] - model.center_inputs[None]  # (Q, K, d_in)
+    # Σ_i Δ_i gains_i: d_in broadcast products of contiguous (Q, K, 5 + d_in) tensors (an einsum
+    # here runs a strided kernel several times slower at d_in = 1).
+    terms = delta[..., 0, None] * model.gains[:, :, 0]
+    for i in range(1, delta.shape[-1]):
+        terms = terms.addcmul_(delta[..., i, None], model.gains[:, :, i])
+    alpha, u1, aD_delta, b1F_delta, mF_delta = terms[..., :5].unbind(-1)  # (Q, K) each
+    whitened = terms[..., 5:]  # G⁻¹ Δ: (Q, K, d_in)
     p1 = (whitened * bent).sum(-1)
 
     candidates = cubic_outer_roots(
-        2.0 * p2 + 2.0 * gamma.square() / safe_beta,  # (K,): constant along the queries
+        2.0 * model.p2 + 2.0 * gamma.square() / safe_beta,  # (K,): constant along the queries
         3.0 * gamma / safe_beta,
         2.0 * p1 + (1.0 - 2.0 * gamma * alpha) / safe_beta,
         -alpha / safe_beta,
@@ -270,32 +324,64 @@ def ridge_points(T, centers, rotations, variances, curvatures, input_dims) -> "R
 
     costs = profiled(candidates)
     lower = costs[0] <= costs[1]
-    # Where the principal axis lies in the input space (β = 0), τ = y_{0,1} is fixed.
-    tau = torch.where(free, torch.where(lower, candidates[0], candidates[1]), u1 - (b1 * center_outputs).sum(-1))
-    cost = torch.where(free, torch.where(lower, costs[0], costs[1]), profiled(tau))
+    tau = torch.where(lower, candidates[0], candidates[1])
+    cost = torch.where(lower, costs[0], costs[1])
+    if not model.all_free:
+        # Where the principal axis lies in the input space (β = 0), τ = y_{0,1} is fixed.
+        tau = torch.where(free, tau, u1 - (model.b1 * model.center_outputs).sum(-1))
+        cost = torch.where(free, cost, profiled(tau))
     tau_squared = tau.square()
-    # s - C_out = -M⁻¹ Bᵀ D (L Δ + a τ²) + λ M⁻¹ b_1, with λ meeting b_1ᵀ s = τ - y_{0,1}.
-    offsets = -(F_delta + tau_squared[..., None] * Fa)
-    lam = torch.where(free, (tau - u1 - (offsets * b1).sum(-1)) / safe_beta, 0.0)
-    offsets = offsets.addcmul_(lam[..., None], Mb1)  # (Q, K, d_out)
+    # s - C_out = -M⁻¹ Bᵀ D (L Δ + a τ²) + λ M⁻¹ b_1 = -F L Δ - τ² F a + λ M⁻¹ b_1, with λ meeting
+    # b_1ᵀ s = τ - y_{0,1}; its products with b_1 and m follow from the gains' rows. The points
+    # themselves are (Q, K, d_out): they are formed only where asked for (:attr:`RidgePoints.points`),
+    # and a mixture of them without (:meth:`RidgePoints.weighted_mean`).
+    lam = torch.where(free, (tau - u1 + b1F_delta + tau_squared * model.Fa_b1) / safe_beta, 0.0)
+    offsets_m = lam * model.Mb1_m - mF_delta - tau_squared * model.Fa_m  # mᵀ (s - C_out)
     # Hessian in s at the optimum: H = M + U C Uᵀ with U = [b1, m], m = Bᵀ D a and
     # C = [[c, 2τ], [2τ, 0]], c = 4 τ² aᵀ D a + 2 aᵀ D z (a rank-2 update of the constant M), where
     # aᵀ D z = aᵀ D L Δ + τ² aᵀ D a + mᵀ (s - C_out).
-    c = 6.0 * tau_squared * (a * Da).sum(-1) + 2.0 * (aD_delta + (offsets * m).sum(-1))
-    return RidgePoints(offsets + center_outputs, cost, M, M_inv, b1, m, c, tau)
+    c = 6.0 * tau_squared * model.aDa + 2.0 * (aD_delta + offsets_m)
+    return RidgePoints(cost, model.M, model.M_inv, model.log_det_M, model.b1, model.m, c, tau, lam, delta,
+                       model.center_outputs, model.FL, model.Fa, model.Mb1)
 
 
 class RidgePoints(NamedTuple):
-    """Closed-form ridge points and the rank-2 structure of their Hessians."""
+    """Closed-form ridge points, their costs and the rank-2 structure of their Hessians.
 
-    points: torch.Tensor  # (Q, K, d_out)
+    The points are ``s_qk = C_out,k - (F L)_k Δ_qk - τ_qk² (F a)_k + λ_qk (M⁻¹ b_1)_k``
+    (:func:`ridge_points`), kept as these factors.
+    """
+
     cost: torch.Tensor  # (Q, K)
     M: torch.Tensor  # (K, d_out, d_out)
     M_inv: torch.Tensor  # (K, d_out, d_out)
+    log_det_M: torch.Tensor  # (K,)
     b1: torch.Tensor  # (K, d_out)
     m: torch.Tensor  # (K, d_out)
     c: torch.Tensor  # (Q, K)
     tau: torch.Tensor  # (Q, K)
+    lam: torch.Tensor  # (Q, K)
+    delta: torch.Tensor  # (Q, K, d_in): t - C_in
+    center_outputs: torch.Tensor  # (K, d_out)
+    FL: torch.Tensor  # (K, d_out, d_in)
+    Fa: torch.Tensor  # (K, d_out)
+    Mb1: torch.Tensor  # (K, d_out)
+
+    @property
+    def points(self) -> torch.Tensor:
+        """The ridge points, of shape (Q, K, d_out)."""
+        linear = (self.FL[None] @ self.delta[..., None])[..., 0]  # (Q, K, d_out)
+        return (self.center_outputs - linear - self.tau.square()[..., None] * self.Fa
+                + self.lam[..., None] * self.Mb1)
+
+    def weighted_mean(self, weights: torch.Tensor) -> torch.Tensor:
+        """``Σ_k h_qk s_qk`` for weights ``h`` of shape (Q, K), by GEMMs on (Q, K) matrices (no
+        (Q, K, d_out) tensor); of shape (Q, d_out)."""
+        n_queries, n_components, n_inputs = self.delta.shape
+        weighted_delta = (weights[..., None] * self.delta).reshape(n_queries, n_components * n_inputs)
+        linear = weighted_delta @ self.FL.permute(0, 2, 1).reshape(n_components * n_inputs, -1)
+        return (weights @ self.center_outputs - linear - (weights * self.tau.square()) @ self.Fa
+                + (weights * self.lam) @ self.Mb1)
 
     def hessian(self) -> torch.Tensor:
         """``H = M + 2τ (b1 mᵀ + m b1ᵀ) + c b1 b1ᵀ`` of shape (Q, K, d_out, d_out)."""
@@ -313,7 +399,7 @@ class RidgePoints(NamedTuple):
         a21 = t2 * G[None, :, 0, 0]
         a22 = 1.0 + t2 * G[None, :, 0, 1]
         small = (a11 * a22 - a12 * a21).clamp_min(torch.finfo(c.dtype).tiny)
-        return torch.linalg.slogdet(self.M)[1][None] + small.log()
+        return self.log_det_M[None] + small.log()
 
 
 def curved_ridge_exact(T, centers, rotations, variances, curvatures, input_dims):
@@ -327,7 +413,8 @@ def curved_ridge_exact(T, centers, rotations, variances, curvatures, input_dims)
 
 
 def cgmr_predict(T, weights, centers, rotations, variances, curvatures, input_dims, *, weighting: str = "laplace",
-                 solver: str = "exact", max_iter: int = 50, tol: float = 1e-10, return_cov: bool = False):
+                 solver: str = "exact", max_iter: int = 50, tol: float = 1e-10, return_cov: bool = False,
+                 model: RidgeModel | None = None):
     """CGMR (Alg. 5): a weighted sum of each component's ridge point.
 
     Weights (docs/concepts.md, "Regression"): ``"thesis"`` ``ω ∝ N_c(x̂)`` (Eq. 7.13); ``"prior"`` ``ω ∝ π N_c(x̂)``;
@@ -347,6 +434,8 @@ def cgmr_predict(T, weights, centers, rotations, variances, curvatures, input_di
         :func:`curved_ridge_exact` (closed form, global) or :func:`curved_ridge` (damped Newton).
     return_cov : bool
         Also return the Laplace covariance mixture ``Σ h (H⁻¹ + ŝ_k ŝ_kᵀ) - ŝ ŝᵀ``.
+    model : RidgeModel, optional
+        :func:`ridge_model` of these parameters, for ``solver="exact"``.
 
     Returns
     -------
@@ -360,11 +449,11 @@ def cgmr_predict(T, weights, centers, rotations, variances, curvatures, input_di
         ridge, hessian, cost, converged = curved_ridge(T, centers, rotations, variances, curvatures, input_dims,
                                                        max_iter=max_iter, tol=tol)
     else:
-        structured = ridge_points(T, centers, rotations, variances, curvatures, input_dims)
-        ridge, cost = structured.points, structured.cost
+        structured = ridge_points(T, centers, rotations, variances, curvatures, input_dims, model=model)
+        cost = structured.cost
         converged = torch.ones_like(cost, dtype=torch.bool)
     d = centers.shape[1]
-    d_out = ridge.shape[-1]
+    d_out = ridge.shape[-1] if structured is None else structured.center_outputs.shape[-1]
     log_density = -cost - 0.5 * variances.log().sum(-1) - 0.5 * d * math.log(2.0 * math.pi)
     log_w = log_density.clone()
     if weighting in ("prior", "laplace"):
@@ -380,11 +469,11 @@ def cgmr_predict(T, weights, centers, rotations, variances, curvatures, input_di
             log_det = torch.linalg.eigvalsh(hessian).clamp_min(torch.finfo(T.dtype).tiny).log().sum(-1)
         log_w = log_w - 0.5 * log_det + 0.5 * d_out * math.log(2.0 * math.pi)
     h = torch.softmax(log_w, dim=1)
-    mean = torch.einsum("qk,qko->qo", h, ridge)
+    mean = torch.einsum("qk,qko->qo", h, ridge) if structured is None else structured.weighted_mean(h)
     if not return_cov:
         return mean, None, h, converged
     if structured is not None:
-        hessian = structured.hessian()
+        ridge, hessian = structured.points, structured.hessian()
     inverse = torch.linalg.inv(hessian + torch.finfo(T.dtype).eps * torch.eye(d_out, dtype=T.dtype, device=T.device))
     second = inverse + ridge[..., :, None] * ridge[..., None, :]
     cov = torch.einsum("qk,qkoe->qoe", h, second) - mean[:, :, None] * mean[:, None, :]

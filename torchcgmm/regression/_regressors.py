@@ -16,7 +16,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from .._arrays import wrap_public_methods
 from .._validation import BOOLEAN, NONE, Interval, Options, check_data, to_output, user_stacklevel, validate_parameters
-from ..kernels.regression import cgmr_predict, gmr_predict
+from ..kernels.regression import RidgeModel, cgmr_predict, gmr_predict, ridge_model
 from ..mixture import CurvedGaussianMixture, GaussianMixture
 
 
@@ -429,7 +429,7 @@ class CGMR(_MixtureRegressor):
             mean, cov, _, converged = cgmr_predict(
                 T, m.weights_, m.centers_, m.rotations_, m.variances_, m.curvatures_, self.input_dims_,
                 weighting=self.weighting, solver=self.solver, max_iter=self.max_iter, tol=self.tol,
-                return_cov=return_cov,
+                return_cov=return_cov, model=self._ridge_model() if self.solver == "exact" else None,
             )
         mean, cov = mean.clone(), None if cov is None else cov.clone()
         unconverged = int((~converged).sum())
@@ -438,6 +438,33 @@ class CGMR(_MixtureRegressor):
                           f"before tol={self.tol:g}; their last iterate is used. Raise max_iter or use "
                           "solver='exact' (closed form).", ConvergenceWarning, stacklevel=user_stacklevel())
         return self._outputs(T, mean, cov, info, return_cov)
+
+
+    def fit(self, X, y=None):
+        super().fit(X, y)
+        self._ridge_cache = self._ridge_entry()
+        return self
+
+    def _ridge_entry(self) -> tuple:
+        """The mixture's parameter tensors, their versions, and :func:`~torchcgmm.kernels.regression.ridge_model`."""
+        m = self.mixture_
+        parameters = (m.centers_, m.rotations_, m.variances_, m.curvatures_)
+        with torch.no_grad():
+            model = ridge_model(*parameters, self.input_dims_)
+        return parameters, tuple(value._version for value in parameters), model
+
+    def _ridge_model(self) -> RidgeModel:
+        """The query-independent part of the ridge, as ``fit`` kept it while the mixture's parameters
+        are the same tensors, unmodified (the entry holds the tensors themselves, so no other tensor
+        can take their identity); recomputed, and not kept, after a ``partial_fit`` of the mixture
+        or an assignment to one of its parameters or into one."""
+        m = self.mixture_
+        parameters = (m.centers_, m.rotations_, m.variances_, m.curvatures_)
+        cached = getattr(self, "_ridge_cache", None)
+        if (cached is not None and all(old is new for old, new in zip(cached[0], parameters))
+                and cached[1] == tuple(value._version for value in parameters)):
+            return cached[2]
+        return self._ridge_entry()[2]
 
 
 class GMMGPR(_MixtureRegressor):

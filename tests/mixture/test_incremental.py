@@ -153,6 +153,15 @@ def test_zero_weight_samples_are_ignored(glyph, Estimator):
     untouched = copy.deepcopy(base).partial_fit(new[:10], sample_weight=np.zeros(10))
     for name in base._parameter_names + base._statistic_names:
         assert torch.equal(getattr(untouched, name), getattr(base, name)), name
+    # Interleaved: the CGMM's sequential update takes a batch's first memberships in the previous
+    # batch's last E-step, which must skip the absent samples. The rows are summed in other groupings
+    # than the subset's (one E-step on two rows), so they agree to the rounding (measured 1e-11 on
+    # centres of order 1, after the frame search's amplification).
+    interleaved = np.tile([1.0, 0.0, 0.0, 1.0], 10)
+    masked = copy.deepcopy(base).partial_fit(new[:40], sample_weight=interleaved)
+    subset = copy.deepcopy(base).partial_fit(new[:40][interleaved > 0])
+    for name in base._parameter_names + base._statistic_names:
+        torch.testing.assert_close(getattr(masked, name), getattr(subset, name), rtol=1e-8, atol=1e-8)
 
 
 @pytest.mark.parametrize("Estimator", ESTIMATORS)

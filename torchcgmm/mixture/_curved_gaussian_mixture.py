@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import warnings
 from numbers import Integral, Real
+from typing import NamedTuple
 
 import torch
 
@@ -84,6 +85,10 @@ FRAME_SEARCH_FRACTION = 0.01
 INCREMENTAL_ROUNDS = 5
 MEMBERSHIP_TOL = 1e-3
 
+#: ``partial_fit`` batches of at most this many rows take the next batch's first memberships in the
+#: same E-step as their own settling check (both are dispatch-bound at that size).
+LOOKAHEAD_ROWS = 16
+
 
 def _absorb(sums: torch.Tensor, pending: list) -> torch.Tensor:
     """``sums`` plus the raw moment sums of the pending ``(Y, memberships)`` batches, in one pass."""
@@ -92,6 +97,15 @@ def _absorb(sums: torch.Tensor, pending: list) -> torch.Tensor:
     Y = torch.cat([rows for rows, _ in pending])
     resp = torch.cat([weights for _, weights in pending])
     return sums + raw_moment_sums(Y, resp)
+
+
+class LocalParameters(NamedTuple):
+    """``partial_fit``'s parameters at fixed frames, in the kept statistics' standardised units and
+    dtype: variances ``(K, d)``, curvatures ``(K, d)``, log-weights ``(K,)``."""
+
+    variances: torch.Tensor
+    curvatures: torch.Tensor
+    log_weights: torch.Tensor
 
 
 class MixedScaleWarning(UserWarning):
@@ -730,7 +744,10 @@ class CurvedGaussianMixture(BaseMixture):
             return local_coordinates(Y, *frames)
 
         since_search = 0.0  # mass absorbed since the last frame search
-        for start in range(0, X.shape[0], self.batch_size):
+        local = None  # the standardised variances, curvatures and log-weights, while the frames stay fixed
+        ahead = None  # (start, Y, u, memberships) of the next batch, taken in the last E-step
+        starts = range(0, X.shape[0], self.batch_size)
+        for index, start in enumerate(starts):
             batch, weights = X[start:start + self.batch_size], sample_weight[start:start + self.batch_size]
             if not bool((weights > 0).any()):
                 continue  # a zero weight is an absent sample
@@ -738,22 +755,38 @@ class CurvedGaussianMixture(BaseMixture):
             since_search += batch_mass
             search = since_search >= FRAME_SEARCH_FRACTION * kept_mass
             kept_mass += batch_mass
-            Y = ((batch - shift) / scale).to(STATISTICS_DTYPE)
-            u = None if search else fix_frames(Y)  # the local coordinates at the fixed frames
+            carried = ahead is not None and ahead[0] == start
+            Y = ahead[1] if carried else ((batch - shift) / scale).to(STATISTICS_DTYPE)
             if search:
-                since_search = 0.0
+                since_search, u = 0.0, None
                 kept, pending = _absorb(kept, pending), []
                 monomials, order = monomial_features_any_order(Y)
-            resp = self._batch_memberships(batch, u, scale, fuzziness) * weights[:, None]
+            else:  # the local coordinates at the fixed frames
+                u = ahead[2] if carried else fix_frames(Y)  # (a carried batch's frames have not moved since)
+                local = local if local is not None else self._local_parameters(scale)
+            resp = (ahead[3] if carried else self._batch_memberships(batch, u, local, fuzziness)) * weights[:, None]
+            # Small batches are bound by the dispatch of each operation: the E-step that checks
+            # whether a round settled also gives the next batch's first memberships (the parameters
+            # do not change between the two), in one call on both.
+            following = starts[index + 1] if index + 1 < len(starts) and len(batch) <= LOOKAHEAD_ROWS else None
             for _ in range(INCREMENTAL_ROUNDS):
+                ahead = None
                 if search:
                     total = kept + raw_moment_sums(batch, resp, monomials, order=order)
                     self._moment_step(total, shift, scale, EMPTY_FRACTION * float(total[:, 0].sum()), True)
-                    at_frames = None
+                    at_frames = local = None
+                    updated = self._batch_memberships(batch, None, None, fuzziness)
                 else:
                     total = at_frames + frame_moment_sums(u, resp)
-                    self._fixed_frame_step(total, frames, scale, EMPTY_FRACTION * float(total.counts.sum()))
-                updated = self._batch_memberships(batch, u, scale, fuzziness) * weights[:, None]
+                    local = self._fixed_frame_step(total, frames, local, scale, EMPTY_FRACTION * float(total.counts.sum()))
+                    if following is None:
+                        updated = self._batch_memberships(batch, u, local, fuzziness)
+                    else:
+                        Y_next = ((X[following:following + self.batch_size] - shift) / scale).to(STATISTICS_DTYPE)
+                        u_next = local_coordinates(Y_next, *frames)
+                        both = self._batch_memberships(None, torch.cat([u, u_next]), local, fuzziness)
+                        updated, ahead = both[:len(batch)], (following, Y_next, u_next, both[len(batch):])
+                updated = updated * weights[:, None]
                 # The rounds stop once the batch's memberships settle (what they exist for); the
                 # M-step itself keeps improving the whole objective, so no score settles.
                 settled = float((updated - resp).abs().sum()) < MEMBERSHIP_TOL * batch_mass
@@ -770,32 +803,40 @@ class CurvedGaussianMixture(BaseMixture):
             self._moment_step(kept, shift, scale, EMPTY_FRACTION * float(kept[:, 0].sum()), True)
         self._set_kept_statistics(shift, scale, kept)
 
-    def _batch_memberships(self, batch: torch.Tensor, u: torch.Tensor | None, scale: float, fuzziness) -> torch.Tensor:
-        """A ``partial_fit`` batch's memberships: from its local coordinates ``u`` at fixed frames
-        (standardised units, which shift every component's log-density by the same constant, so
-        the memberships are the same), else from the samples."""
+    def _local_parameters(self, scale: float) -> LocalParameters:
+        """The variances, curvatures and log-weights in the kept statistics' standardised units and dtype."""
+        return LocalParameters(self.variances_.to(STATISTICS_DTYPE) / scale ** 2,
+                               self.curvatures_.to(STATISTICS_DTYPE) * scale, self.weights_.to(STATISTICS_DTYPE).log())
+
+    def _batch_memberships(self, batch: torch.Tensor | None, u: torch.Tensor | None, local, fuzziness) -> torch.Tensor:
+        """A ``partial_fit`` batch's memberships: from its local coordinates ``u`` at fixed frames and
+        the ``local`` parameters (standardised units, which shift every component's log-density by
+        the same constant, so the memberships are the same), else from the samples."""
         if u is None:
             return memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)[0]
-        dtype = u.dtype
-        log_prob = curved_log_prob_local(u, self.variances_.to(dtype) / scale ** 2, self.curvatures_.to(dtype) * scale)
-        return memberships(log_prob.add_(self.weights_.to(dtype).log()), fuzziness, overwrite=True)[0]
+        log_prob = curved_log_prob_local(u, local.variances, local.curvatures)
+        return memberships(log_prob.add_(local.log_weights), fuzziness, overwrite=True)[0]
 
-    def _fixed_frame_step(self, sums: FrameMomentSums, frames: tuple, scale: float, empty: float) -> None:
+    def _fixed_frame_step(self, sums: FrameMomentSums, frames: tuple, local: LocalParameters, scale: float,
+                          empty: float) -> LocalParameters:
         """The M-step at the current frames from their frame moment sums (standardised units): π
         (Eq. 4.5), then ``a`` and ``S`` in closed form (:func:`~torchcgmm.kernels.curved_em.frame_closed_form`).
 
-        ``frames`` are the standardised ``(C_k, R_k)`` of the sums, which stay as they are."""
+        ``frames`` are the standardised ``(C_k, R_k)`` of the sums, which stay as they are, and
+        ``local`` the current :meth:`_local_parameters`; returns the new ones."""
         dtype = self.weights_.dtype
-        current = CurvedParameters(*frames, self.variances_.to(sums.counts.dtype) / scale ** 2,
-                                   self.curvatures_.to(sums.counts.dtype) * scale)
+        current = CurvedParameters(*frames, local.variances, local.curvatures)
         new = frame_closed_form(sums.normalised(), sums.counts, current, reg_covar=self.reg_covar / scale ** 2,
                                 variance_update=self.variance_update)
         # A component that is empty, or whose update is not finite, keeps its parameters.
-        keep = (sums.counts > empty) & torch.isfinite(torch.cat([new.variances, new.curvatures], dim=1)).all(dim=1)
-        floored = sums.counts.to(dtype) + component_floor(dtype)
-        self.weights_ = floored / floored.sum()
-        self.variances_ = torch.where(keep[:, None], new.variances.to(dtype) * scale ** 2, self.variances_)
-        self.curvatures_ = torch.where(keep[:, None], new.curvatures.to(dtype) / scale, self.curvatures_)
+        keep = ((sums.counts > empty) & torch.isfinite(torch.cat([new.variances, new.curvatures], dim=1)).all(dim=1))[:, None]
+        variances = torch.where(keep, new.variances, local.variances)
+        curvatures = torch.where(keep, new.curvatures, local.curvatures)
+        floored = sums.counts + component_floor(sums.counts.dtype)
+        weights = floored / floored.sum()
+        self.weights_, self.variances_ = weights.to(dtype), (variances * scale ** 2).to(dtype)
+        self.curvatures_ = (curvatures / scale).to(dtype)
+        return LocalParameters(variances, curvatures, weights.log())
 
     def _n_parameters(self) -> int:
         K, d = self.centers_.shape

@@ -184,6 +184,9 @@ def test_the_closed_form_at_fixed_frames_is_the_moment_m_step_without_a_search()
     closed = frame_closed_form(sums.normalised(), sums.counts, params, reg_covar=1e-6)
     for host in (True, False):
         stepped = moment_m_step(raw_moment_sums(Y, resp), params, reg_covar=1e-6, frame_steps=0, host_search=host)
+        # The frame moments by two routes (the samples' local coordinates, the raw moments' binomial
+        # expansion about centres |C| ≈ 2): 1e-14 apart on parameters of order 0.1–3 (measured);
+        # the exact zeros (a's first column) agree exactly.
         for value, oracle in zip(closed, stepped):
             torch.testing.assert_close(value, oracle, rtol=1e-9, atol=1e-12)
     assert bool((closed.curvatures[:, 1:].abs() > 1e-3).any())  # the case bends

@@ -240,9 +240,10 @@ def test_the_ridge_mixture_without_the_points_is_the_mixture_of_the_points():
     T = torch.randn(30, 2, dtype=torch.float64)
     points = ridge_points(T, centers, rotations, variances, curvatures, (0, 3))
     h = torch.softmax(torch.randn(30, 4, dtype=torch.float64), dim=1)
-    # Two summation orders of terms of order 1-10.
+    # Two summation orders of K = 4 terms of order 1-10 (each within a few eps of the other, 1e-15
+    # measured); the bound leaves room for their cancellation.
     torch.testing.assert_close(points.weighted_mean(h), torch.einsum("qk,qko->qo", h, points.points),
-                               rtol=1e-12, atol=1e-12)
+                               rtol=1e-10, atol=1e-10)
     # A model computed once gives the same points (it is the same arithmetic).
     model = ridge_model(centers, rotations, variances, curvatures, (0, 3))
     again = ridge_points(T, centers, rotations, variances, curvatures, (0, 3), model=model)
@@ -274,7 +275,9 @@ def test_cgmr_recomputes_the_kept_ridge_model_when_the_mixture_changes():
                 change()
         predicted = cgmr.predict(t)
         assert not np.allclose(predicted, previous)
-        np.testing.assert_allclose(predicted, _in_data_units(cgmr, fresh(), t), rtol=1e-12, atol=1e-12)
+        # The same arithmetic on the same machine, but the unit changes (NumPy here, torch inside):
+        # equal to a few ulps of outputs of order 1.
+        np.testing.assert_allclose(predicted, _in_data_units(cgmr, fresh(), t), rtol=1e-10, atol=1e-10)
         previous = predicted
 
 

@@ -113,6 +113,7 @@ def test_the_newton_search_on_samples_takes_the_step_of_the_search_on_moments():
     on_moments = MomentFrameStatistics(unpack_moments(raw_moment_sums(X, resp), 4))
     on_samples = SampleFrameStatistics(_passes(X, resp), torch.float64)
     on_samples.line_search_rounds, on_samples.proposal_margin = on_moments.line_search_rounds, 0.0
+    on_samples.fractions_in_order = on_moments.fractions_in_order
     a = search_frames(on_moments, params, reg_covar=1e-6, newton_steps=2)
     b = search_frames(on_samples, params, reg_covar=1e-6, newton_steps=2)
     assert not torch.allclose(a[0], centers, atol=1e-3)  # the search moved
@@ -120,6 +121,41 @@ def test_the_newton_search_on_samples_takes_the_step_of_the_search_on_moments():
     # Axes 2..d are eigenvectors (each up to its sign).
     signs = torch.sign((a[1] * b[1]).sum(dim=-1, keepdim=True))
     torch.testing.assert_close(a[1], signs * b[1], rtol=0, atol=2e-4)
+
+
+def _backtracking_case(seed=0, n=2000, n_features=3, n_components=4):
+    """Peaked memberships and frames far enough from the data's axes that full Newton steps fail."""
+    generator = torch.Generator().manual_seed(seed)
+    X = torch.randn(n, n_features, dtype=torch.float64, generator=generator)
+    X[:, 1] += 0.8 * X[:, 0] ** 2
+    resp = torch.rand(n, n_components, dtype=torch.float64, generator=generator) ** 4
+    resp /= resp.sum(dim=1, keepdim=True)
+    noise = torch.randn(n_components, n_features, n_features, dtype=torch.float64, generator=generator)
+    rotations = torch.linalg.qr(torch.eye(n_features, dtype=torch.float64) + 0.3 * noise)[0].mT.contiguous()
+    centers = 0.5 * torch.randn(n_components, n_features, dtype=torch.float64, generator=generator)
+    ones = torch.ones(n_components, n_features, dtype=torch.float64)
+    return X, resp, CurvedParameters(centers, rotations, ones, 0.0 * ones)
+
+
+def test_the_backtracking_fractions_in_one_pass_take_the_steps_of_one_round_each():
+    # The default rounds (1,), (½, ¼) with ¼ counted only where ½ did not improve equal the rounds
+    # (1,), (½,), (¼,): the frames agree but for the rounding of the two passes' shapes (measured
+    # 2e-16; 1e-10 leaves a margin of 1e5 on any machine). Without the order the best of ½ and ¼
+    # is taken instead, and on this case the frames differ by 0.1: the test needs the order.
+    X, resp, params = _backtracking_case()
+
+    def search(rounds=None, in_order=True):
+        statistics = SampleFrameStatistics(_passes(X, resp), torch.float64)
+        assert statistics.line_search_rounds == ((1.0,), (0.5, 0.25)) and statistics.fractions_in_order
+        if rounds is not None:
+            statistics.line_search_rounds = rounds
+        statistics.fractions_in_order = in_order
+        return search_frames(statistics, params, reg_covar=1e-6, newton_steps=2)[:2]
+
+    merged, separate, unordered = search(), search(((1.0,), (0.5,), (0.25,))), search(in_order=False)
+    for a, b in zip(merged, separate):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-10)
+    assert not torch.allclose(merged[0], unordered[0], rtol=0, atol=1e-3)
 
 
 @pytest.mark.parametrize("start_angle", [0.5, 0.5 + math.pi / 2])

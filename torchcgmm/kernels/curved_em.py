@@ -757,8 +757,11 @@ def search_frames(
                 moved = xp.concatenate([moved, centers[:, None]], axis=1)
                 turned = xp.concatenate([turned, swapped[pick, best_swap][:, None]], axis=1)
                 valid = xp.concatenate([valid, eligible[:, None]], axis=1)
-            # Statistics whose exact evaluation is cheap evaluate every component.
-            components = None if statistics.exact_model or bool(pending.all()) else xp.where(pending)[0]
+            # Statistics whose exact evaluation is cheap evaluate every component, and so does a
+            # pass for more than half of them: gathering their memberships would cost more than
+            # the other components' share of the pass (the others' values are masked below).
+            n_pending = int(pending.sum())
+            components = None if statistics.exact_model or 2 * n_pending > n_components else xp.where(pending)[0]
             if components is None:
                 frames = statistics.exact(moved, turned)
             else:
@@ -771,6 +774,17 @@ def search_frames(
                 frames = CurvedMoments(*filled)
             profile = reduced_profile(frames, reg_covar)
             values = xp.where(valid & xp.isfinite(profile.value), profile.value, math.inf)
+            if statistics.fractions_in_order and len(round_fractions) > 1:
+                # A fraction counts only where the round's earlier ones did not improve (as if
+                # each had a round of its own); the proposal column, if any, is not a fraction.
+                columns, improved = [], None
+                for index in range(len(round_fractions)):
+                    column = values[:, index]
+                    if improved is not None:
+                        column = xp.where(improved, math.inf, column)
+                    improved = (column < f0) if improved is None else improved | (column < f0)
+                    columns.append(column[:, None])
+                values = xp.concatenate(columns + [values[:, len(round_fractions):]], axis=1)
             candidates.append((moved, turned, None if statistics.exact_model else frames, values, profile.compressed,
                                profile.offsets))
             pending = pending & ~(values < f0[:, None]).any(axis=1)

@@ -262,6 +262,9 @@ class MomentFrameStatistics:
     #: Rounds of Newton-step fractions the line search evaluates (one batched call: cheap here).
     line_search_rounds = ((0.25, 0.5, 1.0),)
 
+    #: The best of a round's fractions is kept.
+    fractions_in_order = False
+
     #: Proposals are exact: any improvement is checked.
     proposal_margin = 0.0
 
@@ -307,8 +310,13 @@ class SampleFrameStatistics:
 
     #: Rounds of Newton-step fractions the line search evaluates: each round is a pass over the
     #: samples for the components that no earlier round improved. The local model is exact to
-    #: second order, so the full step is the one usually kept.
-    line_search_rounds = ((1.0,), (0.5,), (0.25,))
+    #: second order, so the full step is the one usually kept; the two backtracking fractions
+    #: share one pass (taken in order: ¼ counts only where ½ did not improve).
+    line_search_rounds = ((1.0,), (0.5, 0.25))
+
+    #: Within a round, a fraction counts only where the round's earlier fractions did not improve
+    #: the objective: the same steps as one round per fraction, in fewer passes.
+    fractions_in_order = True
 
     #: The local model is exact to second order only: proposals are evaluated on their own.
     exact_model = False

@@ -18,9 +18,11 @@ from torchcgmm.kernels.curved_em import (
 from torchcgmm.kernels.em import (
     MAX_BEND,
     CurvedMoments,
+    FrameMomentSums,
     Passes,
     curved_curvatures,
     curved_moments,
+    curved_space_covariance,
     curved_variances,
     frame_moment_sums,
     weighted_moments,
@@ -169,6 +171,42 @@ def test_frame_moment_sums_of_samples_add_to_those_from_raw_moments(n_features):
         torch.testing.assert_close(value, oracle, rtol=1e-9, atol=1e-9)
     with pytest.raises(AssertionError):  # the sums are not normalised
         torch.testing.assert_close(direct.mean, expected.mean, rtol=1e-9, atol=1e-9)
+
+
+def test_frame_moment_sums_of_single_samples_add_to_the_batch_s():
+    # partial_fit's sequential steps take the one-sample outer product, batches a batched product:
+    # the same sums (measured 1e-14 apart over 50 samples of order 3; 1e-10 leaves a margin of 1e4
+    # on any machine); the named sums are views of the packed ones, in the layout of .of().
+    generator = torch.Generator().manual_seed(8)
+    Y = 2.0 * torch.randn(50, 3, dtype=torch.float64, generator=generator)
+    resp = torch.rand(50, 4, dtype=torch.float64, generator=generator)
+    u = local_coordinates(Y, *_random_frames(4, 3, generator))
+    batch = frame_moment_sums(u, resp)
+    one_by_one = frame_moment_sums(u[:1], resp[:1])
+    for row in range(1, 50):
+        one_by_one = one_by_one + frame_moment_sums(u[row:row + 1], resp[row:row + 1])
+    torch.testing.assert_close(one_by_one.packed, batch.packed, rtol=1e-10, atol=1e-10)
+    expected = (resp.sum(0), torch.einsum("nk,nki->ki", resp, u), torch.einsum("nk,nki,nkj->kij", resp, u, u),
+                torch.einsum("nk,nk,nki->ki", resp, u[..., 0] ** 2, u), (resp * u[..., 0] ** 4).sum(0))
+    for value, oracle in zip(batch, expected):
+        torch.testing.assert_close(value, oracle, rtol=1e-10, atol=1e-10)
+    for value, repacked in zip(batch, FrameMomentSums.of(*batch)):
+        assert torch.equal(value, repacked)
+
+
+def test_the_diagonal_variances_are_the_diagonal_of_the_curved_space_covariance():
+    # curved_variances("diagonal") takes diag(Σ_CS) term by term in curved_space_covariance's order:
+    # the same IEEE operations on the same numbers, so the same bits on any machine.
+    generator = torch.Generator().manual_seed(9)
+    second = torch.randn(5, 4, 4, dtype=torch.float64, generator=generator)
+    frame = CurvedMoments(torch.randn(5, 4, dtype=torch.float64, generator=generator), second @ second.mT,
+                          torch.randn(5, 4, dtype=torch.float64, generator=generator),
+                          torch.rand(5, dtype=torch.float64, generator=generator))
+    curvatures = torch.randn(5, 4, dtype=torch.float64, generator=generator)
+    diagonal = torch.diagonal(curved_space_covariance(frame, curvatures), dim1=-2, dim2=-1)
+    assert torch.equal(curved_variances(frame, curvatures, 1e-3), diagonal.clamp_min(0.0) + 1e-3)
+    host = curved_variances(CurvedMoments(*(value.numpy() for value in frame)), curvatures.numpy(), 1e-3)
+    np.testing.assert_array_equal(host, (diagonal.clamp_min(0.0) + 1e-3).numpy())
 
 
 def test_the_closed_form_at_fixed_frames_is_the_moment_m_step_without_a_search():

@@ -164,6 +164,26 @@ def test_zero_weight_samples_are_ignored(glyph, Estimator):
         torch.testing.assert_close(getattr(masked, name), getattr(subset, name), rtol=1e-8, atol=1e-8)
 
 
+@pytest.mark.parametrize("n_rows", [6, 60])
+def test_a_sample_weight_counts_as_that_many_copies_in_one_batch(glyph, n_rows):
+    # Within one batch the memberships are per sample and the sums weighted, so weight 3 on a row is
+    # the row three times. 6 rows (0.7 % of the history's mass) take the rounds at fixed frames, 60
+    # rows the frame search. Fails if the weights are dropped (as with unit weights, which skip the
+    # products). The two batches sum their rows in other groupings: rounding, amplified by the frame
+    # search's eigenvectors (measured 1e-13; 1e-8 leaves a margin of 1e5 on any machine).
+    history, new, _ = glyph
+    base = CurvedGaussianMixture(3, random_state=0).fit(history)
+    rows = new[:n_rows]
+    weights = np.ones(n_rows)
+    weights[2] = 3.0
+    weighted = copy.deepcopy(base).set_params(batch_size=n_rows).partial_fit(rows, sample_weight=weights)
+    copies = copy.deepcopy(base).set_params(batch_size=n_rows + 2).partial_fit(np.insert(rows, 2, rows[[2, 2]], axis=0))
+    unweighted = copy.deepcopy(base).set_params(batch_size=n_rows).partial_fit(rows)
+    for name in base._parameter_names + base._statistic_names:
+        torch.testing.assert_close(getattr(weighted, name), getattr(copies, name), rtol=1e-8, atol=1e-8)
+    assert not torch.allclose(weighted.weights_, unweighted.weights_, rtol=0, atol=1e-6)
+
+
 @pytest.mark.parametrize("Estimator", ESTIMATORS)
 def test_pickle_and_clone_keep_working_after_partial_fit(glyph, Estimator):
     history, new, X = glyph

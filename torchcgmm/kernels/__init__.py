@@ -15,6 +15,7 @@ ambient state.
 
 from .curved import (
     CurvedParameters,
+    LocalCoordinateMap,
     bend,
     curved_log_prob,
     curved_log_prob_expanded,
@@ -22,7 +23,9 @@ from .curved import (
     curved_map,
     curved_map_inverse,
     curved_mean_and_covariance,
+    local_coordinate_map,
     local_coordinates,
+    mapped_local_coordinates,
     unbend,
 )
 from .curved_em import (
@@ -109,7 +112,10 @@ __all__ = [
     "kmeans_blocks",
     "kmeans_plusplus",
     "kmeans_plusplus_blocks",
+    "local_coordinate_map",
     "local_coordinates",
+    "LocalCoordinateMap",
+    "mapped_local_coordinates",
     "local_frame_moments",
     "local_frame_statistics",
     "LocalFrameStatistics",

@@ -48,6 +48,33 @@ class CurvedParameters(NamedTuple):
         return CurvedParameters(self.centers / unit, self.rotations, self.variances / unit ** 2, self.curvatures * unit)
 
 
+class LocalCoordinateMap(NamedTuple):
+    """The affine map ``x ↦ (R_k (x - C_k))_k`` of :func:`local_coordinates`, for frames that stay
+    fixed over many calls (``partial_fit`` between frame searches).
+
+    Attributes
+    ----------
+    weight : (d, K d)   the rows of every ``R_k``, transposed
+    offset : (K d,)     ``-R_k C_k``
+    """
+
+    weight: torch.Tensor
+    offset: torch.Tensor
+
+
+def local_coordinate_map(centers: torch.Tensor, rotations: torch.Tensor) -> LocalCoordinateMap:
+    """:class:`LocalCoordinateMap` of frames ``centers (K, d)``, ``rotations (K, d, d)`` (rows are the axes)."""
+    n_components, n_features, _ = rotations.shape
+    projected_centers = torch.einsum("kij,kj->ki", rotations, centers).reshape(-1)
+    return LocalCoordinateMap(rotations.reshape(n_components * n_features, n_features).T, -projected_centers)
+
+
+def mapped_local_coordinates(X: torch.Tensor, coordinate_map: LocalCoordinateMap) -> torch.Tensor:
+    """:func:`local_coordinates` by a :class:`LocalCoordinateMap`: ``(N, d) -> (N, K, d)``."""
+    u = torch.addmm(coordinate_map.offset, X, coordinate_map.weight)  # one GEMM for all components
+    return u.view(X.shape[0], -1, X.shape[1])
+
+
 def local_coordinates(X: torch.Tensor, centers: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
     """Rotated coordinates ``u_nk = R_k (x_n - C_k)`` of every sample in every component frame.
 
@@ -62,11 +89,7 @@ def local_coordinates(X: torch.Tensor, centers: torch.Tensor, rotations: torch.T
     -------
     torch.Tensor of shape (N, K, d)
     """
-    n_components, n_features, _ = rotations.shape
-    projected_centers = torch.einsum("kij,kj->ki", rotations, centers).reshape(-1)
-    # One GEMM for all components: (N, d) @ (d, K*d), with the centre offsets fused in.
-    u = torch.addmm(-projected_centers, X, rotations.reshape(n_components * n_features, n_features).T)
-    return u.reshape(X.shape[0], n_components, n_features)
+    return mapped_local_coordinates(X, local_coordinate_map(centers, rotations))
 
 
 def bend(u: torch.Tensor, curvatures: torch.Tensor) -> torch.Tensor:

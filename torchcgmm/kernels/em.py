@@ -18,6 +18,7 @@ forming any ``(N, K, d)`` tensor.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -202,33 +203,72 @@ def curved_moments(
     return CurvedMoments(*(value[:, 0] for value in frames))
 
 
-class FrameMomentSums(NamedTuple):
+@dataclass(frozen=True)
+class FrameMomentSums:
     """Membership-weighted sums in each component's frame ``u = R_k(y - C_k)`` (not normalised:
     the sums of two batches at the same frames add).
 
+    Held packed, as the sums of the outer products of ``v = (1, u, u_1²)``: one ``(K, d+2, d+2)``
+    tensor, so that adding two batches' sums, or normalising them, is one operation (``partial_fit``
+    takes them once or twice per sample, where the dispatch of each operation is the cost). The
+    named sums are views of it.
+
     Attributes
     ----------
-    counts : (K,)           Σ r
-    mean : (K, d)           Σ r u
-    second : (K, d, d)      Σ r uuᵀ
-    cubic : (K, d)          Σ r u_1² u
-    quartic : (K,)          Σ r u_1⁴
+    packed : (K, d + 2, d + 2)  Σ r v vᵀ
+    counts : (K,)               Σ r
+    mean : (K, d)               Σ r u
+    second : (K, d, d)          Σ r uuᵀ
+    cubic : (K, d)              Σ r u_1² u
+    quartic : (K,)              Σ r u_1⁴
     """
 
-    counts: torch.Tensor
-    mean: torch.Tensor
-    second: torch.Tensor
-    cubic: torch.Tensor
-    quartic: torch.Tensor
+    packed: torch.Tensor
+
+    @classmethod
+    def of(cls, counts, mean, second, cubic, quartic) -> "FrameMomentSums":
+        """The packed sums from the named ones."""
+        n_features = mean.shape[-1]
+        packed = second.new_zeros(second.shape[0], n_features + 2, n_features + 2)
+        packed[:, 0, 0] = counts
+        packed[:, 0, 1:-1] = packed[:, 1:-1, 0] = mean
+        packed[:, 1:-1, 1:-1] = second
+        packed[:, 0, -1] = packed[:, -1, 0] = second[:, 0, 0]  # Σ r u_1²
+        packed[:, -1, 1:-1] = packed[:, 1:-1, -1] = cubic
+        packed[:, -1, -1] = quartic
+        return cls(packed)
+
+    @property
+    def counts(self) -> torch.Tensor:
+        return self.packed[:, 0, 0]
+
+    @property
+    def mean(self) -> torch.Tensor:
+        return self.packed[:, 0, 1:-1]
+
+    @property
+    def second(self) -> torch.Tensor:
+        return self.packed[:, 1:-1, 1:-1]
+
+    @property
+    def cubic(self) -> torch.Tensor:
+        return self.packed[:, -1, 1:-1]
+
+    @property
+    def quartic(self) -> torch.Tensor:
+        return self.packed[:, -1, -1]
+
+    def __iter__(self):
+        return iter((self.counts, self.mean, self.second, self.cubic, self.quartic))
 
     def __add__(self, other: "FrameMomentSums") -> "FrameMomentSums":
-        return FrameMomentSums(*(a + b for a, b in zip(self, other)))
+        return FrameMomentSums(self.packed + other.packed)
 
     def normalised(self) -> CurvedMoments:
         """The moments ``E[·]`` (Eqs. 4.8–4.13), divided by ``n_k + 10 ε`` as everywhere else."""
-        floored = self.counts + component_floor(self.counts.dtype)
-        return CurvedMoments(self.mean / floored[:, None], self.second / floored[:, None, None],
-                             self.cubic / floored[:, None], self.quartic / floored)
+        counts = self.counts
+        moments = self.packed / (counts + component_floor(counts.dtype))[:, None, None]
+        return CurvedMoments(moments[:, 0, 1:-1], moments[:, 1:-1, 1:-1], moments[:, -1, 1:-1], moments[:, -1, -1])
 
 
 def frame_moment_sums(u: torch.Tensor, resp: torch.Tensor) -> FrameMomentSums:
@@ -249,11 +289,12 @@ def frame_moment_sums(u: torch.Tensor, resp: torch.Tensor) -> FrameMomentSums:
     -------
     FrameMomentSums
     """
-    weighted = resp[..., None] * u
-    u1_squared = u[..., 0].square()
-    bent = resp * u1_squared
-    return FrameMomentSums(resp.sum(dim=0), weighted.sum(dim=0), torch.einsum("nki,nkj->kij", weighted, u),
-                           torch.einsum("nk,nki->ki", bent, u), (bent * u1_squared).sum(dim=0))
+    first = u[..., :1]
+    lifted = torch.cat([torch.ones_like(first), u, first.square()], dim=-1)  # v = (1, u, u_1²): (n, K, d+2)
+    weighted = lifted * resp[..., None]
+    if u.shape[0] == 1:  # one sample: the outer product itself
+        return FrameMomentSums(weighted[0, :, :, None] * lifted[0, :, None, :])
+    return FrameMomentSums(torch.bmm(weighted.permute(1, 2, 0), lifted.transpose(0, 1)))
 
 
 class Chunk(NamedTuple):
@@ -375,12 +416,15 @@ def curved_variances(
     -------
     torch.Tensor of shape (K, d)
     """
+    if variance_update != "eigen":
+        # The diagonal of curved_space_covariance alone, term by term in its order (the same bits).
+        product = curvatures * frame.cubic
+        variances = ((namespace(product).linalg.diagonal(frame.second) + product) + product
+                     + frame.quartic[:, None] * (curvatures * curvatures))
+        return clip_min(variances, 0.0) + reg_covar
     covariance = curved_space_covariance(frame, curvatures)
-    if variance_update == "eigen":
-        variances = sorted_eigh(torch.from_numpy(covariance) if is_numpy(covariance) else covariance)[0]
-        variances = to_numpy(variances) if is_numpy(covariance) else variances
-    else:
-        variances = namespace(covariance).linalg.diagonal(covariance)
+    variances = sorted_eigh(torch.from_numpy(covariance) if is_numpy(covariance) else covariance)[0]
+    variances = to_numpy(variances) if is_numpy(covariance) else variances
     return clip_min(variances, 0.0) + reg_covar
 
 
@@ -416,7 +460,7 @@ def curved_curvatures(frame: CurvedMoments, previous: torch.Tensor, max_bend: fl
     defined = frame.quartic > tiny ** 0.5
     curvatures = -frame.cubic / xp.where(defined, frame.quartic, 1.0)[:, None]
     bound = (max_bend / xp.sqrt(clip_min(frame.second[:, 0, 0], tiny)))[:, None]
-    curvatures = xp.maximum(xp.minimum(curvatures, bound), -bound)
+    curvatures = xp.clip(curvatures, -bound, bound)
     curvatures[:, 0] = 0.0
     return xp.where(defined[:, None], curvatures, previous)
 

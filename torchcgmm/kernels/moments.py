@@ -379,8 +379,8 @@ def frame_moment_sums_from_raw(raw: RawMoments, centers_shifted: torch.Tensor, r
     """
     moments = frame_moments(raw, centers_shifted, rotations)
     floored = raw.counts + component_floor(raw.counts.dtype)
-    return FrameMomentSums(raw.counts, moments.mean * floored[:, None], moments.second * floored[:, None, None],
-                           moments.cubic * floored[:, None], moments.quartic * floored)
+    return FrameMomentSums.of(raw.counts, moments.mean * floored[:, None], moments.second * floored[:, None, None],
+                              moments.cubic * floored[:, None], moments.quartic * floored)
 
 
 def moment_covariance(raw: RawMoments) -> tuple[torch.Tensor, torch.Tensor]:

@@ -15,7 +15,8 @@ from ..kernels.curved import (
     curved_log_prob,
     curved_log_prob_local,
     curved_map_inverse,
-    local_coordinates,
+    local_coordinate_map,
+    mapped_local_coordinates,
 )
 from ..kernels.curved_em import frame_closed_form, full_em_m_step, moment_m_step, optimization_step
 from ..kernels.em import (
@@ -732,26 +733,35 @@ class CurvedGaussianMixture(BaseMixture):
         kept_mass = float(kept[:, 0].sum())
         pending = []  # (Y, memberships) of batches absorbed at fixed frames, not yet in `kept`
         at_frames = frames = None  # the frame moment sums of everything kept, at the frames `frames`
+        coordinate_map = None  # the frames' LocalCoordinateMap
 
         def fix_frames(Y):
             """The batch's local coordinates at the current frames, and the kept sums there."""
-            nonlocal kept, pending, at_frames, frames
+            nonlocal kept, pending, at_frames, frames, coordinate_map
             if at_frames is None:
                 kept, pending = _absorb(kept, pending), []
                 standardised = self._standardised(shift, scale)
                 frames = (standardised.centers.to(STATISTICS_DTYPE), standardised.rotations.to(STATISTICS_DTYPE))
+                coordinate_map = local_coordinate_map(*frames)
                 at_frames = frame_moment_sums_from_raw(unpack_moments(kept, X.shape[1]), *frames)
-            return local_coordinates(Y, *frames)
+            return mapped_local_coordinates(Y, coordinate_map)
 
         since_search = 0.0  # mass absorbed since the last frame search
         local = None  # the standardised variances, curvatures and log-weights, while the frames stay fixed
         ahead = None  # (start, Y, u, memberships) of the next batch, taken in the last E-step
         starts = range(0, X.shape[0], self.batch_size)
+        # Every batch's mass in one transfer (not a host sync per batch), and no products with
+        # unit weights (x · 1 = x): small batches are bound by the dispatch of each operation.
+        batch_index = torch.arange(X.shape[0], device=sample_weight.device) // self.batch_size
+        batch_masses = sample_weight.new_zeros(len(starts)).index_add_(0, batch_index, sample_weight).tolist()
+        positive = (sample_weight > 0).to(sample_weight.dtype)
+        present = positive.new_zeros(len(starts)).index_add_(0, batch_index, positive).tolist()
+        unit_weights = bool((sample_weight == 1).all())
         for index, start in enumerate(starts):
-            batch, weights = X[start:start + self.batch_size], sample_weight[start:start + self.batch_size]
-            if not bool((weights > 0).any()):
+            if not present[index]:
                 continue  # a zero weight is an absent sample
-            batch_mass = float(weights.sum())
+            batch, weights = X[start:start + self.batch_size], sample_weight[start:start + self.batch_size]
+            batch_mass = batch_masses[index]
             since_search += batch_mass
             search = since_search >= FRAME_SEARCH_FRACTION * kept_mass
             kept_mass += batch_mass
@@ -764,7 +774,9 @@ class CurvedGaussianMixture(BaseMixture):
             else:  # the local coordinates at the fixed frames
                 u = ahead[2] if carried else fix_frames(Y)  # (a carried batch's frames have not moved since)
                 local = local if local is not None else self._local_parameters(scale)
-            resp = (ahead[3] if carried else self._batch_memberships(batch, u, local, fuzziness)) * weights[:, None]
+            resp = ahead[3] if carried else self._batch_memberships(batch, u, local, fuzziness)
+            if not unit_weights:
+                resp = resp * weights[:, None]
             # Small batches are bound by the dispatch of each operation: the E-step that checks
             # whether a round settled also gives the next batch's first memberships (the parameters
             # do not change between the two), in one call on both.
@@ -783,10 +795,11 @@ class CurvedGaussianMixture(BaseMixture):
                         updated = self._batch_memberships(batch, u, local, fuzziness)
                     else:
                         Y_next = ((X[following:following + self.batch_size] - shift) / scale).to(STATISTICS_DTYPE)
-                        u_next = local_coordinates(Y_next, *frames)
+                        u_next = mapped_local_coordinates(Y_next, coordinate_map)
                         both = self._batch_memberships(None, torch.cat([u, u_next]), local, fuzziness)
                         updated, ahead = both[:len(batch)], (following, Y_next, u_next, both[len(batch):])
-                updated = updated * weights[:, None]
+                if not unit_weights:
+                    updated = updated * weights[:, None]
                 # The rounds stop once the batch's memberships settle (what they exist for); the
                 # M-step itself keeps improving the whole objective, so no score settles.
                 settled = float((updated - resp).abs().sum()) < MEMBERSHIP_TOL * batch_mass

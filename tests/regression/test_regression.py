@@ -281,6 +281,23 @@ def test_cgmr_recomputes_the_kept_ridge_model_when_the_mixture_changes():
         previous = predicted
 
 
+def test_an_unpickled_or_copied_cgmr_keeps_its_ridge_model():
+    import copy
+    import pickle
+
+    demos = _trajectories()
+    t = demos[0][:, :1]
+    cgmr = CGMR(CurvedGaussianMixture(3, random_state=0)).fit(demos)
+    with tensor_attributes():
+        assert cgmr._ridge_model() is cgmr._ridge_cache[2]
+    for restored in (pickle.loads(pickle.dumps(cgmr)), copy.deepcopy(cgmr)):
+        # Fails when the entry holds the copied tensors at the versions of the originals: then it is
+        # recomputed, not kept, on every predict.
+        with tensor_attributes():
+            assert restored._ridge_model() is restored._ridge_cache[2]
+        np.testing.assert_array_equal(restored.predict(t), cgmr.predict(t))
+
+
 def _in_data_units(cgmr, standardised, t):
     """``standardised`` (a CGMR on the standardised mixture of ``cgmr``) predicting at ``t`` in
     ``cgmr``'s data units."""

@@ -14,7 +14,7 @@ from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from sklearn.metrics import r2_score
 from sklearn.utils.validation import check_is_fitted
 
-from .._arrays import wrap_public_methods
+from .._arrays import tensor_attributes, wrap_public_methods
 from .._validation import BOOLEAN, NONE, Interval, Options, check_data, to_output, user_stacklevel, validate_parameters
 from ..kernels.regression import RidgeModel, cgmr_predict, gmr_predict, ridge_model
 from ..mixture import CurvedGaussianMixture, GaussianMixture
@@ -444,6 +444,14 @@ class CGMR(_MixtureRegressor):
         super().fit(X, y)
         self._ridge_cache = self._ridge_entry()
         return self
+
+    def __setstate__(self, state):
+        # An unpickled (or deep-copied) mixture has new tensors with restarted versions: the kept
+        # ridge model would never match them again, and every predict would recompute it.
+        super().__setstate__(state)
+        if "_ridge_cache" in self.__dict__ and hasattr(self, "mixture_"):
+            with tensor_attributes():
+                self._ridge_cache = self._ridge_entry()
 
     def _ridge_entry(self) -> tuple:
         """The mixture's parameter tensors, their versions, and :func:`~torchcgmm.kernels.regression.ridge_model`."""

@@ -302,7 +302,7 @@ def curved_log_prob_expanded(
     # -½ (x-C)ᵀ Rᵀ S⁻¹ R (x-C) + constant, from one GEMM on the features (component-major).
     flat_precision = rotations.mT @ (rotations / variances[:, :, None])
     weights, offsets = quadratic_coefficients(flat_precision, centers_shifted)
-    log_prob = (weights.T @ features.T).mul_(-0.5).add_((constant - 0.5 * offsets)[:, None])
+    log_prob = torch.addmm((constant - 0.5 * offsets)[:, None], weights.T, features.T, alpha=-0.5)
     # In whitened units, free of the data's scale: û_1 = u_1 / √s_1, ũ_j = u_j / √s_j and the
     # dimensionless b_j = a_j s_1 / √s_j give 2 u_1² Σ_j a_j u_j / s_j = 2 û_1² v with v = Σ_j b_j ũ_j,
     # and u_1⁴ Σ_j a_j² / s_j = û_1⁴ Σ_j b_j² (no u_1⁴ or a_j² / s_j that could overflow or vanish).

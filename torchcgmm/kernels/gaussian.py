@@ -11,7 +11,7 @@ import math
 
 import torch
 
-from .quadratic import quadratic_forms
+from .quadratic import quadratic_coefficients
 
 ILL_DEFINED_COVARIANCE = (
     "Fitting the mixture model failed because some components have ill-defined empirical "
@@ -148,9 +148,12 @@ def gaussian_log_prob(
     elif features is not None:
         log_det = torch.diagonal(precisions_cholesky, dim1=-2, dim2=-1).log().sum(dim=1)
         precisions = precisions_cholesky @ precisions_cholesky.mT
-        mahalanobis = quadratic_forms(features, precisions, means - shift)
         constant = log_det - 0.5 * n_features * math.log(2.0 * math.pi)
-        return mahalanobis.mul_(-0.5).add_(constant)
+        # -½ max(q, 0) + constant with q = wᵀ T(x) + o (quadratic_forms), as one GEMM that scales
+        # and offsets its own output, then min(·, constant): no pass over (N, K) for each term.
+        weights, offsets = quadratic_coefficients(precisions, means - shift)
+        log_prob = torch.addmm((constant - 0.5 * offsets)[:, None], weights.T, features.T, alpha=-0.5)
+        return torch.minimum(log_prob, constant[:, None], out=log_prob).T
     else:
         log_det = torch.diagonal(precisions_cholesky, dim1=-2, dim2=-1).log().sum(dim=1)
         # y_nk = x_n P_k - μ_k P_k for all k in one GEMM: (N, d) @ (d, K*d).

@@ -458,7 +458,9 @@ def curved_curvatures(frame: CurvedMoments, previous: torch.Tensor, max_bend: fl
     xp = namespace(frame.quartic)
     tiny = xp.finfo(frame.quartic.dtype).tiny
     defined = frame.quartic > tiny ** 0.5
-    curvatures = -frame.cubic / xp.where(defined, frame.quartic, 1.0)[:, None]
+    # Where E[u_1⁴] is not defined the previous curvature is returned (the last line), so any
+    # finite divisor serves there: the clipped one saves a masked copy.
+    curvatures = -frame.cubic / clip_min(frame.quartic, tiny ** 0.5)[:, None]
     bound = (max_bend / xp.sqrt(clip_min(frame.second[:, 0, 0], tiny)))[:, None]
     curvatures = xp.clip(curvatures, -bound, bound)
     curvatures[:, 0] = 0.0

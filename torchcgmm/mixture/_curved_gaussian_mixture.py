@@ -790,7 +790,8 @@ class CurvedGaussianMixture(BaseMixture):
                     updated = self._batch_memberships(batch, None, None, fuzziness)
                 else:
                     total = at_frames + frame_moment_sums(u, resp)
-                    local = self._fixed_frame_step(total, frames, local, scale, EMPTY_FRACTION * float(total.counts.sum()))
+                    # The total mass is the kept mass with this batch (no host sync for the sums' total).
+                    local = self._fixed_frame_step(total, frames, local, scale, EMPTY_FRACTION * kept_mass)
                     if following is None:
                         updated = self._batch_memberships(batch, u, local, fuzziness)
                     else:
@@ -838,14 +839,15 @@ class CurvedGaussianMixture(BaseMixture):
         ``frames`` are the standardised ``(C_k, R_k)`` of the sums, which stay as they are, and
         ``local`` the current :meth:`_local_parameters`; returns the new ones."""
         dtype = self.weights_.dtype
+        counts = sums.counts
         current = CurvedParameters(*frames, local.variances, local.curvatures)
-        new = frame_closed_form(sums.normalised(), sums.counts, current, reg_covar=self.reg_covar / scale ** 2,
+        new = frame_closed_form(sums.normalised(), counts, current, reg_covar=self.reg_covar / scale ** 2,
                                 variance_update=self.variance_update)
         # A component that is empty, or whose update is not finite, keeps its parameters.
-        keep = ((sums.counts > empty) & torch.isfinite(torch.cat([new.variances, new.curvatures], dim=1)).all(dim=1))[:, None]
+        keep = ((counts > empty) & torch.isfinite(torch.cat([new.variances, new.curvatures], dim=1)).all(dim=1))[:, None]
         variances = torch.where(keep, new.variances, local.variances)
         curvatures = torch.where(keep, new.curvatures, local.curvatures)
-        floored = sums.counts + component_floor(sums.counts.dtype)
+        floored = counts + component_floor(counts.dtype)
         weights = floored / floored.sum()
         self.weights_, self.variances_ = weights.to(dtype), (variances * scale ** 2).to(dtype)
         self.curvatures_ = (curvatures / scale).to(dtype)

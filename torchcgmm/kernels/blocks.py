@@ -74,12 +74,16 @@ def weighted_column_sums(weights: torch.Tensor, columns: torch.Tensor) -> torch.
 
 
 def row_dots(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``Σ_n a_mn b_mn`` of two ``(m, n)`` tensors, as ``m`` batched ``(1, n) × (n, 1)`` products
-    (faster than ``torch.linalg.vecdot`` on the CPU: docs/design_measurements.md, "Reused block
-    buffers").
+    """``Σ_n a_mn b_mn`` of two ``(m, n)`` tensors: the products into a reused block buffer, then
+    their row sums; one row as a ``(1, n) × (n, 1)`` product (a dot product, which uses the cores
+    better there). Both avoid ``torch.linalg.vecdot``'s fresh ``(m, n)`` temporary, and the
+    product-then-sum beats the batched ``(1, n) × (n, 1)`` products at two rows and more
+    (docs/design_measurements.md, "Reused block buffers").
 
     Returns
     -------
     torch.Tensor of shape (m,)
     """
-    return torch.bmm(a[:, None, :], b[:, :, None]).view(-1)
+    if a.shape[0] == 1:
+        return torch.bmm(a[:, None, :], b[:, :, None]).view(-1)
+    return torch.mul(a, b, out=block_buffer(a, a.shape[0], a.shape[1], "row dots")).sum(dim=1)

@@ -175,8 +175,9 @@ def test_frame_moment_sums_of_samples_add_to_those_from_raw_moments(n_features):
 
 def test_frame_moment_sums_of_single_samples_add_to_the_batch_s():
     # partial_fit's sequential steps take the one-sample outer product, batches a batched product:
-    # the same sums (measured 1e-14 apart over 50 samples of order 3; 1e-10 leaves a margin of 1e4
-    # on any machine); the named sums are views of the packed ones, in the layout of .of().
+    # the same sums in other orders (measured 5e-13 apart on sums up to 5e3, 2e-12 from the einsums:
+    # relative 1e-16 to 1e-15, so rtol 1e-10 leaves a margin of 1e5 on any machine); the named sums
+    # are views of the packed ones, in the layout of .of().
     generator = torch.Generator().manual_seed(8)
     Y = 2.0 * torch.randn(50, 3, dtype=torch.float64, generator=generator)
     resp = torch.rand(50, 4, dtype=torch.float64, generator=generator)

@@ -169,8 +169,9 @@ def test_a_sample_weight_counts_as_that_many_copies_in_one_batch(glyph, n_rows):
     # Within one batch the memberships are per sample and the sums weighted, so weight 3 on a row is
     # the row three times. 6 rows (0.7 % of the history's mass) take the rounds at fixed frames, 60
     # rows the frame search. Fails if the weights are dropped (as with unit weights, which skip the
-    # products). The two batches sum their rows in other groupings: rounding, amplified by the frame
-    # search's eigenvectors (measured 1e-13; 1e-8 leaves a margin of 1e5 on any machine).
+    # products). The two batches sum their rows in other groupings, so they may differ by rounding,
+    # amplified by the frame search's eigenvectors (1e-13 to 1e-11 in the tests above that compare
+    # such routes; equal bits on this machine): 1e-8 leaves a margin of 1e3 or more.
     history, new, _ = glyph
     base = CurvedGaussianMixture(3, random_state=0).fit(history)
     rows = new[:n_rows]

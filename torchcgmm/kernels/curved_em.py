@@ -792,38 +792,10 @@ def search_frames(
         scores, compressed, offsets = (xp.concatenate([c[i] for c in candidates], axis=1) for i in (3, 4, 5))
         scores = xp.where(xp.isfinite(scores), scores, math.inf)
         best = xp.argmin(scores, axis=1)
-        compressed, offsets = compressed[pick, best], offsets[pick, best]
-        frame_rotations, frame_centers = turned[pick, best], moved[pick, best]
-        # Closed-form axes 2..d (decreasing variance) and centre offset across r_1.
-        vectors = flip_last(xp.linalg.eigh(compressed)[1])
-        axes = vectors.mT @ frame_rotations[:, 1:]  # (K, d-1, d)
-        # Sign continuity: each new axis points the way the current frame's axis of the same rank
-        # does, or where the two are nearly orthogonal (the ranks changed), its entry of largest
-        # magnitude is positive; so no result depends on the eigen-solver's sign convention.
-        dots = (axes * rotations[:, 1:]).sum(axis=-1)  # (K, d-1)
-        largest = xp.argmax(xp.abs(axes), axis=-1)
-        entries = axes[pick[:, None], arange(n_features - 1, axes)[None, :], largest]
-        signs = xp.where(xp.where(xp.abs(dots) > SIGN_CONTINUITY_DOT, dots, entries) < 0, -1.0, 1.0)
-        vectors, axes = vectors * signs[:, None, :], axes * signs[..., None]
-        new_rotations = xp.concatenate([frame_rotations[:, :1], axes], axis=1)
-        new_centers = frame_centers + (offsets[:, None, :] @ frame_rotations[:, 1:, :])[:, 0]
-        if statistics.exact_model:
-            new_frame = None  # recomputed below at the final frames
-        else:
-            # The frame moments follow by the same change of frame, u' = Q(u - (0, δ)) with
-            # Q = diag(1, Vᵀ), with no pass over the samples.
-            frames = CurvedMoments(*(xp.concatenate(parts, axis=1) for parts in zip(*(c[2] for c in candidates))))
-            chosen = CurvedMoments(*(value[pick, best] for value in frames))
-            Q = xp.zeros_like(frame_rotations)
-            Q[:, 0, 0] = 1.0
-            Q[:, 1:, 1:] = vectors.mT
-            delta = xp.concatenate([xp.zeros_like(offsets[:, :1]), offsets], axis=1)
-            moved_mean = chosen.mean - delta
-            outer = chosen.mean[:, :, None] * delta[:, None, :]
-            moved_second = chosen.second - outer - outer.mT + delta[:, :, None] * delta[:, None, :]
-            moved_cubic = chosen.cubic - chosen.second[:, :1, 0] * delta
-            new_frame = CurvedMoments((Q @ moved_mean[..., None])[..., 0], Q @ moved_second @ Q.mT,
-                                      (Q @ moved_cubic[..., None])[..., 0], chosen.quartic)
+        chosen = None if statistics.exact_model else CurvedMoments(
+            *(xp.concatenate(parts, axis=1)[pick, best] for parts in zip(*(c[2] for c in candidates))))
+        new_centers, new_rotations, new_frame = _closed_form_frames(
+            rotations, moved[pick, best], turned[pick, best], compressed[pick, best], offsets[pick, best], chosen)
         ok = (xp.isfinite(scores[pick, best]) & xp.isfinite(new_rotations.reshape(n_components, -1)).all(axis=1)
               & xp.isfinite(new_centers).all(axis=1))
         centers = xp.where(ok[:, None], new_centers, centers)
@@ -831,6 +803,62 @@ def search_frames(
         frame = new_frame if new_frame is not None and bool(ok.all()) else statistics.exact(centers, rotations)
         variances = clip_min(xp.linalg.diagonal(frame.second), tiny)
     return centers, rotations, frame
+
+
+def _closed_form_frames(rotations, frame_centers, frame_rotations, compressed, offsets, chosen: CurvedMoments | None):
+    """The frames :func:`reduced_profile` solves in closed form at the chosen candidate frames.
+
+    Axes 2..d become the eigenvectors of ``B_⊥`` (decreasing variance) and the centre moves by
+    the optimal offset across ``r_1``; the frame moments follow by the same change of frame,
+    ``u' = Q(u - (0, δ))`` with ``Q = diag(1, Vᵀ)``, with no pass over the samples.
+
+    Parameters
+    ----------
+    rotations : array of shape (K, d, d)
+        The current frames' rotations (the new axes take their signs).
+    frame_centers : array of shape (K, d)
+    frame_rotations : array of shape (K, d, d)
+        The chosen candidate frame of each component.
+    compressed : array of shape (K, d-1, d-1)
+    offsets : array of shape (K, d-1)
+        :class:`ReducedProfile`'s ``B_⊥`` and centre offsets at the candidates.
+    chosen : CurvedMoments with leading dimension K, or None
+        The candidates' frame moments (None: the new frames' moments are not derived).
+
+    Returns
+    -------
+    centers : array of shape (K, d)
+    rotations : array of shape (K, d, d)
+    frame : CurvedMoments or None
+        The frame moments at the returned frames (None where ``chosen`` is).
+    """
+    xp = namespace(frame_rotations)
+    n_components, n_features = frame_centers.shape
+    pick = arange(n_components, frame_centers)
+    vectors = flip_last(xp.linalg.eigh(compressed)[1])
+    axes = vectors.mT @ frame_rotations[:, 1:]  # (K, d-1, d)
+    # Sign continuity: each new axis points the way the current frame's axis of the same rank
+    # does, or where the two are nearly orthogonal (the ranks changed), its entry of largest
+    # magnitude is positive; so no result depends on the eigen-solver's sign convention.
+    dots = (axes * rotations[:, 1:]).sum(axis=-1)  # (K, d-1)
+    largest = xp.argmax(xp.abs(axes), axis=-1)
+    entries = axes[pick[:, None], arange(n_features - 1, axes)[None, :], largest]
+    signs = xp.where(xp.where(xp.abs(dots) > SIGN_CONTINUITY_DOT, dots, entries) < 0, -1.0, 1.0)
+    vectors, axes = vectors * signs[:, None, :], axes * signs[..., None]
+    new_rotations = xp.concatenate([frame_rotations[:, :1], axes], axis=1)
+    new_centers = frame_centers + (offsets[:, None, :] @ frame_rotations[:, 1:, :])[:, 0]
+    if chosen is None:
+        return new_centers, new_rotations, None
+    Q = xp.zeros_like(frame_rotations)
+    Q[:, 0, 0] = 1.0
+    Q[:, 1:, 1:] = vectors.mT
+    delta = xp.concatenate([xp.zeros_like(offsets[:, :1]), offsets], axis=1)
+    moved_mean = chosen.mean - delta
+    outer = chosen.mean[:, :, None] * delta[:, None, :]
+    moved_second = chosen.second - outer - outer.mT + delta[:, :, None] * delta[:, None, :]
+    moved_cubic = chosen.cubic - chosen.second[:, :1, 0] * delta
+    return new_centers, new_rotations, CurvedMoments((Q @ moved_mean[..., None])[..., 0], Q @ moved_second @ Q.mT,
+                                                     (Q @ moved_cubic[..., None])[..., 0], chosen.quartic)
 
 
 #: Largest number of features for which :func:`moment_m_step` runs on the host in NumPy (beyond it,

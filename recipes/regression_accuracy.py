@@ -27,7 +27,8 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
     rows, examples, predictions = [], {}, {}
     for name in tqdm(names, desc="shapes"):
         shape_rows, demos = regression.evaluate_shape(name, list(cfg.n_components), cfg.data.n_train,
-                                                      cfg.data.n_steps, cfg.random_state, cfg.use_gmr_package)
+                                                      cfg.data.n_steps, cfg.random_state, cfg.use_gmr_package,
+                                                      None if cfg.bic_range is None else list(cfg.bic_range))
         rows += shape_rows
         if name in cfg.examples:
             K = 3 if 3 in cfg.n_components else cfg.n_components[0]

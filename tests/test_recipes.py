@@ -153,14 +153,27 @@ def test_regression_accuracy_on_synthetic_trajectories(tmp_path):
     with initialize_config_dir(config_dir=CONF, version_base=None):
         cfg = compose(config_name="regression_accuracy", overrides=[
             "data.names=[]", "data.synthetic=true", "n_components=[3]", "data.n_steps=40",
-            "examples=[synthetic]"])
+            "examples=[synthetic]", "bic_range=[2,3]"])
     out = _recipe("regression_accuracy").run(cfg, tmp_path / "run", tmp_path / "docs")
     methods = {row["method"] for row in out["rows"]}
     assert {"CGMR-laplace", "CGMR-prior", "CGMR-thesis", "GMR", "GMM-GPR", "gmr package"} <= methods
     assert all(row["test"] >= 0 for row in out["rows"])
+    # Every method also at the size BIC chose in the range (the CGMM's for the CGMR weightings).
+    chosen = {row["method"]: row["n_components"] for row in out["rows"] if row["K"] == "BIC"}
+    assert set(chosen) == methods and set(chosen.values()) <= {2, 3}
+    assert len({chosen[m] for m in methods if m.startswith("CGMR")}) == 1
     summary = (tmp_path / "docs" / "results" / "regression.md").read_text()
-    assert "CGMR against GMR" in summary
+    assert "CGMR against GMR" in summary and "K by BIC" in summary and "At the size BIC chooses" in summary
     assert (tmp_path / "docs" / "figures" / "regression_examples.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("bic_range", [[3, 2], [0, 4], [2]])
+def test_regression_accuracy_names_the_fix_for_a_bad_bic_range(bic_range):
+    from torchcgmm.experiments.regression import evaluate_shape
+
+    with pytest.raises(ValueError, match=r"bic_range must be \[smallest, largest\] with 1 ≤ smallest ≤ largest; got .*"
+                                         r"bic_range=null to skip"):
+        evaluate_shape("synthetic", [3], 4, 40, bic_range=bic_range)
 
 
 def test_skill_recognition_lifelong_part(tmp_path):

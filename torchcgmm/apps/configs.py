@@ -198,6 +198,7 @@ class OnlineLearningConfig:
 class RegressionAccuracyConfig:
     data: RegressionData = MISSING
     n_components: list[int] = MISSING
+    bic_range: Optional[list[int]] = None  # [smallest, largest]: also each method at its BIC-chosen size
     use_gmr_package: bool = MISSING
     examples: list[str] = MISSING
     random_state: int = MISSING

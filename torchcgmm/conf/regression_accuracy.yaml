@@ -8,6 +8,7 @@ defaults:
   - experiment: null
 
 n_components: [2, 3, 4, 5, 6, 8]
+bic_range: [2, 10]       # also every method at the size BIC chooses in this range (the main job's rule); null: skip
 use_gmr_package: true
 examples: [GShape, Angle, Sshape]
 random_state: 0

@@ -12,7 +12,7 @@ from sklearn.exceptions import ConvergenceWarning
 
 from ..datasets import load_lasa, time_indexed
 from ..metrics import root_mean_squared_norm_error
-from ..mixture import CurvedGaussianMixture, GaussianMixture
+from ..mixture import CurvedGaussianMixture, GaussianMixture, select_n_components
 from ..regression import CGMR, GMMGPR, GMR
 from .density import pyplot
 
@@ -50,8 +50,19 @@ def methods(K: int, random_state: int = 0) -> dict:
     }
 
 
-def evaluate_shape(name: str, ks, n_train: int, n_steps: int, random_state: int = 0, use_gmr_package: bool = True):
-    """Errors (√ of Eq. 8.1) on the training and held-out demos for every method and K."""
+#: The label of the rows whose models have their size chosen by BIC (:func:`evaluate_shape`).
+BIC_SIZE = "BIC"
+
+
+def evaluate_shape(name: str, ks, n_train: int, n_steps: int, random_state: int = 0, use_gmr_package: bool = True,
+                   bic_range=None):
+    """Errors (√ of Eq. 8.1) on the training and held-out demos for every method and K.
+
+    With ``bic_range = (smallest, largest)`` every method is also evaluated at the size BIC chooses in
+    that range (:func:`~torchcgmm.mixture.select_n_components`; the CGMM's for the CGMR weightings, the
+    GMM's for GMR, GMM-GPR and the ``gmr`` package), as the main job chooses each skill's size: those
+    rows have ``K = BIC_SIZE`` and the chosen size in ``n_components``.
+    """
     demos = load_shape(name, n_steps)
     train, test = demos[:n_train], demos[n_train:]
     t = demos[0][:, :1]
@@ -64,10 +75,33 @@ def evaluate_shape(name: str, ks, n_train: int, n_steps: int, random_state: int 
         steps = np.linalg.norm(np.diff(np.asarray(prediction), axis=0), axis=-1)
         return float(steps.max() / demo_step) if demo_step > 0 else 0.0
 
+    def row(K, method, prediction, n_components):
+        return {"shape": name, "K": K, "method": method, "n_components": n_components,
+                "train": root_mean_squared_norm_error(prediction, train_targets),
+                "test": root_mean_squared_norm_error(prediction, test_targets),
+                "step_ratio": step_ratio(prediction)}
+
+    sizes = [(K, K, K) for K in ks]
+    if bic_range is not None:
+        if len(bic_range) != 2 or not 1 <= bic_range[0] <= bic_range[1]:
+            raise ValueError(f"bic_range must be [smallest, largest] with 1 ≤ smallest ≤ largest; got {list(bic_range)!r} "
+                             "(e.g. bic_range=[2,10], or bic_range=null to skip the BIC-chosen sizes).")
+        low, high = bic_range
+        joint = np.concatenate(train)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            curved = select_n_components(CurvedGaussianMixture(low, random_state=random_state), joint,
+                                         range(low, high + 1)).n_components
+            flat = select_n_components(GaussianMixture(low, random_state=random_state), joint,
+                                       range(low, high + 1)).n_components
+        sizes.append((BIC_SIZE, curved, flat))
     rows = []
-    for K in ks:
+    for K, curved_size, flat_size in sizes:
         fitted = {}
-        for method, model in methods(K, random_state).items():
+        curved_methods = methods(curved_size, random_state)
+        for method, model in methods(flat_size, random_state).items():
+            if method.startswith("CGMR"):
+                model = curved_methods[method]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
                 if method.startswith("CGMR") and "CGMR" in fitted:
@@ -76,30 +110,40 @@ def evaluate_shape(name: str, ks, n_train: int, n_steps: int, random_state: int 
                 else:
                     model.fit(train)
                     fitted.setdefault("CGMR" if method.startswith("CGMR") else method, model)
-            prediction = model.predict(t)
-            rows.append({"shape": name, "K": K, "method": method,
-                         "train": root_mean_squared_norm_error(prediction, train_targets),
-                         "test": root_mean_squared_norm_error(prediction, test_targets),
-                         "step_ratio": step_ratio(prediction)})
+            rows.append(row(K, method, model.predict(t), curved_size if method.startswith("CGMR") else flat_size))
         if use_gmr_package:
             try:
                 from gmr import GMM as PackageGMM
             except ImportError:  # pragma: no cover - gmr is in the test extra
                 continue
-            reference = PackageGMM(K, random_state=random_state).from_samples(np.concatenate(train))
-            prediction = reference.predict(np.array([0]), t)
-            rows.append({"shape": name, "K": K, "method": "gmr package",
-                         "train": root_mean_squared_norm_error(prediction, train_targets),
-                         "test": root_mean_squared_norm_error(prediction, test_targets),
-                         "step_ratio": step_ratio(prediction)})
+            reference = PackageGMM(flat_size, random_state=random_state).from_samples(np.concatenate(train))
+            rows.append(row(K, "gmr package", reference.predict(np.array([0]), t), flat_size))
     return rows, {"t": t, "train": train, "test": test}
+
+
+def _size_order(K):
+    """Fixed sizes in order, then the BIC-chosen one."""
+    return (1, 0) if K == BIC_SIZE else (0, K)
+
+
+def _size_label(K) -> str:
+    return "K by BIC" if K == BIC_SIZE else f"K={K}"
+
+
+def _sizes_text(ks, at) -> str:
+    """``"at K = 4, 5, 6"``, with ``"and <at(BIC_SIZE)>"`` after the fixed sizes where it is among them."""
+    fixed = [str(k) for k in ks if k != BIC_SIZE]
+    parts = [f"at K = {', '.join(fixed)}"] if fixed else []
+    if BIC_SIZE in ks:
+        parts.append(at(BIC_SIZE))
+    return " and ".join(parts)
 
 
 def summarise(rows: list[dict]) -> dict:
     """Median held-out error per (method, K), and CGMR-laplace vs GMR per shape."""
     out = {"median_test": {}, "median_train": {}, "wins_vs_gmr": {}, "median_ratio_vs_gmr": {}}
     methods_ = sorted({r["method"] for r in rows})
-    ks = sorted({r["K"] for r in rows})
+    ks = sorted({r["K"] for r in rows}, key=_size_order)
     for method in methods_:
         for K in ks:
             test = [r["test"] for r in rows if r["method"] == method and r["K"] == K]
@@ -125,7 +169,8 @@ def plot_medians(rows: list[dict], path: Path) -> Path:
     summary = summarise(rows)["median_test"]
     fig, ax = plt.subplots(figsize=(7, 4))
     for method in sorted({r["method"] for r in rows}):
-        points = sorted((int(k.split("|")[1]), v) for k, v in summary.items() if k.split("|")[0] == method)
+        points = sorted((int(k.split("|")[1]), v) for k, v in summary.items()
+                        if k.split("|")[0] == method and k.split("|")[1] != BIC_SIZE)
         ax.plot(*zip(*points), marker="o", label=method)
     ax.set_xlabel("K")
     ax.set_ylabel("median held-out error (√ Eq. 8.1)")
@@ -159,18 +204,18 @@ def plot_examples(examples: dict, predictions: dict, path: Path) -> Path:
 
 
 def summary_markdown(rows, summary, figures, command) -> str:
-    ks = sorted({r["K"] for r in rows})
+    ks = sorted({r["K"] for r in rows}, key=_size_order)
     methods_ = sorted({r["method"] for r in rows})
     lines = ["# Regression (thesis Ch. 8.3): what held", "",
              f"Produced by `{command}`. Errors are √ of Eq. 8.1 (a root mean squared norm, mm for LASA) of the "
              "reproduction against the training demos and against held-out demos of the same shape; medians "
              f"over {len({r['shape'] for r in rows})} shapes.", "",
              "## Median held-out error per K", "",
-             "| method | " + " | ".join(f"K={k}" for k in ks) + " |", "| --- | " + " | ".join("---" for _ in ks) + " |"]
+             "| method | " + " | ".join(_size_label(k) for k in ks) + " |", "| --- | " + " | ".join("---" for _ in ks) + " |"]
     for method in methods_:
         cells = [f"{summary['median_test'].get(f'{method}|{k}', math.nan):.3f}" for k in ks]
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
-    lines += ["", "## CGMR against GMR", "", "| weighting | " + " | ".join(f"K={k}" for k in ks) + " |",
+    lines += ["", "## CGMR against GMR", "", "| weighting | " + " | ".join(_size_label(k) for k in ks) + " |",
               "| --- | " + " | ".join("---" for _ in ks) + " |"]
     for method in [m for m in methods_ if m.startswith("CGMR")]:
         cells = [f"{summary['wins_vs_gmr'].get(f'{method}|{k}', '–')} shapes, median ×"
@@ -181,7 +226,7 @@ def summary_markdown(rows, summary, figures, command) -> str:
     lines += ["", "## Where CGMR loses, and why", "",
               "Steps faster than the data: shapes whose reproduction moves more than 1.5× the fastest step of "
               "any training demo (the worst ratio in brackets).", "",
-              "| method | " + " | ".join(f"K={k}" for k in ks) + " |", "| --- | " + " | ".join("---" for _ in ks) + " |"]
+              "| method | " + " | ".join(_size_label(k) for k in ks) + " |", "| --- | " + " | ".join("---" for _ in ks) + " |"]
     for method in [m for m in ("CGMR-laplace", "CGMR-moments", "GMR") if m in methods_]:
         cells = []
         for k in ks:
@@ -192,10 +237,17 @@ def summary_markdown(rows, summary, figures, command) -> str:
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     multi = {method: {r["K"]: r["step_ratio"] for r in rows if r["method"] == method and r["shape"] == "Multi_Models_1"}
              for method in ("CGMR-laplace", "CGMR-moments", "GMR")}
+    chosen = {(r["shape"], r["method"]): r["n_components"] for r in rows if r["K"] == BIC_SIZE}
+
+    def at(k, method="CGMR-laplace"):
+        return (f"at its BIC size (K = {chosen[('Multi_Models_1', method)]})" if k == BIC_SIZE
+                else f"at K = {k}")
+
     fast_ks = [k for k in ks if multi["CGMR-laplace"].get(k, 0.0) > 1.5]
-    steps = ", ".join(f"{multi['CGMR-laplace'][k]:.1f}× at K = {k}" for k in ks if k in multi["CGMR-laplace"])
-    gmr_steps = ", ".join(f"{multi['GMR'][k]:.1f}×" for k in ks if k in multi["GMR"])
-    large = [k for k in ks if k >= 5 and f"CGMR-laplace|{k}" in summary["median_ratio_vs_gmr"]]
+    steps = ", ".join(f"{multi['CGMR-laplace'][k]:.1f}× {at(k)}" for k in ks if k in multi["CGMR-laplace"])
+    gmr_steps = ", ".join(f"{multi['GMR'][k]:.1f}×" + (f" {at(k, 'GMR')}" if k == BIC_SIZE else "")
+                          for k in ks if k in multi["GMR"])
+    large = [k for k in ks if k != BIC_SIZE and k >= 5 and f"CGMR-laplace|{k}" in summary["median_ratio_vs_gmr"]]
     large_ratios = [summary["median_ratio_vs_gmr"][f"CGMR-laplace|{k}"] for k in large]
     large_wins = ", ".join(str(summary["wins_vs_gmr"][f"CGMR-laplace|{k}"]) for k in large)
     lines += ["",
@@ -207,7 +259,10 @@ def summary_markdown(rows, summary, figures, command) -> str:
               "weights are the fitted mixture's exact posterior p(k | t), not an artefact of the Laplace "
               "approximation (docs/design_measurements.md, \"CGMR weighting\"). On "
               f"Multi_Models_1 CGMR's fastest step is {steps} the fastest training demo's (GMR: {gmr_steps}); "
-              + (f"above 1.5× at K = {', '.join(str(k) for k in fast_ks)}." if fast_ks else "never above 1.5×."),
+              + (f"above 1.5× {_sizes_text(fast_ks, at)}." if fast_ks else "never above 1.5×.")
+              + (f" At the sizes BIC chooses GMR steps {multi['GMR'][BIC_SIZE]:.1f}× too: with that many "
+                 "components each start mode has its own, and the modes trade weight within a few steps whatever "
+                 "the components' shape." if multi["GMR"].get(BIC_SIZE, 0.0) > 1.5 else ""),
               ]
     if multi["CGMR-moments"]:
         moment_steps = ", ".join(f"{multi['CGMR-moments'][k]:.1f}×" for k in ks if k in multi["CGMR-moments"])
@@ -217,7 +272,7 @@ def summary_markdown(rows, summary, figures, command) -> str:
             "- **Weights from each component's exact mean and covariance** (`weighting=\"moments\"`: a Gaussian "
             "marginal in t, as GMR's, with the curved ridge points kept) move the weights as smoothly as GMR's: "
             f"Multi_Models_1's fastest step is then {moment_steps} the fastest demo's (K = "
-            f"{', '.join(str(k) for k in ks)}). Their median error against GMR's is "
+            f"{', '.join(str(k) if k != BIC_SIZE else 'its BIC size' for k in ks)}). Their median error against GMR's is "
             f"×{min(moment_ratios):.2f}–{max(moment_ratios):.2f} (Laplace: ×{min(laplace_ratios):.2f}–"
             f"{max(laplace_ratios):.2f}); the Laplace weighting stays the default because on the main job's arm "
             "skills it is the more accurate (docs/design_measurements.md, \"CGMR weighting\").")
@@ -226,6 +281,14 @@ def summary_markdown(rows, summary, figures, command) -> str:
                      f"wins on {large_wins} shapes (K = {', '.join(str(k) for k in large)})"
                      + (": with enough flat components to tile a LASA curve, the curvature has little left to "
                         "explain." if max(large_ratios) < 1.1 and min(large_ratios) > 0.9 else "."))
+    if chosen:
+        curved = sorted(v for (shape, method), v in chosen.items() if method == "CGMR-laplace")
+        flat = sorted(v for (shape, method), v in chosen.items() if method == "GMR")
+        ratio = summary["median_ratio_vs_gmr"].get(f"CGMR-laplace|{BIC_SIZE}", math.nan)
+        lines.append(f"- **At the size BIC chooses** (the main job's rule: `select_n_components` over the config's "
+                     f"`bic_range`) the CGMM takes K = {curved[0]}–{curved[-1]} (median {curved[len(curved) // 2]}) and the "
+                     f"GMM K = {flat[0]}–{flat[-1]} (median {flat[len(flat) // 2]}); CGMR's median held-out error is "
+                     f"×{ratio:.2f} GMR's, and it wins on {summary['wins_vs_gmr'].get(f'CGMR-laplace|{BIC_SIZE}')} shapes.")
     lines += [
               "", "## Claims", "",
               f"- At K = 3, CGMM-CGMR (Laplace) has a lower held-out error than GMM-GMR on {k3} shapes.",

@@ -260,9 +260,9 @@ def summary_markdown(rows, summary, figures, command) -> str:
               "approximation (docs/design_measurements.md, \"CGMR weighting\"). On "
               f"Multi_Models_1 CGMR's fastest step is {steps} the fastest training demo's (GMR: {gmr_steps}); "
               + (f"above 1.5× {_sizes_text(fast_ks, at)}." if fast_ks else "never above 1.5×.")
-              + (f" At the sizes BIC chooses GMR steps {multi['GMR'][BIC_SIZE]:.1f}× too: with that many "
-                 "components each start mode has its own, and the modes trade weight within a few steps whatever "
-                 "the components' shape." if multi["GMR"].get(BIC_SIZE, 0.0) > 1.5 else ""),
+              + (f" At the size BIC chooses, GMR steps {multi['GMR'][BIC_SIZE]:.1f}× too: there the fast step "
+                 "comes with the size and the several start modes, not with the curvature alone."
+                 if multi["GMR"].get(BIC_SIZE, 0.0) > 1.5 else ""),
               ]
     if multi["CGMR-moments"]:
         moment_steps = ", ".join(f"{multi['CGMR-moments'][k]:.1f}×" for k in ks if k in multi["CGMR-moments"])

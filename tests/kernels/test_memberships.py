@@ -61,3 +61,22 @@ def test_overwrite_reuses_memory_and_keeps_layout(weighted_log_prob):
 def test_invalid_fuzziness_raises():
     with pytest.raises(ValueError, match="fuzziness must be > 1"):
         log_fuzzy_memberships(torch.zeros(2, 2), 1.0)
+
+
+@pytest.mark.parametrize("fuzziness", [None, 1.5])
+def test_memberships_that_underflow_are_zero_and_the_rest_the_softmax(fuzziness):
+    # Log-densities 650-800 nats below their row's largest: exp of such arguments is subnormal or
+    # zero (and slow on the CPU); the memberships below e^-700 of the largest are exactly 0, the
+    # others the softmax's (the same exp of arguments in the normal range). Measured: 2.0e-16
+    # relative against torch.softmax, row sums within 2.2e-16 of 1, log norms equal; the
+    # tolerances below leave 50x, 9x and more on any machine (a sum of six terms rounds a few ulps).
+    gaps = torch.tensor([0.0, -3.0, -650.0, -710.0, -745.0, -800.0], dtype=torch.float64)
+    weighted_log_prob = torch.stack([gaps, gaps.flip(0) - 5.0])
+    resp, log_norm = memberships(weighted_log_prob.clone(), fuzziness)
+    scaled = weighted_log_prob / (1.0 if fuzziness is None else fuzziness - 1.0)
+    reference = torch.softmax(scaled, dim=1)
+    below = scaled - scaled.amax(dim=1, keepdim=True) < -700.0
+    assert bool(below.any()) and bool((resp[below] == 0).all())
+    torch.testing.assert_close(resp[~below], reference[~below], rtol=1e-14, atol=0)
+    torch.testing.assert_close(resp.sum(dim=1), torch.ones(2, dtype=torch.float64), rtol=2e-15, atol=0)
+    torch.testing.assert_close(log_norm, torch.logsumexp(weighted_log_prob, dim=1), rtol=1e-14, atol=0)

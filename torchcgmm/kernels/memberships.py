@@ -11,7 +11,28 @@ way ``m = 1.01`` is as safe as any other value.
 
 from __future__ import annotations
 
+import math
+
 import torch
+
+#: Log-memberships below ``log(tiny) + UNDERFLOW_MARGIN`` (about -700 in float64) give memberships of 0.
+UNDERFLOW_MARGIN = 8.0
+
+
+def _exp_without_underflow_(shifted: torch.Tensor) -> torch.Tensor:
+    """``exp`` in place, with the results within ``e^8`` of the smallest normal number set to 0.
+
+    The arguments are log-memberships (``≤ 0``). The CPU's ``exp`` takes a slow path for
+    arguments from about -708 down, where its result is subnormal or zero: 1.6e6 such arguments
+    took 9–87 ms against 1–2.5 ms for arguments of -705 and up, so a fit whose components are far
+    apart in log-density (thin curved components) spent most of its E-step there
+    (docs/design_measurements.md, "Memberships that underflow"). Clamping first keeps every
+    argument on the fast path; the clamped entries, memberships below ``e^-700 ≈ 1e-304`` of
+    their row's largest, are then set to 0.
+    """
+    floor = math.log(torch.finfo(shifted.dtype).tiny) + UNDERFLOW_MARGIN
+    underflow = shifted < floor
+    return shifted.clamp_min_(floor).exp_().masked_fill_(underflow, 0.0)
 
 
 def log_posterior(weighted_log_prob: torch.Tensor):
@@ -72,7 +93,7 @@ def memberships(weighted_log_prob: torch.Tensor, fuzziness: float | None = None,
     maximum = weighted_log_prob.amax(dim=1, keepdim=True)
     shifted = weighted_log_prob.sub_(maximum) if overwrite else weighted_log_prob - maximum
     if fuzziness is None:
-        resp = shifted.exp_()
+        resp = _exp_without_underflow_(shifted)
         total = resp.sum(dim=1, keepdim=True)
         log_prob_norm = (maximum + total.log()).squeeze(1)
         return resp.div_(total), log_prob_norm
@@ -81,5 +102,5 @@ def memberships(weighted_log_prob: torch.Tensor, fuzziness: float | None = None,
     log_prob_norm = maximum.squeeze(1) + torch.logsumexp(shifted, dim=1)
     # softmax(ℓ / (m - 1)): the row maximum of ℓ/(m-1) is maximum/(m-1), so exp(0) = 1 is the
     # largest term and the normaliser never vanishes, for any m > 1.
-    resp = shifted.mul_(1.0 / (fuzziness - 1.0)).exp_()
+    resp = _exp_without_underflow_(shifted.mul_(1.0 / (fuzziness - 1.0)))
     return resp.div_(resp.sum(dim=1, keepdim=True)), log_prob_norm

@@ -79,7 +79,7 @@ def test_empty_component_is_frozen_without_nan(frame_update):
     new = full_em_m_step(
         Passes.of(X, resp, torch.ones(len(X), dtype=torch.float64)), params, reg_covar=1e-6,
         frame_update=frame_update, empty_threshold=1e-6,
-    )
+    ).params
     assert isinstance(new, CurvedParameters)
     for name, value, old in zip(new._fields, new, params):
         assert bool(torch.isfinite(value).all()), name

@@ -167,7 +167,7 @@ def test_the_search_on_samples_beyond_the_subsample_finds_the_axis_and_never_low
     before = profile_objective(frame_moments(raw, params.centers, params.rotations), raw.counts, 1e-6)
     for _ in range(8):
         statistics = SampleFrameStatistics(_passes(X, resp), torch.float64)
-        centers, rotations, frame = search_frames(statistics, params, reg_covar=1e-6)
+        centers, rotations, frame, _ = search_frames(statistics, params, reg_covar=1e-6)
         after = profile_objective(frame_moments(raw, centers, rotations), raw.counts, 1e-6)
         # The search compares on sums over samples, this check on raw moments: two summations of
         # an objective of 6e4, whose rounding differs by ~1e-12 of it.
@@ -195,3 +195,59 @@ def test_chunked_samples_give_the_in_memory_frame_search(bent):
     b = search_frames(SampleFrameStatistics(chunked, torch.float64), params, reg_covar=1e-6)
     for x, y in zip(a, b):
         torch.testing.assert_close(x, y) if isinstance(x, torch.Tensor) else [torch.testing.assert_close(p, q) for p, q in zip(x, y)]
+
+
+def test_the_frame_noise_is_d_over_the_points_whatever_the_weights_scale():
+    from torchcgmm.kernels.curved_em import frame_noise
+
+    counts = torch.tensor([600.0, 300.0, 100.0], dtype=torch.float64)
+    torch.testing.assert_close(frame_noise(counts, 1000, 4), 4.0 / counts)  # unit weights: the points
+    torch.testing.assert_close(frame_noise(counts * 1e-3, 1000, 4), 4.0 / counts)  # weights summing to 1
+    np.testing.assert_allclose(frame_noise(counts.numpy() * 7.0, 1000, 4), 4.0 / counts.numpy())
+
+
+def _blob_search(share, n=20_000, seed=0):
+    """One search on a round blob (no curvature: every frame is as good as another, up to noise)."""
+    generator = torch.Generator().manual_seed(seed)
+    X = torch.randn(n, 3, dtype=torch.float64, generator=generator)
+    resp = torch.ones(n, 1, dtype=torch.float64)
+    rotations = torch.linalg.qr(torch.randn(1, 3, 3, dtype=torch.float64, generator=generator))[0].mT.contiguous()
+    params = CurvedParameters(torch.zeros(1, 3, dtype=torch.float64), rotations, torch.ones(1, 3, dtype=torch.float64),
+                              torch.zeros(1, 3, dtype=torch.float64))
+    statistics = SampleFrameStatistics(_passes(X, resp), torch.float64)
+    statistics.step_noise_share = share
+    calls = []
+    exact = statistics.exact
+    statistics.exact = lambda *args, **kwargs: calls.append(args) or exact(*args, **kwargs)
+    return search_frames(statistics, params, reg_covar=1e-6, screen_axes=False), params, calls
+
+
+def test_a_step_within_the_frame_s_noise_costs_no_line_search_and_leaves_the_principal_axis():
+    # A round blob of 20,000 points: the Newton step gains a small fraction of the d/2 nats that
+    # fitting the frame to noise gains (measured 0.0062 of it); the default share 0.1 skips its line
+    # search (no exact pass at a moved frame), share 0 takes it.
+    skipped, params, calls = _blob_search(SampleFrameStatistics.step_noise_share)
+    assert SampleFrameStatistics.step_noise_share == 0.1
+    assert 0.0 < float(skipped.gain_share[0]) < 0.1
+    assert len(calls) == 0  # the frame moments come from the local model's exact current frame
+    torch.testing.assert_close(skipped.rotations[0, 0], params.rotations[0, 0], rtol=0, atol=1e-12)
+    taken, _, calls = _blob_search(0.0)
+    assert len(calls) >= 1
+    assert not torch.allclose(taken.rotations[0, 0], params.rotations[0, 0], rtol=0, atol=1e-6)
+
+
+def test_refitting_the_minor_axes_keeps_the_principal_axis_and_never_lowers_the_objective():
+    from torchcgmm.kernels.curved_em import refit_minor_axes
+
+    X, resp, centers, rotations = _bent_components()
+    raw = unpack_moments(raw_moment_sums(X, resp), 4)
+    frame = frame_moments(raw, centers, rotations)
+    new_centers, new_rotations, new_frame = refit_minor_axes(frame, centers, rotations, 1e-6)
+    torch.testing.assert_close(new_rotations[:, 0], rotations[:, 0], rtol=0, atol=1e-15)
+    torch.testing.assert_close((new_centers * rotations[:, 0]).sum(1), (centers * rotations[:, 0]).sum(1),
+                               rtol=0, atol=1e-12)
+    before = profile_objective(frame, raw.counts, 1e-6)
+    after = profile_objective(frame_moments(raw, new_centers, new_rotations), raw.counts, 1e-6)
+    assert bool((after > before + 1.0).all()), (after - before).tolist()  # the frames were off: a real gain
+    for a, b in zip(new_frame, frame_moments(raw, new_centers, new_rotations)):  # the moments follow exactly
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-10)

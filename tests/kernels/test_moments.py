@@ -259,7 +259,7 @@ def test_search_frames_finds_the_curved_axis_and_never_lowers_the_objective(star
     resp, raw, params = _turned_start(X, Q, start_angle)
     before = profile_objective(frame_moments(raw, params.centers, params.rotations), raw.counts, 1e-6)
     for _ in range(8):
-        centers, rotations, frame = search_frames(MomentFrameStatistics(raw), params, reg_covar=1e-6, newton_steps=3)
+        centers, rotations, frame, _ = search_frames(MomentFrameStatistics(raw), params, reg_covar=1e-6, newton_steps=3)
         after = profile_objective(frame, raw.counts, 1e-6)
         assert bool((after >= before - 1e-9).all())
         before = after

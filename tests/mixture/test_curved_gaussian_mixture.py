@@ -359,6 +359,8 @@ def test_the_axis_screen_runs_at_intervals_only_where_it_is_a_subsample(monkeypa
 
     assert AXIS_SCREEN_INTERVAL == 4 and PROPOSAL_SAMPLES == 8192
     X = np.random.default_rng(0).normal(size=(n_samples, 3)) * [1.5, 1.0, 0.8]
+    # Every M-step searches (on this Gaussian data the frames settle, and the search would pause).
+    monkeypatch.setattr("torchcgmm.mixture._curved_gaussian_mixture.FRAME_SEARCH_INTERVAL", 1)
     flags = _record_axis_screens(monkeypatch)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
@@ -372,8 +374,69 @@ def test_a_fit_on_a_subsampled_screen_screens_the_axes_again_before_it_declares_
 
     X = np.random.default_rng(1).normal(size=(9000, 3)) * [1.5, 1.0, 0.8]
     monkeypatch.setattr(module, "AXIS_SCREEN_INTERVAL", 50)  # no scheduled screen after the first
+    monkeypatch.setattr(module, "FRAME_SEARCH_INTERVAL", 1)  # every M-step searches
     flags = _record_axis_screens(monkeypatch)
     model = CurvedGaussianMixture(2, frame_statistics="samples", tol=1e-3, random_state=0).fit(X)
     assert model.converged_
     assert flags[0] and len(flags) >= 3
     assert True in flags[-2:] and True in flags[1:]  # a screen in one of the last two M-steps
+
+
+def _record_frame_searches(monkeypatch):
+    """The ``search`` flag of every M-step of the full EM on the samples, in order."""
+    import torchcgmm.mixture._curved_gaussian_mixture as module
+
+    flags, step = [], module.full_em_m_step
+
+    def recording(*args, search=True, **kwargs):
+        flags.append(search)
+        return step(*args, search=search, **kwargs)
+
+    monkeypatch.setattr(module, "full_em_m_step", recording)
+    return flags
+
+
+def _round_blobs(n=20_000, seed=0):
+    rng = np.random.default_rng(seed)
+    centers = 12.0 * np.eye(3)  # the columns spread alike
+    return centers[rng.integers(0, 3, size=n)] + rng.normal(size=(n, 3))
+
+
+def test_settled_frames_are_searched_every_interval_and_curved_ones_in_every_m_step(monkeypatch, bent):
+    from torchcgmm.mixture._curved_gaussian_mixture import FRAME_SEARCH_INTERVAL
+
+    assert FRAME_SEARCH_INTERVAL == 4
+    flags = _record_frame_searches(monkeypatch)
+    lower_bounds = []
+
+    class Log:
+        def log_em_iteration(self, estimator, iteration, value):
+            lower_bounds.append(value)
+
+        def log_partial_fit(self, *args, **kwargs):
+            pass
+
+    options = dict(frame_statistics="samples", max_iter=10, tol=0.0, n_iter_no_change=None, random_state=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        CurvedGaussianMixture(3, logger=Log(), **options).fit(_round_blobs())
+    # Round blobs: every step is within the frame's noise, so the search pauses for three M-steps.
+    assert flags == [True, False, False, False, True, False, False, False, True, False]
+    # The M-steps that keep the principal axes never lower the log-likelihood (sums of 2e4 terms
+    # of a few nats: rounding ~1e-12 per sample).
+    assert all(b >= a - 1e-10 for a, b in zip(lower_bounds, lower_bounds[1:])), np.diff(lower_bounds)
+    flags.clear()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        CurvedGaussianMixture(3, **options).fit(bent[0])
+    assert flags[:6] == [True] * 6  # bent clusters: the steps are worth it, every M-step searches
+
+
+def test_a_fit_whose_search_paused_searches_again_before_it_declares_convergence(monkeypatch):
+    import torchcgmm.mixture._curved_gaussian_mixture as module
+
+    monkeypatch.setattr(module, "FRAME_SEARCH_INTERVAL", 50)  # no scheduled search after the first
+    flags = _record_frame_searches(monkeypatch)
+    model = CurvedGaussianMixture(3, frame_statistics="samples", tol=1e-3, random_state=0).fit(_round_blobs())
+    assert model.converged_
+    assert flags[0] and not all(flags) and True in flags[-2:]  # a search in one of the last two M-steps

@@ -29,14 +29,18 @@ from .curved import (
     unbend,
 )
 from .curved_em import (
+    CurvedMStep,
+    FrameSearch,
     fit_curved_gaussians,
     frame_closed_form,
+    frame_noise,
     full_em_m_step,
     moment_m_step,
     optimization_step,
     optimize_frames,
     profile_log_likelihood,
     reduced_profile,
+    refit_minor_axes,
     search_frames,
 )
 from .em import (
@@ -96,6 +100,7 @@ __all__ = [
     "curved_map",
     "curved_map_inverse",
     "curved_moments",
+    "CurvedMStep",
     "curved_space_covariance",
     "curved_variances",
     "CurvedMoments",
@@ -104,6 +109,8 @@ __all__ = [
     "frame_closed_form",
     "frame_moment_sums",
     "FrameMomentSums",
+    "frame_noise",
+    "FrameSearch",
     "full_em_m_step",
     "gaussian_log_prob",
     "gaussian_parameters",
@@ -139,6 +146,7 @@ __all__ = [
     "quadratic_features",
     "quadratic_forms",
     "reduced_profile",
+    "refit_minor_axes",
     "sample_frame_moments",
     "SampleFrameStatistics",
     "search_frames",

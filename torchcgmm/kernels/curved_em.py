@@ -160,6 +160,21 @@ def optimize_frames(
     return new_centers, new_rotations
 
 
+class CurvedMStep(NamedTuple):
+    """What :func:`full_em_m_step` returns.
+
+    Attributes
+    ----------
+    params : CurvedParameters
+        The updated parameters.
+    gain_share : torch.Tensor of shape (K,) or None
+        The Newton search's :attr:`FrameSearch.gain_share` (None where no Newton search ran).
+    """
+
+    params: CurvedParameters
+    gain_share: torch.Tensor | None = None
+
+
 def full_em_m_step(
     passes: Passes,
     params: CurvedParameters,
@@ -173,7 +188,8 @@ def full_em_m_step(
     frame_steps: int = 1,
     frame_search: str = "newton",
     screen_axes: bool = True,
-) -> CurvedParameters:
+    search: bool = True,
+) -> CurvedMStep:
     """One M-step of the full EM (Alg. 2).
 
     ``frame_update="thesis"``: the thesis's order R_k (4.6–4.7) → C_k (4.8) → S_k (4.9–4.10) →
@@ -216,11 +232,15 @@ def full_em_m_step(
     screen_axes : bool
         Whether the Newton search screens the axis-swap proposals (``search_frames``'s
         ``screen_axes``).
+    search : bool
+        Whether the profile update searches the frames. False (with ``match_axes``) keeps each
+        principal axis ``r_1`` and the centre's position along it, and solves the rest of the
+        frame in closed form (:func:`refit_minor_axes`): one exact pass instead of the search's
+        two, for frames that the last search found settled.
 
     Returns
     -------
-    CurvedParameters
-        The updated parameters.
+    CurvedMStep
     """
     n_components, n_features = params.centers.shape
     if frame_update == "profile":
@@ -236,10 +256,15 @@ def full_em_m_step(
             covariance = scatter_about(moments, centers) / counts[:, None, None]
             variances, rotations = continuous_rotations(covariance, rotations, match=False)
             variances = variances.clamp_min(0.0) + reg_covar
-        if frame_search == "newton":
+        gain_share = None
+        if frame_search == "newton" and not search and match_axes:
+            centers, rotations, frame = refit_minor_axes(statistics.exact(centers, rotations), centers, rotations,
+                                                         reg_covar)
+            moments = statistics.moments
+        elif frame_search == "newton":
             current = CurvedParameters(centers, rotations, variances, params.curvatures)
-            centers, rotations, frame = search_frames(statistics, current, reg_covar=reg_covar, newton_steps=frame_steps,
-                                                      screen_axes=screen_axes)
+            centers, rotations, frame, gain_share = search_frames(statistics, current, reg_covar=reg_covar,
+                                                                  newton_steps=frame_steps, screen_axes=screen_axes)
             moments = statistics.moments
         else:
             centers, rotations = optimize_frames(passes, moments, centers, rotations, reg_covar=reg_covar,
@@ -248,7 +273,7 @@ def full_em_m_step(
         curvatures = curved_curvatures(frame, params.curvatures)
         variances = curved_variances(frame, curvatures, reg_covar, variance_update)
         new = CurvedParameters(centers, rotations, variances, curvatures)
-        return freeze_components(moments.counts > empty_threshold, new, params)
+        return CurvedMStep(freeze_components(moments.counts > empty_threshold, new, params), gain_share)
     # Soft and hard moments from one pass over the data: one GEMM on the stacked memberships,
     # component-major (2K, N).
     soft, hard, n_points = pass_moments(passes, hard=True)
@@ -275,7 +300,42 @@ def full_em_m_step(
         curvatures = torch.where(accept[:, None], curvatures, kept_curvatures)
         variances = torch.where(accept[:, None], variances, kept_variances)
     new = CurvedParameters(centers, rotations, variances, curvatures)
-    return freeze_components(soft.counts > empty_threshold, new, params)
+    return CurvedMStep(freeze_components(soft.counts > empty_threshold, new, params))
+
+
+def refit_minor_axes(frame: CurvedMoments, centers: torch.Tensor, rotations: torch.Tensor, reg_covar: float):
+    """Keep each principal axis and the centre's position along it; solve the rest in closed form.
+
+    :func:`reduced_profile` at the current frames gives the best axes 2..d and centre offset
+    across ``r_1`` (exact maximisers of the profile objective with ``r_1`` and ``r_1 · C``
+    fixed), so the objective does not decrease; a component whose closed form is not finite
+    keeps its frame.
+
+    Parameters
+    ----------
+    frame : CurvedMoments
+        The exact frame moments at ``(rotations, centers)``, leading dimension K.
+    centers : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+    reg_covar : float
+
+    Returns
+    -------
+    centers : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+    frame : CurvedMoments
+        The frame moments at the returned frames.
+    """
+    profile = reduced_profile(CurvedMoments(*(value[:, None] for value in frame)), reg_covar)
+    new_centers, new_rotations, new_frame = _closed_form_frames(
+        rotations, centers, rotations, profile.compressed[:, 0], profile.offsets[:, 0], frame)
+    n_components = centers.shape[0]
+    ok = (torch.isfinite(profile.value[:, 0]) & torch.isfinite(new_rotations.reshape(n_components, -1)).all(dim=1)
+          & torch.isfinite(new_centers).all(dim=1)
+          & torch.stack([torch.isfinite(value.reshape(n_components, -1)).all(dim=1) for value in new_frame]).all(dim=0))
+    return (torch.where(ok[:, None], new_centers, centers), torch.where(ok[:, None, None], new_rotations, rotations),
+            CurvedMoments(*(torch.where(ok.reshape((-1,) + (1,) * (new.dim() - 1)), new, old)
+                            for new, old in zip(new_frame, frame))))
 
 
 def optimization_step(
@@ -532,6 +592,57 @@ SWAP_VARIANCE_RATIO = 0.25
 #: (``Σ_j log s_j``, twice the nats per sample) is below this is not line-searched: the frame stays.
 NEGLIGIBLE_GAIN = 1e-12
 
+
+class FrameSearch(NamedTuple):
+    """What :func:`search_frames` returns.
+
+    Attributes
+    ----------
+    centers : array of shape (K, d)
+    rotations : array of shape (K, d, d)
+        Axes 2..d sorted by decreasing variance, each signed as the current frame's axis of the
+        same rank.
+    frame : CurvedMoments
+        The exact frame moments at the returned frames.
+    gain_share : array of shape (K,)
+        The last Newton step's predicted gain of each component's EM objective, in units of its
+        frame's sampling noise (:func:`frame_noise`): below 1, the step is within what fitting
+        the frame's ``d`` numbers to noise would gain (0 where no step was taken).
+    """
+
+    centers: torch.Tensor
+    rotations: torch.Tensor
+    frame: CurvedMoments
+    gain_share: torch.Tensor
+
+
+def frame_noise(counts, n_points: float, n_free: int):
+    """The sampling noise of each component's frame, in the reduced objective's units.
+
+    Fitting ``n_free`` numbers to noise raises a log-likelihood by ``n_free / 2`` nats on average
+    (half a χ² of ``n_free`` degrees of freedom); in the reduced objective (twice the nats per unit
+    membership) of a component of ``n_k`` points that is ``n_free / n_k``. The points are the
+    memberships in units of the mean sample weight (``n_points`` rows for ``Σ counts``), so the
+    noise does not depend on the weights' scale.
+
+    Parameters
+    ----------
+    counts : array of shape (K,)
+        Summed memberships (times sample weights).
+    n_points : float
+        The number of rows the counts were summed over.
+    n_free : int
+
+    Returns
+    -------
+    array of shape (K,)
+    """
+    xp = namespace(counts)
+    tiny = xp.finfo(counts.dtype).tiny
+    points = counts * (n_points / clip_min(counts.sum(axis=0, keepdims=True), tiny))
+    return n_free / clip_min(points, tiny)
+
+
 #: The new axis j of :func:`search_frames` takes the sign of the current axis j where their cosine
 #: exceeds this in magnitude, else the sign that makes its largest entry positive.
 SIGN_CONTINUITY_DOT = 0.1
@@ -616,7 +727,7 @@ def search_frames(
     stencil_step: float = 1e-3,
     max_step: float = 0.5,
     screen_axes: bool = True,
-) -> tuple[torch.Tensor, torch.Tensor, CurvedMoments]:
+) -> FrameSearch:
     """Maximise the profile objective over every component's frame ``(R_k, C_k)``.
 
     After :func:`reduced_profile` only the principal axis (``d - 1`` angles) and the centre's
@@ -630,7 +741,9 @@ def search_frames(
     first step, at the best axis-choice proposal: every current axis whose variance is at least
     :data:`SWAP_VARIANCE_RATIO` of the principal one is proposed as the curved one (no local search
     turns ``r_1`` by 90° across the barrier between the choices). The best candidate is kept, so
-    the objective never decreases (a generalised-EM step).
+    the objective never decreases (a generalised-EM step). Where the exact objective costs a pass
+    over the samples, a step predicted to gain less than ``statistics.step_noise_share`` of its
+    frame's sampling noise (:func:`frame_noise`) is not line-searched either.
 
     Parameters
     ----------
@@ -654,12 +767,7 @@ def search_frames(
 
     Returns
     -------
-    centers_shifted : array of shape (K, d)
-    rotations : array of shape (K, d, d)
-        Axes 2..d sorted by decreasing variance, each signed as the current frame's axis of the
-        same rank.
-    frame : CurvedMoments
-        The exact frame moments at the returned frames.
+    FrameSearch
     """
     # In the statistics' namespace and dtype: ndarrays for moments on the host, tensors for passes.
     centers, rotations, variances = (value if isinstance(value, np.ndarray) else value.to(statistics.dtype)
@@ -667,7 +775,7 @@ def search_frames(
     xp = namespace(centers)
     n_components, n_features = centers.shape
     if n_features == 1 or newton_steps == 0:
-        return centers, rotations, statistics.exact(centers, rotations)
+        return FrameSearch(centers, rotations, statistics.exact(centers, rotations), xp.zeros_like(centers[:, 0]))
     n_free = n_features
     tiny = xp.finfo(centers.dtype).tiny
     constants = _constants_like(centers, n_features, stencil_step)
@@ -743,9 +851,12 @@ def search_frames(
         candidates = [(centers[:, None], rotations[:, None], current, f0[:, None],
                        stencil_profile.compressed[:, :1], stencil_profile.offsets[:, :1])]
         # A step whose predicted gain is negligible is not worth a pass (near convergence, rounding
-        # alone decides whether it is kept).
+        # alone decides whether it is kept), nor, where the exact objective is a pass, one within a
+        # share of the frame's sampling noise (docs/design_measurements.md, "Frame steps within the noise").
         predicted = -(gradient * step).sum(axis=1) - 0.5 * (step[:, None, :] @ hessian @ step[:, :, None])[:, 0, 0]
-        pending = predicted > NEGLIGIBLE_GAIN
+        noise = frame_noise(statistics.counts, statistics.n_points, n_free)
+        gain_share = clip_min(predicted, 0.0) / noise
+        pending = (predicted > NEGLIGIBLE_GAIN) & (gain_share > statistics.step_noise_share)
         if propose:
             pending = pending | eligible
         for round_index, round_fractions in enumerate(statistics.line_search_rounds):
@@ -802,7 +913,7 @@ def search_frames(
         rotations = xp.where(ok[:, None, None], new_rotations, rotations)
         frame = new_frame if new_frame is not None and bool(ok.all()) else statistics.exact(centers, rotations)
         variances = clip_min(xp.linalg.diagonal(frame.second), tiny)
-    return centers, rotations, frame
+    return FrameSearch(centers, rotations, frame, gain_share)
 
 
 def _closed_form_frames(rotations, frame_centers, frame_rotations, compressed, offsets, chosen: CurvedMoments | None):
@@ -970,8 +1081,8 @@ def moment_m_step(
             if host:
                 variances, rotations = to_numpy(variances), to_numpy(rotations)
             scaled = scaled._replace(centers=means, rotations=rotations, variances=clip_min(variances, 0.0) + reg)
-        centers, rotations, frame = search_frames(MomentFrameStatistics(raw), scaled, reg_covar=reg,
-                                                  newton_steps=frame_steps)
+        centers, rotations, frame, _ = search_frames(MomentFrameStatistics(raw), scaled, reg_covar=reg,
+                                                     newton_steps=frame_steps)
         new = frame_closed_form(frame, raw.counts, scaled._replace(centers=centers, rotations=rotations),
                                 reg_covar=reg, variance_update=variance_update).in_units(1.0 / scale)
         new = freeze_components(raw.counts > empty_threshold, new, current)

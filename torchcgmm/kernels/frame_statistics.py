@@ -271,9 +271,23 @@ class MomentFrameStatistics:
     #: The local model is the exact objective: the proposals join the stencil's evaluation.
     exact_model = True
 
+    #: The line search costs no pass: every step above rounding is checked, whatever its share
+    #: of the frame's sampling noise.
+    step_noise_share = 0.0
+
     def __init__(self, raw: RawMoments):
         self.raw = raw
         self.dtype = raw.counts.dtype
+
+    @property
+    def counts(self):
+        """Each component's summed memberships."""
+        return self.raw.counts
+
+    @property
+    def n_points(self):
+        """The rows behind the counts: unknown to moment sums, so the memberships count as points."""
+        return self.raw.counts.sum()
 
     def local_model(self, centers: torch.Tensor, rotations: torch.Tensor, reg_covar: float) -> LocalModel:
         def model(moved: torch.Tensor, turned: torch.Tensor):
@@ -321,6 +335,11 @@ class SampleFrameStatistics:
     #: The local model is exact to second order only: proposals are evaluated on their own.
     exact_model = False
 
+    #: A step predicted to gain less than this share of its frame's sampling noise (``d/2`` nats,
+    #: :func:`~torchcgmm.kernels.curved_em.frame_noise`) is not worth the line search's pass
+    #: (docs/design_measurements.md, "Frame steps within the noise").
+    step_noise_share = 0.1
+
     def __init__(self, passes: Passes, dtype: torch.dtype, moments: Moments | None = None,
                  proposal_samples: int = PROPOSAL_SAMPLES):
         self.passes = passes
@@ -335,6 +354,16 @@ class SampleFrameStatistics:
         if self._moments is None:
             self._moments = pass_moments(self.passes)
         return self._moments
+
+    @property
+    def counts(self) -> torch.Tensor:
+        """Each component's summed memberships (times sample weights), over all ranks."""
+        return self.moments.counts
+
+    @property
+    def n_points(self) -> int:
+        """The rows the counts are summed over (all ranks' rows in a distributed in-memory fit)."""
+        return total_rows(self.passes)
 
 
     def local_model(self, centers: torch.Tensor, rotations: torch.Tensor, reg_covar: float) -> LocalModel:
@@ -371,11 +400,15 @@ class SampleFrameStatistics:
         return sample_frame_moments(*self._subsample(), centers, rotations)
 
 
+def total_rows(passes: Passes) -> int:
+    """The passes' rows, over all ranks for in-memory data (a distributed fit's rows)."""
+    return row_offset(passes.n_samples, None)[1] if passes.in_memory else passes.n_samples
+
+
 def subsamples_proposals(passes: Passes, max_samples: int = PROPOSAL_SAMPLES) -> bool:
     """Whether :class:`SampleFrameStatistics` screens the axis-swap proposals on a strict
     subsample of these passes' rows (more than ``max_samples`` rows, over all ranks in memory)."""
-    n_total = row_offset(passes.n_samples, None)[1] if passes.in_memory else passes.n_samples
-    return n_total > max_samples
+    return total_rows(passes) > max_samples
 
 
 def strided_subsample(passes: Passes, moments: Moments, max_samples: int) -> tuple[Passes, Moments]:

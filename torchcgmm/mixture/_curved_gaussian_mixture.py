@@ -69,6 +69,13 @@ MOMENT_FIT_ELEMENTS = 1 << 25
 #: "The axis screen at intervals").
 AXIS_SCREEN_INTERVAL = 4
 
+#: On the samples, after a frame search whose every step was predicted to gain less than its
+#: frame's sampling noise (:func:`~torchcgmm.kernels.curved_em.frame_noise`), the M-steps keep the
+#: principal axes for up to this many M-steps in all (:func:`~torchcgmm.kernels.curved_em.refit_minor_axes`),
+#: then search again; the fit declares convergence only right after a search
+#: (:meth:`CurvedGaussianMixture._searches_frames`; docs/design_measurements.md, "Frame steps within the noise").
+FRAME_SEARCH_INTERVAL = 4
+
 #: Data scales (root-mean-square about the mean) outside this range run the sample-based M-steps in
 #: standard units (``u_1⁴`` of data at 1e100 would overflow, of data at 1e-100 underflow).
 SAFE_SCALES = (1e-30, 1e30)
@@ -508,13 +515,17 @@ class CurvedGaussianMixture(BaseMixture):
             # At extreme data scales the curved updates run in standard units (see SAFE_SCALES).
             unit = _working_unit(data.scale)
             membership_passes = data.membership_passes(resp, self, fuzziness, unit)
-            params = full_em_m_step(
+            search = self._searches_frames(state, match_axes)
+            params, gain_share = full_em_m_step(
                 membership_passes, self._parameters_shifted(data.shift).in_units(unit),
                 reg_covar=self.reg_covar / unit ** 2, variance_update=self.variance_update, monotone=self.monotone,
                 empty_threshold=empty, match_axes=match_axes, frame_update=self.frame_update,
                 frame_steps=self.frame_steps, frame_search=self._frame_search(),
-                screen_axes=self._screens_axes(state, membership_passes),
+                screen_axes=search and self._screens_axes(state, membership_passes), search=search,
             )
+            if search:
+                state.frames_searched_at = state.iteration
+                state.frames_settled = gain_share is not None and bool((gain_share < 1.0).all())
             floored = reduce_sum(counts) + component_floor(counts.dtype)
             self.weights_ = floored / floored.sum()  # Eq. 4.5 (after the passes, which use this E-step's π)
             self._set_parameters_shifted(params.in_units(1.0 / unit), data.shift)
@@ -558,7 +569,9 @@ class CurvedGaussianMixture(BaseMixture):
         pass over that subsample and, for what it finds, a second frame in the exact line search
         (docs/design_measurements.md, "The axis screen at intervals"): it runs in the first
         M-step of a run, every :data:`AXIS_SCREEN_INTERVAL`-th after it, and once more before the
-        fit declares convergence (:meth:`_on_convergence`). Everywhere else (moment statistics, a
+        fit declares convergence (:meth:`_on_convergence`); it is asked only of the M-steps that
+        search the frames (:meth:`_searches_frames`), and the screen asked for before convergence
+        makes that M-step search. Everywhere else (moment statistics, a
         screen on all rows, the thesis update and L-BFGS, which have no proposals) every M-step.
         """
         screen = (self.frame_update != "profile" or self._frame_search() != "newton" or state.screen_axes_next
@@ -568,9 +581,30 @@ class CurvedGaussianMixture(BaseMixture):
             state.axes_screened_at, state.screen_axes_next = state.iteration, False
         return screen
 
+    def _searches_frames(self, state: FitState, match_axes: bool) -> bool:
+        """Whether this M-step of the full EM on the samples searches the frames.
+
+        It does unless the last search found every frame settled (no Newton step predicted to
+        gain its frame's sampling noise, ``d/2`` nats) less than :data:`FRAME_SEARCH_INTERVAL`
+        M-steps ago; the M-steps in between keep the principal axes and solve the rest of each
+        frame in closed form. The first M-step of a run searches, and so does the one after a
+        convergence that an unsearched M-step reached (:meth:`_on_convergence`).
+        """
+        search = (not match_axes or not state.frames_settled or state.frames_searched_at == 0
+                  or state.search_frames_next or state.screen_axes_next
+                  or state.iteration - state.frames_searched_at >= FRAME_SEARCH_INTERVAL)
+        if search:
+            state.search_frames_next = False
+        return search
+
     def _on_convergence(self, state: FitState) -> bool:
         if self.algorithm == "em_opt" and state.phase == "main":
             state.phase = "curved"  # Alg. 3: the flat EM converged, start the optimisation
+            return False
+        if state.frames_searched_at and state.iteration - state.frames_searched_at > 1:
+            # The change that converged followed an M-step that kept the frames: search them once
+            # more, and stop only if the fit still converges after it.
+            state.search_frames_next = True
             return False
         if state.axes_screened_at and state.iteration - state.axes_screened_at > 1:
             # The axis-swap proposals were last screened before the previous M-step: screen them
@@ -613,7 +647,7 @@ class CurvedGaussianMixture(BaseMixture):
                 Passes.of(X_shifted, hard, data.sample_weight, features), params,
                 reg_covar=reg_covar, variance_update=self.variance_update, empty_threshold=empty,
                 frame_update="profile", frame_steps=self.frame_steps, frame_search=self._frame_search(),
-            )
+            ).params
         else:
             params = optimization_step(
                 X_shifted, hard, params, features=features, reg_covar=reg_covar,

@@ -17,6 +17,7 @@ import importlib.util
 import json
 import logging
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import hydra
@@ -31,6 +32,7 @@ from tqdm import tqdm
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
 from torchcgmm.apps.configs import PRIMARY, BenchmarkPreset, command_line, register
 from torchcgmm.evaluation import em_flops_per_iteration, seconds_per_em_iteration, seconds_per_fit
+from torchcgmm.kernels import SampleFrameStatistics
 
 log = logging.getLogger("benchmark")
 ROOT = Path(__file__).resolve().parent
@@ -79,6 +81,23 @@ def em_bytes_per_iteration(n_samples: int, n_features: int, n_components: int) -
     return 8.0 * n_samples * (2 * width + 4 * n_components)
 
 
+@contextmanager
+def every_step_searched():
+    """The update before the settled-frame schedule, for the "before" columns: on the samples every
+    step above rounding is line-searched (``CurvedGaussianMixture(frame_search_interval=1)`` makes
+    every M-step search)."""
+    saved = SampleFrameStatistics.step_noise_share
+    SampleFrameStatistics.step_noise_share = 0.0
+    try:
+        yield
+    finally:
+        SampleFrameStatistics.step_noise_share = saved
+
+
+def before_estimator(n_components: int) -> CurvedGaussianMixture:
+    return CurvedGaussianMixture(n_components, frame_search_interval=1, n_iter_no_change=None, random_state=0)
+
+
 def make_data(n_samples, n_features, n_components, seed):
     rng = np.random.default_rng(seed)
     centers = rng.normal(scale=4.0, size=(n_components, n_features))
@@ -111,6 +130,8 @@ def em_grid(cfg, limits) -> list:
                 row[key] = seconds_per_em_iteration(
                     CurvedGaussianMixture(k, n_iter_no_change=None, frame_statistics=statistics, random_state=0), X,
                     **timing)
+            with every_step_searched():
+                row["cgmm_every_step"] = seconds_per_em_iteration(before_estimator(k), X, **timing)
         row["flop_bound"] = em_flops_per_iteration(n, d, k) / (limits["peak_gemm_gflops"] * 1e9)
         row["bandwidth_bound"] = em_bytes_per_iteration(n, d, k) / (limits["copy_bandwidth_gb_per_s"] * 1e9)
         rows.append(row)
@@ -123,8 +144,12 @@ def whole_fits(cfg) -> dict:
     k = cfg.n_components
     fits = {"sklearn": SklearnGaussianMixture(k, random_state=0), "gmm": GaussianMixture(k, random_state=0),
             "cgmm": CurvedGaussianMixture(k, random_state=0)}
+    results = {name: seconds_per_fit(estimator, X, cfg.repeats)._asdict() for name, estimator in fits.items()}
+    with every_step_searched():
+        results["cgmm_every_step"] = seconds_per_fit(CurvedGaussianMixture(k, frame_search_interval=1, random_state=0),
+                                                     X, cfg.repeats)._asdict()
     return {"n_samples": cfg.n_samples, "n_features": cfg.n_features, "n_components": k, "repeats": cfg.repeats,
-            "fits": {name: seconds_per_fit(estimator, X, cfg.repeats)._asdict() for name, estimator in fits.items()}}
+            "fits": results}
 
 
 def run(cfg: DictConfig, output_dir: Path) -> dict:
@@ -153,14 +178,15 @@ def tables(results: dict, command: str) -> str:
              "bound*: its memory traffic (features read twice, memberships) at the copy bandwidth.", "",
              "| N | d | K | scikit-learn | torchcgmm GMM | sk / GMM | flop bound | bandwidth bound | CGMM thesis / GMM "
              "| CGMM profile (default) / GMM | profile on moments / GMM | profile on samples / GMM "
-             "| before: L-BFGS on a subsample / GMM |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| before: every M-step searched / GMM | before that: L-BFGS on a subsample / GMM |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in results["em"]:
         ratio = lambda key: f"{r[key] / r['gmm']:.2f}×" if key in r else "—"  # noqa: E731
         lines.append(f"| {r['n_samples']:,} | {r['n_features']} | {r['n_components']} | {1e3 * r['sklearn']:.2f} | "
                      f"{1e3 * r['gmm']:.2f} | **{r['sklearn'] / r['gmm']:.1f}×** | {1e3 * r['flop_bound']:.2f} | "
                      f"{1e3 * r['bandwidth_bound']:.2f} | {ratio('cgmm_thesis')} | **{ratio('cgmm_profile')}** | "
-                     f"{ratio('cgmm_moments')} | {ratio('cgmm_samples')} | {ratio('cgmm_subsample')} |")
+                     f"{ratio('cgmm_moments')} | {ratio('cgmm_samples')} | {ratio('cgmm_every_step')} | "
+                     f"{ratio('cgmm_subsample')} |")
     whole = results["whole_fit"]
     fits = whole["fits"]
     lines += ["", f"Whole fits from scratch at {whole['n_samples']:,} × {whole['n_features']}, K = {whole['n_components']} "
@@ -168,9 +194,11 @@ def tables(results: dict, command: str) -> str:
               f"{whole['repeats']}): " + ", ".join(
                   f"{name} {fit['seconds']:.2f} s ({fit['n_iter']} iterations, log-likelihood {fit['mean_log_likelihood']:.4f})"
                   for name, fit in (("scikit-learn", fits["sklearn"]), ("torchcgmm GMM", fits["gmm"]),
-                                    ("CGMM", fits["cgmm"]))),
+                                    ("CGMM", fits["cgmm"]), ("CGMM before (every M-step searched)",
+                                                             fits["cgmm_every_step"]))),
               f"CGMM / scikit-learn = {fits['cgmm']['seconds'] / fits['sklearn']['seconds']:.2f}×, "
-              f"CGMM / torchcgmm GMM = {fits['cgmm']['seconds'] / fits['gmm']['seconds']:.2f}×"]
+              f"CGMM / torchcgmm GMM = {fits['cgmm']['seconds'] / fits['gmm']['seconds']:.2f}×, "
+              f"CGMM before / torchcgmm GMM = {fits['cgmm_every_step']['seconds'] / fits['gmm']['seconds']:.2f}×"]
     seconds = results["regression"]["seconds"]
     names = list(seconds)
     lines += ["", "Regression, 1000 queries (ms): " + ", ".join(f"{n} {1e3 * seconds[n]:.2f}" for n in names)]

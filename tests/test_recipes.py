@@ -80,11 +80,21 @@ def test_benchmark_times_whole_fits_on_a_tiny_size():
         cfg = compose(config_name="benchmark", overrides=["whole_fit.n_samples=1500", "whole_fit.n_features=3",
                                                           "whole_fit.n_components=3", "whole_fit.repeats=1"])
     whole = _recipe("benchmark").whole_fits(cfg.whole_fit)
-    assert set(whole["fits"]) == {"sklearn", "gmm", "cgmm"}
+    assert set(whole["fits"]) == {"sklearn", "gmm", "cgmm", "cgmm_every_step"}
     for fit in whole["fits"].values():
         assert fit["seconds"] > 0 and fit["n_iter"] >= 1
     # The curved model is not worse on its training data than the flat one it generalises.
     assert whole["fits"]["cgmm"]["mean_log_likelihood"] >= whole["fits"]["gmm"]["mean_log_likelihood"] - 0.01
+
+
+def test_the_benchmark_s_before_column_searches_every_step_and_restores_the_default():
+    module = _recipe("benchmark")
+    from torchcgmm.kernels import SampleFrameStatistics
+
+    with module.every_step_searched():
+        assert SampleFrameStatistics.step_noise_share == 0.0
+        assert module.before_estimator(3).frame_search_interval == 1
+    assert SampleFrameStatistics.step_noise_share == 0.1
 
 
 def test_density_preset_composes():

@@ -359,13 +359,12 @@ def test_the_axis_screen_runs_at_intervals_only_where_it_is_a_subsample(monkeypa
 
     assert AXIS_SCREEN_INTERVAL == 4 and PROPOSAL_SAMPLES == 8192
     X = np.random.default_rng(0).normal(size=(n_samples, 3)) * [1.5, 1.0, 0.8]
-    # Every M-step searches (on this Gaussian data the frames settle, and the search would pause).
-    monkeypatch.setattr("torchcgmm.mixture._curved_gaussian_mixture.FRAME_SEARCH_INTERVAL", 1)
     flags = _record_axis_screens(monkeypatch)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        CurvedGaussianMixture(2, frame_statistics="samples", max_iter=9, tol=0.0, n_iter_no_change=None,
-                              random_state=0).fit(X)
+        # Every M-step searches (on this Gaussian data the frames settle, and the search would pause).
+        CurvedGaussianMixture(2, frame_statistics="samples", frame_search_interval=1, max_iter=9, tol=0.0,
+                              n_iter_no_change=None, random_state=0).fit(X)
     assert flags == expected
 
 
@@ -374,9 +373,9 @@ def test_a_fit_on_a_subsampled_screen_screens_the_axes_again_before_it_declares_
 
     X = np.random.default_rng(1).normal(size=(9000, 3)) * [1.5, 1.0, 0.8]
     monkeypatch.setattr(module, "AXIS_SCREEN_INTERVAL", 50)  # no scheduled screen after the first
-    monkeypatch.setattr(module, "FRAME_SEARCH_INTERVAL", 1)  # every M-step searches
     flags = _record_axis_screens(monkeypatch)
-    model = CurvedGaussianMixture(2, frame_statistics="samples", tol=1e-3, random_state=0).fit(X)
+    model = CurvedGaussianMixture(2, frame_statistics="samples", frame_search_interval=1, tol=1e-3,
+                                  random_state=0).fit(X)
     assert model.converged_
     assert flags[0] and len(flags) >= 3
     assert True in flags[-2:] and True in flags[1:]  # a screen in one of the last two M-steps
@@ -403,9 +402,7 @@ def _round_blobs(n=20_000, seed=0):
 
 
 def test_settled_frames_are_searched_every_interval_and_curved_ones_in_every_m_step(monkeypatch, bent):
-    from torchcgmm.mixture._curved_gaussian_mixture import FRAME_SEARCH_INTERVAL
-
-    assert FRAME_SEARCH_INTERVAL == 4
+    assert CurvedGaussianMixture().frame_search_interval == 4
     flags = _record_frame_searches(monkeypatch)
     lower_bounds = []
 
@@ -433,10 +430,9 @@ def test_settled_frames_are_searched_every_interval_and_curved_ones_in_every_m_s
 
 
 def test_a_fit_whose_search_paused_searches_again_before_it_declares_convergence(monkeypatch):
-    import torchcgmm.mixture._curved_gaussian_mixture as module
-
-    monkeypatch.setattr(module, "FRAME_SEARCH_INTERVAL", 50)  # no scheduled search after the first
     flags = _record_frame_searches(monkeypatch)
-    model = CurvedGaussianMixture(3, frame_statistics="samples", tol=1e-3, random_state=0).fit(_round_blobs())
+    # No scheduled search after the first.
+    model = CurvedGaussianMixture(3, frame_statistics="samples", frame_search_interval=50, tol=1e-3,
+                                  random_state=0).fit(_round_blobs())
     assert model.converged_
     assert flags[0] and not all(flags) and True in flags[-2:]  # a search in one of the last two M-steps

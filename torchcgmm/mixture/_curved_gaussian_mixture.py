@@ -69,13 +69,6 @@ MOMENT_FIT_ELEMENTS = 1 << 25
 #: "The axis screen at intervals").
 AXIS_SCREEN_INTERVAL = 4
 
-#: On the samples, after a frame search whose every step was predicted to gain less than its
-#: frame's sampling noise (:func:`~torchcgmm.kernels.curved_em.frame_noise`), the M-steps keep the
-#: principal axes for up to this many M-steps in all (:func:`~torchcgmm.kernels.curved_em.refit_minor_axes`),
-#: then search again; the fit declares convergence only right after a search
-#: (:meth:`CurvedGaussianMixture._searches_frames`; docs/design_measurements.md, "Frame steps within the noise").
-FRAME_SEARCH_INTERVAL = 4
-
 #: Data scales (root-mean-square about the mean) outside this range run the sample-based M-steps in
 #: standard units (``u_1⁴`` of data at 1e100 would overflow, of data at 1e-100 underflow).
 SAFE_SCALES = (1e-30, 1e30)
@@ -189,6 +182,15 @@ class CurvedGaussianMixture(BaseMixture):
         numbers, samples beyond. ``"subsample"``: the previous search, L-BFGS on the strided
         subsample with its step checked on all samples (kept for comparison, see
         ``docs/performance.md``). ``partial_fit`` always uses the moments (d ≤ 30).
+    frame_search_interval : int, default=4
+        On the samples: after a frame search in which no component's Newton step was predicted to
+        gain its frame's sampling noise (``d/2`` nats, the gain of fitting the frame's ``d``
+        numbers to noise), the M-steps keep each principal axis and the centre's position along
+        it (axes 2..d, the centre across them, ``a_k`` and ``S_k`` still in closed form, one pass)
+        and search again every this many M-steps; convergence is only declared right after a
+        search. On data without curvature (round clusters) that skips most searches; bent
+        components' steps gain more than the noise, so their frames are searched in every M-step.
+        1: every M-step searches (docs/design_measurements.md, "Frame steps within the noise").
     fuzziness : None or float > 1, default=None
         ``None``: posterior memberships; ``m > 1``: fuzzy memberships ψ = softmax(ℓ/(m − 1))
         (Eq. 4.17, docs/concepts.md, "Conventions") in the M-step. ``m = 2`` equals the posterior.
@@ -287,6 +289,7 @@ class CurvedGaussianMixture(BaseMixture):
         "algorithm": [Options(frozenset({"full_em", "em_opt"}))],
         "frame_update": [Options(frozenset({"profile", "thesis"}))],
         "frame_steps": [Interval(Integral, 0, None, closed="left")],
+        "frame_search_interval": [Interval(Integral, 1, None, closed="left")],
         "frame_statistics": [Options(frozenset({"auto", "moments", "samples", "subsample"}))],
         "init_covariance": [Options(frozenset({"cluster", "global"}))],
         "batch_size": [Interval(Integral, 1, None, closed="left")],
@@ -313,6 +316,7 @@ class CurvedGaussianMixture(BaseMixture):
         frame_update="profile",
         frame_steps=1,
         frame_statistics="auto",
+        frame_search_interval=4,
         fuzziness=None,
         variance_update="diagonal",
         monotone=False,
@@ -337,6 +341,7 @@ class CurvedGaussianMixture(BaseMixture):
         self.frame_update = frame_update
         self.frame_steps = frame_steps
         self.frame_statistics = frame_statistics
+        self.frame_search_interval = frame_search_interval
         self.fuzziness = fuzziness
         self.variance_update = variance_update
         self.monotone = monotone
@@ -585,14 +590,14 @@ class CurvedGaussianMixture(BaseMixture):
         """Whether this M-step of the full EM on the samples searches the frames.
 
         It does unless the last search found every frame settled (no Newton step predicted to
-        gain its frame's sampling noise, ``d/2`` nats) less than :data:`FRAME_SEARCH_INTERVAL`
-        M-steps ago; the M-steps in between keep the principal axes and solve the rest of each
+        gain its frame's sampling noise, :func:`~torchcgmm.kernels.curved_em.frame_noise`) less
+        than ``frame_search_interval`` M-steps ago; the M-steps in between keep the principal axes and solve the rest of each
         frame in closed form. The first M-step of a run searches, and so does the one after a
         convergence that an unsearched M-step reached (:meth:`_on_convergence`).
         """
         search = (not match_axes or not state.frames_settled or state.frames_searched_at == 0
                   or state.search_frames_next or state.screen_axes_next
-                  or state.iteration - state.frames_searched_at >= FRAME_SEARCH_INTERVAL)
+                  or state.iteration - state.frames_searched_at >= self.frame_search_interval)
         if search:
             state.search_frames_next = False
         return search

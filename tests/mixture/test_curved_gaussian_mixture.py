@@ -436,3 +436,21 @@ def test_a_fit_whose_search_paused_searches_again_before_it_declares_convergence
                                   random_state=0).fit(_round_blobs())
     assert model.converged_
     assert flags[0] and not all(flags) and True in flags[-2:]  # a search in one of the last two M-steps
+
+
+def test_the_search_before_convergence_also_screens_the_axes(monkeypatch):
+    # A change below tol after paused M-steps asks for one more search; that search screens the
+    # axis proposals too, so one extra M-step answers both checks (before, a second M-step
+    # screened them: 7 M-steps instead of 5 on the benchmark's blobs).
+    import torchcgmm.mixture._curved_gaussian_mixture as module
+
+    calls, step = [], module.full_em_m_step
+
+    def recording(*args, search=True, screen_axes=True, **kwargs):
+        calls.append((search if isinstance(search, bool) else bool(search.all()), screen_axes))
+        return step(*args, search=search, screen_axes=screen_axes, **kwargs)
+
+    monkeypatch.setattr(module, "full_em_m_step", recording)
+    model = CurvedGaussianMixture(3, frame_statistics="samples", tol=1e-6, random_state=0).fit(_round_blobs())
+    assert model.converged_
+    assert calls == [(True, True), (False, False), (False, False), (True, True), (False, False)]

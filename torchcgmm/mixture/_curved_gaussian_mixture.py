@@ -608,8 +608,9 @@ class CurvedGaussianMixture(BaseMixture):
             return False
         if state.frames_searched_at and state.iteration - state.frames_searched_at > 1:
             # The change that converged followed an M-step that kept the frames: search them once
-            # more, and stop only if the fit still converges after it.
-            state.search_frames_next = True
+            # more, and stop only if the fit still converges after it (that search also screens the
+            # axis proposals, so that one M-step answers both checks).
+            state.search_frames_next = state.screen_axes_next = True
             return False
         if state.axes_screened_at and state.iteration - state.axes_screened_at > 1:
             # The axis-swap proposals were last screened before the previous M-step: screen them

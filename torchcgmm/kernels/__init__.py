@@ -75,7 +75,7 @@ from .gaussian import (
 )
 from .init import RowBlocks, kmeans, kmeans_blocks, kmeans_plusplus, kmeans_plusplus_blocks, squared_distances
 from .linalg import align_signs, canonical_signs, continuous_rotations, match_axes, sorted_eigh
-from .memberships import log_fuzzy_memberships, log_posterior, memberships
+from .memberships import log_fuzzy_memberships, log_posterior, log_sum_exp, memberships
 from .quadratic import (
     pack_symmetric,
     quadratic_coefficients,
@@ -128,6 +128,7 @@ __all__ = [
     "LocalFrameStatistics",
     "log_fuzzy_memberships",
     "log_posterior",
+    "log_sum_exp",
     "match_axes",
     "memberships",
     "moment_m_step",

@@ -28,11 +28,42 @@ def _exp_without_underflow_(shifted: torch.Tensor) -> torch.Tensor:
     apart in log-density (thin curved components) spent most of its E-step there
     (docs/design_measurements.md, "Memberships that underflow"). Clamping first keeps every
     argument on the fast path; the clamped entries, memberships below ``e^-700 ≈ 1e-304`` of
-    their row's largest, are then set to 0.
+    their row's largest, are then set to 0. Where nothing is that small (one reduction tells,
+    about 0.3 ms per ``(1e5, 16)`` E-step), the plain ``exp`` runs: the clamp and the mask would
+    cost about 2 ms there.
     """
     floor = math.log(torch.finfo(shifted.dtype).tiny) + UNDERFLOW_MARGIN
+    if not bool(shifted.amin() < floor):  # nothing underflows (one reduction): the plain exp
+        return shifted.exp_()
     underflow = shifted < floor
     return shifted.clamp_min_(floor).exp_().masked_fill_(underflow, 0.0)
+
+
+def log_sum_exp(values: torch.Tensor, dim: int = 1) -> torch.Tensor:
+    """``torch.logsumexp`` along ``dim``, its exponentials taken by :func:`_exp_without_underflow_`.
+
+    ``torch.logsumexp`` takes the slow ``exp`` on terms far below their row's largest (4.5 ms for
+    a ``(1e5, 16)`` tensor with gaps of a few nats, 18–22 ms with gaps of hundreds); terms below
+    ``e^-700`` of the largest change the sum by less than 1e-300 of it and are left out. Rows whose
+    largest entry is infinite give ``±inf`` as ``torch.logsumexp`` does, and NaN propagates.
+
+    Parameters
+    ----------
+    values : torch.Tensor
+    dim : int
+
+    Returns
+    -------
+    torch.Tensor
+        ``values`` reduced along ``dim``.
+    """
+    maximum = values.amax(dim=dim, keepdim=True)
+    floor = math.log(torch.finfo(values.dtype).tiny) + UNDERFLOW_MARGIN
+    if not bool(values.amin() < maximum.amin() + floor):  # no term underflows: torch's fused kernel
+        return torch.logsumexp(values, dim=dim)
+    shift = torch.where(torch.isfinite(maximum), maximum, torch.zeros_like(maximum))
+    total = _exp_without_underflow_(values - shift).sum(dim=dim, keepdim=True)
+    return (shift + total.log()).squeeze(dim)
 
 
 def log_posterior(weighted_log_prob: torch.Tensor):
@@ -49,7 +80,7 @@ def log_posterior(weighted_log_prob: torch.Tensor):
     log_prob_norm : torch.Tensor of shape (N,)
         ``log Σ_k π_k p(x_i | θ_k)``.
     """
-    log_prob_norm = torch.logsumexp(weighted_log_prob, dim=1)
+    log_prob_norm = log_sum_exp(weighted_log_prob, dim=1)
     return weighted_log_prob - log_prob_norm[:, None], log_prob_norm
 
 
@@ -99,7 +130,7 @@ def memberships(weighted_log_prob: torch.Tensor, fuzziness: float | None = None,
         return resp.div_(total), log_prob_norm
     if not fuzziness > 1.0:
         raise ValueError(f"fuzziness must be > 1, got {fuzziness!r}.")
-    log_prob_norm = maximum.squeeze(1) + torch.logsumexp(shifted, dim=1)
+    log_prob_norm = maximum.squeeze(1) + log_sum_exp(shifted, dim=1)
     # softmax(ℓ / (m - 1)): the row maximum of ℓ/(m-1) is maximum/(m-1), so exp(0) = 1 is the
     # largest term and the normaliser never vanishes, for any m > 1.
     resp = _exp_without_underflow_(shifted.mul_(1.0 / (fuzziness - 1.0)))

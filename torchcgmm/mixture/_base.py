@@ -43,7 +43,7 @@ from .._validation import (
 )
 from ..kernels.em import Passes
 from ..kernels.init import kmeans, kmeans_plusplus
-from ..kernels.memberships import log_posterior, memberships
+from ..kernels.memberships import log_posterior, log_sum_exp, memberships
 from ..kernels.moments import STATISTICS_DTYPE, monomial_features, n_monomials
 
 
@@ -807,7 +807,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         ndarray or torch.Tensor of shape (n_samples,)
         """
         X, info = self._validate_predict_data(X)
-        return to_output(torch.logsumexp(self._weighted_log_prob(X), dim=1), info)
+        return to_output(log_sum_exp(self._weighted_log_prob(X), dim=1), info)
 
     def score(self, X, y=None, sample_weight=None):
         """Mean (weighted) log-likelihood per sample.
@@ -824,7 +824,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         """
         X, _ = self._validate_predict_data(X)
         weights = check_sample_weight(sample_weight, X.shape[0], X.device, X.dtype)
-        log_prob = torch.logsumexp(self._weighted_log_prob(X), dim=1)
+        log_prob = log_sum_exp(self._weighted_log_prob(X), dim=1)
         return float((weights * log_prob).sum() / weights.sum())
 
     def predict_proba(self, X):

@@ -17,6 +17,9 @@ CASES = {
     "cgmm_subsampled": lambda: CurvedGaussianMixture(2, random_state=0, max_iter=8),
     # The units (mean and spread of every column) are all-reduced: a rank's own would differ.
     "cgmm_standardized": lambda: CurvedGaussianMixture(3, random_state=0, max_iter=25, standardize=True),
+    # The search on samples with its pauses: the frames' noise counts all ranks' rows.
+    "cgmm_samples_paused": lambda: CurvedGaussianMixture(3, frame_statistics="samples", random_state=0, max_iter=10,
+                                                         tol=0.0, n_iter_no_change=None),
 }
 
 
@@ -25,6 +28,9 @@ def case_data(name: str) -> np.ndarray:
     if name == "cgmm_subsampled":  # more rows than the profile search's 8192-sample cap
         rng = np.random.default_rng(0)
         return np.concatenate([X + rng.normal(scale=0.05, size=X.shape) for _ in range(10)])
+    if name == "cgmm_samples_paused":  # round blobs (settled frames), more rows than the 8192-row subsample
+        rng = np.random.default_rng(3)
+        return 12.0 * np.eye(3)[rng.integers(0, 3, size=9000)] + rng.normal(size=(9000, 3))
     if name == "cgmm_standardized":
         return X * np.array([100.0, 1.0])
     if name.startswith("gmm"):

@@ -33,7 +33,8 @@ def distributed_results(tmp_path_factory):
 # profile search on the all-reduced moment sums picks among candidate frames, which amplifies their
 # summation-order rounding (1e-16 relative) to 3e-9 on the parameters; em_opt's second phase
 # likewise (3e-8). 1e-6 bounds both with room for another machine's rounding.
-TOLERANCE = {"cgmm_em_opt": 1e-6, "cgmm_profile": 1e-6, "cgmm_subsampled": 1e-6, "cgmm_standardized": 1e-6}
+TOLERANCE = {"cgmm_em_opt": 1e-6, "cgmm_profile": 1e-6, "cgmm_subsampled": 1e-6, "cgmm_standardized": 1e-6,
+             "cgmm_samples_paused": 1e-6}
 
 
 @pytest.mark.parametrize("name", list(CASES))

@@ -362,8 +362,9 @@ class SampleFrameStatistics:
 
     @property
     def n_points(self) -> int:
-        """The rows the counts are summed over (all ranks' rows in a distributed in-memory fit)."""
-        return total_rows(self.passes)
+        """The rows the counts are summed over: all ranks' rows in a distributed fit, in memory or
+        over chunks (the counts are all-reduced)."""
+        return row_offset(self.passes.n_samples, None)[1]
 
 
     def local_model(self, centers: torch.Tensor, rotations: torch.Tensor, reg_covar: float) -> LocalModel:

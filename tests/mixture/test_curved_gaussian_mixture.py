@@ -335,18 +335,25 @@ def test_a_reg_covar_that_dominates_the_data_s_variance_gets_a_warning_naming_th
         _fit(X * 1e-6, n_components=3, max_iter=2, reg_covar=1e-16)  # the fix: no warning
 
 
+def _record_keywords(monkeypatch, module, name, **defaults):
+    """The values of some keyword arguments (``name=default``) of every call of ``module.name``, in order
+    (one value per call for one keyword, a tuple for several)."""
+    calls, function = [], getattr(module, name)
+
+    def recording(*args, **kwargs):
+        values = tuple(kwargs.get(keyword, default) for keyword, default in defaults.items())
+        calls.append(values[0] if len(values) == 1 else values)
+        return function(*args, **kwargs)
+
+    monkeypatch.setattr(module, name, recording)
+    return calls
+
+
 def _record_axis_screens(monkeypatch):
     """The ``screen_axes`` flag of every Newton frame search, in order."""
     import torchcgmm.kernels.curved_em as curved_em
 
-    flags, search = [], curved_em.search_frames
-
-    def recording(*args, screen_axes=True, **kwargs):
-        flags.append(screen_axes)
-        return search(*args, screen_axes=screen_axes, **kwargs)
-
-    monkeypatch.setattr(curved_em, "search_frames", recording)
-    return flags
+    return _record_keywords(monkeypatch, curved_em, "search_frames", screen_axes=True)
 
 
 @pytest.mark.parametrize("n_samples, expected", [
@@ -385,14 +392,7 @@ def _record_frame_searches(monkeypatch):
     """The ``search`` flag of every M-step of the full EM on the samples, in order."""
     import torchcgmm.mixture._curved_gaussian_mixture as module
 
-    flags, step = [], module.full_em_m_step
-
-    def recording(*args, search=True, **kwargs):
-        flags.append(search)
-        return step(*args, search=search, **kwargs)
-
-    monkeypatch.setattr(module, "full_em_m_step", recording)
-    return flags
+    return _record_keywords(monkeypatch, module, "full_em_m_step", search=True)
 
 
 def _round_blobs(n=20_000, seed=0):
@@ -444,13 +444,7 @@ def test_the_search_before_convergence_also_screens_the_axes(monkeypatch):
     # screened them: 7 M-steps instead of 5 on the benchmark's blobs).
     import torchcgmm.mixture._curved_gaussian_mixture as module
 
-    calls, step = [], module.full_em_m_step
-
-    def recording(*args, search=True, screen_axes=True, **kwargs):
-        calls.append((search if isinstance(search, bool) else bool(search.all()), screen_axes))
-        return step(*args, search=search, screen_axes=screen_axes, **kwargs)
-
-    monkeypatch.setattr(module, "full_em_m_step", recording)
+    calls = _record_keywords(monkeypatch, module, "full_em_m_step", search=True, screen_axes=True)
     model = CurvedGaussianMixture(3, frame_statistics="samples", tol=1e-6, random_state=0).fit(_round_blobs())
     assert model.converged_
     assert calls == [(True, True), (False, False), (False, False), (True, True), (False, False)]

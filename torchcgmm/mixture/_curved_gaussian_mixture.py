@@ -591,9 +591,10 @@ class CurvedGaussianMixture(BaseMixture):
 
         It does unless the last search found every frame settled (no Newton step predicted to
         gain its frame's sampling noise, :func:`~torchcgmm.kernels.curved_em.frame_noise`) less
-        than ``frame_search_interval`` M-steps ago; the M-steps in between keep the principal axes and solve the rest of each
-        frame in closed form. The first M-step of a run searches, and so does the one after a
-        convergence that an unsearched M-step reached (:meth:`_on_convergence`).
+        than ``frame_search_interval`` M-steps ago; the M-steps in between keep the principal
+        axes and solve the rest of each frame in closed form. The first M-step of a run searches,
+        and so does the one after a convergence that an unsearched M-step reached
+        (:meth:`_on_convergence`).
         """
         search = (not match_axes or not state.frames_settled or state.frames_searched_at == 0
                   or state.search_frames_next or state.screen_axes_next

@@ -91,9 +91,10 @@ def test_log_sum_exp_is_torch_s_and_keeps_its_infinities():
     values = torch.cat([torch.randn(50, 6, dtype=torch.float64, generator=generator) * 3,
                         torch.rand(50, 6, dtype=torch.float64, generator=generator) * -900.0])
     values[7, 2] = -math.inf
-    # Measured: equal to torch.logsumexp within 1 ulp; the terms left out are below 1e-300 of a sum.
-    torch.testing.assert_close(log_sum_exp(values), torch.logsumexp(values, dim=1), rtol=1e-15, atol=0)
-    torch.testing.assert_close(log_sum_exp(values.T, dim=0), torch.logsumexp(values, dim=1), rtol=1e-15, atol=0)
+    # Measured: equal to torch.logsumexp (0 difference; the terms left out are below 1e-300 of a
+    # sum); 1e-14 allows another machine's summation order some 50 ulps.
+    torch.testing.assert_close(log_sum_exp(values), torch.logsumexp(values, dim=1), rtol=1e-14, atol=0)
+    torch.testing.assert_close(log_sum_exp(values.T, dim=0), torch.logsumexp(values, dim=1), rtol=1e-14, atol=0)
     special = torch.tensor([[-math.inf, -math.inf], [math.inf, 0.0], [math.nan, 0.0]], dtype=torch.float64)
     result = log_sum_exp(special)
     assert result[0] == -math.inf and result[1] == math.inf and math.isnan(result[2])

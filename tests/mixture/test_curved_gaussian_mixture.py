@@ -419,8 +419,9 @@ def test_settled_frames_are_searched_every_interval_and_curved_ones_in_every_m_s
         CurvedGaussianMixture(3, logger=Log(), **options).fit(_round_blobs())
     # Round blobs: every step is within the frame's noise, so the search pauses for three M-steps.
     assert flags == [True, False, False, False, True, False, False, False, True, False]
-    # The M-steps that keep the principal axes never lower the log-likelihood (sums of 2e4 terms
-    # of a few nats: rounding ~1e-12 per sample).
+    # The M-steps that keep the principal axes never lower the log-likelihood (measured: the
+    # smallest change -5e-15 per sample, the rounding of a mean of 2e4 terms of a few nats;
+    # 1e-10 leaves 1e4).
     assert all(b >= a - 1e-10 for a, b in zip(lower_bounds, lower_bounds[1:])), np.diff(lower_bounds)
     flags.clear()
     with warnings.catch_warnings():

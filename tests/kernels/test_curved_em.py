@@ -68,8 +68,8 @@ def test_optimize_frames_never_lowers_the_objective():
     torch.testing.assert_close(new_rotations @ new_rotations.mT, torch.eye(2, dtype=torch.float64)[None])
 
 
-@pytest.mark.parametrize("frame_update", ["profile", "thesis"])
-def test_empty_component_is_frozen_without_nan(frame_update):
+@pytest.mark.parametrize("frame_update, search", [("profile", True), ("profile", False), ("thesis", True)])
+def test_empty_component_is_frozen_without_nan(frame_update, search):
     X = _one_component(n=200)
     resp = torch.zeros(len(X), 2, dtype=torch.float64)
     resp[:, 0] = 1.0  # component 1 holds no membership at all
@@ -78,7 +78,7 @@ def test_empty_component_is_frozen_without_nan(frame_update):
                               torch.ones(2, 2, dtype=torch.float64), torch.zeros(2, 2, dtype=torch.float64))
     new = full_em_m_step(
         Passes.of(X, resp, torch.ones(len(X), dtype=torch.float64)), params, reg_covar=1e-6,
-        frame_update=frame_update, empty_threshold=1e-6,
+        frame_update=frame_update, empty_threshold=1e-6, search=search,  # False: the frames kept
     ).params
     assert isinstance(new, CurvedParameters)
     for name, value, old in zip(new._fields, new, params):

@@ -401,15 +401,11 @@ class SampleFrameStatistics:
         return sample_frame_moments(*self._subsample(), centers, rotations)
 
 
-def total_rows(passes: Passes) -> int:
-    """The passes' rows, over all ranks for in-memory data (a distributed fit's rows)."""
-    return row_offset(passes.n_samples, None)[1] if passes.in_memory else passes.n_samples
-
-
 def subsamples_proposals(passes: Passes, max_samples: int = PROPOSAL_SAMPLES) -> bool:
     """Whether :class:`SampleFrameStatistics` screens the axis-swap proposals on a strict
     subsample of these passes' rows (more than ``max_samples`` rows, over all ranks in memory)."""
-    return total_rows(passes) > max_samples
+    n_total = row_offset(passes.n_samples, None)[1] if passes.in_memory else passes.n_samples
+    return n_total > max_samples
 
 
 def strided_subsample(passes: Passes, moments: Moments, max_samples: int) -> tuple[Passes, Moments]:

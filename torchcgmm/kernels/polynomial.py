@@ -32,13 +32,16 @@ def _depressed(c3, c2, c1, c0) -> _DepressedCubic:
     tiny = torch.finfo(c3.dtype).eps
     scale = (c2.abs() + c1.abs()).add_(c0.abs()).add_(torch.finfo(c3.dtype).tiny)
     cubic = c3.abs() > tiny * scale
-    inverse = 1.0 / torch.where(cubic, c3, torch.ones_like(c3))
+    # Normalised by c3 in c3's own shape (a coefficient constant along a batch axis stays so);
+    # where c3 is negligible the normal form may overflow, and the linear root replaces its roots
+    # (:func:`_polish`).
+    inverse = 1.0 / torch.where(c3 != 0, c3, 1.0)
     b, c, d = c2 * inverse, c1 * inverse, c0 * inverse
     b3 = b / 3.0
     p = c - b * b3
     q = ((2.0 / 3.0) * b3.square() - c / 3.0).mul_(b).add_(d)
     discriminant = (q / 2.0).square().add_((p / 3.0).pow(3))
-    linear = -c0 / torch.where(c1.abs() > 0, c1, torch.ones_like(c1))
+    linear = -c0 / torch.where(c1 != 0, c1, 1.0)
     return _DepressedCubic(cubic, b3, p, q, discriminant, linear)
 
 
@@ -64,13 +67,16 @@ def _polish(roots: torch.Tensor, coefficients, cubic: _DepressedCubic, steps: in
     """The linear root where ``c3`` is negligible (or the closed form is not finite), then ``steps``
     Newton steps; ``coefficients`` and ``cubic`` broadcast against ``roots``."""
     C3, C2, C1, C0 = coefficients
-    tiny = torch.finfo(roots.dtype).eps
-    roots = torch.where(cubic.cubic & torch.isfinite(roots), roots, cubic.linear)
+    limit = 1.0 / torch.finfo(roots.dtype).eps
+    # |roots| < ∞ where the cubic term counts, and never elsewhere (NaN compares false).
+    roots = torch.where(roots.abs() < torch.where(cubic.cubic, math.inf, 0.0), roots, cubic.linear)
     for _ in range(steps):
         value = ((C3 * roots + C2) * roots + C1) * roots + C0
         slope = (3.0 * C3 * roots + 2.0 * C2) * roots + C1
-        usable = slope.abs() > tiny * (slope.abs() + value.abs() + torch.finfo(roots.dtype).tiny)
-        roots = roots - torch.where(usable, value / torch.where(usable, slope, torch.ones_like(slope)), 0.0)
+        # A step is taken where the slope is usable: |value / slope| < 1/eps (a zero or negligible
+        # slope gives ±∞ or NaN, which compare false).
+        step = value.div_(slope)
+        roots = roots - torch.where(step.abs() < limit, step, 0.0)
     return roots
 
 

@@ -213,6 +213,9 @@ class RidgeModel(NamedTuple):
     Fa_b1: torch.Tensor  # (K,)
     Fa_m: torch.Tensor  # (K,)
     Mb1_m: torch.Tensor  # (K,)
+    G11: torch.Tensor  # (K,): of G = Uᵀ M⁻¹ U, U = [b_1, m] (the Hessian's rank-2 update, RidgePoints)
+    G12: torch.Tensor  # (K,)
+    det_G: torch.Tensor  # (K,)
 
 
 def ridge_model(centers, rotations, variances, curvatures, input_dims) -> RidgeModel:
@@ -256,6 +259,9 @@ def ridge_model(centers, rotations, variances, curvatures, input_dims) -> RidgeM
     # every query term is linear in Δ: α | (L Δ)_1 | aᵀ D L Δ | b_1ᵀ F L Δ | mᵀ F L Δ | G⁻¹ Δ from one
     # (K, 5 + d_in, d_in) matrix of gains, with no cancellation against the centres.
     m = (B.mT @ Da[:, :, None])[..., 0]  # Bᵀ D a: (K, d_out)
+    U = torch.stack([b1, m], dim=-1)  # (K, d_out, 2)
+    G = U.mT @ M_inv @ U  # (K, 2, 2), symmetric
+    G12 = 0.5 * (G[:, 0, 1] + G[:, 1, 0])
     first_axis = torch.zeros_like(D)
     first_axis[:, 0] = 1.0
     rows = torch.cat([(first_axis - g)[:, None], first_axis[:, None], Da[:, None],
@@ -264,7 +270,7 @@ def ridge_model(centers, rotations, variances, curvatures, input_dims) -> RidgeM
     return RidgeModel(
         centers[:, inputs], centers[:, outputs], M, M_inv, log_det_M, b1, m, Mb1, Fa, F @ L, gains, bent,
         bent.square().sum(-1), gamma, free, bool(free.all()), safe_beta, (a * Da).sum(-1), (Fa * b1).sum(-1),
-        (Fa * m).sum(-1), (Mb1 * m).sum(-1),
+        (Fa * m).sum(-1), (Mb1 * m).sum(-1), G[:, 0, 0], G12, G[:, 0, 0] * G[:, 1, 1] - G12.square(),
     )
 
 
@@ -299,28 +305,34 @@ def ridge_points(T, centers, rotations, variances, curvatures, input_dims, *,
     """
     if model is None:
         model = ridge_model(centers, rotations, variances, curvatures, input_dims)
-    free, safe_beta, gamma, bent = model.free, model.safe_beta, model.gamma, model.bent
-    delta = T[:, None, :] - model.center_inputs[None]  # (Q, K, d_in)
-    # Σ_i Δ_i gains_i: d_in broadcast products of contiguous (Q, K, 5 + d_in) tensors (an einsum
-    # here runs a strided kernel several times slower at d_in = 1).
-    terms = delta[..., 0, None] * model.gains[:, :, 0]
-    for i in range(1, delta.shape[-1]):
-        terms = terms.addcmul_(delta[..., i, None], model.gains[:, :, i])
-    alpha, u1, aD_delta, b1F_delta, mF_delta = terms[..., :5].unbind(-1)  # (Q, K) each
-    whitened = terms[..., 5:]  # G⁻¹ Δ: (Q, K, d_in)
-    p1 = (whitened * bent).sum(-1)
+    # Component-major: every (query, component) quantity is computed as a (K, Q) tensor, so each
+    # component's constants broadcast as (K, 1) along a contiguous row of queries (a vectorised
+    # loop, where a (Q, K) layout runs K-long inner loops); the fields come back as (Q, K) views.
+    free, safe_beta, gamma = model.free[:, None], model.safe_beta[:, None], model.gamma[:, None]
+    n_inputs = T.shape[-1]
+    delta = T.mT[None] - model.center_inputs[:, :, None]  # Δ: (K, d_in, Q)
+    gains = model.gains.permute(1, 0, 2)  # (5 + d_in, K, d_in)
+    # Σ_i Δ_i gains_i: d_in broadcast products of contiguous (5 + d_in, K, Q) tensors.
+    terms = gains[:, :, 0, None] * delta[None, :, 0]
+    for i in range(1, n_inputs):
+        terms = terms.addcmul_(gains[:, :, i, None], delta[None, :, i])
+    alpha, u1, aD_delta, b1F_delta, mF_delta = terms[:5].unbind(0)  # (K, Q) each
+    whitened = terms[5:]  # G⁻¹ Δ: (d_in, K, Q)
+    bent = model.bent.mT[:, :, None]  # ĝ: (d_in, K, 1)
+    p1 = _sum_over_inputs(whitened * bent)
 
     candidates = cubic_outer_roots(
-        2.0 * model.p2 + 2.0 * gamma.square() / safe_beta,  # (K,): constant along the queries
+        (2.0 * model.p2 + 2.0 * model.gamma.square() / model.safe_beta)[:, None],  # (K, 1): constant along the queries
         3.0 * gamma / safe_beta,
         2.0 * p1 + (1.0 - 2.0 * gamma * alpha) / safe_beta,
         -alpha / safe_beta,
-    )  # (2, Q, K): the quartic's minimum is at its derivative's largest or smallest root
+    )  # (2, K, Q): the quartic's minimum is at its derivative's largest or smallest root
 
     def profiled(tau):  # C*(τ), with ½ (p_0 + 2 p_1 τ² + p_2 τ⁴) as ½ |G⁻¹ Δ + ĝ τ²|²
         tau2 = tau.square()
-        quartic = 0.5 * (whitened + tau2[..., None] * bent).square().sum(-1)
-        return quartic + torch.where(free, 0.5 * (alpha - tau - gamma * tau2).square() / safe_beta, 0.0)
+        quartic = _sum_over_inputs((tau2[..., None, :, :] * bent).add_(whitened).square_()).mul_(0.5)
+        linear = (alpha - tau - gamma * tau2).square_().div_(2.0 * safe_beta)
+        return quartic.add_(linear if model.all_free else torch.where(free, linear, 0.0))
 
     costs = profiled(candidates)
     lower = costs[0] <= costs[1]
@@ -328,28 +340,42 @@ def ridge_points(T, centers, rotations, variances, curvatures, input_dims, *,
     cost = torch.where(lower, costs[0], costs[1])
     if not model.all_free:
         # Where the principal axis lies in the input space (β = 0), τ = y_{0,1} is fixed.
-        tau = torch.where(free, tau, u1 - (model.b1 * model.center_outputs).sum(-1))
+        tau = torch.where(free, tau, u1 - (model.b1 * model.center_outputs).sum(-1)[:, None])
         cost = torch.where(free, cost, profiled(tau))
     tau_squared = tau.square()
     # s - C_out = -M⁻¹ Bᵀ D (L Δ + a τ²) + λ M⁻¹ b_1 = -F L Δ - τ² F a + λ M⁻¹ b_1, with λ meeting
     # b_1ᵀ s = τ - y_{0,1}; its products with b_1 and m follow from the gains' rows. The points
     # themselves are (Q, K, d_out): they are formed only where asked for (:attr:`RidgePoints.points`),
     # and a mixture of them without (:meth:`RidgePoints.weighted_mean`).
-    lam = torch.where(free, (tau - u1 + b1F_delta + tau_squared * model.Fa_b1) / safe_beta, 0.0)
-    offsets_m = lam * model.Mb1_m - mF_delta - tau_squared * model.Fa_m  # mᵀ (s - C_out)
+    lam = (tau - u1 + b1F_delta).addcmul_(tau_squared, model.Fa_b1[:, None]).div_(safe_beta)
+    if not model.all_free:
+        lam = torch.where(free, lam, 0.0)
+    offsets_m = (lam * model.Mb1_m[:, None]).sub_(mF_delta).sub_(tau_squared * model.Fa_m[:, None])  # mᵀ (s - C_out)
     # Hessian in s at the optimum: H = M + U C Uᵀ with U = [b1, m], m = Bᵀ D a and
     # C = [[c, 2τ], [2τ, 0]], c = 4 τ² aᵀ D a + 2 aᵀ D z (a rank-2 update of the constant M), where
     # aᵀ D z = aᵀ D L Δ + τ² aᵀ D a + mᵀ (s - C_out).
-    c = 6.0 * tau_squared * model.aDa + 2.0 * (aD_delta + offsets_m)
-    return RidgePoints(cost, model.M, model.M_inv, model.log_det_M, model.b1, model.m, c, tau, lam, delta,
-                       model.center_outputs, model.FL, model.Fa, model.Mb1)
+    c = (tau_squared * (6.0 * model.aDa)[:, None]).add_(offsets_m.add_(aD_delta), alpha=2.0)
+    return RidgePoints(cost.mT, model.M, model.M_inv, model.log_det_M, model.b1, model.m, c.mT, tau.mT, lam.mT,
+                       delta.permute(2, 0, 1), model.center_outputs, model.FL, model.Fa, model.Mb1, model.G11,
+                       model.G12, model.det_G)
+
+
+def _sum_over_inputs(values: torch.Tensor) -> torch.Tensor:
+    """``values.sum(-3)`` over the d_in axis of a (..., d_in, K, Q) tensor, as d_in - 1 additions
+    (no copy at d_in = 1)."""
+    total = values[..., 0, :, :]
+    for i in range(1, values.shape[-3]):
+        total = total + values[..., i, :, :]
+    return total
 
 
 class RidgePoints(NamedTuple):
     """Closed-form ridge points, their costs and the rank-2 structure of their Hessians.
 
     The points are ``s_qk = C_out,k - (F L)_k Δ_qk - τ_qk² (F a)_k + λ_qk (M⁻¹ b_1)_k``
-    (:func:`ridge_points`), kept as these factors.
+    (:func:`ridge_points`), kept as these factors. The per-query fields are (Q, K) views of
+    component-major memory (``.mT`` of a contiguous (K, Q) tensor), which elementwise operations
+    keep.
     """
 
     cost: torch.Tensor  # (Q, K)
@@ -366,6 +392,9 @@ class RidgePoints(NamedTuple):
     FL: torch.Tensor  # (K, d_out, d_in)
     Fa: torch.Tensor  # (K, d_out)
     Mb1: torch.Tensor  # (K, d_out)
+    G11: torch.Tensor  # (K,): of G = Uᵀ M⁻¹ U, U = [b_1, m]
+    G12: torch.Tensor  # (K,)
+    det_G: torch.Tensor  # (K,)
 
     @property
     def points(self) -> torch.Tensor:
@@ -377,11 +406,10 @@ class RidgePoints(NamedTuple):
     def weighted_mean(self, weights: torch.Tensor) -> torch.Tensor:
         """``Σ_k h_qk s_qk`` for weights ``h`` of shape (Q, K), by GEMMs on (Q, K) matrices (no
         (Q, K, d_out) tensor); of shape (Q, d_out)."""
-        n_queries, n_components, n_inputs = self.delta.shape
-        weighted_delta = (weights[..., None] * self.delta).reshape(n_queries, n_components * n_inputs)
-        linear = weighted_delta @ self.FL.permute(0, 2, 1).reshape(n_components * n_inputs, -1)
-        return (weights @ self.center_outputs - linear - (weights * self.tau.square()) @ self.Fa
-                + (weights * self.lam) @ self.Mb1)
+        mean = weights @ self.center_outputs - (weights * self.tau.square()) @ self.Fa + (weights * self.lam) @ self.Mb1
+        for i in range(self.delta.shape[-1]):
+            mean = mean - (weights * self.delta[..., i]) @ self.FL[:, :, i]
+        return mean
 
     def hessian(self) -> torch.Tensor:
         """``H = M + 2τ (b1 mᵀ + m b1ᵀ) + c b1 b1ᵀ`` of shape (Q, K, d_out, d_out)."""
@@ -390,16 +418,10 @@ class RidgePoints(NamedTuple):
                 + self.c[..., None, None] * (self.b1[:, :, None] * self.b1[:, None, :])[None])
 
     def log_det_hessian(self) -> torch.Tensor:
-        """``log |H|`` by the matrix determinant lemma: ``|M| |I + C G|`` with ``G = Uᵀ M⁻¹ U``."""
-        U = torch.stack([self.b1, self.m], dim=-1)  # (K, d_out, 2)
-        G = U.mT @ self.M_inv @ U  # (K, 2, 2)
-        c, t2 = self.c, 2.0 * self.tau
-        a11 = 1.0 + c * G[None, :, 0, 0] + t2 * G[None, :, 1, 0]
-        a12 = c * G[None, :, 0, 1] + t2 * G[None, :, 1, 1]
-        a21 = t2 * G[None, :, 0, 0]
-        a22 = 1.0 + t2 * G[None, :, 0, 1]
-        small = (a11 * a22 - a12 * a21).clamp_min(torch.finfo(c.dtype).tiny)
-        return self.log_det_M[None] + small.log()
+        """``log |H|`` by the matrix determinant lemma: ``|M| |I + C G|`` with ``G = Uᵀ M⁻¹ U``
+        (symmetric), which expands to ``|M| (1 + c G_11 + 4τ G_12 - 4τ² |G|)``: every (Q, K) term once."""
+        small = (self.tau * (-4.0 * self.det_G)).add_(4.0 * self.G12).mul_(self.tau).add_(self.c * self.G11).add_(1.0)
+        return small.clamp_min_(torch.finfo(small.dtype).tiny).log_().add_(self.log_det_M)
 
 
 def curved_ridge_exact(T, centers, rotations, variances, curvatures, input_dims):
@@ -454,10 +476,14 @@ def cgmr_predict(T, weights, centers, rotations, variances, curvatures, input_di
         converged = torch.ones_like(cost, dtype=torch.bool)
     d = centers.shape[1]
     d_out = ridge.shape[-1] if structured is None else structured.center_outputs.shape[-1]
-    log_density = -cost - 0.5 * variances.log().sum(-1) - 0.5 * d * math.log(2.0 * math.pi)
-    log_w = log_density.clone()
+    # log N_c = -C* - ½ log|S| - (d/2) log 2π; the per-component constants are summed first, so each
+    # weighting adds one (Q, K) term.
+    constant = -0.5 * variances.log().sum(-1) - 0.5 * d * math.log(2.0 * math.pi)
     if weighting in ("prior", "laplace"):
-        log_w = log_w + weights.log()
+        constant = constant + weights.log()
+    if weighting == "laplace":
+        constant = constant + 0.5 * d_out * math.log(2.0 * math.pi)
+    log_w = constant - cost
     if weighting == "moments":
         inputs, _ = split_dims(input_dims, d, T.device)
         means, covariances = curved_mean_and_covariance(centers, rotations, variances, curvatures)
@@ -467,8 +493,10 @@ def cgmr_predict(T, weights, centers, rotations, variances, curvatures, input_di
             log_det = structured.log_det_hessian()
         else:
             log_det = torch.linalg.eigvalsh(hessian).clamp_min(torch.finfo(T.dtype).tiny).log().sum(-1)
-        log_w = log_w - 0.5 * log_det + 0.5 * d_out * math.log(2.0 * math.pi)
-    h = torch.softmax(log_w, dim=1)
+        log_w = log_w.sub_(log_det, alpha=0.5)
+    # The softmax over K runs on the component-major (K, Q) memory of the ridge's tensors (a reduction
+    # across rows; over a K-long inner axis it is several times slower).
+    h = torch.softmax(log_w.mT, dim=0).mT
     mean = torch.einsum("qk,qko->qo", h, ridge) if structured is None else structured.weighted_mean(h)
     if not return_cov:
         return mean, None, h, converged

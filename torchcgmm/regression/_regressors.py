@@ -432,7 +432,7 @@ class CGMR(_MixtureRegressor):
                 return_cov=return_cov, model=self._ridge_model() if self.solver == "exact" else None,
             )
         mean, cov = mean.clone(), None if cov is None else cov.clone()
-        unconverged = int((~converged).sum())
+        unconverged = int((~converged).sum()) if self.solver == "newton" else 0  # the closed form always converges
         if unconverged:
             warnings.warn(f"CGMR.predict: {unconverged} (query, component) ridge searches hit max_iter={self.max_iter} "
                           f"before tol={self.tol:g}; their last iterate is used. Raise max_iter or use "

@@ -205,6 +205,7 @@ def tables(results: dict, command: str) -> str:
     if "gmr package GMR" in seconds:
         lines.append(", ".join(f"{n} / gmr package = {seconds[n] / seconds['gmr package GMR']:.2f}×"
                                for n in names if n != "gmr package GMR"))
+    lines += [""] + _recipe("regression_speed").lasa_lines(results["regression"]["lasa"])
     online = results["online"]
     rates = ", ".join(f"{rate:,.0f} samples/s after {n:,} samples (peak RSS {peak:.0f} MiB)" for rate, n, peak in
                       zip(online["minibatch_samples_per_second"], online["samples_streamed"], online["peak_rss_mib"]))

@@ -230,7 +230,8 @@ def test_benchmark_recipe_on_a_tiny_grid(tmp_path):
         cfg = compose(config_name="benchmark", overrides=[
             "em.n_samples=[3000]", "em.n_features=[3]", "em.n_components=[4]", "em.cgmm_max_samples=3000",
             "online.sequential_samples=100", "online.minibatch_samples=[5000]", "ik.n_trajectories=2", "ik.n_steps=6",
-            "ik.with_pytorch_kinematics=false", "regression.repeats=1"])
+            "ik.with_pytorch_kinematics=false", "regression.repeats=1", "regression.lasa.names=[Angle]",
+            "regression.lasa.n_components=[2]"])
     module = _recipe("benchmark")
     results = module.run(cfg, tmp_path)
     row = results["em"][0]
@@ -242,6 +243,10 @@ def test_benchmark_recipe_on_a_tiny_grid(tmp_path):
     (docs / "performance.md").write_text("# Performance\n\n<!-- benchmark:start -->\nold\n<!-- benchmark:end -->\n\nanalysis\n")
     text = module.write_docs(results, docs, "python recipes/benchmark.py").read_text()
     assert "old" not in text and "| 3,000 | 3 | 4 |" in text and text.endswith("analysis\n")
+    (lasa,) = results["regression"]["lasa"]  # CGMR and GMR fitted and queried on the one shape, each part timed
+    assert lasa["n_shapes"] == 1 and lasa["n_components"] == 2
+    assert all(lasa[part] > 0 for part in ("cgmr_fit", "cgmr_predict", "gmr_fit", "gmr_predict"))
+    assert "LASA, 1 shape, K = 2: CGMR fit" in text and "CGMR / GMR = " in text
     with pytest.raises(ValidationError, match=r"Invalid value 'huge', expected one of \[full, quick\]"):
         OmegaConf.merge(cfg, {"preset": "huge"})
 

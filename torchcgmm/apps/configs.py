@@ -32,7 +32,7 @@ from omegaconf import MISSING
 
 __all__ = [
     "BenchmarkConfig", "BenchmarkEMConfig", "BenchmarkOnlineConfig", "DensityBenchmarkConfig", "DensityData",
-    "FitMixturesConfig", "LasaSkills", "LoggerConfig", "LoggerKind", "OnlineData", "OnlineLearningConfig",
+    "FitMixturesConfig", "LasaFitTiming", "LasaSkills", "LoggerConfig", "LoggerKind", "OnlineData", "OnlineLearningConfig",
     "RecordedSkills", "RegressionAccuracyConfig", "RegressionData", "RegressionSpeedConfig", "RobotConfig",
     "RobotReproductionConfig", "SeedCheck", "SkillData", "SkillRecognitionConfig", "SkillSource", "SkillTransferConfig",
     "SyntheticSkills", "command_line", "register",
@@ -249,6 +249,16 @@ class EMGrid:
 
 
 @dataclass
+class LasaFitTiming:
+    """Whole CGMR and GMR fits and predictions on LASA shapes (``regression_speed.lasa``)."""
+
+    names: Optional[list[str]] = None  # None: every LASA shape
+    n_components: list[int] = MISSING
+    n_steps: int = MISSING  # demos resampled on normalised time (as regression_accuracy's data)
+    n_train: int = MISSING  # demos 0..n_train-1 are fitted
+
+
+@dataclass
 class RegressionSpeedSizes:
     """The problem ``regression_speed`` times (also ``benchmark.regression``)."""
 
@@ -256,6 +266,7 @@ class RegressionSpeedSizes:
     n_components: int = MISSING
     n_features: int = MISSING
     repeats: int = MISSING
+    lasa: LasaFitTiming = field(default_factory=LasaFitTiming)
 
 
 @dataclass

@@ -165,8 +165,9 @@ def summary_markdown(results: dict, verdicts: dict, figure: Path, command: str, 
         "# Online learning (thesis Ch. 5): what held", "",
         f"Produced by `{command}`. History: the regular glyph (or spring); new: the points only the bold "
         "variant adds; sensory stand-ins: a seeded 70/30 split. Θ_his is fitted on the history, Θ_all on all "
-        "the data (batch), Θ_M is Θ_his after sample-by-sample `partial_fit` on the new data (Alg. 4 for the "
-        "CGMM, the direct update for the GMM).", "",
+        "the data (batch), Θ_M is Θ_his after sample-by-sample `partial_fit` on the new data (for the CGMM "
+        "the default incremental EM on the kept moment sums, `incremental_update=\"em\"`; for the GMM the direct "
+        "update).", "",
         "## RL and likelihood tables (Tables 5.1–5.3: mean log-likelihood per sample on X_new)", "",
         "| data set | model | memberships | N his / M new | L(Θ_his) | L(Θ_M) | L(Θ_all) | RL(X_new) | RL(X_all) | ΔL on X_his: Θ_M / Θ_all | bytes kept (incremental / batch) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",

@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parent
 QUICK = {"em": {"n_samples": [10000, 50000], "n_features": [3, 10], "n_components": [6], "cgmm_max_samples": 50000,
                 "repeats": 1, "short_iterations": 1, "long_iterations": 3, "small_long_iterations": 6}, "ik": {"n_trajectories": 4, "n_steps": 60, "with_pytorch_kinematics": False},
          "online": {"sequential_samples": 500, "minibatch_samples": [20000]}, "regression": {"repeats": 2},
-         "whole_fit": {"n_samples": 20000, "repeats": 1}}
+         "whole_fit": {"n_samples": 20000, "repeats": 1}, "curved_fit": {"n_samples": 20000, "flat_components": [16, 64]}}
 
 
 def _recipe(name):
@@ -104,6 +104,24 @@ def make_data(n_samples, n_features, n_components, seed):
     return centers[rng.integers(0, n_components, size=n_samples)] + rng.normal(size=(n_samples, n_features))
 
 
+def make_curved_data(n_samples, n_features, n_components, seed):
+    """Curved components: random centres and frames, a long principal axis (variance 1) bent along
+    the second (curvature 0.3–0.8), thin other axes (variance 0.02); rows shuffled."""
+    from scipy.stats import special_ortho_group
+
+    from torchcgmm.datasets import sample_curved_mixture
+
+    rng = np.random.default_rng(seed)
+    centers = rng.normal(scale=3.0, size=(n_components, n_features))
+    rotations = np.stack([special_ortho_group.rvs(n_features, random_state=seed * 100 + k) for k in range(n_components)])
+    variances = np.tile(np.r_[1.0, np.full(n_features - 1, 0.02)], (n_components, 1))
+    curvatures = np.zeros((n_components, n_features))
+    curvatures[:, 1] = rng.uniform(0.3, 0.8, size=n_components)
+    X, _ = sample_curved_mixture(np.full(n_components, 1.0 / n_components), centers, rotations, variances, curvatures,
+                                 n_samples, random_state=seed)
+    return X[rng.permutation(n_samples)]
+
+
 def em_grid(cfg, limits) -> list:
     rows = []
     grid = [(n, d, k) for n in cfg.n_samples for d in cfg.n_features for k in cfg.n_components]
@@ -152,12 +170,30 @@ def whole_fits(cfg) -> dict:
             "fits": results}
 
 
+def curved_whole_fits(cfg) -> dict:
+    """Whole fits from scratch on curved components: the CGMM at their number, the GMM at each of
+    ``cfg.flat_components`` (how many flat components match the curved model's fit, and at what cost)."""
+    X = make_curved_data(cfg.n_samples, cfg.n_features, cfg.n_components, 5)
+    fits = {"cgmm": seconds_per_fit(CurvedGaussianMixture(cfg.n_components, random_state=0), X, cfg.repeats)._asdict()}
+    for k in cfg.flat_components:
+        fits[f"gmm_{k}"] = seconds_per_fit(GaussianMixture(k, random_state=0), X, cfg.repeats)._asdict()
+    # One EM iteration at the components' number, as the grid measures it (on curved data every
+    # M-step's frame search is worth its passes).
+    iteration = {"cgmm": seconds_per_em_iteration(
+        CurvedGaussianMixture(cfg.n_components, n_iter_no_change=None, random_state=0), X),
+        "gmm": seconds_per_em_iteration(GaussianMixture(cfg.n_components, random_state=0), X)}
+    return {"n_samples": cfg.n_samples, "n_features": cfg.n_features, "n_components": cfg.n_components,
+            "flat_components": list(cfg.flat_components), "repeats": cfg.repeats, "fits": fits,
+            "seconds_per_iteration": iteration}
+
+
 def run(cfg: DictConfig, output_dir: Path) -> dict:
     if cfg.preset == BenchmarkPreset.quick:  # the schema allows full or quick
         cfg = OmegaConf.merge(cfg, QUICK)
     results = {"machine": machine_limits(), "torch": torch.__version__, "threads": torch.get_num_threads()}
     results["em"] = em_grid(cfg.em, results["machine"])
     results["whole_fit"] = whole_fits(cfg.whole_fit)
+    results["curved_fit"] = curved_whole_fits(cfg.curved_fit)
     regression_cfg = _recipe_config("regression_speed", cfg.regression)
     results["regression"] = _recipe("regression_speed").run(regression_cfg)
     online_cfg = _recipe_config("benchmark_online", cfg.online)
@@ -199,6 +235,17 @@ def tables(results: dict, command: str) -> str:
               f"CGMM / scikit-learn = {fits['cgmm']['seconds'] / fits['sklearn']['seconds']:.2f}×, "
               f"CGMM / torchcgmm GMM = {fits['cgmm']['seconds'] / fits['gmm']['seconds']:.2f}×, "
               f"CGMM before / torchcgmm GMM = {fits['cgmm_every_step']['seconds'] / fits['gmm']['seconds']:.2f}×"]
+    curved = results["curved_fit"]
+    cgmm = curved["fits"]["cgmm"]
+    lines += ["", f"Whole fits from scratch on {curved['n_components']} curved components, {curved['n_samples']:,} × "
+              f"{curved['n_features']} (best of {curved['repeats']}): CGMM K = {curved['n_components']} {cgmm['seconds']:.2f} s "
+              f"({cgmm['n_iter']} iterations, log-likelihood {cgmm['mean_log_likelihood']:.4f}, BIC {cgmm['bic']:,.0f}); "
+              + "; ".join(f"torchcgmm GMM K = {k} {fit['seconds']:.2f} s ({fit['n_iter']} iterations, log-likelihood "
+                          f"{fit['mean_log_likelihood']:.4f}, BIC {fit['bic']:,.0f}, {fit['seconds'] / cgmm['seconds']:.2f}× the CGMM's time)"
+                          for k, fit in ((k, curved["fits"][f"gmm_{k}"]) for k in curved["flat_components"])),
+              "One EM iteration there: CGMM {:.1f} ms, torchcgmm GMM {:.1f} ms, CGMM / GMM = {:.2f}×".format(
+                  1e3 * curved["seconds_per_iteration"]["cgmm"], 1e3 * curved["seconds_per_iteration"]["gmm"],
+                  curved["seconds_per_iteration"]["cgmm"] / curved["seconds_per_iteration"]["gmm"])]
     seconds = results["regression"]["seconds"]
     names = list(seconds)
     lines += ["", "Regression, 1000 queries (ms): " + ", ".join(f"{n} {1e3 * seconds[n]:.2f}" for n in names)]

@@ -231,7 +231,8 @@ def test_benchmark_recipe_on_a_tiny_grid(tmp_path):
             "em.n_samples=[3000]", "em.n_features=[3]", "em.n_components=[4]", "em.cgmm_max_samples=3000",
             "online.sequential_samples=100", "online.minibatch_samples=[5000]", "ik.n_trajectories=2", "ik.n_steps=6",
             "ik.with_pytorch_kinematics=false", "regression.repeats=1", "regression.lasa.names=[Angle]",
-            "regression.lasa.n_components=[2]"])
+            "regression.lasa.n_components=[2]", "curved_fit.n_samples=1500", "curved_fit.n_features=3",
+            "curved_fit.n_components=2", "curved_fit.flat_components=[2,4]"])
     module = _recipe("benchmark")
     results = module.run(cfg, tmp_path)
     row = results["em"][0]
@@ -247,6 +248,10 @@ def test_benchmark_recipe_on_a_tiny_grid(tmp_path):
     assert lasa["n_shapes"] == 1 and lasa["n_components"] == 2
     assert all(lasa[part] > 0 for part in ("cgmr_fit", "cgmr_predict", "gmr_fit", "gmr_predict"))
     assert "LASA, 1 shape, K = 2: CGMR fit" in text and "CGMR / GMR = " in text
+    curved = results["curved_fit"]["fits"]  # the CGMM at the components' number, the GMM at each size asked for
+    assert set(curved) == {"cgmm", "gmm_2", "gmm_4"} and all(fit["seconds"] > 0 and math.isfinite(fit["bic"])
+                                                            for fit in curved.values())
+    assert "Whole fits from scratch on 2 curved components, 1,500 × 3" in text and "torchcgmm GMM K = 4" in text
     with pytest.raises(ValidationError, match=r"Invalid value 'huge', expected one of \[full, quick\]"):
         OmegaConf.merge(cfg, {"preset": "huge"})
 

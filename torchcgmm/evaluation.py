@@ -148,14 +148,15 @@ class WholeFit(NamedTuple):
     seconds: float
     n_iter: int
     mean_log_likelihood: float
+    bic: float
 
 
 def seconds_per_fit(estimator, X, repeats: int = 3) -> WholeFit:
     """Wall time of a whole ``fit`` from scratch, initialisation included (best of ``repeats``).
 
     Each repeat fits a fresh clone of ``estimator`` on ``X``; ``n_iter`` and the mean
-    log-likelihood per sample (``score``) are those of the last fit, so a faster fit that stops
-    elsewhere shows it. Works for torchcgmm's and scikit-learn's mixtures alike.
+    log-likelihood per sample (``score``) and ``bic`` are those of the last fit, so a faster fit that
+    stops elsewhere shows it. Works for torchcgmm's and scikit-learn's mixtures alike.
 
     Parameters
     ----------
@@ -175,7 +176,7 @@ def seconds_per_fit(estimator, X, repeats: int = 3) -> WholeFit:
             start = time.perf_counter()
             model.fit(X)
             best = min(best, time.perf_counter() - start)
-    return WholeFit(best, int(model.n_iter_), float(model.score(X)))
+    return WholeFit(best, int(model.n_iter_), float(model.score(X)), float(model.bic(X)))
 
 
 def em_flops_per_iteration(n_samples: int, n_features: int, n_components: int) -> float:

@@ -317,10 +317,23 @@ class WholeFitSize:
 
 
 @dataclass
+class CurvedWholeFitSize:
+    """Whole fits on curved components (``benchmark.curved_fit``): the CGMM at ``n_components``
+    against the GMM at each of ``flat_components``."""
+
+    n_samples: int = MISSING
+    n_features: int = MISSING
+    n_components: int = MISSING
+    flat_components: list[int] = MISSING
+    repeats: int = MISSING
+
+
+@dataclass
 class BenchmarkConfig:
     preset: BenchmarkPreset = MISSING
     em: EMGrid = field(default_factory=EMGrid)
     whole_fit: WholeFitSize = field(default_factory=WholeFitSize)
+    curved_fit: CurvedWholeFitSize = field(default_factory=CurvedWholeFitSize)
     regression: RegressionSpeedSizes = field(default_factory=RegressionSpeedSizes)
     online: OnlineSizes = field(default_factory=OnlineSizes)
     ik: IKBenchmarkConfig = field(default_factory=IKBenchmarkConfig)

@@ -19,6 +19,7 @@ em:
   large_samples: 1000000
   large_repeats: 1
 whole_fit: {n_samples: 100000, n_features: 10, n_components: 16, repeats: 3}   # fit from scratch, k-means included
+curved_fit: {n_samples: 100000, n_features: 10, n_components: 16, flat_components: [16, 64, 128], repeats: 1}  # curved data: the GMM at more K
 regression: {n_queries: 1000, n_components: 10, n_features: 10, repeats: 5,
              lasa: {names: null, n_components: [3, 6], n_steps: 100, n_train: 4}}
 online: {n_features: 10, n_components: 8, sequential_samples: 2000, minibatch_size: 1000, minibatch_samples: [100000]}

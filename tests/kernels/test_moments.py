@@ -9,6 +9,7 @@ import torch
 
 from torchcgmm.kernels.curved import CurvedParameters, curved_log_prob, local_coordinates
 from torchcgmm.kernels.curved_em import (
+    fixed_frame_update,
     frame_closed_form,
     moment_m_step,
     profile_objective,
@@ -193,6 +194,54 @@ def test_frame_moment_sums_of_single_samples_add_to_the_batch_s():
         torch.testing.assert_close(value, oracle, rtol=1e-10, atol=1e-10)
     for value, repacked in zip(batch, FrameMomentSums.of(*batch)):
         assert torch.equal(value, repacked)
+
+
+def test_one_sample_s_frame_moment_sums_in_numpy_are_torch_s_bits():
+    # partial_fit keeps the sums of one-sample batches in NumPy on the CPU: an outer product, the
+    # same IEEE operations in either namespace; batches of several samples agree to rounding.
+    generator = torch.Generator().manual_seed(9)
+    Y = 2.0 * torch.randn(40, 3, dtype=torch.float64, generator=generator)
+    resp = torch.rand(40, 4, dtype=torch.float64, generator=generator)
+    u = local_coordinates(Y, *_random_frames(4, 3, generator))
+    for rows in (slice(0, 1), slice(7, 8)):
+        in_numpy = frame_moment_sums(u[rows].numpy(), resp[rows].numpy())
+        assert isinstance(in_numpy.packed, np.ndarray)
+        assert torch.equal(torch.from_numpy(in_numpy.packed), frame_moment_sums(u[rows], resp[rows]).packed)
+    # A batched product in another order: measured 4e-15 apart on sums up to 3e2.
+    np.testing.assert_allclose(frame_moment_sums(u.numpy(), resp.numpy()).packed, frame_moment_sums(u, resp).packed.numpy(),
+                               rtol=1e-12, atol=1e-12)
+
+
+def test_the_fixed_frame_update_on_the_host_is_the_closed_form_in_torch():
+    # The oracle is the closed form as partial_fit took it in torch before: frame_closed_form, and a
+    # component that is empty or not finite keeps its parameters. NumPy and torch take the same
+    # +, -, ×, ÷ and √ on the same numbers: the same bits.
+    generator = torch.Generator().manual_seed(10)
+    n_features = 3
+    Y = torch.randn(200, n_features, dtype=torch.float64, generator=generator)
+    resp = torch.rand(200, 4, dtype=torch.float64, generator=generator)
+    resp[:, 3] = 0.0  # an empty component
+    centers, rotations = _random_frames(4, n_features, generator)
+    sums = frame_moment_sums(local_coordinates(Y, centers, rotations), resp)
+    variances = torch.rand(4, n_features, dtype=torch.float64, generator=generator) + 0.5
+    curvatures = 0.1 * torch.randn(4, n_features, dtype=torch.float64, generator=generator)
+    curvatures[:, 0] = 0.0
+    new = frame_closed_form(sums.normalised(), sums.counts, CurvedParameters(centers, rotations, variances, curvatures),
+                            reg_covar=1e-6)
+    keep = (sums.counts > 1.0)[:, None]
+    for packed in (sums.packed, sums.packed.numpy()):  # tensor sums, or sums kept in NumPy
+        update = fixed_frame_update(FrameMomentSums(packed), variances, curvatures, empty=1.0, reg_covar=1e-6)
+        assert all(isinstance(value, torch.Tensor) for value in update)
+        assert torch.equal(update.counts, sums.counts)
+        assert torch.equal(update.variances, torch.where(keep, new.variances, variances))
+        assert torch.equal(update.curvatures, torch.where(keep, new.curvatures, curvatures))
+    assert torch.equal(update.variances[3], variances[3]) and not torch.equal(update.variances[0], variances[0])
+    # An update that is not finite is not taken either.
+    broken = sums.packed.clone()
+    broken[1, -1, -1] = math.inf
+    update = fixed_frame_update(FrameMomentSums(broken), variances, curvatures, empty=1.0, reg_covar=1e-6)
+    assert torch.equal(update.variances[1], variances[1]) and torch.equal(update.curvatures[1], curvatures[1])
+    assert bool(torch.isfinite(update.variances).all())
 
 
 def test_the_diagonal_variances_are_the_diagonal_of_the_curved_space_covariance():

@@ -22,10 +22,11 @@ import numpy as np
 import torch
 
 from .._distributed import active, reduce_sum
-from ._namespace import arange, clip_min, copy, flip_last, identity, namespace, norm_last, to_numpy, to_torch
+from ._namespace import arange, clip_min, copy, flip_last, identity, is_numpy, namespace, norm_last, to_numpy, to_torch
 from .curved import CurvedParameters, curved_log_prob
 from .em import (
     CurvedMoments,
+    FrameMomentSums,
     Moments,
     Passes,
     component_floor,
@@ -1001,12 +1002,71 @@ def frame_closed_form(frame: CurvedMoments, counts, params: CurvedParameters, *,
     CurvedParameters
         ``params`` with the new variances and curvatures (not yet frozen).
     """
-    xp = namespace(frame.quartic)
-    n_features = params.centers.shape[-1]
-    curvatures = curved_curvatures(frame, params.curvatures)
-    curvatures = xp.where((counts >= 2 * (n_features + 1))[:, None], curvatures, 0.0)
-    variances = curved_variances(frame, curvatures, reg_covar, variance_update)
+    variances, curvatures = _variances_and_curvatures(frame, counts, params.curvatures, reg_covar, variance_update)
     return params._replace(variances=variances, curvatures=curvatures)
+
+
+def _variances_and_curvatures(frame: CurvedMoments, counts, previous, reg_covar: float, variance_update: str):
+    """:func:`frame_closed_form`'s ``S`` and ``a`` (``previous``: the curvatures kept where
+    ``E[u_1⁴]`` vanishes)."""
+    xp = namespace(frame.quartic)
+    n_features = previous.shape[-1]
+    curvatures = curved_curvatures(frame, previous)
+    curvatures = xp.where((counts >= 2 * (n_features + 1))[:, None], curvatures, 0.0)
+    return curved_variances(frame, curvatures, reg_covar, variance_update), curvatures
+
+
+class FixedFrameUpdate(NamedTuple):
+    """:func:`fixed_frame_update`'s result: tensors, whatever the sums' namespace."""
+
+    counts: torch.Tensor  # (K,): n_k of the sums
+    variances: torch.Tensor  # (K, d)
+    curvatures: torch.Tensor  # (K, d)
+
+
+def fixed_frame_update(sums: FrameMomentSums, variances, curvatures, *, empty: float, reg_covar: float,
+                       variance_update: str = "diagonal") -> FixedFrameUpdate:
+    """``a_k`` and ``S_k`` in closed form at the frames of ``sums`` (:func:`frame_closed_form`),
+    kept where a component holds at most ``empty`` mass or its update is not finite.
+
+    ``partial_fit`` runs this once per batch round between frame searches; with a batch of one
+    sample it is most of a sample's work. On the CPU it runs in NumPy (on views of the tensors, or
+    on sums the caller kept in NumPy): it is about 60 operations on ``(K, d)`` arrays, and torch's
+    dispatch costs several times NumPy's per operation (docs/design_measurements.md, "The
+    fixed-frame step on the host"). It uses ``+``, ``−``, ``×``, ``÷`` and ``√`` only, so both give
+    the same bits.
+
+    Parameters
+    ----------
+    sums : FrameMomentSums
+        At the components' frames (standardised units); packed in a tensor or an ndarray.
+    variances, curvatures : torch.Tensor of shape (K, d)
+        The current ones, kept where the update is not taken.
+    empty : float
+        The mass at or below which a component keeps its parameters.
+    reg_covar : float
+    variance_update : {"diagonal", "eigen"}
+
+    Returns
+    -------
+    FixedFrameUpdate
+    """
+    host = is_numpy(sums.packed) or sums.packed.device.type == "cpu"
+    if host:
+        sums = sums if is_numpy(sums.packed) else FrameMomentSums(sums.packed.detach().numpy())
+        variances, curvatures = variances.detach().numpy(), curvatures.detach().numpy()
+    xp = namespace(sums.packed)
+    counts = sums.counts
+    # An update that is not finite is not taken (below): NumPy need not warn of it, as torch does not.
+    with np.errstate(all="ignore"):
+        new_variances, new_curvatures = _variances_and_curvatures(sums.normalised(), counts, curvatures, reg_covar,
+                                                                  variance_update)
+    finite = xp.isfinite(xp.concatenate([new_variances, new_curvatures], axis=1)).all(axis=1)
+    keep = ((counts > empty) & finite)[:, None]
+    variances, curvatures = xp.where(keep, new_variances, variances), xp.where(keep, new_curvatures, curvatures)
+    if host:
+        return FixedFrameUpdate(torch.from_numpy(counts), torch.from_numpy(variances), torch.from_numpy(curvatures))
+    return FixedFrameUpdate(counts, variances, curvatures)
 
 
 def moment_m_step(

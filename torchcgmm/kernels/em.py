@@ -279,22 +279,33 @@ def frame_moment_sums(u: torch.Tensor, resp: torch.Tensor) -> FrameMomentSums:
 
     Parameters
     ----------
-    u : torch.Tensor of shape (n, K, d)
+    u : torch.Tensor or ndarray of shape (n, K, d)
         The samples' local coordinates ``u = R_k(y - C_k)``
         (:func:`~torchcgmm.kernels.curved.local_coordinates`).
-    resp : torch.Tensor of shape (n, K)
+    resp : torch.Tensor or ndarray of shape (n, K)
         Memberships times sample weights.
 
     Returns
     -------
     FrameMomentSums
+        In the namespace of ``u``: for one sample, NumPy's are the same bits as torch's (an outer
+        product), and ``partial_fit`` takes them on the host (see
+        :func:`~torchcgmm.kernels.curved_em.fixed_frame_update`).
     """
+    if is_numpy(u):
+        with np.errstate(all="ignore"):  # an overflow is the callers' to handle, as with tensors (no warning)
+            return _frame_moment_sums(u, resp, np)
+    return _frame_moment_sums(u, resp, torch)
+
+
+def _frame_moment_sums(u, resp, xp) -> FrameMomentSums:
     first = u[..., :1]
-    lifted = torch.cat([torch.ones_like(first), u, first.square()], dim=-1)  # v = (1, u, u_1²): (n, K, d+2)
+    lifted = xp.concatenate([xp.ones_like(first), u, first * first], axis=-1)  # v = (1, u, u_1²): (n, K, d+2)
     weighted = lifted * resp[..., None]
     if u.shape[0] == 1:  # one sample: the outer product itself
         return FrameMomentSums(weighted[0, :, :, None] * lifted[0, :, None, :])
-    return FrameMomentSums(torch.bmm(weighted.permute(1, 2, 0), lifted.transpose(0, 1)))
+    return FrameMomentSums(weighted.transpose(1, 2, 0) @ lifted.transpose(1, 0, 2) if xp is np
+                           else torch.bmm(weighted.permute(1, 2, 0), lifted.transpose(0, 1)))
 
 
 class Chunk(NamedTuple):

@@ -18,7 +18,7 @@ from ..kernels.curved import (
     local_coordinate_map,
     mapped_local_coordinates,
 )
-from ..kernels.curved_em import frame_closed_form, full_em_m_step, moment_m_step, optimization_step
+from ..kernels.curved_em import fixed_frame_update, full_em_m_step, moment_m_step, optimization_step
 from ..kernels.em import (
     FrameMomentSums,
     Passes,
@@ -775,6 +775,13 @@ class CurvedGaussianMixture(BaseMixture):
         pending = []  # (Y, memberships) of batches absorbed at fixed frames, not yet in `kept`
         at_frames = frames = None  # the frame moment sums of everything kept, at the frames `frames`
         coordinate_map = None  # the frames' LocalCoordinateMap
+        # One sample a batch on the CPU: the frame moment sums at fixed frames are kept in NumPy,
+        # where a sample's outer product and the closed-form step cost a fraction of torch's
+        # dispatch (kernels.curved_em.fixed_frame_update; the same bits).
+        host = X.device.type == "cpu" and self.batch_size == 1
+
+        def batch_sums(u, resp) -> FrameMomentSums:
+            return frame_moment_sums(u.detach().numpy(), resp.detach().numpy()) if host else frame_moment_sums(u, resp)
 
         def fix_frames(Y):
             """The batch's local coordinates at the current frames, and the kept sums there."""
@@ -785,6 +792,7 @@ class CurvedGaussianMixture(BaseMixture):
                 frames = (standardised.centers.to(STATISTICS_DTYPE), standardised.rotations.to(STATISTICS_DTYPE))
                 coordinate_map = local_coordinate_map(*frames)
                 at_frames = frame_moment_sums_from_raw(unpack_moments(kept, X.shape[1]), *frames)
+                at_frames = FrameMomentSums(at_frames.packed.detach().numpy()) if host else at_frames
             return mapped_local_coordinates(Y, coordinate_map)
 
         since_search = 0.0  # mass absorbed since the last frame search
@@ -830,9 +838,9 @@ class CurvedGaussianMixture(BaseMixture):
                     at_frames = local = None
                     updated = self._batch_memberships(batch, None, None, fuzziness)
                 else:
-                    total = at_frames + frame_moment_sums(u, resp)
+                    total = at_frames + batch_sums(u, resp)
                     # The total mass is the kept mass with this batch (no host sync for the sums' total).
-                    local = self._fixed_frame_step(total, frames, local, scale, EMPTY_FRACTION * kept_mass)
+                    local = self._fixed_frame_step(total, local, scale, EMPTY_FRACTION * kept_mass)
                     if following is None:
                         updated = self._batch_memberships(batch, u, local, fuzziness)
                     else:
@@ -851,7 +859,7 @@ class CurvedGaussianMixture(BaseMixture):
             if search:
                 kept = kept + raw_moment_sums(batch, resp, monomials, order=order)
             else:  # the frames are those of `at_frames`: the batch joins them, and `kept` later
-                at_frames = at_frames + frame_moment_sums(u, resp)
+                at_frames = at_frames + batch_sums(u, resp)
                 pending.append((Y, resp))
         kept = _absorb(kept, pending)
         if since_search > 0:
@@ -872,22 +880,18 @@ class CurvedGaussianMixture(BaseMixture):
         log_prob = curved_log_prob_local(u, local.variances, local.curvatures)
         return memberships(log_prob.add_(local.log_weights), fuzziness, overwrite=True)[0]
 
-    def _fixed_frame_step(self, sums: FrameMomentSums, frames: tuple, local: LocalParameters, scale: float,
+    def _fixed_frame_step(self, sums: FrameMomentSums, local: LocalParameters, scale: float,
                           empty: float) -> LocalParameters:
         """The M-step at the current frames from their frame moment sums (standardised units): π
-        (Eq. 4.5), then ``a`` and ``S`` in closed form (:func:`~torchcgmm.kernels.curved_em.frame_closed_form`).
+        (Eq. 4.5), then ``a`` and ``S`` in closed form (:func:`~torchcgmm.kernels.curved_em.fixed_frame_update`).
 
-        ``frames`` are the standardised ``(C_k, R_k)`` of the sums, which stay as they are, and
-        ``local`` the current :meth:`_local_parameters`; returns the new ones."""
+        The frames ``(C_k, R_k)`` of the sums stay as they are; ``local`` is the current
+        :meth:`_local_parameters`; returns the new ones."""
         dtype = self.weights_.dtype
-        counts = sums.counts
-        current = CurvedParameters(*frames, local.variances, local.curvatures)
-        new = frame_closed_form(sums.normalised(), counts, current, reg_covar=self.reg_covar / scale ** 2,
-                                variance_update=self.variance_update)
         # A component that is empty, or whose update is not finite, keeps its parameters.
-        keep = ((counts > empty) & torch.isfinite(torch.cat([new.variances, new.curvatures], dim=1)).all(dim=1))[:, None]
-        variances = torch.where(keep, new.variances, local.variances)
-        curvatures = torch.where(keep, new.curvatures, local.curvatures)
+        counts, variances, curvatures = fixed_frame_update(sums, local.variances, local.curvatures, empty=empty,
+                                                           reg_covar=self.reg_covar / scale ** 2,
+                                                           variance_update=self.variance_update)
         floored = counts + component_floor(counts.dtype)
         weights = floored / floored.sum()
         self.weights_, self.variances_ = weights.to(dtype), (variances * scale ** 2).to(dtype)

@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
 from torchcgmm.apps.configs import PRIMARY, BenchmarkPreset, command_line, register
-from torchcgmm.evaluation import em_flops_per_iteration, seconds_per_em_iteration, seconds_per_fit
+from torchcgmm.evaluation import em_flops_per_iteration, paired_seconds_per_em_iteration, seconds_per_fit
 from torchcgmm.kernels import SampleFrameStatistics
 
 log = logging.getLogger("benchmark")
@@ -133,23 +133,22 @@ def em_grid(cfg, limits) -> list:
         timing = dict(short=cfg.short_iterations, long=long,
                       repeats=cfg.large_repeats if n >= cfg.large_samples else cfg.repeats)
         X = make_data(n, d, k, 0)
-        row = {"n_samples": n, "n_features": d, "n_components": k,
-               "sklearn": seconds_per_em_iteration(SklearnGaussianMixture(k, random_state=0), X, **timing),
-               "gmm": seconds_per_em_iteration(GaussianMixture(k, random_state=0), X, **timing)}
+        estimators = {"sklearn": SklearnGaussianMixture(k, random_state=0), "gmm": GaussianMixture(k, random_state=0)}
+        contexts = {}
         if n <= cfg.cgmm_max_samples:
-            row["cgmm_thesis"] = seconds_per_em_iteration(
-                CurvedGaussianMixture(k, frame_update="thesis", n_iter_no_change=None, random_state=0), X, **timing)
-            row["cgmm_profile"] = seconds_per_em_iteration(
-                CurvedGaussianMixture(k, n_iter_no_change=None, random_state=0), X, **timing)
+            estimators["cgmm_thesis"] = CurvedGaussianMixture(k, frame_update="thesis", n_iter_no_change=None,
+                                                              random_state=0)
+            estimators["cgmm_profile"] = CurvedGaussianMixture(k, n_iter_no_change=None, random_state=0)
             # The Newton search on both statistics, and the update before them (L-BFGS on a ≤ 8192-row
             # subsample), side by side.
             for key, statistics in (("cgmm_moments", "moments"), ("cgmm_samples", "samples"),
                                     ("cgmm_subsample", "subsample")):
-                row[key] = seconds_per_em_iteration(
-                    CurvedGaussianMixture(k, n_iter_no_change=None, frame_statistics=statistics, random_state=0), X,
-                    **timing)
-            with every_step_searched():
-                row["cgmm_every_step"] = seconds_per_em_iteration(before_estimator(k), X, **timing)
+                estimators[key] = CurvedGaussianMixture(k, n_iter_no_change=None, frame_statistics=statistics,
+                                                        random_state=0)
+            estimators["cgmm_every_step"], contexts["cgmm_every_step"] = before_estimator(k), every_step_searched
+        # Every estimator's timed fits interleaved: a slow phase of the machine falls on all of them.
+        row = {"n_samples": n, "n_features": d, "n_components": k,
+               **paired_seconds_per_em_iteration(estimators, X, contexts=contexts, **timing)}
         row["flop_bound"] = em_flops_per_iteration(n, d, k) / (limits["peak_gemm_gflops"] * 1e9)
         row["bandwidth_bound"] = em_bytes_per_iteration(n, d, k) / (limits["copy_bandwidth_gb_per_s"] * 1e9)
         rows.append(row)
@@ -179,9 +178,9 @@ def curved_whole_fits(cfg) -> dict:
         fits[f"gmm_{k}"] = seconds_per_fit(GaussianMixture(k, random_state=0), X, cfg.repeats)._asdict()
     # One EM iteration at the components' number, as the grid measures it (on curved data every
     # M-step's frame search is worth its passes).
-    iteration = {"cgmm": seconds_per_em_iteration(
-        CurvedGaussianMixture(cfg.n_components, n_iter_no_change=None, random_state=0), X),
-        "gmm": seconds_per_em_iteration(GaussianMixture(cfg.n_components, random_state=0), X)}
+    iteration = paired_seconds_per_em_iteration(
+        {"cgmm": CurvedGaussianMixture(cfg.n_components, n_iter_no_change=None, random_state=0),
+         "gmm": GaussianMixture(cfg.n_components, random_state=0)}, X)
     return {"n_samples": cfg.n_samples, "n_features": cfg.n_features, "n_components": cfg.n_components,
             "flat_components": list(cfg.flat_components), "repeats": cfg.repeats, "fits": fits,
             "seconds_per_iteration": iteration}

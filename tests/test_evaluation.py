@@ -1,5 +1,6 @@
 """The timing helpers the benchmark recipes report (torchcgmm.evaluation)."""
 
+import contextlib
 import math
 
 import numpy as np
@@ -7,7 +8,7 @@ import pytest
 from sklearn.mixture import GaussianMixture as SklearnGaussianMixture
 
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
-from torchcgmm.evaluation import WholeFit, seconds_per_em_iteration, seconds_per_fit
+from torchcgmm.evaluation import WholeFit, paired_seconds_per_em_iteration, seconds_per_em_iteration, seconds_per_fit
 
 
 @pytest.fixture
@@ -32,3 +33,19 @@ def test_a_whole_fit_reports_the_fit_it_timed(points, estimator):
 def test_one_em_iteration_is_timed_from_warm_started_fits(points):
     seconds = seconds_per_em_iteration(GaussianMixture(3, random_state=0), points, short=1, long=3, repeats=1)
     assert seconds > 0 and math.isfinite(seconds)
+
+
+def test_paired_timings_interleave_the_estimators_and_enter_each_context_around_its_own_fits(points):
+    entered = []
+
+    @contextlib.contextmanager
+    def recorded():
+        entered.append(len(entered))
+        yield
+
+    estimators = {"gmm": GaussianMixture(3, random_state=0), "cgmm": CurvedGaussianMixture(3, random_state=0)}
+    seconds = paired_seconds_per_em_iteration(estimators, points, short=1, long=3, repeats=2, contexts={"cgmm": recorded})
+    assert set(seconds) == {"gmm", "cgmm"} and all(value > 0 and math.isfinite(value) for value in seconds.values())
+    # The CGMM's first fit and its 2 repeats × (short, long) timed fits, and none of the GMM's.
+    assert len(entered) == 1 + 2 * 2
+    assert not any(hasattr(estimator, "n_iter_") for estimator in estimators.values())  # passed in unfitted, left so

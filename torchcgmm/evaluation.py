@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 import warnings
@@ -105,7 +106,8 @@ def seconds_per_em_iteration(estimator, X, short: int = 2, long: int = 7, repeat
     ``tol=0``) and divides the difference of the best-of-``repeats`` times by ``long - short``,
     so that validation, feature construction and initialisation cancel out (if the difference
     is not positive, the long fit's mean time per iteration is returned). Works for
-    torchcgmm's and scikit-learn's mixtures alike.
+    torchcgmm's and scikit-learn's mixtures alike. :func:`paired_seconds_per_em_iteration`
+    times several estimators this way, their fits interleaved.
 
     Parameters
     ----------
@@ -120,26 +122,60 @@ def seconds_per_em_iteration(estimator, X, short: int = 2, long: int = 7, repeat
     float
         Seconds per iteration.
     """
-    model = clone(estimator).set_params(max_iter=1, tol=0.0)
+    return paired_seconds_per_em_iteration({"estimator": estimator}, X, short, long, repeats)["estimator"]
+
+
+def paired_seconds_per_em_iteration(estimators: dict, X, short: int = 2, long: int = 7, repeats: int = 3,
+                                    contexts: dict | None = None) -> dict:
+    """:func:`seconds_per_em_iteration` of several estimators, their timed fits interleaved.
+
+    Each repeat times every estimator's ``short`` fit, then every estimator's ``long`` fit, so a
+    slow phase of a shared machine (seconds long, and up to 2× on the 2-core machines here) falls
+    on all of them alike and their ratios are measured side by side.
+
+    Parameters
+    ----------
+    estimators : dict of str to mixture estimator (unfitted)
+    X : array-like of shape (n_samples, n_features)
+    short, long, repeats : int
+        As :func:`seconds_per_em_iteration`.
+    contexts : dict of str to callable, optional
+        A context-manager factory per name, entered around each of that estimator's fits (e.g.
+        a different class setting); the others run without one.
+
+    Returns
+    -------
+    dict of str to float
+        Seconds per iteration, by the names of ``estimators``.
+    """
+    contexts = contexts or {}
+    models, snapshots = {}, {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        model.fit(X)
-        snapshot = {k: v for k, v in vars(model).items() if k.endswith("_")}
-        model.set_params(warm_start=True)
-        timings = {}
-        for n_iter in (short, long):
-            best = np.inf
-            for _ in range(repeats):
-                for key, value in snapshot.items():
-                    setattr(model, key, value.clone() if hasattr(value, "clone") else value)
-                model.set_params(max_iter=n_iter)
-                start = time.perf_counter()
+        for name, estimator in estimators.items():
+            with contexts.get(name, contextlib.nullcontext)():
+                model = clone(estimator).set_params(max_iter=1, tol=0.0)
                 model.fit(X)
-                best = min(best, time.perf_counter() - start)
-            timings[n_iter] = best
-    difference = (timings[long] - timings[short]) / (long - short)
-    # Below the timer's resolution the difference can vanish: fall back to the plain mean.
-    return difference if difference > 0 else timings[long] / long
+            snapshots[name] = {k: v for k, v in vars(model).items() if k.endswith("_")}
+            models[name] = model.set_params(warm_start=True)
+        best = {(name, n_iter): np.inf for name in estimators for n_iter in (short, long)}
+        for _ in range(repeats):
+            for n_iter in (short, long):
+                for name, model in models.items():
+                    for key, value in snapshots[name].items():
+                        setattr(model, key, value.clone() if hasattr(value, "clone") else value)
+                    model.set_params(max_iter=n_iter)
+                    with contexts.get(name, contextlib.nullcontext)():
+                        start = time.perf_counter()
+                        model.fit(X)
+                        elapsed = time.perf_counter() - start
+                    best[name, n_iter] = min(best[name, n_iter], elapsed)
+    seconds = {}
+    for name in estimators:
+        difference = (best[name, long] - best[name, short]) / (long - short)
+        # Below the timer's resolution the difference can vanish: fall back to the plain mean.
+        seconds[name] = difference if difference > 0 else best[name, long] / long
+    return seconds
 
 
 class WholeFit(NamedTuple):

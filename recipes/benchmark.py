@@ -31,7 +31,12 @@ from tqdm import tqdm
 
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
 from torchcgmm.apps.configs import PRIMARY, BenchmarkPreset, command_line, register
-from torchcgmm.evaluation import em_flops_per_iteration, paired_seconds_per_em_iteration, seconds_per_fit
+from torchcgmm.evaluation import (
+    em_flops_per_iteration,
+    paired_seconds_per_em_iteration,
+    seconds_per_em_iteration,
+    seconds_per_fit,
+)
 from torchcgmm.kernels import SampleFrameStatistics
 
 log = logging.getLogger("benchmark")
@@ -133,8 +138,10 @@ def em_grid(cfg, limits) -> list:
         timing = dict(short=cfg.short_iterations, long=long,
                       repeats=cfg.large_repeats if n >= cfg.large_samples else cfg.repeats)
         X = make_data(n, d, k, 0)
-        estimators = {"sklearn": SklearnGaussianMixture(k, random_state=0), "gmm": GaussianMixture(k, random_state=0)}
-        contexts = {}
+        # scikit-learn on its own: interleaved, NumPy's BLAS threads still spinning after its fits
+        # slowed our GMM's next ones 3.7× (docs/performance.md, "How the table measures").
+        sklearn = seconds_per_em_iteration(SklearnGaussianMixture(k, random_state=0), X, **timing)
+        estimators, contexts = {"gmm": GaussianMixture(k, random_state=0)}, {}
         if n <= cfg.cgmm_max_samples:
             estimators["cgmm_thesis"] = CurvedGaussianMixture(k, frame_update="thesis", n_iter_no_change=None,
                                                               random_state=0)
@@ -146,8 +153,8 @@ def em_grid(cfg, limits) -> list:
                 estimators[key] = CurvedGaussianMixture(k, n_iter_no_change=None, frame_statistics=statistics,
                                                         random_state=0)
             estimators["cgmm_every_step"], contexts["cgmm_every_step"] = before_estimator(k), every_step_searched
-        # Every estimator's timed fits interleaved: a slow phase of the machine falls on all of them.
-        row = {"n_samples": n, "n_features": d, "n_components": k,
+        # The torchcgmm estimators' timed fits interleaved: a slow phase of the machine falls on all of them.
+        row = {"n_samples": n, "n_features": d, "n_components": k, "sklearn": sklearn,
                **paired_seconds_per_em_iteration(estimators, X, contexts=contexts, **timing)}
         row["flop_bound"] = em_flops_per_iteration(n, d, k) / (limits["peak_gemm_gflops"] * 1e9)
         row["bandwidth_bound"] = em_bytes_per_iteration(n, d, k) / (limits["copy_bandwidth_gb_per_s"] * 1e9)

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from torchcgmm import CurvedGaussianMixture, GaussianMixture
 from torchcgmm.apps.configs import register
-from torchcgmm.evaluation import em_flops_per_iteration, paired_seconds_per_em_iteration
+from torchcgmm.evaluation import em_flops_per_iteration, paired_seconds_per_em_iteration, seconds_per_em_iteration
 
 logger = logging.getLogger("benchmark_em")
 
@@ -38,9 +38,11 @@ def run(cfg: DictConfig) -> list[dict]:
     for n_samples, n_features, n_components in tqdm(cfg.sizes, desc="sizes"):
         X = make_data(n_samples, n_features, n_components, cfg.random_state)
         common = dict(random_state=cfg.random_state)
-        # The four estimators' timed fits interleaved, so that a slow phase of the machine falls on all.
-        seconds = paired_seconds_per_em_iteration({
-            "sklearn GMM": SklearnGaussianMixture(n_components, **common),
+        # scikit-learn on its own (interleaved, NumPy's BLAS threads still spinning after its fits slow
+        # the next ones), then torchcgmm's three with their timed fits interleaved, so that a slow
+        # phase of the machine falls on all of them.
+        seconds = {"sklearn GMM": seconds_per_em_iteration(SklearnGaussianMixture(n_components, **common), X, **timing)}
+        seconds |= paired_seconds_per_em_iteration({
             "torchcgmm GMM": GaussianMixture(n_components, **common),
             "CGMM thesis": CurvedGaussianMixture(n_components, frame_update="thesis", n_iter_no_change=None, **common),
             "CGMM profile": CurvedGaussianMixture(n_components, n_iter_no_change=None, **common),

@@ -131,7 +131,9 @@ def paired_seconds_per_em_iteration(estimators: dict, X, short: int = 2, long: i
 
     Each repeat times every estimator's ``short`` fit, then every estimator's ``long`` fit, so a
     slow phase of a shared machine (seconds long, and up to 2× on the 2-core machines here) falls
-    on all of them alike and their ratios are measured side by side.
+    on all of them alike and their ratios are measured side by side. Pair estimators of one
+    library: after scikit-learn's fits NumPy's BLAS threads keep spinning, and torch's next fit
+    ran 3.7× slower beside them (docs/performance.md, "How the table measures").
 
     Parameters
     ----------

@@ -130,10 +130,9 @@ def paired_seconds_per_em_iteration(estimators: dict, X, short: int = 2, long: i
     """:func:`seconds_per_em_iteration` of several estimators, their timed fits interleaved.
 
     Each repeat times every estimator's ``short`` fit, then every estimator's ``long`` fit, so a
-    slow phase of a shared machine (seconds long, and up to 2× on the 2-core machines here) falls
-    on all of them alike and their ratios are measured side by side. Pair estimators of one
-    library: after scikit-learn's fits NumPy's BLAS threads keep spinning, and torch's next fit
-    ran 3.7× slower beside them (docs/performance.md, "How the table measures").
+    slow phase of a shared machine falls on all of them alike and their ratios come side by side.
+    Pair estimators of one library: after scikit-learn's fits NumPy's BLAS threads keep spinning,
+    and slow a torch fit that follows (docs/performance.md, "How the table measures").
 
     Parameters
     ----------

@@ -69,9 +69,12 @@ def test_invalid_fuzziness_raises():
 def test_memberships_that_underflow_are_zero_and_the_rest_the_softmax(fuzziness):
     # Log-densities 650-800 nats below their row's largest: exp of such arguments is subnormal or
     # zero (and slow on the CPU); the memberships below e^-700 of the largest are exactly 0, the
-    # others the softmax's (the same exp of arguments in the normal range). Measured: 2.0e-16
-    # relative against torch.softmax, row sums within 2.2e-16 of 1, log norms equal; the
-    # tolerances below leave 50x, 9x and more on any machine (a sum of six terms rounds a few ulps).
+    # others the softmax's (the same exp of arguments in the normal range). The gaps are integers
+    # and 1/(m - 1) = 2, so both sides take exp of the same exact arguments: what differs between
+    # machines is an exp implementation (a few ulps) and a sum of six terms. Measured: 2.0e-16
+    # relative against torch.softmax, row sums within 2.2e-16 of 1, log norms equal; rtol 1e-14
+    # and 2e-15 leave 50x and 9x. A log norm is 0.0486 in the first row, where one ulp of the sum
+    # inside the log (2.2e-16 absolute) is 4.6e-15 relative: atol 1e-15 covers 4 such ulps.
     gaps = torch.tensor([0.0, -3.0, -650.0, -710.0, -745.0, -800.0], dtype=torch.float64)
     weighted_log_prob = torch.stack([gaps, gaps.flip(0) - 5.0])
     resp, log_norm = memberships(weighted_log_prob.clone(), fuzziness)
@@ -81,7 +84,7 @@ def test_memberships_that_underflow_are_zero_and_the_rest_the_softmax(fuzziness)
     assert bool(below.any()) and bool((resp[below] == 0).all())
     torch.testing.assert_close(resp[~below], reference[~below], rtol=1e-14, atol=0)
     torch.testing.assert_close(resp.sum(dim=1), torch.ones(2, dtype=torch.float64), rtol=2e-15, atol=0)
-    torch.testing.assert_close(log_norm, torch.logsumexp(weighted_log_prob, dim=1), rtol=1e-14, atol=0)
+    torch.testing.assert_close(log_norm, torch.logsumexp(weighted_log_prob, dim=1), rtol=1e-14, atol=1e-15)
 
 
 def test_log_sum_exp_is_torch_s_and_keeps_its_infinities():
@@ -92,7 +95,8 @@ def test_log_sum_exp_is_torch_s_and_keeps_its_infinities():
                         torch.rand(50, 6, dtype=torch.float64, generator=generator) * -900.0])
     values[7, 2] = -math.inf
     # Measured: equal to torch.logsumexp (0 difference; the terms left out are below 1e-300 of a
-    # sum); 1e-14 allows another machine's summation order some 50 ulps.
+    # sum). Every |result| here is 0.61-404, so rtol 1e-14 allows at least 6e-15 absolute, against
+    # another machine's exp and summation order moving log Σ by a few ulps (~5e-16).
     torch.testing.assert_close(log_sum_exp(values), torch.logsumexp(values, dim=1), rtol=1e-14, atol=0)
     torch.testing.assert_close(log_sum_exp(values.T, dim=0), torch.logsumexp(values, dim=1), rtol=1e-14, atol=0)
     special = torch.tensor([[-math.inf, -math.inf], [math.inf, 0.0], [math.nan, 0.0]], dtype=torch.float64)

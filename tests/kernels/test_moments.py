@@ -207,10 +207,11 @@ def test_one_sample_s_frame_moment_sums_in_numpy_are_torch_s_bits():
         in_numpy = frame_moment_sums(u[rows].numpy(), resp[rows].numpy())
         assert isinstance(in_numpy.packed, np.ndarray)
         assert torch.equal(torch.from_numpy(in_numpy.packed), frame_moment_sums(u[rows], resp[rows]).packed)
-    # A batched product: bit-equal here (sums up to 2e3), but BLAS may sum 40 terms in another order
-    # elsewhere (relative rounding of 40 × 1e-16): rtol 1e-12 leaves a margin of 250.
+    # A batched product: bit-equal here (sums up to 2e3), but BLAS may sum the 40 terms in another
+    # order elsewhere: at most 40 roundings of terms up to 2e3 (9e-12 absolute, also where signed
+    # terms cancel), so atol 1e-10 leaves 11x and rtol 1e-12 250x.
     np.testing.assert_allclose(frame_moment_sums(u.numpy(), resp.numpy()).packed, frame_moment_sums(u, resp).packed.numpy(),
-                               rtol=1e-12, atol=1e-12)
+                               rtol=1e-12, atol=1e-10)
 
 
 def test_the_fixed_frame_update_on_the_host_is_the_closed_form_in_torch():

@@ -111,7 +111,11 @@ def make_data(n_samples, n_features, n_components, seed):
 
 def make_curved_data(n_samples, n_features, n_components, seed):
     """Curved components: random centres and frames, a long principal axis (variance 1) bent along
-    the second (curvature 0.3–0.8), thin other axes (variance 0.02); rows shuffled."""
+    the second (curvature 0.3–0.8), thin other axes (variance 0.02); rows shuffled.
+
+    One parabola per component, as the thesis's curved clusters. The library's
+    ``torchcgmm.datasets.make_gaussian_data(curved=True)`` bends every non-principal axis instead;
+    docs/performance.md reports the curved model on both."""
     from scipy.stats import special_ortho_group
 
     from torchcgmm.datasets import sample_curved_mixture

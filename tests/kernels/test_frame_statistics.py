@@ -256,3 +256,26 @@ def test_refitting_the_minor_axes_keeps_the_principal_axis_and_never_lowers_the_
     # (moments of order 1 to 4 of unit-scale data); 1e-9 and 1e-10 as the search's own test.
     for a, b in zip(new_frame, frame_moments(raw, new_centers, new_rotations)):
         torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_damped_steps_descend_and_stay_within_their_lengths(seed):
+    # For any symmetric Hessian (definite or not), -(|H| + λI)⁻¹ g with λ = |g| / L descends
+    # (gᵀs < 0) and is at most L long; a long L gives the Newton step where H is positive definite.
+    from torchcgmm.kernels.curved_em import _damped_steps
+
+    generator = torch.Generator().manual_seed(seed)
+    n = 5
+    factor = torch.randn(4, n, n, dtype=torch.float64, generator=generator)
+    hessian = factor @ factor.mT
+    hessian[1] -= 3.0 * torch.eye(n, dtype=torch.float64)  # indefinite
+    gradient = torch.randn(4, n, dtype=torch.float64, generator=generator)
+    curvature, axes = torch.linalg.eigh(hessian)
+    lengths = torch.tensor([1e12, 1.0, 1e-2, 1e-4], dtype=torch.float64)[None, :, None]
+    steps = _damped_steps(gradient, curvature, axes, lengths)
+    assert steps.shape == (4, 4, n)
+    assert bool(((steps * gradient[:, None, :]).sum(-1) < 0).all())
+    assert bool((torch.linalg.vector_norm(steps, dim=-1) <= lengths[..., 0] * (1 + 1e-12)).all())
+    definite = torch.linalg.eigvalsh(hessian).min(dim=-1).values > 0
+    newton = -torch.linalg.solve(hessian, gradient[..., None])[..., 0]
+    torch.testing.assert_close(steps[definite, 0], newton[definite], rtol=1e-6, atol=0)

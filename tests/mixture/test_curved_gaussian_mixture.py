@@ -449,3 +449,40 @@ def test_the_search_before_convergence_also_screens_the_axes(monkeypatch):
     model = CurvedGaussianMixture(3, frame_statistics="samples", tol=1e-6, random_state=0).fit(_round_blobs())
     assert model.converged_
     assert calls == [(True, True), (False, False), (False, False), (True, True), (False, False)]
+
+
+def _strongly_bent_cluster(seed=0, n_features=10, n_samples=3000):
+    """One curved Gaussian bent along every thin axis as ``make_gaussian_data(curved=True)`` draws
+    it (``|a_j|`` in [0.3, 0.8], ``σ_1`` = 2.25, thin spreads 0.4): ``‖a‖ σ_1`` near 3.7, so the
+    chord holds a few percent of the bend's variance. Returns the samples and their true mean
+    log-density."""
+    from scipy.stats import special_ortho_group
+
+    from torchcgmm.datasets import sample_curved_mixture
+    from torchcgmm.kernels.curved import curved_log_prob
+
+    rng = np.random.default_rng(seed)
+    rotations = special_ortho_group.rvs(n_features, random_state=seed)[None]
+    variances = np.array([[2.25 ** 2] + [0.4 ** 2] * (n_features - 1)])
+    curvatures = np.zeros((1, n_features))
+    curvatures[0, 1:] = rng.uniform(0.3, 0.8, n_features - 1) * rng.choice([-1.0, 1.0], n_features - 1)
+    centers = np.zeros((1, n_features))
+    X, _ = sample_curved_mixture([1.0], centers, rotations, variances, curvatures, n_samples, seed)
+    truth = curved_log_prob(*(torch.as_tensor(v) for v in (X, centers, rotations, variances, curvatures)))
+    return X, rotations[0, 0], float(truth.mean())
+
+
+@pytest.mark.filterwarnings("ignore::torchcgmm.mixture.MixedScaleWarning")  # the bend spreads the columns
+@pytest.mark.parametrize("frame_statistics", ["moments", "samples"])
+def test_a_strongly_bent_cluster_is_fitted_curved_at_its_true_likelihood(frame_statistics):
+    # Its chord (the true curved axis) holds 3 % of the bend's variance: the axis screen of a
+    # quarter never proposed it, and the fit stayed flat, 3.4 nats per sample below the truth.
+    # With the chord proposed, the Newton steps towards the bend fell at every fraction (the
+    # objective is thousands of times steeper there than the spreads' units assume) and the
+    # search stalled 0.5 nats short; the damped steps carry it on. Measured: 0.003 (moments)
+    # above and 0.027 (samples) below the truth, so 0.1 below it is a margin for another
+    # machine's path through the same optimum, far from either failure.
+    X, chord, truth = _strongly_bent_cluster()
+    model = CurvedGaussianMixture(1, frame_statistics=frame_statistics, random_state=0).fit(X)
+    assert abs(float(np.asarray(model.rotations_)[0, 0] @ chord)) > 0.99
+    assert model.score(X) > truth - 0.1

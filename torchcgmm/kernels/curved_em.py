@@ -25,6 +25,7 @@ from .._distributed import active, reduce_sum
 from ._namespace import arange, clip_min, copy, flip_last, identity, is_numpy, namespace, norm_last, to_numpy, to_torch
 from .curved import CurvedParameters, curved_log_prob
 from .em import (
+    MAX_BEND,
     CurvedMoments,
     FrameMomentSums,
     Moments,
@@ -584,10 +585,43 @@ def _plane_rotations(angles: torch.Tensor) -> torch.Tensor:
                            xp.concatenate([-turned[..., :, None], lower], axis=-1)], axis=-2)
 
 
-#: The axis-choice candidates of :func:`search_frames` make an axis the curved one only if its
-#: variance is at least this fraction of the current principal axis's (``SWAP_VARIANCE_RATIO = 0``
-#: tries every axis).
+#: The axis-choice candidates of :func:`search_frames` make an axis the curved one if its variance
+#: is at least this fraction of the current principal axis's (``SWAP_VARIANCE_RATIO = 0`` tries
+#: every axis), or, down to :func:`thinnest_swap_ratio`, where the swap gains at least
+#: :data:`THIN_SWAP_GAIN`.
 SWAP_VARIANCE_RATIO = 0.25
+
+
+def thinnest_swap_ratio(n_features: int) -> float:
+    """The thinnest axis a swap may make the curved one, as a fraction of the principal variance.
+
+    A parabola ``u_b = -a u_1²`` over ``u_1 ~ N(0, σ²)`` has variance ``2 ‖a‖² σ⁴`` along its
+    bend. The bound :data:`~torchcgmm.kernels.em.MAX_BEND` on each ``|a_j| σ`` admits
+    ``‖a‖ σ ≤ MAX_BEND √(d - 1)`` (a bend shared by the ``d - 1`` thin axes), so the new curved
+    axis needs at least ``1 / (2 MAX_BEND² (d - 1))`` of the variance its bend is to explain: 1/18
+    at d = 2, 1/162 at d = 10. A strongly bent cluster's chord holds ``1 / (2 (‖a‖ σ)²)`` of its
+    bend's variance (3–5 % on 10-D clusters bent as ``make_gaussian_data(curved=True)`` bends them), below the
+    quarter of :data:`SWAP_VARIANCE_RATIO`: without the thin swaps such clusters were fitted flat
+    (docs/design_measurements.md, "Strong bends").
+
+    Parameters
+    ----------
+    n_features : int
+
+    Returns
+    -------
+    float
+    """
+    return 1.0 / (2.0 * MAX_BEND ** 2 * max(n_features - 1, 1))
+
+
+#: How much a swap onto an axis of less than :data:`SWAP_VARIANCE_RATIO` of the principal variance
+#: must lower the reduced objective ``Σ_j log s_j`` (twice the nats per sample). A strong bend's
+#: swap explains most of the bent axis's variance and gains 2.4–6.2 on the 10-D clusters of
+#: ``make_gaussian_data(curved=True)``; a parabola folded onto a thin axis explains a little of a
+#: fan of trajectories. On the LASA shapes, where taking every such fold cost held-out recognition
+#: (97.4 % to 91–93.6 %), two swaps pass this margin (gains 1.2 and 1.9) and recognition is unchanged.
+THIN_SWAP_GAIN = 1.0
 
 #: A Newton step of :func:`search_frames` whose predicted decrease of the reduced objective
 #: (``Σ_j log s_j``, twice the nats per sample) is below this is not line-searched: the frame stays.
@@ -719,6 +753,34 @@ def _fractions_like(fractions: tuple, like):
     return _fractions(fractions, like.dtype, like.device)
 
 
+def _damped_steps(gradient, curvature, axes, lengths):
+    """Levenberg–Marquardt steps ``-(|H| + λ I)⁻¹ g`` with ``λ = |g| / L`` for each length ``L``.
+
+    Each step is at most ``L`` long (``|H|`` has the absolute eigenvalues of the Hessian ``H``, so
+    the step descends where ``H`` is indefinite too); a long ``L`` gives the Newton step, a short
+    one the gradient's direction.
+
+    Parameters
+    ----------
+    gradient : array of shape (K, n)
+    curvature : array of shape (K, n)
+        The eigenvalues of the Hessian.
+    axes : array of shape (K, n, n)
+        Its eigenvectors (columns).
+    lengths : array of shape (1, L, 1)
+
+    Returns
+    -------
+    array of shape (K, L, n)
+    """
+    xp = namespace(gradient)
+    size = clip_min(norm_last(gradient), xp.finfo(gradient.dtype).tiny)  # (K, 1)
+    damping = size[:, :, None] / lengths  # (K, L, 1)
+    along = (gradient[:, None, :] @ axes)[:, None]  # (K, 1, 1, n): g in the eigenbasis
+    scaled = along[:, :, 0] / (xp.abs(curvature)[:, None, :] + damping)  # (K, L, n)
+    return -(scaled @ axes.mT)
+
+
 def search_frames(
     statistics,
     params: CurvedParameters,
@@ -738,10 +800,13 @@ def search_frames(
     statistics' local model on a finite-difference stencil (value, central second differences,
     mixed differences: all candidates of all components in one batched call) and solves for the
     step (a gradient step where the Hessian is not positive definite, at most ``max_step`` long).
-    The line search then evaluates the exact objective at the steps ``{0, ¼, ½, 1}`` and, in the
-    first step, at the best axis-choice proposal: every current axis whose variance is at least
-    :data:`SWAP_VARIANCE_RATIO` of the principal one is proposed as the curved one (no local search
-    turns ``r_1`` by 90° across the barrier between the choices). The best candidate is kept, so
+    The line search then evaluates the exact objective at the Newton step's fractions
+    (``statistics.line_search_rounds``), at damped steps ``-(|H| + λ I)⁻¹ g`` of the lengths
+    ``statistics.damped_lengths`` (where the objective is far from quadratic over the Newton step)
+    and, in the first step, at the best axis-choice proposal: every current axis whose variance is
+    at least :data:`SWAP_VARIANCE_RATIO` of the principal one is proposed as the curved one, and a
+    thinner one (down to :func:`thinnest_swap_ratio`) where it gains :data:`THIN_SWAP_GAIN`
+    more (no local search turns ``r_1`` by 90° across the barrier between the choices). The best candidate is kept, so
     the objective never decreases (a generalised-EM step). Where the exact objective costs a pass
     over the samples, a step predicted to gain less than ``statistics.step_noise_share`` of its
     frame's sampling noise (:func:`frame_noise`) is not line-searched either.
@@ -825,9 +890,9 @@ def search_frames(
         step = xp.where(positive[:, None] & xp.isfinite(newton).all(axis=1, keepdims=True), newton, descent)
         step = step * (max_step / clip_min(norm_last(step), max_step))
         if propose:
-            # Which axis is the curved one: only an axis of comparable spread may become it (a
-            # parabola bent along its thin axis folds onto a few samples and does not generalise,
-            # measured on LASA).
+            # Which axis is the curved one: an axis of comparable spread, or a thinner one where
+            # the swap gains much (a parabola folded onto a thin axis fits a few samples and does
+            # not generalise, measured on LASA; a strong bend's chord is a thin axis).
             if statistics.exact_model:
                 proposed_current = f0
             else:
@@ -835,8 +900,10 @@ def search_frames(
                     xp.broadcast_to(centers[:, None], (n_components, n_features, n_features)),
                     xp.concatenate([rotations[:, None], swapped], axis=1)), reg_covar).value
                 proposed_current, proposed = proposed[:, 0], proposed[:, 1:]
-            comparable = variances[:, 1:] >= SWAP_VARIANCE_RATIO * variances[:, :1]
-            candidates = xp.where(comparable & xp.isfinite(proposed), proposed, math.inf)
+            # An axis thinner than a quarter of the principal one must gain THIN_SWAP_GAIN more.
+            comparable = variances[:, 1:] >= thinnest_swap_ratio(n_features) * variances[:, :1]
+            margin = xp.where(variances[:, 1:] >= SWAP_VARIANCE_RATIO * variances[:, :1], 0.0, THIN_SWAP_GAIN)
+            candidates = xp.where(comparable & xp.isfinite(proposed), proposed + margin, math.inf)
             best_swap = xp.argmin(candidates, axis=1)
             best_proposed = candidates[pick, best_swap]
             # A proposal is checked on the exact statistics only where it beats the current frame
@@ -854,17 +921,31 @@ def search_frames(
         # A step whose predicted gain is negligible is not worth a pass (near convergence, rounding
         # alone decides whether it is kept), nor, where the exact objective is a pass, one within a
         # share of the frame's sampling noise (docs/design_measurements.md, "Frame steps within the noise").
-        predicted = -(gradient * step).sum(axis=1) - 0.5 * (step[:, None, :] @ hessian @ step[:, :, None])[:, 0, 0]
+        # The model's predicted gain is that of its best step: the Newton step's or, where the
+        # Hessian is indefinite or the step overshoots, a damped one's.
+        tried = step[:, None, :]
+        if statistics.damped_lengths:
+            damped = _damped_steps(gradient, curvature, axes, _fractions_like(statistics.damped_lengths, centers))
+            tried = xp.concatenate([tried, damped], axis=1)
+        predicted = xp.amax(-(tried * gradient[:, None, :]).sum(axis=2) - 0.5 * ((tried @ hessian) * tried).sum(axis=2),
+                            axis=1)
         noise = frame_noise(statistics.counts, statistics.n_points, n_free)
         gain_share = clip_min(predicted, 0.0) / noise
         pending = (predicted > NEGLIGIBLE_GAIN) & (gain_share > statistics.step_noise_share)
         if propose:
             pending = pending | eligible
-        for round_index, round_fractions in enumerate(statistics.line_search_rounds):
+        rounds = [_fractions_like(fractions, centers) * step[:, None, :] for fractions in statistics.line_search_rounds]
+        if statistics.damped_lengths:
+            if statistics.damped_round:
+                rounds.append(damped)
+            else:
+                rounds[-1] = xp.concatenate([rounds[-1], damped], axis=1)
+        for round_index, round_steps in enumerate(rounds):
             if not bool(pending.any()):
                 break
-            moved, turned = frames_at(_fractions_like(round_fractions, centers) * step[:, None, :])
-            valid = xp.broadcast_to(pending[:, None], (n_components, len(round_fractions)))
+            moved, turned = frames_at(round_steps)
+            n_steps = round_steps.shape[1]
+            valid = xp.broadcast_to(pending[:, None], (n_components, n_steps))
             if round_index == 0 and propose:
                 moved = xp.concatenate([moved, centers[:, None]], axis=1)
                 turned = xp.concatenate([turned, swapped[pick, best_swap][:, None]], axis=1)
@@ -886,17 +967,18 @@ def search_frames(
                 frames = CurvedMoments(*filled)
             profile = reduced_profile(frames, reg_covar)
             values = xp.where(valid & xp.isfinite(profile.value), profile.value, math.inf)
-            if statistics.fractions_in_order and len(round_fractions) > 1:
-                # A fraction counts only where the round's earlier ones did not improve (as if
-                # each had a round of its own); the proposal column, if any, is not a fraction.
+            if statistics.fractions_in_order and n_steps > 1 and round_index < len(statistics.line_search_rounds):
+                # A fraction counts only where the round's earlier ones did not improve (as if each
+                # had a round of its own); the proposal column, if any, is not a fraction. (A
+                # round of damped steps, all in one pass, keeps the best of them.)
                 columns, improved = [], None
-                for index in range(len(round_fractions)):
+                for index in range(n_steps):
                     column = values[:, index]
                     if improved is not None:
                         column = xp.where(improved, math.inf, column)
                     improved = (column < f0) if improved is None else improved | (column < f0)
                     columns.append(column[:, None])
-                values = xp.concatenate(columns + [values[:, len(round_fractions):]], axis=1)
+                values = xp.concatenate(columns + [values[:, n_steps:]], axis=1)
             candidates.append((moved, turned, None if statistics.exact_model else frames, values, profile.compressed,
                                profile.offsets))
             pending = pending & ~(values < f0[:, None]).any(axis=1)

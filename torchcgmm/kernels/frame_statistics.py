@@ -256,11 +256,25 @@ def local_frame_moments(statistics: LocalFrameStatistics, shifts: torch.Tensor,
     return moments, form(curvature, alpha, alpha)
 
 
+#: Lengths (in units of the component's spreads) of the damped, Levenberg–Marquardt steps
+#: ``-(|H| + λ I)⁻¹ g`` the frame search's line search tries beside the Newton step's fractions.
+#: Where the reduced objective is far from quadratic over a Newton step (a strongly bent component,
+#: whose objective is thousands of times steeper towards its bend than its spreads' units assume),
+#: every fraction of that step can fall while a short step along the gradient gains: without these
+#: the search stalled there, short of the optimum (docs/design_measurements.md, "Strong bends").
+DAMPED_LENGTHS = (2.0 ** -4, 2.0 ** -6, 2.0 ** -8, 2.0 ** -10, 2.0 ** -12)
+
+
 class MomentFrameStatistics:
     """Frame statistics from raw moments up to order 4: every role is :func:`frame_moments`."""
 
     #: Rounds of Newton-step fractions the line search evaluates (one batched call: cheap here).
     line_search_rounds = ((0.25, 0.5, 1.0),)
+
+    #: Lengths of the damped steps the line search adds (in the spreads' units, see
+    #: ``search_frames``; :data:`DAMPED_LENGTHS`), here in the last round's batched call.
+    damped_lengths = DAMPED_LENGTHS
+    damped_round = False
 
     #: The best of a round's fractions is kept.
     fractions_in_order = False
@@ -327,6 +341,11 @@ class SampleFrameStatistics:
     #: second order, so the full step is the one usually kept; the two backtracking fractions
     #: share one pass (taken in order: ¼ counts only where ½ did not improve).
     line_search_rounds = ((1.0,), (0.5, 0.25))
+
+    #: The damped steps (:data:`DAMPED_LENGTHS`) are a round of their own, the longest counted
+    #: first: a pass only for the components whose Newton fractions all fell.
+    damped_lengths = DAMPED_LENGTHS
+    damped_round = True
 
     #: Within a round, a fraction counts only where the round's earlier fractions did not improve
     #: the objective: the same steps as one round per fraction, in fewer passes.

@@ -640,8 +640,8 @@ class FrameSearch(NamedTuple):
     frame : CurvedMoments
         The exact frame moments at the returned frames.
     gain_share : array of shape (K,)
-        The last Newton step's predicted gain of each component's EM objective, in units of its
-        frame's sampling noise (:func:`frame_noise`): below 1, the step is within what fitting
+        The last search step's predicted gain of each component's EM objective (the best of the
+        Newton and damped steps'), in units of its frame's sampling noise (:func:`frame_noise`): below 1, the step is within what fitting
         the frame's ``d`` numbers to noise would gain (0 where no step was taken).
     """
 
@@ -776,8 +776,8 @@ def _damped_steps(gradient, curvature, axes, lengths):
     xp = namespace(gradient)
     size = clip_min(norm_last(gradient), xp.finfo(gradient.dtype).tiny)  # (K, 1)
     damping = size[:, :, None] / lengths  # (K, L, 1)
-    along = (gradient[:, None, :] @ axes)[:, None]  # (K, 1, 1, n): g in the eigenbasis
-    scaled = along[:, :, 0] / (xp.abs(curvature)[:, None, :] + damping)  # (K, L, n)
+    along = gradient[:, None, :] @ axes  # (K, 1, n): g in the eigenbasis
+    scaled = along / (xp.abs(curvature)[:, None, :] + damping)  # (K, L, n)
     return -(scaled @ axes.mT)
 
 

@@ -262,6 +262,8 @@ def test_refitting_the_minor_axes_keeps_the_principal_axis_and_never_lowers_the_
 def test_damped_steps_descend_and_stay_within_their_lengths(seed):
     # For any symmetric Hessian (definite or not), -(|H| + λI)⁻¹ g with λ = |g| / L descends
     # (gᵀs < 0) and is at most L long; a long L gives the Newton step where H is positive definite.
+    # Measured: |s| ≤ 0.99993 L, so the 1e-12 above L is only the eigenbasis's rounding (~1e-15);
+    # the Newton step at L = 1e12 differs by λ = |g| / L, 3.4e-9 relative at most (rtol 1e-6).
     from torchcgmm.kernels.curved_em import _damped_steps
 
     generator = torch.Generator().manual_seed(seed)

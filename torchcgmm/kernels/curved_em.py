@@ -1115,8 +1115,8 @@ def fixed_frame_update(sums: FrameMomentSums, variances, curvatures, *, empty: f
     sample it is most of a sample's work. On the CPU it runs in NumPy (on views of the tensors, or
     on sums the caller kept in NumPy): it is about 60 operations on ``(K, d)`` arrays, and torch's
     dispatch costs several times NumPy's per operation (docs/design_measurements.md, "The
-    fixed-frame step on the host"). It uses ``+``, ``−``, ``×``, ``÷`` and ``√`` only, so both give
-    the same bits.
+    fixed-frame step on the host"). The diagonal update uses ``+``, ``−``, ``×``, ``÷`` and ``√``
+    only, so both give the same bits (the ``"eigen"`` update takes torch's ``eigh`` in either case).
 
     Parameters
     ----------

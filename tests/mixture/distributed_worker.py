@@ -9,7 +9,7 @@ import torch.distributed as dist
 # Shared with the test: models and data.
 from distributed_cases import CASES, case_data  # noqa: E402
 
-from torchcgmm import FuzzyGaussianMixture, GaussianMixture
+from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
 from torchcgmm.distributed import local
 
 
@@ -31,6 +31,11 @@ def main(out_path: str) -> None:
         results["fgmm_error"] = np.asarray("")
     except NotImplementedError as exc:
         results["fgmm_error"] = np.asarray(str(exc))
+    try:
+        CurvedGaussianMixture(2, split_merge=1).fit(case_data("gmm"))
+        results["split_merge_error"] = np.asarray("")
+    except NotImplementedError as exc:
+        results["split_merge_error"] = np.asarray(str(exc))
     bad = case_data("gmm")[:200].copy()
     if rank == 1:
         bad[3, 1] = np.nan

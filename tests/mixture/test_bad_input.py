@@ -145,6 +145,7 @@ def test_invalid_common_parameters(Estimator, X, params, message):
         ({"variance_update": "svd"}, "The 'variance_update' parameter of CurvedGaussianMixture must be a str among {'diagonal', 'eigen'}. Got 'svd' instead."),
         ({"frame_update": "pca"}, "The 'frame_update' parameter of CurvedGaussianMixture must be a str among {'profile', 'thesis'}. Got 'pca' instead."),
         ({"frame_steps": -1}, "The 'frame_steps' parameter of CurvedGaussianMixture must be an int in the range [0, inf). Got -1 instead."),
+        ({"split_merge": -1}, "The 'split_merge' parameter of CurvedGaussianMixture must be an int in the range [0, inf). Got -1 instead."),
         ({"frame_search_interval": 0}, "The 'frame_search_interval' parameter of CurvedGaussianMixture must be an int in the range [1, inf). Got 0 instead."),
         ({"frame_statistics": "exact"}, "The 'frame_statistics' parameter of CurvedGaussianMixture must be a str among {'auto', 'moments', 'samples', 'subsample'}. Got 'exact' instead."),
         ({"incremental_update": "alg4"}, "The 'incremental_update' parameter of CurvedGaussianMixture must be a str among {'centered', 'em', 'thesis'}. Got 'alg4' instead."),

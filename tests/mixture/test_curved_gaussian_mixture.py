@@ -486,3 +486,35 @@ def test_a_strongly_bent_cluster_is_fitted_curved_at_its_true_likelihood(frame_s
     model = CurvedGaussianMixture(1, frame_statistics=frame_statistics, random_state=0).fit(X)
     assert abs(float(np.asarray(model.rotations_)[0, 0] @ chord)) > 0.99
     assert model.score(X) > truth - 0.1
+
+
+def test_split_merge_moves_undo_a_partition_that_em_keeps():
+    # make_gaussian_data's strongly bent clusters at d = 3: k-means leaves a component holding two
+    # clusters and one holding little, and EM stays there (-7.092 per sample). One move splits the
+    # first and drops the second: -6.163 (measured), so +0.5 is a margin, not a tolerance.
+    from torchcgmm.datasets import make_gaussian_data
+
+    X, _ = make_gaussian_data(3, 6, 3000, curved=True, random_state=5)
+    plain = CurvedGaussianMixture(6, random_state=0).fit(X)
+    moved = CurvedGaussianMixture(6, random_state=0, split_merge=3).fit(X)
+    assert moved.score(X) > plain.score(X) + 0.5
+    # The moves' EM iterations count, and the bound is the final parameters' log-likelihood.
+    assert moved.n_iter_ > plain.n_iter_ and len(moved.lower_bounds_) == moved.n_iter_
+    assert moved.lower_bound_ == pytest.approx(moved.score(X), abs=1e-6)
+
+
+@pytest.mark.parametrize("random_state", [1, 2])
+def test_split_merge_keeps_only_moves_that_raise_the_likelihood(random_state):
+    # A move is kept only where EM after it beats the fit before it by more than tol; otherwise
+    # the fit before it is returned, parameter for parameter (random_state=1: the first move is
+    # rejected; 2: one is kept, measured -7.521 -> -6.867).
+    from torchcgmm.datasets import make_gaussian_data
+
+    X, _ = make_gaussian_data(3, 6, 3000, curved=True, random_state=5)
+    plain = CurvedGaussianMixture(6, random_state=random_state).fit(X)
+    moved = CurvedGaussianMixture(6, random_state=random_state, split_merge=3).fit(X)
+    if moved.n_iter_ == plain.n_iter_:
+        for name in plain._parameter_names:
+            assert torch.equal(torch.as_tensor(getattr(moved, name)), torch.as_tensor(getattr(plain, name))), name
+    else:
+        assert moved.score(X) > plain.score(X) + plain.tol

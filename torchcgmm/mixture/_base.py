@@ -19,7 +19,7 @@ from numbers import Integral, Real
 from typing import NamedTuple
 
 import torch
-from sklearn.base import BaseEstimator, DensityMixin
+from sklearn.base import BaseEstimator, DensityMixin, clone
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.utils.validation import check_is_fitted
 
@@ -63,6 +63,40 @@ _LOG = logging.getLogger("torchcgmm.mixture")
 
 #: ``fit`` warns when the data's mean variance per feature is below this many times ``reg_covar``.
 REGULARISATION_RATIO = 100.0
+
+#: ``split_merge``: the most rows of a component's hard partition (evenly strided) on which its
+#: split is tried, a one- against a two-component fit.
+SPLIT_SAMPLES = 1000
+
+#: ``split_merge``: a component is tried for a split only with at least this many hard-partition
+#: rows per feature (and one more), so that each half can hold a full component.
+SPLIT_MIN_ROWS_PER_FEATURE = 4
+
+
+class SplitMergeMove(NamedTuple):
+    """A move of :meth:`BaseMixture._split_merge_move`: component ``removed`` is dropped (its
+    samples go to the others) and ``split`` is replaced by two components, one of them in the
+    removed one's place.
+
+    Attributes
+    ----------
+    removed, split : int
+    cost : float
+        Nats of log-likelihood the removal loses with the other components as they are,
+        ``Σ_n w_n log p(x_n) - log p_{-j}(x_n)`` (an upper bound: EM then refits them).
+    gain : float
+        Nats the split gains on the component's hard partition (a two- against a one-component
+        fit on its strided rows, scaled to the partition's weight).
+    params : dict
+        The parameters after the move, as :meth:`BaseMixture._snapshot` returns them.
+    """
+
+    removed: int
+    split: int
+    cost: float
+    gain: float
+    params: dict
+
 
 #: ``n_init``: a later run replaces the best so far only if its lower bound is higher by more than
 #: this fraction of the bound's magnitude (at least 1): a tie is decided by order, not by rounding.
@@ -487,6 +521,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         if distributed_requested():
             raise NotImplementedError("Out-of-core fitting inside a torch.distributed group is not supported; "
                                       "give each rank its shard as one array.")
+        if getattr(self, "split_merge", 0):
+            raise NotImplementedError(f"{name}.fit on chunks does not make split_merge moves (they refit components "
+                                      "on their samples in memory); set split_merge=0 or fit in memory.")
         validate_parameters(self)
         device, dtype = self._compute_device_dtype()
         tensor_input = None
@@ -541,6 +578,10 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                     f"{type(self).__name__} does not support distributed fitting; fit it on one process "
                     "(inside torchcgmm.distributed.local()) or use GaussianMixture / CurvedGaussianMixture."
                 )
+            if getattr(self, "split_merge", 0):
+                raise NotImplementedError(
+                    f"{type(self).__name__} makes no split_merge moves in a distributed fit (they refit components "
+                    "on their samples on one process); set split_merge=0 or fit inside torchcgmm.distributed.local().")
             with collective():
                 return self._fit_predict(X, sample_weight)
         n_components = self.n_components if isinstance(self.n_components, Integral) else 1
@@ -626,7 +667,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             if do_init:
                 initialize(data, generator)
             previous = -math.inf if do_init else self.lower_bound_ - self._log_jacobian()
-            result = self._run(data, previous, fresh_start=do_init)
+            result = self._split_and_merge(data, self._run(data, previous, fresh_start=do_init))
             # A later run must win by more than rounding: runs that reach the same optimum (often
             # with the components permuted) then give the first, whatever the summation order.
             if best is None or result.lower_bound > best.lower_bound + RUN_TIE_TOLERANCE * max(1.0, abs(best.lower_bound)):
@@ -694,6 +735,96 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
 
     def _snapshot(self) -> dict:
         return {name: getattr(self, name).clone() for name in self._parameter_names}
+
+    # ------------------------------------------------------------------ split and merge
+
+    def _split_and_merge(self, data: FitData, result: RunResult) -> RunResult:
+        """Up to ``split_merge`` split-and-merge moves after an EM run (Ueda et al., 2000).
+
+        EM does not undo a partition that its initialisation got wrong: a component left holding
+        two clusters, another cut in two, one emptied. Each move drops the component whose removal
+        costs the least log-likelihood and splits the one whose split gains the most
+        (:meth:`_split_merge_move`), then runs EM from there; it is kept only where the run's
+        log-likelihood beats the previous one by more than ``tol``, and the first move that does
+        not ends the moves. Estimators without a ``split_merge`` parameter make none.
+        """
+        n_moves = getattr(self, "split_merge", 0) if self.max_iter > 0 else 0
+        for _ in range(n_moves):
+            self._set_parameters(result.params)
+            move = self._split_merge_move(data)
+            if move is None:
+                break
+            self._set_parameters(move.params)
+            candidate = self._run(data, -math.inf, fresh_start=False)
+            _LOG.info("%s: split %d, removed %d (predicted %.1f nats): lower bound %.5f -> %.5f", type(self).__name__,
+                      move.split, move.removed, move.gain - move.cost, result.lower_bound, candidate.lower_bound)
+            if not candidate.lower_bound > result.lower_bound + self.tol:
+                break
+            result = RunResult(candidate.params, candidate.lower_bound, result.lower_bounds + candidate.lower_bounds,
+                               result.n_iter + candidate.n_iter, result.n_iter + candidate.best_iter,
+                               candidate.converged, candidate.stalled)
+        self._set_parameters(result.params)
+        return result
+
+    def _split_merge_move(self, data: FitData) -> SplitMergeMove | None:
+        """The best split-and-merge move at the current parameters, or None where none gains.
+
+        Removal costs come from the memberships in one E-step: without component ``j`` (the
+        weights renormalised), ``log p_{-j}(x) = log p(x) + log(1 - r_j(x)) - log(1 - π_j)``. Split
+        gains come from fitting this estimator with one and with two components to each
+        component's hard partition (at most :data:`SPLIT_SAMPLES` strided rows, and only where it
+        has :data:`SPLIT_MIN_ROWS_PER_FEATURE` rows per feature); the two fitted components take
+        the split one's place and the removed one's, sharing the split one's weight.
+        """
+        X, weight = data.X, data.sample_weight
+        n_features = X.shape[1]
+        log_resp, _ = log_posterior(self._estimate_weighted_log_prob(X, data.features, data.shift))
+        resp = log_resp.exp()
+        weights = self.weights_.to(resp.dtype)
+        total = float(weight.sum())
+        keep_out = torch.log1p(-resp.clamp(max=1.0 - torch.finfo(resp.dtype).eps))
+        costs = -(weight @ keep_out) + total * torch.log1p(-weights.clamp(max=1.0 - torch.finfo(resp.dtype).eps))
+        labels = log_resp.argmax(dim=1)
+        min_rows = SPLIT_MIN_ROWS_PER_FEATURE * (n_features + 1)
+        sizes = torch.bincount(labels, minlength=self.n_components)
+        best_gain, best_split, halves = 0.0, None, None
+        for component in torch.nonzero(sizes >= min_rows).flatten().tolist():
+            rows = torch.nonzero(labels == component).flatten()
+            rows = rows[::max(1, -(-rows.numel() // SPLIT_SAMPLES))]
+            one, two = (self._partition_fit(n, X[rows], weight[rows]) for n in (1, 2))
+            gain = float(weight[labels == component].sum()) * (two.score(X[rows], sample_weight=weight[rows])
+                                                               - one.score(X[rows], sample_weight=weight[rows]))
+            if gain > best_gain:
+                best_gain, best_split, halves = gain, component, two
+        if best_split is None:
+            return None
+        costs[best_split] = math.inf
+        removed = int(torch.argmin(costs))
+        cost = float(costs[removed])
+        if not best_gain > cost:
+            return None
+        params = self._snapshot()
+        for name in self._parameter_names:
+            if name == "weights_":
+                continue
+            fitted = getattr(halves, name).to(device=params[name].device, dtype=params[name].dtype)
+            params[name][best_split], params[name][removed] = fitted[0], fitted[1]
+        shares = halves.weights_.to(device=weights.device, dtype=params["weights_"].dtype)
+        new_weights = params["weights_"].clone()
+        new_weights[removed] = new_weights[best_split] * shares[1]
+        new_weights[best_split] = new_weights[best_split] * shares[0]
+        params["weights_"] = new_weights / new_weights.sum()
+        return SplitMergeMove(removed, best_split, cost, best_gain, params)
+
+    def _partition_fit(self, n_components: int, X: torch.Tensor, sample_weight: torch.Tensor):
+        """This estimator, with ``n_components`` and no moves, fitted to rows ``X`` in the model's units."""
+        overrides = {"n_components": n_components, "split_merge": 0, "n_init": 1, "warm_start": False, "logger": None}
+        if "standardize" in self.get_params():
+            overrides["standardize"] = False
+        model = clone(self).set_params(**overrides)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a partition's fit may stop early or have odd scales
+            return model.fit(X, sample_weight=sample_weight)
 
     @staticmethod
     def _log_likelihood_sum(chunk: FitChunk, log_prob_norm: torch.Tensor) -> torch.Tensor:

@@ -211,6 +211,15 @@ class CurvedGaussianMixture(BaseMixture):
         by more than ``tol`` for this many iterations: the limit cycles and stalls of the
         thesis's EM (docs/concepts.md, "Estimation"). None disables it.
     n_init : int, default=1
+    split_merge : int, default=0
+        Split-and-merge moves after each EM run (Ueda et al., 2000), at most this many: EM does
+        not undo an initial partition that left a component holding two clusters, cut another in
+        two or emptied one. Each move drops the component whose removal costs the least
+        log-likelihood and splits the one whose two-component fit gains the most on its hard
+        partition (at most 2000 strided rows of it), runs EM from there and is kept only where the
+        log-likelihood rises by more than ``tol``; the first move that does not ends them. Each
+        tried move costs a one- and a two-component fit per component and an EM run
+        (docs/design_measurements.md, "Split and merge"). In memory and on one process only.
     init_params : {"kmeans", "k-means++", "random", "random_from_data"}, default="kmeans"
         The initial partition (Alg. 2 uses k-means); a_k starts at 0.
     init_covariance : {"cluster", "global"}, default="cluster"
@@ -299,6 +308,7 @@ class CurvedGaussianMixture(BaseMixture):
         "monotone": [BOOLEAN],
         "n_iter_no_change": [NONE, Interval(Integral, 1, None, closed="left")],
         "standardize": [BOOLEAN],
+        "split_merge": [Interval(Integral, 0, None, closed="left")],
     }
     _parameter_names = ("weights_", "centers_", "rotations_", "variances_", "curvatures_")
     _standardizes_features = True
@@ -325,6 +335,7 @@ class CurvedGaussianMixture(BaseMixture):
         max_iter=100,
         n_iter_no_change=20,
         n_init=1,
+        split_merge=0,
         init_params="kmeans",
         init_covariance="cluster",
         batch_size=1,
@@ -350,6 +361,7 @@ class CurvedGaussianMixture(BaseMixture):
         self.max_iter = max_iter
         self.n_iter_no_change = n_iter_no_change
         self.n_init = n_init
+        self.split_merge = split_merge
         self.init_params = init_params
         self.init_covariance = init_covariance
         self.batch_size = batch_size

@@ -83,7 +83,8 @@ class SplitMergeMove(NamedTuple):
     removed, split : int
     cost : float
         Nats of log-likelihood the removal loses with the other components as they are,
-        ``Σ_n w_n log p(x_n) - log p_{-j}(x_n)`` (an upper bound: EM then refits them).
+        ``Σ_n w_n log p(x_n) - log p_{-j}(x_n)`` (EM then refits them, which recovers some of it;
+        a sample only component ``j`` explains counts ``-log ε`` ≈ 36 nats, not infinity).
     gain : float
         Nats the split gains on the component's hard partition (a two- against a one-component
         fit on its strided rows, scaled to the partition's weight).

@@ -90,6 +90,26 @@ def test_expanded_density_equals_direct(curvature):
     torch.testing.assert_close(expanded, direct, rtol=1e-9, atol=1e-8)
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_the_expanded_coefficients_are_the_same_on_the_host_and_in_torch(dtype):
+    # CPU tensors that record no gradient take NumPy (its dispatch is cheaper); the rest torch.
+    from torchcgmm.kernels.curved import expanded_coefficients
+
+    params = [value.to(dtype) for value in random_curved_params(K=4, d=3, seed=3, curvature=0.5)]
+    shift = torch.tensor([0.3, -1.0, 2.0], dtype=dtype)
+    host = expanded_coefficients(*params, shift)
+    tracked = [value.clone().requires_grad_(True) for value in params]
+    in_torch = expanded_coefficients(*tracked, shift)
+    assert all(value.requires_grad for value in in_torch) and not any(value.requires_grad for value in host)
+    for name, value, oracle in zip(host._fields, host, in_torch):
+        assert value.dtype == dtype and value.shape == oracle.shape, name
+        # The same operations in two libraries (BLAS or not for the 3 × 3 products, sums in their
+        # own order): measured at most 1.5 ε times each tensor's largest entry apart (seeds 0-4,
+        # both dtypes; entries of order 1e-5-40); 32 ε leaves 20 times that.
+        scale = float(oracle.detach().abs().max())
+        torch.testing.assert_close(value, oracle.detach(), rtol=0, atol=32 * torch.finfo(dtype).eps * scale, msg=name)
+
+
 @pytest.mark.parametrize("curvature", [0.0, 3.0])
 def test_the_density_from_local_coordinates_equals_direct(curvature):
     centers, rotations, variances, curvatures = random_curved_params(K=5, d=3, seed=8, curvature=curvature)

@@ -273,13 +273,42 @@ def test_the_closed_form_at_fixed_frames_is_the_moment_m_step_without_a_search()
     sums = frame_moment_sums(local_coordinates(Y, centers, rotations), resp)
     closed = frame_closed_form(sums.normalised(), sums.counts, params, reg_covar=1e-6)
     for host in (True, False):
-        stepped = moment_m_step(raw_moment_sums(Y, resp), params, reg_covar=1e-6, frame_steps=0, host_search=host)
+        stepped = moment_m_step(raw_moment_sums(Y, resp), params, reg_covar=1e-6, frame_steps=0, host_search=host).params
         # The frame moments by two routes (the samples' local coordinates, the raw moments' binomial
         # expansion about centres |C| ≈ 2): 1e-14 apart on parameters of order 0.1–3 (measured);
         # the exact zeros (a's first column) agree exactly.
         for value, oracle in zip(closed, stepped):
             torch.testing.assert_close(value, oracle, rtol=1e-9, atol=1e-12)
     assert bool((closed.curvatures[:, 1:].abs() > 1e-3).any())  # the case bends
+
+
+@pytest.mark.parametrize("host", [True, False])
+def test_the_moment_m_step_without_a_search_is_the_samples_step_that_keeps_the_principal_axes(host):
+    # moment_m_step(search=False) keeps each r_1 and r_1 · C and solves the rest in closed form,
+    # as full_em_m_step(search=False) does on the samples (refit_minor_axes): the same parameters,
+    # and r_1 is kept while axes 2..d and the centre across r_1 move.
+    from torchcgmm.kernels.curved_em import full_em_m_step
+
+    generator = torch.Generator().manual_seed(4)
+    Y = torch.randn(800, 3, dtype=torch.float64, generator=generator) * torch.tensor([1.5, 0.6, 0.3], dtype=torch.float64)
+    Y[:, 1] += 0.4 * Y[:, 0] ** 2
+    resp = torch.softmax(torch.randn(800, 2, dtype=torch.float64, generator=generator), dim=1)
+    centers, rotations = _random_frames(2, 3, generator)
+    params = CurvedParameters(0.1 * centers, rotations, torch.tensor([[2.0, 0.5, 0.1]] * 2, dtype=torch.float64),
+                              torch.zeros(2, 3, dtype=torch.float64))
+    on_moments = moment_m_step(raw_moment_sums(Y, resp), params, reg_covar=1e-6, search=False, host_search=host)
+    on_samples = full_em_m_step(Passes.of(Y, resp), params, reg_covar=1e-6, search=False)
+    assert on_moments.gain_share is None and on_samples.gain_share is None
+    # Two routes to the same frame moments (the contraction of raw moments about centres |C| ≈ 0.2,
+    # and the samples' local coordinates): measured at most 2e-15 apart on values of order 0.1-3.
+    for value, oracle in zip(on_moments.params, on_samples.params):
+        torch.testing.assert_close(value, oracle, rtol=1e-9, atol=1e-11)
+    torch.testing.assert_close(on_moments.params.rotations[:, 0], rotations[:, 0], rtol=0, atol=1e-12)
+    torch.testing.assert_close((on_moments.params.rotations[:, 0] * on_moments.params.centers).sum(1),
+                               (rotations[:, 0] * params.centers).sum(1), rtol=0, atol=1e-12)
+    assert float((on_moments.params.rotations[:, 1:] - rotations[:, 1:]).abs().max()) > 1e-3
+    searched = moment_m_step(raw_moment_sums(Y, resp), params, reg_covar=1e-6, host_search=host)
+    assert searched.gain_share is not None and searched.gain_share.shape == (2,)
 
 
 def test_reduced_profile_is_the_profile_objective_at_its_closed_form_frame():
@@ -327,7 +356,7 @@ def test_moment_m_step_recovers_a_bent_cluster_and_matches_the_sample_objective(
                               torch.zeros(1, 2, dtype=torch.float64))
     sums = raw_moment_sums(X, resp)
     for _ in range(6):
-        params = moment_m_step(sums, params, reg_covar=1e-6)
+        params = moment_m_step(sums, params, reg_covar=1e-6).params
     assert abs(float(params.curvatures[0, 1])) == pytest.approx(0.6, abs=0.03)
     # The parameters are the closed forms of Eqs. 4.10 and 4.13 at the frame found, on the samples.
     frame = curved_moments(Passes.of(X, resp), weighted_moments(X, resp), params.centers, params.rotations)
@@ -344,9 +373,9 @@ def test_moment_m_step_is_equivariant_to_the_units():
     resp = torch.ones(len(X), 1, dtype=torch.float64)
     params = CurvedParameters(X.mean(0, keepdim=True), Q[None].clone(), torch.ones(1, 2, dtype=torch.float64),
                               torch.zeros(1, 2, dtype=torch.float64))
-    plain = moment_m_step(raw_moment_sums(X, resp), params, reg_covar=1e-6)
+    plain = moment_m_step(raw_moment_sums(X, resp), params, reg_covar=1e-6).params
     scale = 1000.0
-    scaled = moment_m_step(raw_moment_sums(X / scale, resp), params, reg_covar=1e-6, scale=scale)
+    scaled = moment_m_step(raw_moment_sums(X / scale, resp), params, reg_covar=1e-6, scale=scale).params
     for value, expected in zip(scaled, plain):
         torch.testing.assert_close(value, expected, rtol=1e-7, atol=1e-9)
 
@@ -362,7 +391,7 @@ def test_curvatures_are_bounded_and_tiny_components_stay_flat():
     X = torch.tensor([[0.0, 0.0], [1.0, 1.0], [2.0, 0.5]], dtype=torch.float64)
     params = CurvedParameters(X.mean(0, keepdim=True), torch.eye(2, dtype=torch.float64)[None],
                               torch.ones(1, 2, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64))
-    new = moment_m_step(raw_moment_sums(X, torch.ones(3, 1, dtype=torch.float64)), params, reg_covar=1e-6)
+    new = moment_m_step(raw_moment_sums(X, torch.ones(3, 1, dtype=torch.float64)), params, reg_covar=1e-6).params
     assert bool((new.curvatures == 0).all()) and all(bool(torch.isfinite(v).all()) for v in new)
 
 
@@ -412,7 +441,7 @@ def test_the_moment_m_step_returns_ordinary_tensors():
     X, Q = _bent()
     params = CurvedParameters(X.mean(0, keepdim=True), Q[None].clone(), torch.ones(1, 2, dtype=torch.float64),
                               torch.zeros(1, 2, dtype=torch.float64))
-    new = moment_m_step(raw_moment_sums(X, torch.ones(len(X), 1, dtype=torch.float64)), params, reg_covar=1e-6)
+    new = moment_m_step(raw_moment_sums(X, torch.ones(len(X), 1, dtype=torch.float64)), params, reg_covar=1e-6).params
     for value in new:
         assert not value.is_inference()
         value.add_(0.0)
@@ -451,7 +480,7 @@ def test_the_moment_m_step_keeps_the_parameters_dtype():
                               torch.zeros(1, 2, dtype=torch.float64))
     single = CurvedParameters(*(value.float() for value in params))
     sums = raw_moment_sums(X, torch.ones(len(X), 1, dtype=torch.float64))
-    new, new_single = moment_m_step(sums, params, reg_covar=1e-6), moment_m_step(sums, single, reg_covar=1e-6)
+    new, new_single = moment_m_step(sums, params, reg_covar=1e-6).params, moment_m_step(sums, single, reg_covar=1e-6).params
     assert all(value.dtype == torch.float32 for value in new_single)
     for a, b in zip(new, new_single):
         torch.testing.assert_close(b.double(), a, rtol=1e-5, atol=1e-6)
@@ -486,8 +515,8 @@ def test_the_moment_m_step_gives_the_same_parameters_on_the_host_and_in_torch(n_
     params = CurvedParameters(0.3 * centers, rotations, torch.ones(n_components, n_features, dtype=torch.float64),
                               torch.zeros(n_components, n_features, dtype=torch.float64))
     sums = raw_moment_sums(X, resp)
-    on_host = moment_m_step(sums, params, reg_covar=1e-6, host_search=True)
-    in_torch = moment_m_step(sums, params, reg_covar=1e-6, host_search=False)
+    on_host = moment_m_step(sums, params, reg_covar=1e-6, host_search=True).params
+    in_torch = moment_m_step(sums, params, reg_covar=1e-6, host_search=False).params
     # Stencil differences over h² = 1e-6 turn rounding (1e-16) into about 1e-10.
     for a, b in zip(on_host, in_torch):
         torch.testing.assert_close(a, b, rtol=1e-7, atol=1e-8)

@@ -388,11 +388,12 @@ def test_a_fit_on_a_subsampled_screen_screens_the_axes_again_before_it_declares_
     assert True in flags[-2:] and True in flags[1:]  # a screen in one of the last two M-steps
 
 
-def _record_frame_searches(monkeypatch):
-    """The ``search`` flag of every M-step of the full EM on the samples, in order."""
+def _record_frame_searches(monkeypatch, frame_statistics="samples"):
+    """The ``search`` flag of every M-step of the full EM on the samples (or the moments), in order."""
     import torchcgmm.mixture._curved_gaussian_mixture as module
 
-    return _record_keywords(monkeypatch, module, "full_em_m_step", search=True)
+    step = "full_em_m_step" if frame_statistics == "samples" else "moment_m_step"
+    return _record_keywords(monkeypatch, module, step, search=True)
 
 
 def _round_blobs(n=20_000, seed=0):
@@ -401,9 +402,11 @@ def _round_blobs(n=20_000, seed=0):
     return centers[rng.integers(0, 3, size=n)] + rng.normal(size=(n, 3))
 
 
-def test_settled_frames_are_searched_every_interval_and_curved_ones_in_every_m_step(monkeypatch, bent):
+@pytest.mark.parametrize("frame_statistics", ["samples", "moments"])
+def test_settled_frames_are_searched_every_interval_and_curved_ones_in_every_m_step(monkeypatch, bent,
+                                                                                     frame_statistics):
     assert CurvedGaussianMixture().frame_search_interval == 4
-    flags = _record_frame_searches(monkeypatch)
+    flags = _record_frame_searches(monkeypatch, frame_statistics)
     lower_bounds = []
 
     class Log:
@@ -413,12 +416,17 @@ def test_settled_frames_are_searched_every_interval_and_curved_ones_in_every_m_s
         def log_partial_fit(self, *args, **kwargs):
             pass
 
-    options = dict(frame_statistics="samples", max_iter=10, tol=0.0, n_iter_no_change=None, random_state=0)
+    options = dict(frame_statistics=frame_statistics, max_iter=10, tol=0.0, n_iter_no_change=None, random_state=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         CurvedGaussianMixture(3, logger=Log(), **options).fit(_round_blobs())
     # Round blobs: every step is within the frame's noise, so the search pauses for three M-steps.
-    assert flags == [True, False, False, False, True, False, False, False, True, False]
+    # On the moments it pauses below a tenth of the noise (MOMENT_SETTLED_SHARE): the first
+    # searches' largest gain shares measured 0.29, 0.29, 2.2, then 0.040 (0.0 at the 8th M-step).
+    if frame_statistics == "samples":
+        assert flags == [True, False, False, False, True, False, False, False, True, False]
+    else:
+        assert flags == [True, True, True, True, False, False, False, True, False, False]
     # The M-steps that keep the principal axes never lower the log-likelihood (measured: the
     # smallest change -5e-15 per sample, the rounding of a mean of 2e4 terms of a few nats;
     # 1e-10 leaves 1e4).
@@ -430,10 +438,13 @@ def test_settled_frames_are_searched_every_interval_and_curved_ones_in_every_m_s
     assert flags[:6] == [True] * 6  # bent clusters: the steps are worth it, every M-step searches
 
 
-def test_a_fit_whose_search_paused_searches_again_before_it_declares_convergence(monkeypatch):
-    flags = _record_frame_searches(monkeypatch)
-    # No scheduled search after the first.
-    model = CurvedGaussianMixture(3, frame_statistics="samples", frame_search_interval=50, tol=1e-3,
+@pytest.mark.parametrize("frame_statistics", ["samples", "moments"])
+def test_a_fit_whose_search_paused_searches_again_before_it_declares_convergence(monkeypatch, frame_statistics):
+    flags = _record_frame_searches(monkeypatch, frame_statistics)
+    # No scheduled search after the first pause (on the moments, which pause below a tenth of the
+    # noise, from the 5th M-step: a smaller tol lets the fit run that far).
+    tol = 1e-3 if frame_statistics == "samples" else 1e-6
+    model = CurvedGaussianMixture(3, frame_statistics=frame_statistics, frame_search_interval=50, tol=tol,
                                   random_state=0).fit(_round_blobs())
     assert model.converged_
     assert flags[0] and not all(flags) and True in flags[-2:]  # a search in one of the last two M-steps

@@ -20,10 +20,10 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from .blocks import block_buffer
-from .quadratic import quadratic_coefficients
 
 
 class CurvedParameters(NamedTuple):
@@ -260,6 +260,83 @@ def curved_log_prob_local(u: torch.Tensor, variances: torch.Tensor, curvatures: 
     return -0.5 * (mahalanobis + variances.log().sum(dim=1) + u.shape[-1] * math.log(2.0 * math.pi))
 
 
+class ExpandedCoefficients(NamedTuple):
+    """The small coefficient tensors of :func:`curved_log_prob_expanded` (leading dimension K or 2K).
+
+    Attributes
+    ----------
+    weights : (K, d + d(d+1)/2)   of ``(x-C)ᵀ Rᵀ S⁻¹ R (x-C)`` on the quadratic features
+    bias : (K, 1)                 ``-½ (offsets + Σ log s + d log 2π)``: the GEMM's constant, with
+        ``alpha = -½`` on ``weights``
+    directions : (2K, d)          the rows of ``û_1`` and ``-v`` on ``x - shift``
+    projection_offsets : (2K, 1)  their values at ``x = shift`` (subtracted)
+    bend_weight : (K, 1)          ``-½ Σ_j b_j²``
+    """
+
+    weights: torch.Tensor
+    bias: torch.Tensor
+    directions: torch.Tensor
+    projection_offsets: torch.Tensor
+    bend_weight: torch.Tensor
+
+
+def _on_host(*tensors: torch.Tensor) -> bool:
+    return all(tensor.device.type == "cpu" and not tensor.requires_grad for tensor in tensors)
+
+
+def expanded_coefficients(centers, rotations, variances, curvatures, shift) -> ExpandedCoefficients:
+    """:class:`ExpandedCoefficients` of curved Gaussians about ``shift`` (see :func:`curved_log_prob_expanded`).
+
+    Computed in NumPy for CPU tensors that record no gradient (two dozen operations on arrays of
+    ``K d²`` numbers, whose cost in torch is their dispatch), in torch otherwise; the same
+    arithmetic either way.
+
+    Parameters
+    ----------
+    centers : torch.Tensor of shape (K, d)
+    rotations : torch.Tensor of shape (K, d, d)
+    variances : torch.Tensor of shape (K, d)
+    curvatures : torch.Tensor of shape (K, d)
+    shift : torch.Tensor of shape (d,)
+
+    Returns
+    -------
+    ExpandedCoefficients
+        Tensors in the device and dtype of ``centers``.
+    """
+    host = _on_host(centers, rotations, variances, curvatures, shift)
+    values = [value.detach().numpy() if host else value for value in (centers, rotations, variances, curvatures, shift)]
+    centers, rotations, variances, curvatures, shift = values
+    xp = np if host else torch
+    centers_shifted = centers - shift
+    n_components, n_features = centers_shifted.shape
+    constant = (xp.log(variances).sum(axis=1) + n_features * math.log(2.0 * math.pi))
+    flat_precision = xp.swapaxes(rotations, -1, -2) @ (rotations / variances[:, :, None])
+    linear = (flat_precision @ centers_shifted[:, :, None])[..., 0]
+    rows, cols = np.triu_indices(n_features)
+    factor = np.where(rows == cols, 1.0, 2.0)  # off-diagonal products appear twice in xᵀ M x
+    factor = factor.astype(flat_precision.dtype) if host else torch.as_tensor(factor, dtype=flat_precision.dtype,
+                                                                               device=flat_precision.device)
+    packed = flat_precision[:, rows, cols] * factor
+    weights = xp.concatenate([-2.0 * linear, packed], axis=1)
+    offsets = (linear * centers_shifted).sum(axis=1)
+    # In whitened units, free of the data's scale: û_1 = u_1 / √s_1, ũ_j = u_j / √s_j and the
+    # dimensionless b_j = a_j s_1 / √s_j give 2 u_1² Σ_j a_j u_j / s_j = 2 û_1² v with v = Σ_j b_j ũ_j,
+    # and u_1⁴ Σ_j a_j² / s_j = û_1⁴ Σ_j b_j² (no u_1⁴ or a_j² / s_j that could overflow or vanish).
+    inv_std = 1.0 / xp.sqrt(variances)
+    bend = curvatures * inv_std * variances[:, :1]  # b (K, d)
+    # û_1 = (R_0 / √s_1) · (x - C) and -v = -Σ_j (b_j / √s_j) R_j · (x - C).
+    directions = xp.concatenate([rotations[:, 0, :] * inv_std[:, :1],
+                                 -((bend * inv_std)[:, :, None] * rotations).sum(axis=1)], axis=0)
+    projection_offsets = (directions * xp.concatenate([centers_shifted, centers_shifted], axis=0)).sum(axis=1)[:, None]
+    bend_weight = -0.5 * (bend * bend).sum(axis=1)[:, None]
+    bias = -0.5 * (offsets + constant)[:, None]
+    result = (weights, bias, directions, projection_offsets, bend_weight)
+    if host:
+        result = (torch.from_numpy(np.ascontiguousarray(value)) for value in result)
+    return ExpandedCoefficients(*result)
+
+
 #: Largest number of (2K, rows) projections one block of :func:`curved_log_prob_expanded` holds.
 PROJECTION_BLOCK_ELEMENTS = 1 << 19
 
@@ -295,25 +372,12 @@ def curved_log_prob_expanded(
     torch.Tensor of shape (N, K)
         A view of component-major memory.
     """
-    centers_shifted = centers - shift
-    n_components, n_features = centers_shifted.shape
-    log_det = variances.log().sum(dim=1)
-    constant = -0.5 * (log_det + n_features * math.log(2.0 * math.pi))
+    n_components, n_features = centers.shape
+    coefficients = expanded_coefficients(centers, rotations, variances, curvatures, shift)
     # -½ (x-C)ᵀ Rᵀ S⁻¹ R (x-C) + constant, from one GEMM on the features (component-major).
-    flat_precision = rotations.mT @ (rotations / variances[:, :, None])
-    weights, offsets = quadratic_coefficients(flat_precision, centers_shifted)
-    log_prob = torch.addmm((constant - 0.5 * offsets)[:, None], weights.T, features.T, alpha=-0.5)
-    # In whitened units, free of the data's scale: û_1 = u_1 / √s_1, ũ_j = u_j / √s_j and the
-    # dimensionless b_j = a_j s_1 / √s_j give 2 u_1² Σ_j a_j u_j / s_j = 2 û_1² v with v = Σ_j b_j ũ_j,
-    # and u_1⁴ Σ_j a_j² / s_j = û_1⁴ Σ_j b_j² (no u_1⁴ or a_j² / s_j that could overflow or vanish).
-    inv_std = variances.rsqrt()
-    bend = curvatures * inv_std * variances[:, :1]  # b (K, d)
-    # û_1 = (R_0 / √s_1) · (x - C) and -v = -Σ_j (b_j / √s_j) R_j · (x - C), in one GEMM.
-    directions = torch.cat(
-        [rotations[:, 0, :] * inv_std[:, :1], -torch.einsum("kj,kji->ki", bend * inv_std, rotations)], dim=0
-    )
-    projection_offsets = (directions * torch.cat([centers_shifted, centers_shifted], dim=0)).sum(dim=1)[:, None]
-    bend_weight = -0.5 * bend.square().sum(dim=1)[:, None]
+    log_prob = torch.addmm(coefficients.bias, coefficients.weights, features.T, alpha=-0.5)
+    directions, projection_offsets, bend_weight = (coefficients.directions, coefficients.projection_offsets,
+                                                   coefficients.bend_weight)
     # In blocks of rows: every block's (2K, rows) projections go to one reused buffer
     # (kernels.blocks), but where gradients are recorded (out= records none).
     block = max(1, PROJECTION_BLOCK_ELEMENTS // (2 * n_components))

@@ -305,38 +305,39 @@ def full_em_m_step(
     return CurvedMStep(freeze_components(soft.counts > empty_threshold, new, params))
 
 
-def refit_minor_axes(frame: CurvedMoments, centers: torch.Tensor, rotations: torch.Tensor, reg_covar: float):
+def refit_minor_axes(frame: CurvedMoments, centers, rotations, reg_covar: float):
     """Keep each principal axis and the centre's position along it; solve the rest in closed form.
 
     :func:`reduced_profile` at the current frames gives the best axes 2..d and centre offset
     across ``r_1`` (exact maximisers of the profile objective with ``r_1`` and ``r_1 · C``
     fixed), so the objective does not decrease; a component whose closed form is not finite
-    keeps its frame.
+    keeps its frame. Runs in the namespace of its inputs (tensors, or ndarrays on the host).
 
     Parameters
     ----------
     frame : CurvedMoments
         The exact frame moments at ``(rotations, centers)``, leading dimension K.
-    centers : torch.Tensor of shape (K, d)
-    rotations : torch.Tensor of shape (K, d, d)
+    centers : array of shape (K, d)
+    rotations : array of shape (K, d, d)
     reg_covar : float
 
     Returns
     -------
-    centers : torch.Tensor of shape (K, d)
-    rotations : torch.Tensor of shape (K, d, d)
+    centers : array of shape (K, d)
+    rotations : array of shape (K, d, d)
     frame : CurvedMoments
         The frame moments at the returned frames.
     """
+    xp = namespace(centers)
     profile = reduced_profile(CurvedMoments(*(value[:, None] for value in frame)), reg_covar)
     new_centers, new_rotations, new_frame = _closed_form_frames(
         rotations, centers, rotations, profile.compressed[:, 0], profile.offsets[:, 0], frame)
     n_components = centers.shape[0]
-    ok = (torch.isfinite(profile.value[:, 0]) & torch.isfinite(new_rotations.reshape(n_components, -1)).all(dim=1)
-          & torch.isfinite(new_centers).all(dim=1)
-          & torch.stack([torch.isfinite(value.reshape(n_components, -1)).all(dim=1) for value in new_frame]).all(dim=0))
-    return (torch.where(ok[:, None], new_centers, centers), torch.where(ok[:, None, None], new_rotations, rotations),
-            CurvedMoments(*(torch.where(ok.reshape((-1,) + (1,) * (new.dim() - 1)), new, old)
+    ok = (xp.isfinite(profile.value[:, 0]) & xp.isfinite(new_rotations.reshape(n_components, -1)).all(axis=1)
+          & xp.isfinite(new_centers).all(axis=1)
+          & xp.stack([xp.isfinite(value.reshape(n_components, -1)).all(axis=1) for value in new_frame]).all(axis=0))
+    return (xp.where(ok[:, None], new_centers, centers), xp.where(ok[:, None, None], new_rotations, rotations),
+            CurvedMoments(*(xp.where(ok.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
                             for new, old in zip(new_frame, frame))))
 
 
@@ -1162,7 +1163,8 @@ def moment_m_step(
     frame_steps: int = 1,
     scale: float = 1.0,
     host_search: bool | None = None,
-) -> CurvedParameters:
+    search: bool = True,
+) -> CurvedMStep:
     """The profile M-step of the full EM from raw moment sums alone (the compute step).
 
     The frame ``(R_k, C_k)`` maximises the EM objective with ``a_k`` and ``S_k`` profiled out
@@ -1193,11 +1195,16 @@ def moment_m_step(
     host_search : bool, optional
         Run the step in NumPy on the host (``True``) or in torch beside the sums (``False``);
         by default on the host up to :data:`HOST_SEARCH_FEATURES` features.
+    search : bool
+        Whether to search the frames. False (with ``match_axes``) keeps each principal axis
+        ``r_1`` and the centre's position along it and solves the rest of the frame in closed
+        form (:func:`refit_minor_axes`), for frames that the last search found settled.
 
     Returns
     -------
-    CurvedParameters
-        Centres relative to ``c``, in original units.
+    CurvedMStep
+        The parameters (centres relative to ``c``, in original units) and the search's
+        :attr:`FrameSearch.gain_share` (None where the frames were not searched), as tensors.
     """
     # Small steps run in NumPy on the host: the inputs are the (K, C(d+4, 4)) sums alone, and at
     # small d the frame search is a few hundred operations on arrays of a few numbers each, whose
@@ -1223,12 +1230,22 @@ def moment_m_step(
             if host:
                 variances, rotations = to_numpy(variances), to_numpy(rotations)
             scaled = scaled._replace(centers=means, rotations=rotations, variances=clip_min(variances, 0.0) + reg)
-        centers, rotations, frame, _ = search_frames(MomentFrameStatistics(raw), scaled, reg_covar=reg,
-                                                     newton_steps=frame_steps)
+        statistics = MomentFrameStatistics(raw)
+        if search or not match_axes or n_features == 1:  # (one feature: no minor axes, the frame is exact)
+            centers, rotations, frame, gain_share = search_frames(statistics, scaled, reg_covar=reg,
+                                                                  newton_steps=frame_steps)
+        else:
+            centers, rotations, frame = refit_minor_axes(statistics.exact(scaled.centers, scaled.rotations),
+                                                         scaled.centers, scaled.rotations, reg)
+            gain_share = None
         new = frame_closed_form(frame, raw.counts, scaled._replace(centers=centers, rotations=rotations),
                                 reg_covar=reg, variance_update=variance_update).in_units(1.0 / scale)
         new = freeze_components(raw.counts > empty_threshold, new, current)
     # Ordinary tensors (outside inference mode) in the parameters' device and dtype.
     if host:
-        return CurvedParameters(*(to_torch(value, params.centers).to(params.centers.dtype) for value in new))
-    return CurvedParameters(*(value.to(params.centers.dtype).clone() for value in new))
+        new = CurvedParameters(*(to_torch(value, params.centers).to(params.centers.dtype) for value in new))
+        gain_share = None if gain_share is None else to_torch(gain_share, params.centers)
+    else:
+        new = CurvedParameters(*(value.to(params.centers.dtype).clone() for value in new))
+        gain_share = None if gain_share is None else gain_share.clone()
+    return CurvedMStep(new, gain_share)

@@ -202,7 +202,7 @@ class FitState:
     axes_screened_at: int = 0
     #: Screen them in the next M-step whatever the interval (set before convergence is declared).
     screen_axes_next: bool = False
-    #: The last iteration whose M-step searched the CGMM's frames on the samples (0: none yet).
+    #: The last iteration whose M-step searched the CGMM's frames (0: none yet).
     frames_searched_at: int = 0
     #: Whether that search found every frame within its sampling noise (no step worth it).
     frames_settled: bool = False

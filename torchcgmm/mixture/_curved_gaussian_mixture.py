@@ -69,6 +69,13 @@ MOMENT_FIT_ELEMENTS = 1 << 25
 #: "The axis screen at intervals").
 AXIS_SCREEN_INTERVAL = 4
 
+#: On the moments the frames count as settled (the search pauses, ``frame_search_interval``) where no
+#: step was predicted to gain this share of its frame's sampling noise: the share below which a step
+#: on the samples is not worth a pass (``SampleFrameStatistics.step_noise_share``). On the samples,
+#: where every search costs two passes, the whole noise (docs/design_measurements.md, "Frame steps
+#: within the noise").
+MOMENT_SETTLED_SHARE = 0.1
+
 #: Data scales (root-mean-square about the mean) outside this range run the sample-based M-steps in
 #: standard units (``u_1⁴`` of data at 1e100 would overflow, of data at 1e-100 underflow).
 SAFE_SCALES = (1e-30, 1e30)
@@ -183,12 +190,12 @@ class CurvedGaussianMixture(BaseMixture):
         subsample with its step checked on all samples (kept for comparison, see
         ``docs/performance.md``). ``partial_fit`` always uses the moments (d ≤ 30).
     frame_search_interval : int, default=4
-        On the samples: after a frame search in which no component's Newton step was predicted to
-        gain its frame's sampling noise (``d/2`` nats, the gain of fitting the frame's ``d``
-        numbers to noise), the M-steps keep each principal axis and the centre's position along
-        it (axes 2..d, the centre across them, ``a_k`` and ``S_k`` still in closed form, one pass)
-        and search again every this many M-steps; convergence is only declared right after a
-        search. On data without curvature (round clusters) that skips most searches; bent
+        After a frame search in which no component's Newton step was predicted to gain its
+        frame's sampling noise (``d/2`` nats, the gain of fitting the frame's ``d`` numbers to
+        noise), the M-steps keep each principal axis and the centre's position along it (axes
+        2..d, the centre across them, ``a_k`` and ``S_k`` still in closed form: one pass on the
+        samples, one contraction on the moments) and search again every this many M-steps;
+        convergence is only declared right after a search. On data without curvature (round clusters) that skips most searches; bent
         components' steps gain more than the noise, so their frames are searched in every M-step.
         1: every M-step searches (docs/design_measurements.md, "Frame steps within the noise").
     fuzziness : None or float > 1, default=None
@@ -487,17 +494,22 @@ class CurvedGaussianMixture(BaseMixture):
         return raw_moment_sums(_scaled_rows(data.X_shifted, data.scale, data.monomials), resp, data.monomials)
 
     def _moment_step(self, sums: torch.Tensor, shift: torch.Tensor, scale: float, empty: float,
-                     match_axes: bool, frame_steps: int | None = None) -> None:
-        """The M-step from moment sums: weights (Eq. 4.5) and the profile frame, a, S."""
+                     match_axes: bool, frame_steps: int | None = None, search: bool = True) -> torch.Tensor | None:
+        """The M-step from moment sums: weights (Eq. 4.5) and the profile frame, a, S.
+
+        Returns the frame search's gain shares (None where ``search`` is False, see
+        :func:`~torchcgmm.kernels.curved_em.moment_m_step`).
+        """
         counts = sums[:, 0].to(self.weights_.dtype)
         floored = counts + component_floor(counts.dtype)
-        params = moment_m_step(
+        params, gain_share = moment_m_step(
             sums, self._parameters_shifted(shift), reg_covar=self.reg_covar, variance_update=self.variance_update,
             empty_threshold=empty, match_axes=match_axes, scale=scale,
-            frame_steps=self.frame_steps if frame_steps is None else frame_steps,
+            frame_steps=self.frame_steps if frame_steps is None else frame_steps, search=search,
         )
         self.weights_ = floored / floored.sum()
         self._set_parameters_shifted(params, shift)
+        return gain_share
 
     def _e_step(self, data, fuzziness):
         """Alg. 2's E-step, one code path for in-memory data (one chunk) and out-of-core chunks.
@@ -525,14 +537,18 @@ class CurvedGaussianMixture(BaseMixture):
         def m_step(state):
             match_axes = not (state.fresh_start and state.iteration == 1)
             empty = EMPTY_FRACTION * data.total_weight
+            search = self._searches_frames(state, match_axes)
             if moments:
-                self._moment_step(reduce_sum(sums), data.shift, data.scale, empty, match_axes)
-                state.axes_screened_at = state.iteration  # the moment search screens them in every step
+                gain_share = self._moment_step(reduce_sum(sums), data.shift, data.scale, empty, match_axes,
+                                               search=search)
+                if search:  # the moment search screens the axis proposals in every search
+                    state.axes_screened_at = state.frames_searched_at = state.iteration
+                    state.screen_axes_next = False
+                    state.frames_settled = gain_share is not None and bool((gain_share < MOMENT_SETTLED_SHARE).all())
                 return
             # At extreme data scales the curved updates run in standard units (see SAFE_SCALES).
             unit = _working_unit(data.scale)
             membership_passes = data.membership_passes(resp, self, fuzziness, unit)
-            search = self._searches_frames(state, match_axes)
             params, gain_share = full_em_m_step(
                 membership_passes, self._parameters_shifted(data.shift).in_units(unit),
                 reg_covar=self.reg_covar / unit ** 2, variance_update=self.variance_update, monotone=self.monotone,
@@ -599,7 +615,7 @@ class CurvedGaussianMixture(BaseMixture):
         return screen
 
     def _searches_frames(self, state: FitState, match_axes: bool) -> bool:
-        """Whether this M-step of the full EM on the samples searches the frames.
+        """Whether this M-step of the full EM (on the samples or the moments) searches the frames.
 
         It does unless the last search found every frame settled (no Newton step predicted to
         gain its frame's sampling noise, :func:`~torchcgmm.kernels.curved_em.frame_noise`) less

@@ -58,8 +58,10 @@ def test_bad_chunk_sources(tmp_path, data):
         GaussianMixture(2, init_params="random").fit([data[:100], data[100:]])
     with pytest.raises(NotImplementedError, match="supports algorithm='full_em'"):
         CurvedGaussianMixture(2, algorithm="em_opt").fit(chunks(data, 100))
-    with pytest.raises(NotImplementedError, match="does not make split_merge moves .* set split_merge=0 or fit in memory"):
+    with pytest.raises(NotImplementedError, match="does not make split_merge moves .* set split_merge=0 or 'auto' "
+                                                  r"\(no moves out of core\) or fit in memory"):
         CurvedGaussianMixture(2, split_merge=1).fit(chunks(data, 100))
+    assert CurvedGaussianMixture(2, random_state=0).fit(chunks(data, 100)).n_iter_ > 0  # "auto": no moves here
     from torchcgmm import FuzzyGaussianMixture
 
     with pytest.raises(NotImplementedError, match="FuzzyGaussianMixture cannot fit from chunks"):

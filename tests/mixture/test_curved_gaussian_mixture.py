@@ -506,12 +506,31 @@ def test_split_merge_moves_undo_a_partition_that_em_keeps():
     from torchcgmm.datasets import make_gaussian_data
 
     X, _ = make_gaussian_data(3, 6, 3000, curved=True, random_state=5)
-    plain = CurvedGaussianMixture(6, random_state=0).fit(X)
+    plain = CurvedGaussianMixture(6, random_state=0, split_merge=0).fit(X)
     moved = CurvedGaussianMixture(6, random_state=0, split_merge=3).fit(X)
     assert moved.score(X) > plain.score(X) + 0.5
     # The moves' EM iterations count, and the bound is the final parameters' log-likelihood.
     assert moved.n_iter_ > plain.n_iter_ and len(moved.lower_bounds_) == moved.n_iter_
     assert moved.lower_bound_ == pytest.approx(moved.score(X), abs=1e-6)
+
+
+def test_split_merge_auto_moves_on_large_fits_only(monkeypatch):
+    # split_merge="auto" (the default): up to SPLIT_AUTO_MOVES moves from SPLIT_AUTO_SAMPLES rows on,
+    # none below; the same data as above (3000 rows) with the threshold lowered make the moves.
+    import torchcgmm.mixture._base as base
+    from torchcgmm.datasets import make_gaussian_data
+
+    assert CurvedGaussianMixture().split_merge == "auto"
+    assert (base.SPLIT_AUTO_MOVES, base.SPLIT_AUTO_SAMPLES) == (5, 50_000)
+    X, _ = make_gaussian_data(3, 6, 3000, curved=True, random_state=5)
+    default = CurvedGaussianMixture(6, random_state=0).fit(X)
+    plain = CurvedGaussianMixture(6, random_state=0, split_merge=0).fit(X)
+    for name in plain._parameter_names:
+        assert torch.equal(torch.as_tensor(getattr(default, name)), torch.as_tensor(getattr(plain, name))), name
+    monkeypatch.setattr(base, "SPLIT_AUTO_SAMPLES", 3000)
+    auto = CurvedGaussianMixture(6, random_state=0).fit(X)
+    moved = CurvedGaussianMixture(6, random_state=0, split_merge=5).fit(X)
+    assert auto.score(X) == moved.score(X) and auto.score(X) > plain.score(X) + 0.5
 
 
 @pytest.mark.parametrize("random_state", [1, 2])
@@ -522,7 +541,7 @@ def test_split_merge_keeps_only_moves_that_raise_the_likelihood(random_state):
     from torchcgmm.datasets import make_gaussian_data
 
     X, _ = make_gaussian_data(3, 6, 3000, curved=True, random_state=5)
-    plain = CurvedGaussianMixture(6, random_state=random_state).fit(X)
+    plain = CurvedGaussianMixture(6, random_state=random_state, split_merge=0).fit(X)
     moved = CurvedGaussianMixture(6, random_state=random_state, split_merge=3).fit(X)
     if moved.n_iter_ == plain.n_iter_:
         for name in plain._parameter_names:

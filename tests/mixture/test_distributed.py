@@ -51,7 +51,8 @@ def test_two_ranks_equal_one_process(distributed_results, name):
 
 def test_unsupported_estimator_and_local_fit(distributed_results):
     assert "does not support distributed fitting" in str(distributed_results["fgmm_error"])
-    assert "makes no split_merge moves in a distributed fit" in str(distributed_results["split_merge_error"])
+    assert ("makes no split_merge moves in a distributed fit (they refit components on their samples on one "
+            "process); set split_merge=0 or 'auto' (no moves in a distributed fit)") in str(distributed_results["split_merge_error"])
     assert int(distributed_results["local/n_samples_seen_"]) == 100
     # Rank 0's data were valid: it stops because rank 1's were not.
     assert "the data on rank(s) [1] failed validation" in str(distributed_results["bad_shard_error"])

@@ -57,6 +57,7 @@ class _LoggerConstraint:
         return "an object with log_em_iteration and log_partial_fit methods (e.g. torchcgmm.viz.RerunLogger)"
 
 from ..kernels.quadratic import quadratic_features, use_quadratic_features
+from ..kernels.split import axis_split_gains, eigen_coordinates
 
 #: ``verbose`` progress goes here, at INFO (``logging.basicConfig(level=logging.INFO)`` shows it).
 _LOG = logging.getLogger("torchcgmm.mixture")
@@ -71,6 +72,25 @@ SPLIT_SAMPLES = 1000
 #: ``split_merge``: a component is tried for a split only with at least this many hard-partition
 #: rows per feature (and one more), so that each half can hold a full component.
 SPLIT_MIN_ROWS_PER_FEATURE = 4
+
+#: ``split_merge``: a component's split is tried (the estimator's own fits) only where two
+#: univariate Gaussians on its strided rows' principal projections gain at least this many nats
+#: over one (:func:`~torchcgmm.kernels.split.bimodal_split_gains`; on Gaussian samples of
+#: 60-1000 rows the gain stays below 7, docs/design_measurements.md, "Split and merge").
+SPLIT_SCREEN_GAIN = 10.0
+
+#: ``split_merge="auto"``: this many moves at most, on fits of at least :data:`SPLIT_AUTO_SAMPLES`
+#: rows. Below, a move's evaluation (an E-step, the screen and two small fits per flagged
+#: component, a few hundred ms) costs more than the EM fit itself, and none is made
+#: (docs/design_measurements.md, "Split and merge").
+SPLIT_AUTO_MOVES = 5
+SPLIT_AUTO_SAMPLES = 50_000
+
+#: ``split_merge``: the screen reads the rows of at least this membership in a component.
+SPLIT_SCREEN_MEMBERSHIP = 0.01
+
+#: ``split_merge``: at most this many components, those the screen ranks highest, are tried.
+SPLIT_CANDIDATES = 8
 
 
 class SplitMergeMove(NamedTuple):
@@ -158,6 +178,9 @@ class FitData:
     scale: float = 1.0
     monomials: torch.Tensor | None = None
     standardised: tuple | None = None
+
+    #: Every row is in memory (see :class:`~torchcgmm.mixture._chunked.ChunkedFitData`).
+    in_memory = True
 
     @property
     def n_samples(self) -> int:
@@ -522,9 +545,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         if distributed_requested():
             raise NotImplementedError("Out-of-core fitting inside a torch.distributed group is not supported; "
                                       "give each rank its shard as one array.")
-        if getattr(self, "split_merge", 0):
+        if getattr(self, "split_merge", 0) not in (0, "auto"):
             raise NotImplementedError(f"{name}.fit on chunks does not make split_merge moves (they refit components "
-                                      "on their samples in memory); set split_merge=0 or fit in memory.")
+                                      "on their samples in memory); set split_merge=0 or 'auto' (no moves out of core) or fit in memory.")
         validate_parameters(self)
         device, dtype = self._compute_device_dtype()
         tensor_input = None
@@ -579,10 +602,11 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                     f"{type(self).__name__} does not support distributed fitting; fit it on one process "
                     "(inside torchcgmm.distributed.local()) or use GaussianMixture / CurvedGaussianMixture."
                 )
-            if getattr(self, "split_merge", 0):
+            if getattr(self, "split_merge", 0) not in (0, "auto"):
                 raise NotImplementedError(
                     f"{type(self).__name__} makes no split_merge moves in a distributed fit (they refit components "
-                    "on their samples on one process); set split_merge=0 or fit inside torchcgmm.distributed.local().")
+                    "on their samples on one process); set split_merge=0 or 'auto' (no moves in a distributed fit) or fit "
+                    "inside torchcgmm.distributed.local().")
             with collective():
                 return self._fit_predict(X, sample_weight)
         n_components = self.n_components if isinstance(self.n_components, Integral) else 1
@@ -749,7 +773,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         log-likelihood beats the previous one by more than ``tol``, and the first move that does
         not ends the moves. Estimators without a ``split_merge`` parameter make none.
         """
-        n_moves = getattr(self, "split_merge", 0) if self.max_iter > 0 else 0
+        n_moves = self._split_merge_moves(data) if self.max_iter > 0 else 0
         for _ in range(n_moves):
             self._set_parameters(result.params)
             move = self._split_merge_move(data)
@@ -766,6 +790,17 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                                candidate.converged, candidate.stalled)
         self._set_parameters(result.params)
         return result
+
+    def _split_merge_moves(self, data) -> int:
+        """How many split-and-merge moves ``split_merge`` allows on ``data``: its number, or for
+        ``"auto"`` :data:`SPLIT_AUTO_MOVES` on at least :data:`SPLIT_AUTO_SAMPLES` rows in memory on
+        one process and none elsewhere (where an explicit number is refused)."""
+        value = getattr(self, "split_merge", 0)
+        if value != "auto":
+            return value
+        if not data.in_memory or active() or data.n_samples < SPLIT_AUTO_SAMPLES:
+            return 0
+        return SPLIT_AUTO_MOVES
 
     def _split_merge_move(self, data: FitData) -> SplitMergeMove | None:
         """The best split-and-merge move at the current parameters, or None where none gains.
@@ -788,10 +823,14 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         labels = log_resp.argmax(dim=1)
         min_rows = SPLIT_MIN_ROWS_PER_FEATURE * (n_features + 1)
         sizes = torch.bincount(labels, minlength=self.n_components)
-        best_gain, best_split, halves = 0.0, None, None
-        for component in torch.nonzero(sizes >= min_rows).flatten().tolist():
+        eligible = torch.nonzero(sizes >= min_rows).flatten().tolist()
+        partitions = {}
+        for component in eligible:
             rows = torch.nonzero(labels == component).flatten()
-            rows = rows[::max(1, -(-rows.numel() // SPLIT_SAMPLES))]
+            partitions[component] = rows[::max(1, -(-rows.numel() // SPLIT_SAMPLES))]
+        best_gain, best_split, halves = 0.0, None, None
+        for component in self._split_candidates(X, weight, resp, eligible):
+            rows = partitions[component]
             one, two = (self._partition_fit(n, X[rows], weight[rows]) for n in (1, 2))
             gain = float(weight[labels == component].sum()) * (two.score(X[rows], sample_weight=weight[rows])
                                                                - one.score(X[rows], sample_weight=weight[rows]))
@@ -816,6 +855,38 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         new_weights[best_split] = new_weights[best_split] * shares[0]
         params["weights_"] = new_weights / new_weights.sum()
         return SplitMergeMove(removed, best_split, cost, best_gain, params)
+
+    def _split_screen_coordinates(self, rows: torch.Tensor, weights: torch.Tensor,
+                                  components: list) -> torch.Tensor:
+        """The coordinates ``(K', n, d)`` the split screen reads of padded partitions ``rows``
+        ``(K', n, d)`` of ``components``: here each partition's covariance eigenbasis."""
+        return eigen_coordinates(rows, weights)
+
+    def _split_candidates(self, X: torch.Tensor, weight: torch.Tensor, resp: torch.Tensor, components: list) -> list:
+        """The components whose split is worth the estimator's own fits, best first.
+
+        Each component's rows of membership at least :data:`SPLIT_SCREEN_MEMBERSHIP` (at most
+        :data:`SPLIT_SAMPLES` of them, evenly strided), weighted by their memberships (where
+        components overlap, a hard partition's cut tails would look bimodal), are screened at
+        once by :func:`~torchcgmm.kernels.split.axis_split_gains` in the coordinates of
+        :meth:`_split_screen_coordinates`; those gaining at least :data:`SPLIT_SCREEN_GAIN` nats,
+        at most :data:`SPLIT_CANDIDATES` of them, are returned.
+        """
+        if not components:
+            return []
+        selected = []
+        for component in components:
+            rows = torch.nonzero(resp[:, component] >= SPLIT_SCREEN_MEMBERSHIP).flatten()
+            selected.append(rows[::max(1, -(-rows.numel() // SPLIT_SAMPLES))])
+        n_rows = max(rows.numel() for rows in selected)
+        padded = X.new_zeros(len(components), n_rows, X.shape[1])
+        padded_weight = weight.new_zeros(len(components), n_rows)
+        for index, (component, rows) in enumerate(zip(components, selected)):
+            padded[index, :rows.numel()] = X[rows]
+            padded_weight[index, :rows.numel()] = weight[rows] * resp[rows, component].to(weight.dtype)
+        gains = axis_split_gains(self._split_screen_coordinates(padded, padded_weight, components), padded_weight)
+        order = torch.argsort(gains, descending=True).tolist()
+        return [components[index] for index in order if float(gains[index]) >= SPLIT_SCREEN_GAIN][:SPLIT_CANDIDATES]
 
     def _partition_fit(self, n_components: int, X: torch.Tensor, sample_weight: torch.Tensor):
         """This estimator, with ``n_components`` and no moves, fitted to rows ``X`` in the model's units."""

@@ -73,6 +73,9 @@ class ChunkedFitData:
     #: Chunks keep no monomial features (each pass builds them block by block).
     monomials = None
 
+    #: The rows are not all in memory (moves that refit components on their rows cannot run).
+    in_memory = False
+
     def keep_monomials(self, max_elements: int) -> None:
         """Nothing is kept between passes over chunks."""
 

@@ -12,6 +12,7 @@ from .._distributed import reduce_sum
 from .._validation import BOOLEAN, NONE, Interval, Options, user_stacklevel
 from ..kernels.curved import (
     CurvedParameters,
+    bend,
     curved_log_prob,
     curved_log_prob_local,
     curved_map_inverse,
@@ -218,15 +219,20 @@ class CurvedGaussianMixture(BaseMixture):
         by more than ``tol`` for this many iterations: the limit cycles and stalls of the
         thesis's EM (docs/concepts.md, "Estimation"). None disables it.
     n_init : int, default=1
-    split_merge : int, default=0
+    split_merge : int or "auto", default="auto"
         Split-and-merge moves after each EM run (Ueda et al., 2000), at most this many: EM does
         not undo an initial partition that left a component holding two clusters, cut another in
-        two or emptied one. Each move drops the component whose removal costs the least
-        log-likelihood and splits the one whose two-component fit gains the most on its hard
-        partition (at most 2000 strided rows of it), runs EM from there and is kept only where the
-        log-likelihood rises by more than ``tol``; the first move that does not ends them. Each
-        tried move costs a one- and a two-component fit per component and an EM run
-        (docs/design_measurements.md, "Split and merge"). In memory and on one process only.
+        two or emptied one. A screen flags the components whose memberships are bimodal along an
+        axis of their own unbent coordinates (two univariate Gaussians against one, all
+        components at once; a bent cluster that its component fits is not flagged); each move
+        drops the component whose removal costs the least log-likelihood and splits the flagged
+        one whose two-component fit gains the most on its hard partition (at most 1000 strided
+        rows of it), runs EM from there and is kept only where the log-likelihood rises by more
+        than ``tol``; the first move that does not ends them. ``"auto"``: up to 5 moves on fits of
+        at least 50,000 rows in memory on one process, none on smaller ones (where the screen
+        and the small fits would cost more than the EM fit itself) or out of core and
+        distributed; a number makes the moves in memory on one process only
+        (docs/design_measurements.md, "Split and merge").
     init_params : {"kmeans", "k-means++", "random", "random_from_data"}, default="kmeans"
         The initial partition (Alg. 2 uses k-means); a_k starts at 0.
     init_covariance : {"cluster", "global"}, default="cluster"
@@ -315,7 +321,7 @@ class CurvedGaussianMixture(BaseMixture):
         "monotone": [BOOLEAN],
         "n_iter_no_change": [NONE, Interval(Integral, 1, None, closed="left")],
         "standardize": [BOOLEAN],
-        "split_merge": [Interval(Integral, 0, None, closed="left")],
+        "split_merge": [Interval(Integral, 0, None, closed="left"), Options(frozenset({"auto"}))],
     }
     _parameter_names = ("weights_", "centers_", "rotations_", "variances_", "curvatures_")
     _standardizes_features = True
@@ -342,7 +348,7 @@ class CurvedGaussianMixture(BaseMixture):
         max_iter=100,
         n_iter_no_change=20,
         n_init=1,
-        split_merge=0,
+        split_merge="auto",
         init_params="kmeans",
         init_covariance="cluster",
         batch_size=1,
@@ -580,6 +586,15 @@ class CurvedGaussianMixture(BaseMixture):
 
     def _reference_shift(self) -> torch.Tensor:
         return self.weights_ @ self.centers_
+
+    def _split_screen_coordinates(self, rows: torch.Tensor, weights: torch.Tensor, components: list) -> torch.Tensor:
+        """Each partition in its component's unbent coordinates ``z = u + a u_1²`` (Eq. 3.6), in
+        which a bent cluster that the component fits is Gaussian on every axis."""
+        index = torch.as_tensor(components, device=self.centers_.device)
+        centers, rotations, curvatures = (value[index].to(device=rows.device, dtype=rows.dtype)
+                                          for value in (self.centers_, self.rotations_, self.curvatures_))
+        local = (rows - centers[:, None]) @ rotations.mT  # (K', n, d): u = R (x - C)
+        return bend(local.transpose(0, 1), curvatures).transpose(0, 1)
 
     def _estimate_weighted_log_prob(self, X: torch.Tensor, features=None, shift=None) -> torch.Tensor:
         log_prob = curved_log_prob(

@@ -49,3 +49,19 @@ def test_paired_timings_interleave_the_estimators_and_enter_each_context_around_
     # The CGMM's first fit and its 2 repeats × (short, long) timed fits, and none of the GMM's.
     assert len(entered) == 1 + 2 * 2
     assert not any(hasattr(estimator, "n_iter_") for estimator in estimators.values())  # passed in unfitted, left so
+
+
+def test_timed_em_iterations_make_no_split_merge_moves(points, monkeypatch):
+    # The moves would follow every timed fit; only EM iterations are timed.
+    from torchcgmm.mixture._base import BaseMixture
+
+    evaluated = []
+    original = BaseMixture._split_merge_move
+    monkeypatch.setattr(BaseMixture, "_split_merge_move", lambda self, data: evaluated.append(1) or original(self, data))
+    CurvedGaussianMixture(3, random_state=0, split_merge=2).fit(points)
+    assert evaluated  # the moves are evaluated in a plain fit ...
+    evaluated.clear()
+    estimator = CurvedGaussianMixture(3, random_state=0, split_merge=2)
+    seconds = seconds_per_em_iteration(estimator, points, short=1, long=3, repeats=1)
+    assert seconds > 0 and not evaluated  # ... and not in the timed ones
+    assert estimator.split_merge == 2  # the estimator passed in keeps its parameters

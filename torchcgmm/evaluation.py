@@ -105,7 +105,8 @@ def seconds_per_em_iteration(estimator, X, short: int = 2, long: int = 7, repeat
     Fits ``short`` and ``long`` iterations from the same parameters (``warm_start=True``,
     ``tol=0``) and divides the difference of the best-of-``repeats`` times by ``long - short``,
     so that validation, feature construction and initialisation cancel out (if the difference
-    is not positive, the long fit's mean time per iteration is returned). Works for
+    is not positive, the long fit's mean time per iteration is returned); a CGMM's split-and-merge
+    moves are switched off (``split_merge=0``), as they would follow each timed fit. Works for
     torchcgmm's and scikit-learn's mixtures alike. :func:`paired_seconds_per_em_iteration`
     times several estimators this way, their fits interleaved.
 
@@ -156,6 +157,8 @@ def paired_seconds_per_em_iteration(estimators: dict, X, short: int = 2, long: i
         for name, estimator in estimators.items():
             with contexts.get(name, contextlib.nullcontext)():
                 model = clone(estimator).set_params(max_iter=1, tol=0.0)
+                if "split_merge" in model.get_params():  # EM iterations only: no moves after each timed fit
+                    model.set_params(split_merge=0)
                 model.fit(X)
             snapshots[name] = {k: v for k, v in vars(model).items() if k.endswith("_")}
             models[name] = model.set_params(warm_start=True)

@@ -533,6 +533,27 @@ def test_split_merge_auto_moves_on_large_fits_only(monkeypatch):
     assert auto.score(X) == moved.score(X) and auto.score(X) > plain.score(X) + 0.5
 
 
+def test_the_split_screen_flags_the_merged_components_whatever_the_weights_scale():
+    # The d = 3 generator's partition error (above): the screen flags the components holding two
+    # clusters and none of the bent ones it fits, and reads sample weights in units of their mean.
+    from torchcgmm.datasets import make_gaussian_data
+    from torchcgmm.kernels.memberships import log_posterior
+
+    X, labels = make_gaussian_data(3, 6, 3000, curved=True, random_state=5)
+    Xt = torch.as_tensor(X)
+    model = CurvedGaussianMixture(6, random_state=0, split_merge=0).fit(Xt)  # tensors in, tensors kept
+    resp = log_posterior(model._estimate_weighted_log_prob(Xt))[0].exp()
+    hard = resp.argmax(dim=1).numpy()
+    flagged = {}
+    for scale in (1.0, 100.0):
+        weight = torch.full((len(X),), scale, dtype=torch.float64)
+        flagged[scale] = model._split_candidates(Xt, weight, resp, list(range(6)))
+    assert flagged[1.0] == flagged[100.0] and flagged[1.0]
+    for component in range(6):  # flagged exactly where the component's rows come from two true clusters
+        shares = np.bincount(labels[hard == component], minlength=6) / max(1, int((hard == component).sum()))
+        assert (component in flagged[1.0]) == bool(np.sort(shares)[-2] > 0.2), (component, shares)
+
+
 @pytest.mark.parametrize("random_state", [1, 2])
 def test_split_merge_keeps_only_moves_that_raise_the_likelihood(random_state):
     # A move is kept only where EM after it beats the fit before it by more than tol; otherwise

@@ -74,9 +74,9 @@ SPLIT_SAMPLES = 1000
 SPLIT_MIN_ROWS_PER_FEATURE = 4
 
 #: ``split_merge``: a component's split is tried (the estimator's own fits) only where two
-#: univariate Gaussians on its strided rows' principal projections gain at least this many nats
-#: over one (:func:`~torchcgmm.kernels.split.bimodal_split_gains`; on Gaussian samples of
-#: 60-1000 rows the gain stays below 7, docs/design_measurements.md, "Split and merge").
+#: univariate Gaussians gain at least this many nats over one on some axis of its coordinates
+#: (:func:`~torchcgmm.kernels.split.axis_split_gains`, in units of the mean sample weight; on
+#: Gaussian samples of 60-1000 rows the gain stays below 7, docs/design_measurements.md, "Split and merge").
 SPLIT_SCREEN_GAIN = 10.0
 
 #: ``split_merge="auto"``: this many moves at most, on fits of at least :data:`SPLIT_AUTO_SAMPLES`
@@ -881,9 +881,10 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         n_rows = max(rows.numel() for rows in selected)
         padded = X.new_zeros(len(components), n_rows, X.shape[1])
         padded_weight = weight.new_zeros(len(components), n_rows)
+        unit = weight.mean()  # gains in units of the mean sample weight, whatever the weights' scale
         for index, (component, rows) in enumerate(zip(components, selected)):
             padded[index, :rows.numel()] = X[rows]
-            padded_weight[index, :rows.numel()] = weight[rows] * resp[rows, component].to(weight.dtype)
+            padded_weight[index, :rows.numel()] = weight[rows] / unit * resp[rows, component].to(weight.dtype)
         gains = axis_split_gains(self._split_screen_coordinates(padded, padded_weight, components), padded_weight)
         order = torch.argsort(gains, descending=True).tolist()
         return [components[index] for index in order if float(gains[index]) >= SPLIT_SCREEN_GAIN][:SPLIT_CANDIDATES]

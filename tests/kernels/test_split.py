@@ -38,6 +38,8 @@ def test_padding_rows_count_for_nothing():
     padded = torch.cat([t, torch.full((400,), 1e6, dtype=torch.float64)])[None]
     weights = torch.cat([torch.ones(600), torch.zeros(400)]).to(torch.float64)[None]
     alone = bimodal_split_gains(t[None], torch.ones(1, 600, dtype=torch.float64))
+    # Measured bit-equal here; 1e-12 leaves another machine's summation order (zeros added in
+    # other groupings, ~1e-15 per sum over 30 steps) a factor of 100 or more.
     torch.testing.assert_close(bimodal_split_gains(padded, weights), alone, rtol=1e-12, atol=0)
 
 

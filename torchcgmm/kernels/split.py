@@ -76,8 +76,7 @@ def bimodal_split_gains(projections: torch.Tensor, weights: torch.Tensor,
                         n_iter: int = SCREEN_ITERATIONS) -> torch.Tensor:
     """Log-likelihood gained by two univariate Gaussians over one, for every row of projections.
 
-    EM from the split at 0 (each side's weighted mean and variance, equal weights), ``n_iter``
-    steps, each variance floored at :data:`SCREEN_VARIANCE_FLOOR`; the one-Gaussian fit is the
+    EM from the split at 0 (each side's weighted share, mean and variance), ``n_iter`` steps, each variance floored at :data:`SCREEN_VARIANCE_FLOOR`; the one-Gaussian fit is the
     maximum-likelihood one (the projections are standardised, so its log-likelihood per unit
     weight is ``-½ (1 + log 2π)``).
 
@@ -96,8 +95,7 @@ def bimodal_split_gains(projections: torch.Tensor, weights: torch.Tensor,
         the gain of the split at 0).
     """
     t = projections[..., None]  # (K, n, 1)
-    sides = torch.stack([t[..., 0] < 0, t[..., 0] >= 0], dim=-1).to(t.dtype)  # (K, n, 2)
-    resp = sides
+    resp = torch.stack([t[..., 0] < 0, t[..., 0] >= 0], dim=-1).to(t.dtype)  # (K, n, 2): the split at 0
     floor = SCREEN_VARIANCE_FLOOR
     log_norm = 0.5 * math.log(2.0 * math.pi)
     for _ in range(n_iter + 1):

@@ -281,15 +281,17 @@ class ExpandedCoefficients(NamedTuple):
 
 
 def _on_host(*tensors: torch.Tensor) -> bool:
-    return all(tensor.device.type == "cpu" and not tensor.requires_grad for tensor in tensors)
+    """Whether NumPy can stand in for torch: CPU tensors of a NumPy float dtype, recording no gradient."""
+    return all(tensor.device.type == "cpu" and not tensor.requires_grad
+               and tensor.dtype in (torch.float32, torch.float64) for tensor in tensors)
 
 
 def expanded_coefficients(centers, rotations, variances, curvatures, shift) -> ExpandedCoefficients:
     """:class:`ExpandedCoefficients` of curved Gaussians about ``shift`` (see :func:`curved_log_prob_expanded`).
 
-    Computed in NumPy for CPU tensors that record no gradient (two dozen operations on arrays of
-    ``K d²`` numbers, whose cost in torch is their dispatch), in torch otherwise; the same
-    arithmetic either way.
+    Computed in NumPy for float32 and float64 CPU tensors that record no gradient (two dozen
+    operations on arrays of ``K d²`` numbers, whose cost in torch is their dispatch), in torch
+    otherwise; the same arithmetic either way.
 
     Parameters
     ----------

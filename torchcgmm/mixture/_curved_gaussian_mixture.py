@@ -193,11 +193,12 @@ class CurvedGaussianMixture(BaseMixture):
     frame_search_interval : int, default=4
         After a frame search in which no component's Newton step was predicted to gain its
         frame's sampling noise (``d/2`` nats, the gain of fitting the frame's ``d`` numbers to
-        noise), the M-steps keep each principal axis and the centre's position along it (axes
-        2..d, the centre across them, ``a_k`` and ``S_k`` still in closed form: one pass on the
-        samples, one contraction on the moments) and search again every this many M-steps;
-        convergence is only declared right after a search. On data without curvature (round clusters) that skips most searches; bent
-        components' steps gain more than the noise, so their frames are searched in every M-step.
+        noise; on the moments a tenth of it), the M-steps keep each principal axis and the
+        centre's position along it (axes 2..d, the centre across them, ``a_k`` and ``S_k`` still
+        in closed form: one pass on the samples, one contraction on the moments) and search again
+        every this many M-steps; convergence is only declared right after a search. On data
+        without curvature (round clusters) that skips most searches; bent components' steps gain
+        more than the noise, so their frames are searched in every M-step.
         1: every M-step searches (docs/design_measurements.md, "Frame steps within the noise").
     fuzziness : None or float > 1, default=None
         ``None``: posterior memberships; ``m > 1``: fuzzy memberships ψ = softmax(ℓ/(m − 1))

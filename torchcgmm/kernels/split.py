@@ -94,18 +94,21 @@ def bimodal_split_gains(projections: torch.Tensor, weights: torch.Tensor,
         ``Σ_n w_n [log p_2(t_n) - log p_1(t_n)]`` in nats (EM never lowers it, so it is at least
         the gain of the split at 0).
     """
-    t = projections[..., None]  # (K, n, 1)
-    resp = torch.stack([t[..., 0] < 0, t[..., 0] >= 0], dim=-1).to(t.dtype)  # (K, n, 2): the split at 0
-    floor = SCREEN_VARIANCE_FLOOR
+    t = projections
+    tiny = torch.finfo(t.dtype).tiny
     log_norm = 0.5 * math.log(2.0 * math.pi)
+    upper = (t >= 0).to(t.dtype)  # the second Gaussian's memberships, from the split at 0
     for _ in range(n_iter + 1):
-        mass = (weights[..., None] * resp).sum(dim=1).clamp_min(torch.finfo(t.dtype).tiny)  # (K, 2)
-        means = (weights[..., None] * resp * t).sum(dim=1) / mass
-        variances = ((weights[..., None] * resp * (t - means[:, None]).square()).sum(dim=1) / mass).clamp_min(floor)
-        log_mix = (mass / mass.sum(dim=1, keepdim=True)).log()
-        log_prob = log_mix[:, None] - 0.5 * ((t - means[:, None]).square() / variances[:, None]
-                                             + variances.log()[:, None]) - log_norm  # (K, n, 2)
-        log_two = torch.logsumexp(log_prob, dim=-1)  # (K, n)
-        resp = (log_prob - log_two[..., None]).exp()
-    log_one = -0.5 * t[..., 0].square() - log_norm
+        log_probs = []
+        for resp in (1.0 - upper, upper):  # (K, n) each: the two Gaussians' M-step and log-densities
+            weighted = weights * resp
+            mass = weighted.sum(dim=1, keepdim=True).clamp_min(tiny)
+            mean = (weighted * t).sum(dim=1, keepdim=True) / mass
+            deviation = (t - mean).square_()
+            variance = ((weighted * deviation).sum(dim=1, keepdim=True) / mass).clamp_min(SCREEN_VARIANCE_FLOOR)
+            share = mass / weights.sum(dim=1, keepdim=True).clamp_min(tiny)
+            log_probs.append(deviation.div_(variance).mul_(-0.5).add_(share.log() - 0.5 * variance.log() - log_norm))
+        log_two = torch.logaddexp(*log_probs)  # (K, n)
+        upper = (log_probs[1] - log_two).exp_()
+    log_one = -0.5 * t.square() - log_norm
     return (weights * (log_two - log_one)).sum(dim=1)

@@ -514,6 +514,31 @@ def test_split_merge_moves_undo_a_partition_that_em_keeps():
     assert moved.lower_bound_ == pytest.approx(moved.score(X), abs=1e-6)
 
 
+def test_a_merge_frees_the_slot_where_removing_a_component_would_cost_more(monkeypatch):
+    # make_gaussian_data(2, 5, 2000, curved=True, random_state=1): k-means cuts a cluster in two,
+    # and removing either half costs more than the split gains (the other half cannot explain it);
+    # merging the two halves costs little. Measured: -5.338 with no moves, -5.338 with removals
+    # only (no move pays), -4.104 with merges.
+    import torchcgmm.mixture._base as base
+    from torchcgmm.datasets import make_gaussian_data
+
+    X, _ = make_gaussian_data(2, 5, 2000, curved=True, random_state=1)
+    merges = []
+    cheapest = base.BaseMixture._cheapest_merge
+
+    def recorded(self, *args):
+        merges.append(cheapest(self, *args))
+        return merges[-1]
+
+    monkeypatch.setattr(base.BaseMixture, "_cheapest_merge", recorded)
+    plain = CurvedGaussianMixture(5, random_state=0, split_merge=0).fit(X)
+    moved = CurvedGaussianMixture(5, random_state=0, split_merge=3).fit(X)
+    assert merges and merges[0] is not None and moved.score(X) > plain.score(X) + 0.5
+    monkeypatch.setattr(base.BaseMixture, "_cheapest_merge", lambda self, *args: None)
+    removals_only = CurvedGaussianMixture(5, random_state=0, split_merge=3).fit(X)
+    assert moved.score(X) > removals_only.score(X) + 0.5
+
+
 def test_split_merge_auto_moves_on_large_fits_only(monkeypatch):
     # split_merge="auto" (the default): up to SPLIT_AUTO_MOVES moves from SPLIT_AUTO_SAMPLES rows on,
     # none below; the same data as above (3000 rows) with the threshold lowered make the moves.

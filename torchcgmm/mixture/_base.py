@@ -89,20 +89,28 @@ SPLIT_AUTO_SAMPLES = 50_000
 #: ``split_merge``: the screen reads the rows of at least this membership in a component.
 SPLIT_SCREEN_MEMBERSHIP = 0.01
 
+#: ``split_merge``: the freed slot may come from merging two components instead of removing one;
+#: this many pairs, those whose memberships overlap most, are refitted as one and priced.
+MERGE_CANDIDATES = 3
+
 #: ``split_merge``: at most this many components, those the screen ranks highest, are tried.
 SPLIT_CANDIDATES = 8
 
 
 class SplitMergeMove(NamedTuple):
     """A move of :meth:`BaseMixture._split_merge_move`: component ``removed`` is dropped (its
-    samples go to the others) and ``split`` is replaced by two components, one of them in the
-    removed one's place.
+    samples go to the others) or merged into ``merged_into``, and ``split`` is replaced by two
+    components, one of them in the removed one's place.
 
     Attributes
     ----------
     removed, split : int
+    merged_into : int or None
+        The component that took the removed one's samples as one refitted component with it
+        (None: the removed one was dropped).
     cost : float
-        Nats of log-likelihood the removal loses with the other components as they are,
+        Nats of log-likelihood the removal (or the merge that freed the slot, see
+        :meth:`BaseMixture._cheapest_merge`) loses with the other components as they are,
         ``Σ_n w_n log p(x_n) - log p_{-j}(x_n)`` (EM then refits them, which recovers some of it;
         a sample only component ``j`` explains counts ``-log ε`` ≈ 36 nats, not infinity).
     gain : float
@@ -117,6 +125,7 @@ class SplitMergeMove(NamedTuple):
     cost: float
     gain: float
     params: dict
+    merged_into: int | None = None
 
 
 #: ``n_init``: a later run replaces the best so far only if its lower bound is higher by more than
@@ -781,8 +790,9 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                 break
             self._set_parameters(move.params)
             candidate = self._run(data, -math.inf, fresh_start=False)
-            _LOG.info("%s: split %d, removed %d (predicted %.1f nats): lower bound %.5f -> %.5f", type(self).__name__,
-                      move.split, move.removed, move.gain - move.cost, result.lower_bound, candidate.lower_bound)
+            freed = f"removed {move.removed}" if move.merged_into is None else f"merged {move.removed} into {move.merged_into}"
+            _LOG.info("%s: split %d, %s (predicted %.1f nats): lower bound %.5f -> %.5f", type(self).__name__,
+                      move.split, freed, move.gain - move.cost, result.lower_bound, candidate.lower_bound)
             if not candidate.lower_bound > result.lower_bound + self.tol:
                 break
             result = RunResult(candidate.params, candidate.lower_bound, result.lower_bounds + candidate.lower_bounds,
@@ -809,12 +819,15 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         weights renormalised), ``log p_{-j}(x) = log p(x) + log(1 - r_j(x)) - log(1 - π_j)``. Split
         gains come from fitting this estimator with one and with two components to each
         component's hard partition (at most :data:`SPLIT_SAMPLES` strided rows, and only where it
-        has :data:`SPLIT_MIN_ROWS_PER_FEATURE` rows per feature); the two fitted components take
-        the split one's place and the removed one's, sharing the split one's weight.
+        has :data:`SPLIT_MIN_ROWS_PER_FEATURE` rows per feature, and flagged by
+        :meth:`_split_candidates`); the two fitted components take the split one's place and the
+        removed one's, sharing the split one's weight. Where merging two other components costs
+        less than any removal (:meth:`_cheapest_merge`), the pair's merged component takes the
+        first one's place (with their joint weight) and the second one's is freed instead.
         """
         X, weight = data.X, data.sample_weight
         n_features = X.shape[1]
-        log_resp, _ = log_posterior(self._estimate_weighted_log_prob(X, data.features, data.shift))
+        log_resp, log_density = log_posterior(self._estimate_weighted_log_prob(X, data.features, data.shift))
         resp = log_resp.exp()
         weights = self.weights_.to(resp.dtype)
         total = float(weight.sum())
@@ -840,7 +853,10 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             return None
         costs[best_split] = math.inf
         removed = int(torch.argmin(costs))
-        cost = float(costs[removed])
+        cost, merged = float(costs[removed]), None
+        merge = self._cheapest_merge(X, weight, resp, log_density, best_split)
+        if merge is not None and merge[0] < cost:
+            cost, kept, removed, merged = merge
         if not best_gain > cost:
             return None
         params = self._snapshot()
@@ -849,12 +865,57 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                 continue
             fitted = getattr(halves, name).to(device=params[name].device, dtype=params[name].dtype)
             params[name][best_split], params[name][removed] = fitted[0], fitted[1]
+            if merged is not None:
+                params[name][kept] = getattr(merged, name).to(device=params[name].device, dtype=params[name].dtype)[0]
         shares = halves.weights_.to(device=weights.device, dtype=params["weights_"].dtype)
         new_weights = params["weights_"].clone()
+        if merged is not None:
+            new_weights[kept] = new_weights[kept] + new_weights[removed]
         new_weights[removed] = new_weights[best_split] * shares[1]
         new_weights[best_split] = new_weights[best_split] * shares[0]
         params["weights_"] = new_weights / new_weights.sum()
-        return SplitMergeMove(removed, best_split, cost, best_gain, params)
+        return SplitMergeMove(removed, best_split, cost, best_gain, params, None if merged is None else kept)
+
+    def _cheapest_merge(self, X: torch.Tensor, weight: torch.Tensor, resp: torch.Tensor, log_density: torch.Tensor,
+                        split: int):
+        """The cheapest merge of two components other than ``split``: ``(cost, kept, freed, merged)``, or None.
+
+        The :data:`MERGE_CANDIDATES` pairs whose memberships overlap most (their cosine, the merge
+        criterion of Ueda et al., 2000) are each refitted as one component on their rows of joint
+        membership at least :data:`SPLIT_SCREEN_MEMBERSHIP` (at most :data:`SPLIT_SAMPLES`, evenly
+        strided, weighted by it); the cost is the log-likelihood the pair's replacement by it loses
+        on all rows with the other components as they are,
+        ``Σ_n w_n [log p(x_n) - log(p(x_n)(1 - r_i - r_j) + (π_i + π_j) p_merged(x_n))]``. Where a
+        removal would leave the other half of a cluster cut in two to explain it, a merge costs
+        little.
+        """
+        n_components = resp.shape[1]
+        if n_components < 3:
+            return None
+        norms = resp.norm(dim=0).clamp_min(torch.finfo(resp.dtype).tiny)
+        overlap = (resp.T @ resp) / (norms[:, None] * norms[None, :])
+        overlap = torch.triu(overlap, diagonal=1)
+        overlap[split], overlap[:, split] = 0.0, 0.0
+        order = torch.argsort(overlap.flatten(), descending=True)[:MERGE_CANDIDATES].tolist()
+        weights = self.weights_.to(resp.dtype)
+        best = None
+        for index in order:
+            first, second = divmod(index, n_components)
+            if not float(overlap[first, second]) > 0.0:
+                break
+            joint = resp[:, first] + resp[:, second]
+            rows = torch.nonzero(joint >= SPLIT_SCREEN_MEMBERSHIP).flatten()
+            rows = rows[::max(1, -(-rows.numel() // SPLIT_SAMPLES))]
+            if rows.numel() < SPLIT_MIN_ROWS_PER_FEATURE * (X.shape[1] + 1):
+                continue
+            merged = self._partition_fit(1, X[rows], weight[rows] * joint[rows].to(weight.dtype))
+            log_merged = merged._estimate_weighted_log_prob(X)[:, 0].to(resp.dtype)
+            rest = torch.log1p(-joint.clamp(max=1.0 - torch.finfo(resp.dtype).eps)) + log_density
+            after = torch.logaddexp(rest, log_merged + (weights[first] + weights[second]).log())
+            cost = float(weight.to(resp.dtype) @ (log_density - after))
+            if best is None or cost < best[0]:
+                best = (cost, first, second, merged)
+        return best
 
     def _split_screen_coordinates(self, rows: torch.Tensor, weights: torch.Tensor,
                                   components: list) -> torch.Tensor:

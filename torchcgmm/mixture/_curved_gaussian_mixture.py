@@ -226,9 +226,10 @@ class CurvedGaussianMixture(BaseMixture):
         two or emptied one. A screen flags the components whose memberships are bimodal along an
         axis of their own unbent coordinates (two univariate Gaussians against one, all
         components at once; a bent cluster that its component fits is not flagged); each move
-        drops the component whose removal costs the least log-likelihood and splits the flagged
-        one whose two-component fit gains the most on its hard partition (at most 1000 strided
-        rows of it), runs EM from there and is kept only where the log-likelihood rises by more
+        splits the flagged one whose two-component fit gains the most on its hard partition (at
+        most 1000 strided rows of it), frees a slot for its second half by dropping the component
+        whose removal costs the least log-likelihood or merging the overlapping pair that costs
+        less, runs EM from there and is kept only where the log-likelihood rises by more
         than ``tol``; the first move that does not ends them. ``"auto"``: up to 5 moves on fits of
         at least 50,000 rows in memory on one process, none on smaller ones (where the screen
         and the small fits would cost more than the EM fit itself) or out of core and

@@ -303,6 +303,7 @@ def test_the_moment_m_step_without_a_search_is_the_samples_step_that_keeps_the_p
     # and the samples' local coordinates): measured at most 2e-15 apart on values of order 0.1-3.
     for value, oracle in zip(on_moments.params, on_samples.params):
         torch.testing.assert_close(value, oracle, rtol=1e-9, atol=1e-11)
+    # r_1 is kept bit for bit and r_1 · C to 6e-17 (measured): 1e-12 is a margin, not a tolerance.
     torch.testing.assert_close(on_moments.params.rotations[:, 0], rotations[:, 0], rtol=0, atol=1e-12)
     torch.testing.assert_close((on_moments.params.rotations[:, 0] * on_moments.params.centers).sum(1),
                                (rotations[:, 0] * params.centers).sum(1), rtol=0, atol=1e-12)

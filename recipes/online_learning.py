@@ -76,6 +76,10 @@ def main(cfg: DictConfig) -> None:
         for reference, values in (("Θ_all", check.rl_new), ("warm refit", check.rl_new_warm_refit)):
             print(f"seed check {name}/{model_name:<24} RL(X_new) against {reference:<10} median "
                   f"{statistics.median(values):6.3f} over {len(values)} seeds (min {min(values):.3f}, max {max(values):.3f})")
+        against_all = sum(map(online.history_held, check.history_change, check.batch_history_change))
+        against_warm = sum(map(online.history_held, check.history_change, check.warm_refit_history_change))
+        print(f"seed check {name}/{model_name:<24} history kept at {against_all} of {len(check.history_change)} seeds "
+              f"against Θ_all, {against_warm} against the warm refit")
     print(f"summary: {docs_dir / 'results' / 'online.md'}")
 
 

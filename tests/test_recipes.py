@@ -145,7 +145,10 @@ def test_online_learning_on_one_glyph(tmp_path):
     assert (tmp_path / "docs" / "figures" / "online_rl.png").stat().st_size > 1000
     # The seed check runs on the named sets that the run has (wine is not among them here).
     assert set(out["seed_check"]) == {("glyph_6", "CGMM"), ("glyph_6", "GMM")}
-    assert all(len(check.rl_new) == 2 and len(check.rl_new_warm_refit) == 2 for check in out["seed_check"].values())
+    assert all(len(check.rl_new) == len(check.rl_new_warm_refit) == len(check.history_change)
+               == len(check.batch_history_change) == len(check.warm_refit_history_change) == 2
+               for check in out["seed_check"].values())
+    assert "| glyph_6 | CGMM | " in summary.split("The history claim at the same seeds")[1]
     assert "## Seed dependence" in summary and "| glyph_6 | CGMM | warm refit |" in summary
     assert math.isfinite(run["final_rl_warm_refit"])
 

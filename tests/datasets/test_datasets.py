@@ -5,8 +5,10 @@ import pytest
 
 from torchcgmm.datasets import (
     DENSITY_DATASETS,
+    dequantize,
     load_bent_clusters,
     load_density_dataset,
+    load_sensory,
     make_bent_clusters,
     make_glyph,
 )
@@ -70,3 +72,34 @@ def test_a_truncated_npy_file_names_the_file(tmp_path):
     path.write_bytes(path.read_bytes()[:5000])
     with pytest.raises(ValueError, match=r"points.npy' cannot be read as a .npy array .*it may be truncated"):
         chunks(path, 100)
+
+
+def test_dequantize_spreads_each_value_within_half_its_column_resolution():
+    rng = np.random.default_rng(3)
+    recorded = np.column_stack([rng.integers(0, 2, 500) * 2.0 + 1.0,      # two levels, resolution 2
+                                np.round(rng.normal(size=500), 1),         # resolution 0.1
+                                np.full(500, 7.0)])                        # one value: left as it is
+    X = dequantize(recorded, random_state=0)
+    np.testing.assert_array_equal(X[:, 2], recorded[:, 2])
+    assert np.all(np.abs(X[:, 0] - recorded[:, 0]) <= 1.0) and np.all(np.abs(X[:, 1] - recorded[:, 1]) <= 0.05 + 1e-12)
+    # Rounding to each column's grid gives the recorded values back, and the noise fills the
+    # interval (a spread well over a quarter of it on each side).
+    np.testing.assert_array_equal(np.round((X[:, 0] - 1.0) / 2.0) * 2.0 + 1.0, recorded[:, 0])
+    np.testing.assert_allclose(np.round(X[:, 1], 1), recorded[:, 1])
+    assert np.ptp(X[:, 0] - recorded[:, 0]) > 1.5
+    np.testing.assert_array_equal(X, dequantize(recorded, random_state=0))
+    assert not np.array_equal(X, dequantize(recorded, random_state=1))
+
+
+def test_the_sensory_stand_ins_are_dequantized_unless_asked_for_the_recorded_values():
+    recorded = load_sensory("diabetes", dequantized=False)
+    X = load_sensory("diabetes")
+    assert np.unique(recorded[:, 1]).size == 2 and np.unique(X[:, 1]).size == len(X)  # the sex column
+    np.testing.assert_allclose(X.mean(axis=0), 0.0, atol=1e-12)
+    np.testing.assert_allclose(X.std(axis=0), 1.0)
+
+
+@pytest.mark.parametrize("X, message", [(np.array([[0.0, np.nan]]), "with NaN or inf"), (np.zeros(3), "shape \\(3,\\)")])
+def test_dequantize_refuses_non_finite_or_non_2d_input(X, message):
+    with pytest.raises(ValueError, match=f"dequantize: X must be a finite 2-D array.*{message}"):
+        dequantize(X)

@@ -95,7 +95,7 @@ class OnlineData:
 
 @dataclass
 class SeedCheck:
-    """The online-learning recipe's seed check: RL(X_new) over ``n_seeds`` seeds on the sets named."""
+    """The online-learning recipe's seed check: RL(X_new) and the history claim over ``n_seeds`` seeds on the sets named."""
 
     names: list[str] = MISSING
     n_seeds: int = MISSING

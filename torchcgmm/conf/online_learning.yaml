@@ -13,7 +13,7 @@ n_components: 4
 fuzziness: [null, 1.2, 2.0, 4.0]   # null: posterior memberships (the GMM always uses the posterior)
 record_every: 10                   # samples between two RL measurements
 random_state: 0
-seed_check:                        # RL(X_new) at seeds 0..n_seeds-1 (posterior memberships) on these sets
-  names: [diabetes]
+seed_check:                        # RL(X_new) and the history at seeds 0..n_seeds-1 (posterior memberships) on these sets
+  names: [wine, diabetes]
   n_seeds: 10
 docs_dir: docs

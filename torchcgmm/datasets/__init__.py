@@ -3,6 +3,7 @@
 from ._chunks import chunks
 from ._density import (
     DENSITY_DATASETS,
+    dequantize,
     load_density_dataset,
     load_sensory,
     make_gaussian_data,
@@ -17,6 +18,7 @@ from ._synthetic import load_bent_clusters, make_bent_clusters, rotation_2d, sam
 __all__ = [
     "chunks",
     "DENSITY_DATASETS",
+    "dequantize",
     "SKILL_NAMES",
     "SKILLS",
     "make_skill_demonstrations",

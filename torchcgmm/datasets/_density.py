@@ -9,7 +9,7 @@
   only the bold glyph (or a thicker spring) covers — '6' M=503, 'O' M=945, 'R' M=285, spring
   M=546.
 - "Sensory" stand-ins for the thesis's UCI sets: scikit-learn's bundled wine (178×13), diabetes
-  (442×10) and breast cancer (569×30), standardised.
+  (442×10) and breast cancer (569×30), dequantized and standardised.
 """
 
 from __future__ import annotations
@@ -187,12 +187,50 @@ def make_spring(*, bold: bool = False, random_state=0):
     return X, is_new
 
 
-def load_sensory(name: str) -> np.ndarray:
+def dequantize(X: np.ndarray, random_state=0) -> np.ndarray:
+    """Spread values recorded at a finite resolution uniformly over their rounding interval.
+
+    Column j's resolution ``h_j`` is the smallest gap between its distinct values; each value gets
+    ``U(-h_j / 2, h_j / 2)`` added, so rounding to the column's grid gives the recorded value back.
+    A continuous density on grid values is unbounded (a component can sit on one grid value with
+    its variance at ``reg_covar``); on dequantized data, its expected log-likelihood plus
+    Σ_j log h_j bounds from below the log-probability of the recorded values under the discrete
+    model it induces (docs/concepts.md, "Data that ship offline").
+
+    Parameters
+    ----------
+    X : ndarray of shape (n_samples, n_features)
+    random_state : int or numpy Generator
+
+    Returns
+    -------
+    ndarray of shape (n_samples, n_features)
+        A new array; a column with one value is left as it is.
+    """
+    X = np.array(X, dtype=np.float64)
+    if X.ndim != 2 or not np.isfinite(X).all():
+        raise ValueError(f"dequantize: X must be a finite 2-D array (n_samples, n_features); got shape {X.shape}"
+                         f"{'' if X.ndim != 2 else ' with NaN or inf'}: drop or impute those entries first.")
+    rng = np.random.default_rng(random_state)
+    for column in X.T:
+        levels = np.unique(column)
+        resolution = float(np.diff(levels).min()) if levels.size > 1 else 0.0
+        column += rng.uniform(-resolution / 2, resolution / 2, size=column.shape)
+    return X
+
+
+def load_sensory(name: str, *, dequantized: bool = True) -> np.ndarray:
     """Standardised scikit-learn stand-ins for the thesis's UCI sets.
+
+    The thesis's sets are instrument readings; the stand-ins hold recorded grid values (diabetes's
+    ``sex`` column takes 2 values, its ``age`` 58), so by default they are dequantized
+    (:func:`dequantize`, ``random_state=0``) before standardising.
 
     Parameters
     ----------
     name : {"wine", "diabetes", "breast_cancer"}
+    dequantized : bool, default=True
+        False gives the recorded values, standardised.
 
     Returns
     -------
@@ -203,6 +241,8 @@ def load_sensory(name: str) -> np.ndarray:
     if name not in loaders:
         raise ValueError(f"Unknown sensory data set {name!r}; choose one of {sorted(loaders)}.")
     X = loaders[name]().data.astype(np.float64)
+    if dequantized:
+        X = dequantize(X, random_state=0)
     return (X - X.mean(axis=0)) / X.std(axis=0)
 
 

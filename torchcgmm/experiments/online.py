@@ -71,6 +71,7 @@ def online_run(model, X_history, X_new, record_every: int = 10) -> dict:
         "L_history_on_history": history_model.score(X_history),
         "L_online_on_history": online.score(X_history),
         "L_all_on_history": full_model.score(X_history),
+        "L_warm_refit_on_history": warm_refit.score(X_history),
     }
     return {
         "steps": steps, "rl": curves, "table": table,
@@ -89,14 +90,25 @@ class SeedSpread(NamedTuple):
     rl_new: list[float]
     #: Against the batch EM on all the data started from Θ_his.
     rl_new_warm_refit: list[float]
+    #: The change of the mean log-likelihood on X_his: Θ_M against Θ_his.
+    history_change: list[float]
+    #: The same for Θ_all, the batch model the history claim compares with.
+    batch_history_change: list[float]
+    #: The same for the batch EM on all the data started from Θ_his.
+    warm_refit_history_change: list[float]
 
 
 def seed_spread(model, X_history, X_new, seeds, record_every: int = 10) -> SeedSpread:
-    """RL(X_new) at the end of :func:`online_run` for each seed (the history, batch and online models
-    all fitted with ``random_state=seed``): how much a verdict depends on the initialisation."""
+    """RL(X_new) and the history's change at the end of :func:`online_run` for each seed (the
+    history, batch and online models all fitted with ``random_state=seed``): how much a verdict
+    depends on the initialisation."""
     runs = [online_run(clone(model).set_params(random_state=int(seed)), X_history, X_new, record_every)
             for seed in seeds]
-    return SeedSpread([run["final_rl"]["new"] for run in runs], [run["final_rl_warm_refit"] for run in runs])
+    tables = [run["table"] for run in runs]
+    return SeedSpread([run["final_rl"]["new"] for run in runs], [run["final_rl_warm_refit"] for run in runs],
+                      [t["L_online_on_history"] - t["L_history_on_history"] for t in tables],
+                      [t["L_all_on_history"] - t["L_history_on_history"] for t in tables],
+                      [t["L_warm_refit_on_history"] - t["L_history_on_history"] for t in tables])
 
 
 def claims(results: dict) -> dict:
@@ -105,7 +117,7 @@ def claims(results: dict) -> dict:
     sample of the batch model's (which must also give up some of the history to cover X_new)."""
     verdicts = {}
     for (dataset, model, fuzziness), run in results.items():
-        threshold = 0.9 if dataset.startswith("glyph") else 0.5
+        threshold = rl_threshold(dataset)
         table = run["table"]
         change = table["L_online_on_history"] - table["L_history_on_history"]
         batch_change = table["L_all_on_history"] - table["L_history_on_history"]
@@ -113,9 +125,20 @@ def claims(results: dict) -> dict:
             "rl_new": run["final_rl"]["new"], "threshold": threshold,
             "rl_new_held": bool(run["final_rl"]["new"] >= threshold),
             "history_change": change, "batch_history_change": batch_change,
-            "history_held": bool(change >= batch_change - 0.1),
+            "history_held": history_held(change, batch_change),
         }
     return verdicts
+
+
+def rl_threshold(dataset: str) -> float:
+    """The RL(X_new) a run must reach: 0.9 on glyph data, 0.5 on the sensory stand-ins."""
+    return 0.9 if dataset.startswith("glyph") else 0.5
+
+
+def history_held(change: float, batch_change: float, margin: float = 0.1) -> bool:
+    """The history claim: the online model gives up at most ``margin`` nats per sample of X_his more
+    than the batch model does."""
+    return bool(change >= batch_change - margin)
 
 
 def plot_rl(results: dict, path: Path) -> Path:
@@ -153,10 +176,20 @@ def seed_markdown(spreads: dict, thresholds: dict) -> list[str]:
              "| data set | model | reference | RL(X_new) per seed | median | seeds ≥ threshold |",
              "| --- | --- | --- | --- | --- | --- |"]
     for (dataset, model), check in sorted(spreads.items()):
-        threshold = thresholds[dataset]
+        threshold = thresholds.get(dataset, rl_threshold(dataset))
         for reference, values in (("Θ_all", check.rl_new), ("warm refit", check.rl_new_warm_refit)):
             lines.append(f"| {dataset} | {model} | {reference} | {', '.join(f'{v:.2f}' for v in values)} | "
                          f"{np.median(values):.3f} | {sum(v >= threshold for v in values)}/{len(values)} (≥ {threshold}) |")
+    lines += ["", "The history claim at the same seeds: the change of the mean log-likelihood on X_his (nats per "
+              "sample) of Θ_M, of the warm refit and of Θ_all, each against Θ_his; and the seeds where Θ_M gives up "
+              "at most 0.1 more than the warm refit, and than Θ_all (the claim above).", "",
+              "| data set | model | ΔL on X_his per seed: Θ_M / warm refit / Θ_all | held against the warm refit "
+              "| held against Θ_all |", "| --- | --- | --- | --- | --- |"]
+    for (dataset, model), check in sorted(spreads.items()):
+        triples = list(zip(check.history_change, check.warm_refit_history_change, check.batch_history_change))
+        lines.append(f"| {dataset} | {model} | {', '.join(f'{a:+.2f} / {w:+.2f} / {b:+.2f}' for a, w, b in triples)} "
+                     f"| {sum(history_held(a, w) for a, w, _ in triples)}/{len(triples)} "
+                     f"| {sum(history_held(a, b) for a, _, b in triples)}/{len(triples)} |")
     return lines
 
 

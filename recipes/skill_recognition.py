@@ -23,23 +23,43 @@ def run(cfg: DictConfig, output_dir: Path, docs_dir: Path, command: str = "pytho
     models = {name: instantiate(spec).set_params(n_components=cfg.n_components) for name, spec in cfg.models.items()}
     (docs_dir / "figures").mkdir(parents=True, exist_ok=True)
     (docs_dir / "results").mkdir(parents=True, exist_ok=True)
-    results, lines = {"lasa": {}, "lifelong": {}}, ["# Recognition and lifelong learning (thesis Chs. 7–8)", "",
+    results, lines = {"lasa": {}, "lasa_against_k": {}, "lifelong": {}}, ["# Recognition and lifelong learning (thesis Chs. 7–8)", "",
                                                    f"Produced by `{command}`.", ""]
     if cfg.lasa:
         (raw_train, raw_test), (timed_train, timed_test), y_train, y_test = skills.lasa_split()
         multi = np.array([name.startswith("Multi_Models") for name in y_test])
         lines += ["## LASA (4 demos per shape to train, 3 held out)", "",
                   "| model | protocol | 26 shapes | Multi_Models_1–4 |", "| --- | --- | --- | --- |"]
+        protocols = {"DTW per skill": (raw_train, raw_test, True), "time-indexed": (timed_train, timed_test, False)}
         for name, model in tqdm(models.items(), desc="LASA"):
-            for protocol, (train, test, align) in {"DTW pipeline": (raw_train, raw_test, True),
-                                                    "time-indexed": (timed_train, timed_test, False)}.items():
+            for protocol, (train, test, align) in protocols.items():
                 correct, scores, classes = skills.recognise(train, y_train, test, y_test, model, align)
                 results["lasa"][f"{name}/{protocol}"] = {"regular": float(correct[~multi].mean()),
-                                                          "multi_models": float(correct[multi].mean())}
+                                                          "multi_models": float(correct[multi].mean()),
+                                                          "correct": correct}
                 lines.append(f"| {name} | {protocol} | {correct[~multi].mean():.1%} | {correct[multi].mean():.1%} |")
-                if name == "CGMM" and protocol == "DTW pipeline":
+                if name == "CGMM" and protocol == "DTW per skill":
                     skills.plot_score_matrix(scores, classes, y_test, docs_dir / "figures" / "lasa_score_matrix.png",
                                              "CGMM score matrix on held-out LASA demos (Fig. 8.5)")
+        lines += ["", "DTW per skill: `SkillRecognizer(mixture, aligner=DTWAligner())`, each skill's demos aligned to "
+                  "that skill's first demo and every held-out demo aligned to each skill's reference before it is "
+                  "scored there (thesis §6.3).", "",
+                  f"### Against the number of components (26 shapes; the table above is K = {cfg.n_components})", "",
+                  "| model | protocol | " + " | ".join(f"K = {k}" for k in cfg.lasa_components) + " | mean |",
+                  "| --- | --- | " + " | ".join("---" for _ in cfg.lasa_components) + " | --- |"]
+        for name, spec in cfg.models.items():
+            for protocol, (train, test, align) in protocols.items():
+                accuracies = []
+                for k in tqdm(cfg.lasa_components, desc=f"LASA {name} {protocol} against K"):
+                    correct = (results["lasa"][f"{name}/{protocol}"]["correct"] if k == cfg.n_components else
+                               skills.recognise(train, y_train, test, y_test,
+                                                instantiate(spec).set_params(n_components=k), align)[0])
+                    accuracies.append(float(np.asarray(correct)[~multi].mean()))
+                results["lasa_against_k"][f"{name}/{protocol}"] = dict(zip(map(int, cfg.lasa_components), accuracies))
+                lines.append(f"| {name} | {protocol} | " + " | ".join(f"{a:.1%}" for a in accuracies)
+                             + f" | {np.mean(accuracies):.1%} |")
+        for value in results["lasa"].values():
+            value.pop("correct")
         lines += ["", "![score matrix](../figures/lasa_score_matrix.png)", ""]
     lines += ["## Ten synthetic arm skills: lifelong learning (Fig. 8.8)", "",
               f"Batch phase on {cfg.skills_batch} demos per skill, then {cfg.skills_incremental} incremental cycles "

@@ -181,6 +181,9 @@ def test_bad_pipeline_parameters_are_refused_with_their_names():
         DTWAligner(time_step=0.0).fit(demos)
     with pytest.raises(ValueError, match="The 'reject_threshold' parameter of SkillRecognizer must be None or a float"):
         SkillRecognizer(GaussianMixture(1), reject_threshold="high").fit(demos, labels)
+    with pytest.raises(ValueError, match=re.escape("The 'aligner' parameter of SkillRecognizer must be None or an "
+                                                   "instance of 'torchcgmm.pipeline.DTWAligner'. Got 'dtw'")):
+        SkillRecognizer(GaussianMixture(1), aligner="dtw").fit(demos, labels)
     aligner = DTWAligner().fit(demos)
     with pytest.raises(ValueError, match=r"demo contains NaN or infinity"):
         aligner.align(np.full((10, 2), np.nan))
@@ -220,3 +223,42 @@ def test_the_learner_fits_skills_in_their_own_units_without_the_mixed_scale_advi
         warnings.simplefilter("error", MixedScaleWarning)
         learner = LifelongSkillLearner(CurvedGaussianMixture(2, random_state=0, max_iter=5)).fit(steady, labels)
     assert set(learner.skills_) == set(labels)
+
+
+def test_a_recognizer_with_an_aligner_aligns_each_skill_to_its_own_reference():
+    demos, labels = _skill_demos(n_per_skill=5)
+    recognizer = SkillRecognizer(GaussianMixture(2, random_state=0), aligner=DTWAligner()).fit(demos, labels)
+    test, _ = _skill_demos(n_per_skill=2, seed=1)
+    scores = recognizer.score_matrix(test)
+    for column, label in enumerate(recognizer.classes_):
+        members = [demo for demo, l in zip(demos, labels) if l == label]
+        aligner = recognizer.aligners_[label]
+        np.testing.assert_array_equal(aligner.reference_, members[0])  # the skill's own first demo
+        expected = SkillRecognizer(GaussianMixture(2, random_state=0)).fit(aligner.transform(members), [label] * 5)
+        # A demo aligned to this skill's reference, its total counted in the demo's own length.
+        totals = expected.score_matrix(aligner.transform(test))[:, 0]
+        np.testing.assert_allclose(scores[:, column], totals * np.array([len(d) for d in test]) / len(members[0]),
+                                   rtol=1e-12)
+    # The reject option compares the mean per sample of the demo.
+    best_mean = (scores.max(axis=1) / np.array([len(d) for d in test]))
+    rejecting = SkillRecognizer(GaussianMixture(2, random_state=0), aligner=DTWAligner(),
+                                reject_threshold=float(np.median(best_mean)), reject_label="none").fit(demos, labels)
+    assert ((rejecting.predict(test) == "none") == (best_mean < np.median(best_mean))).all()
+
+
+def test_one_reference_per_skill_recognises_lasa_shapes_that_a_shared_reference_warps():
+    """A pipeline's DTWAligner aligns every skill to one reference (here LASA's 'Angle'): JShape and
+    DoubleBendedLine demos then hold plateaus, which the CGMM fits as curves through four points,
+    and their held-out demos go to GShape. Each skill's own reference recognises all of them."""
+    from torchcgmm.datasets import load_lasa
+
+    train, test, y_train, y_test = [], [], [], []
+    for name in ("Angle", "GShape", "JShape", "DoubleBendedLine"):
+        demos = [demo[::10] for demo in load_lasa(name)]
+        train, test = train + demos[:4], test + demos[4:]
+        y_train, y_test = y_train + [name] * 4, y_test + [name] * (len(demos) - 4)
+    mixture = CurvedGaussianMixture(4, random_state=0)
+    shared = make_pipeline(DTWAligner(), SkillRecognizer(mixture)).fit(train, y_train)
+    own = SkillRecognizer(mixture, aligner=DTWAligner()).fit(train, y_train)
+    assert (own.predict(test) == np.array(y_test)).all()
+    assert (shared.predict(test) != np.array(y_test)).sum() >= 3

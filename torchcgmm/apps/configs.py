@@ -366,6 +366,7 @@ class SkillRecognitionConfig:
     models: dict[str, Any] = field(default_factory=dict)
     n_components: int = MISSING
     lasa: bool = MISSING
+    lasa_components: list[int] = MISSING
     skills_batch: int = MISSING
     skills_incremental: int = MISSING
     docs_dir: str = MISSING

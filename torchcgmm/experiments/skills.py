@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning
-from sklearn.pipeline import make_pipeline
 
 from ..datasets import SKILLS, lasa_names, load_lasa, make_skill_demonstrations, time_indexed
 from ..pipeline import DTWAligner, LifelongSkillLearner, SkillRecognizer
@@ -16,7 +15,7 @@ from .density import pyplot
 
 
 def lasa_split(n_train: int = 4, n_steps: int = 100, subsample: int = 10):
-    """LASA demos per shape: raw (subsampled) for the DTW pipeline and time-indexed for the direct one."""
+    """LASA demos per shape: raw (subsampled) for DTW alignment and time-indexed for the direct protocol."""
     raw_train, raw_test, timed_train, timed_test, y_train, y_test = [], [], [], [], [], []
     for name in lasa_names():
         demos = load_lasa(name)
@@ -32,14 +31,12 @@ def lasa_split(n_train: int = 4, n_steps: int = 100, subsample: int = 10):
 
 
 def recognise(train, y_train, test, y_test, mixture, align: bool):
-    """Fit a recogniser (after DTW or on time-indexed demos); accuracy and score matrix."""
+    """Fit a recogniser (with DTW to each skill's own reference, or on time-indexed demos);
+    accuracy and score matrix."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        model = make_pipeline(DTWAligner(), SkillRecognizer(clone(mixture))) if align else SkillRecognizer(clone(mixture))
-        model.fit(train, y_train)
-        recognizer = model[-1] if align else model
-        inputs = model[0].transform(test) if align else test
-        scores = recognizer.score_matrix(inputs)
+        recognizer = SkillRecognizer(clone(mixture), aligner=DTWAligner() if align else None).fit(train, y_train)
+        scores = recognizer.score_matrix(test)
     predicted = recognizer.classes_[scores.argmax(axis=1)]
     return predicted == y_test, scores, recognizer.classes_
 

@@ -318,7 +318,7 @@ def test_no_kept_statistic_overflows_and_partial_fit_still_moves_the_frames(scal
         model.partial_fit(new[:50] * scale)
         assert float((model.centers_ - centers).abs().max()) > 1e-3 * scale, update
         kept = [name for name in model._statistic_names if hasattr(model, name)]
-        assert len(kept) == len(model._statistic_names) - (update == "centered")  # Alg. 4 drops the sums
+        assert len(kept) == len(model._statistic_names) - 2 * (update == "centered")  # Alg. 4 drops the sums and their count
         for name in model._parameter_names + tuple(kept):
             assert bool(torch.isfinite(getattr(model, name)).all()), (update, name)
 
@@ -339,13 +339,13 @@ def test_components_of_a_few_points_sample_within_the_data():
 def _partial_fit_on_raw_sums(model, X):
     """Reference for the default ``partial_fit``: every round's M-step from the raw moment sums of
     everything kept plus the batch, with the frame search once ``FRAME_SEARCH_FRACTION`` of new mass
-    has arrived and ``frame_steps=0`` (the frames kept) otherwise."""
+    has arrived (counted across calls) and ``frame_steps=0`` (the frames kept) otherwise."""
     from torchcgmm.kernels.memberships import memberships
     from torchcgmm.kernels.moments import raw_moment_sums
     from torchcgmm.mixture import _curved_gaussian_mixture as module
 
     shift, scale = model._statistics_units()
-    kept, since, X = model.moment_sums_, 0.0, torch.as_tensor(X)
+    kept, since, X = model.moment_sums_, float(model.mass_since_frame_search_), torch.as_tensor(X)
     for start in range(0, len(X), model.batch_size):
         batch = X[start:start + model.batch_size]
         since += len(batch)
@@ -363,9 +363,10 @@ def _partial_fit_on_raw_sums(model, X):
             if settled:
                 break
         kept = kept + raw_moment_sums(Y, resp)
-    if since > 0:
+    if since >= module.FRAME_SEARCH_FRACTION * float(kept[:, 0].sum()):
         model._moment_step(kept, shift, scale, module.EMPTY_FRACTION * float(kept[:, 0].sum()), True)
-    model._set_kept_statistics(shift, scale, kept)
+        since = 0.0
+    model._set_kept_statistics(shift, scale, kept, since_search=since)
     return model
 
 
@@ -387,3 +388,34 @@ def test_partial_fit_at_fixed_frames_is_the_m_step_on_the_raw_sums(n_features, b
     for name in ("weights_", "centers_", "rotations_", "variances_", "curvatures_", "moment_sums_"):
         torch.testing.assert_close(getattr(model, name), getattr(reference, name), rtol=1e-6, atol=1e-6, msg=name)
     assert not torch.allclose(model.variances_, base.variances_, rtol=1e-6)  # the batches moved the model
+    assert float(model.mass_since_frame_search_) == float(reference.mass_since_frame_search_)
+
+
+@pytest.mark.parametrize("call_size", [1, 7])
+def test_a_stream_split_into_calls_is_absorbed_as_in_one_call(call_size, monkeypatch):
+    # The frame search runs once FRAME_SEARCH_FRACTION of the kept mass has arrived since the last
+    # one, counted across calls: a stream fed sample by sample (a search at the end of every call
+    # made it 19x slower than one call, 131 against 2,491 samples per second at d = 10, K = 8) is
+    # absorbed as the same stream in one call. Only the rounding differs (the batches join the raw
+    # sums in another order), amplified by the frame search's finite-difference stencil: measured
+    # 7.3e-9 at most (centres, calls of 7 rows), 2e-13 on the moment sums, against rtol 1e-6.
+    history, new = _bent_extension()
+    base = CurvedGaussianMixture(3, random_state=0).fit(history)
+    stream = new[:120]
+    whole = copy.deepcopy(base).partial_fit(stream)
+    split = copy.deepcopy(base)
+    # Between searches a call takes the frame moment sums its predecessor left (FrameSumsCache)
+    # instead of rebuilding them from the raw sums: one rebuild per search (every ~9 rows here,
+    # 1 % of the 892 kept), not one per call (measured 12 rebuilds for 120 calls of one row).
+    from torchcgmm.mixture import _curved_gaussian_mixture as module
+    rebuilds, rebuild = [], module.frame_moment_sums_from_raw
+    monkeypatch.setattr(module, "frame_moment_sums_from_raw", lambda *a: rebuilds.append(1) or rebuild(*a))
+    for start in range(0, len(stream), call_size):
+        split.partial_fit(stream[start:start + call_size])
+    assert 0 < len(rebuilds) <= 20
+    for name in ("weights_", "centers_", "rotations_", "variances_", "curvatures_", "moment_sums_",
+                 "mass_since_frame_search_"):
+        torch.testing.assert_close(getattr(split, name), getattr(whole, name), rtol=1e-6, atol=1e-6, msg=name)
+    assert not torch.allclose(whole.centers_, base.centers_)  # the frames were searched on the way
+    # A fit starts the count afresh.
+    assert float(copy.deepcopy(split).fit(history).mass_since_frame_search_) == 0.0

@@ -108,6 +108,21 @@ def _absorb(sums: torch.Tensor, pending: list) -> torch.Tensor:
     return sums + raw_moment_sums(Y, resp)
 
 
+class FrameSumsCache(NamedTuple):
+    """What ``partial_fit`` leaves for its next call when its frames did not move: the frame moment
+    sums of everything kept at those frames, so that a stream fed a few samples per call does not
+    rebuild them from the raw sums each call. Valid while ``moment_sums``, ``centers`` and
+    ``rotations`` are the estimator's own tensors (the same objects)."""
+
+    moment_sums: torch.Tensor
+    centers: torch.Tensor
+    rotations: torch.Tensor
+    host: bool
+    frames: tuple
+    coordinate_map: object
+    at_frames: FrameMomentSums
+
+
 class LocalParameters(NamedTuple):
     """``partial_fit``'s parameters at fixed frames, in the kept statistics' standardised units and
     dtype: variances ``(K, d)``, curvatures ``(K, d)``, log-weights ``(K,)``."""
@@ -272,6 +287,10 @@ class CurvedGaussianMixture(BaseMixture):
         best iterate, and ``lower_bound_`` is their mean log-likelihood.
     moment_sums_ : torch.Tensor of shape (n_components, C(d+4, 4)), float64
         The raw moment sums of everything absorbed (``incremental_update="em"``; d ≤ 30).
+    mass_since_frame_search_ : torch.Tensor of shape (), float64
+        The weight ``partial_fit`` absorbed since its last frame search, counted across calls
+        (0 after ``fit``): the search runs once it reaches :data:`FRAME_SEARCH_FRACTION` of the
+        kept mass.
     statistics_shift_ : torch.Tensor of shape (n_features,), float64
     statistics_scale_ : torch.Tensor of shape (), float64
         The units of every kept statistic: ``y = (x - statistics_shift_) / statistics_scale_``.
@@ -328,9 +347,9 @@ class CurvedGaussianMixture(BaseMixture):
     _parameter_names = ("weights_", "centers_", "rotations_", "variances_", "curvatures_")
     _standardizes_features = True
     _statistic_names = ("memberships_sum_", "curved_covariances_", "curvature_numerators_", "curvature_denominators_",
-                        "curved_means_", "moment_sums_", "statistics_shift_", "statistics_scale_", "feature_mean_",
-                        "feature_scale_")
-    _float64_statistic_names = ("moment_sums_", "statistics_shift_", "statistics_scale_")
+                        "curved_means_", "moment_sums_", "mass_since_frame_search_", "statistics_shift_",
+                        "statistics_scale_", "feature_mean_", "feature_scale_")
+    _float64_statistic_names = ("moment_sums_", "mass_since_frame_search_", "statistics_shift_", "statistics_scale_")
 
     def __init__(
         self,
@@ -737,11 +756,13 @@ class CurvedGaussianMixture(BaseMixture):
         self.rotations_, self.variances_ = params.rotations, params.variances * scale ** 2
         self.curvatures_ = params.curvatures / scale
 
-    def _set_kept_statistics(self, shift, scale, sums=None, frame=None, counts=None) -> None:
+    def _set_kept_statistics(self, shift, scale, sums=None, frame=None, counts=None, since_search: float = 0.0) -> None:
         """Keep the moment sums (when there are) and Alg. 4's statistics, in standardised units.
 
-        With ``sums`` Alg. 4's statistics follow from them; else from ``frame`` (CurvedMoments of
-        the standardised data at the standardised frames) and ``counts``.
+        With ``sums`` Alg. 4's statistics follow from them (or from ``frame``, the same moments,
+        where the caller has them); else from ``frame`` (CurvedMoments of the standardised data at
+        the standardised frames) and ``counts``. ``since_search`` is the mass absorbed since the
+        last frame search (``mass_since_frame_search_``).
         """
         self.statistics_shift_ = shift.to(STATISTICS_DTYPE)
         self.statistics_scale_ = torch.tensor(float(scale), dtype=STATISTICS_DTYPE, device=shift.device)
@@ -749,12 +770,16 @@ class CurvedGaussianMixture(BaseMixture):
         standardised = self._standardised(shift, scale)
         if sums is not None:
             self.moment_sums_ = sums
-            raw = unpack_moments(sums, self.centers_.shape[1])
-            frame = frame_moments(raw, standardised.centers, standardised.rotations)
-            counts = raw.counts
-        elif hasattr(self, "moment_sums_"):
-            del self.moment_sums_
-        frame = type(frame)(*(value.to(dtype) for value in frame))
+            self.mass_since_frame_search_ = torch.tensor(float(since_search), dtype=STATISTICS_DTYPE, device=shift.device)
+            if frame is None:
+                frame = frame_moments(unpack_moments(sums, self.centers_.shape[1]), standardised.centers,
+                                      standardised.rotations)
+            counts = sums[:, 0]
+        else:
+            for name in ("moment_sums_", "mass_since_frame_search_"):
+                if hasattr(self, name):
+                    delattr(self, name)
+        frame = type(frame)(*(torch.as_tensor(value, device=shift.device).to(dtype) for value in frame))
         self._set_state(state_from_moments(counts.to(dtype), frame, standardised.curvatures))
 
     def _set_state(self, state: IncrementalState) -> None:
@@ -795,8 +820,9 @@ class CurvedGaussianMixture(BaseMixture):
         self.weights_ = weights
         self._set_standardised(params, shift, scale)
         self._set_state(state)
-        if hasattr(self, "moment_sums_"):  # no longer the statistics of what was absorbed
-            del self.moment_sums_
+        for name in ("moment_sums_", "mass_since_frame_search_"):  # no longer the statistics of what was absorbed
+            if hasattr(self, name):
+                delattr(self, name)
 
     def _partial_fit_em(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
         """Incremental EM on the kept moment sums (Neal & Hinton, 1998).
@@ -808,8 +834,8 @@ class CurvedGaussianMixture(BaseMixture):
         A batch of under :data:`FRAME_SEARCH_FRACTION` of the kept mass moves the optimal frames by
         as little: its rounds update ``a``, ``S`` and ``π`` in closed form at the current frames
         (an ECM step, :meth:`_fixed_frame_step`), on the frame moment sums of what is kept plus
-        the batch's own, and the frame search runs once that much mass has arrived (and at the
-        end of the call). At fixed frames a round is elementwise in the batch's local coordinates,
+        the batch's own, and the frame search runs once that much mass has arrived since the last
+        one, counted across calls (``mass_since_frame_search_``). At fixed frames a round is elementwise in the batch's local coordinates,
         computed once, and the kept moment sums, which are linear in the batches, take such
         batches at the next frame search in one pass, not one by one.
         """
@@ -833,6 +859,11 @@ class CurvedGaussianMixture(BaseMixture):
             nonlocal kept, pending, at_frames, frames, coordinate_map
             if at_frames is None:
                 kept, pending = _absorb(kept, pending), []
+                cache = getattr(self, "_frame_sums_cache", None)
+                if (cache is not None and cache.moment_sums is kept and cache.centers is self.centers_
+                        and cache.rotations is self.rotations_ and cache.host == host):
+                    frames, coordinate_map, at_frames = cache.frames, cache.coordinate_map, cache.at_frames
+                    return mapped_local_coordinates(Y, coordinate_map)
                 standardised = self._standardised(shift, scale)
                 frames = (standardised.centers.to(STATISTICS_DTYPE), standardised.rotations.to(STATISTICS_DTYPE))
                 coordinate_map = local_coordinate_map(*frames)
@@ -840,7 +871,9 @@ class CurvedGaussianMixture(BaseMixture):
                 at_frames = FrameMomentSums(at_frames.packed.detach().numpy()) if host else at_frames
             return mapped_local_coordinates(Y, coordinate_map)
 
-        since_search = 0.0  # mass absorbed since the last frame search
+        # The mass absorbed since the last frame search, across calls: a stream fed one sample per
+        # call would otherwise search at the end of every call.
+        since_search = float(self.mass_since_frame_search_) if hasattr(self, "mass_since_frame_search_") else 0.0
         local = None  # the standardised variances, curvatures and log-weights, while the frames stay fixed
         ahead = None  # (start, Y, u, memberships) of the next batch, taken in the last E-step
         starts = range(0, X.shape[0], self.batch_size)
@@ -907,9 +940,16 @@ class CurvedGaussianMixture(BaseMixture):
                 at_frames = at_frames + batch_sums(u, resp)
                 pending.append((Y, resp))
         kept = _absorb(kept, pending)
-        if since_search > 0:
+        self._frame_sums_cache = None
+        if since_search >= FRAME_SEARCH_FRACTION * kept_mass:  # as within the call (fixed-frame steps until then)
             self._moment_step(kept, shift, scale, EMPTY_FRACTION * float(kept[:, 0].sum()), True)
-        self._set_kept_statistics(shift, scale, kept)
+            self._set_kept_statistics(shift, scale, kept)
+        elif at_frames is None:  # no batch was absorbed at fixed frames (every one searched, or none had weight)
+            self._set_kept_statistics(shift, scale, kept, since_search=since_search)
+        else:  # the frames stayed: the sums there are those of everything kept, for Alg. 4's statistics and the next call
+            self._set_kept_statistics(shift, scale, kept, frame=at_frames.normalised(), since_search=since_search)
+            self._frame_sums_cache = FrameSumsCache(self.moment_sums_, self.centers_, self.rotations_, host, frames,
+                                                    coordinate_map, at_frames)
 
     def _local_parameters(self, scale: float) -> LocalParameters:
         """The variances, curvatures and log-weights in the kept statistics' standardised units and dtype."""

@@ -363,7 +363,8 @@ def _partial_fit_on_raw_sums(model, X):
             if settled:
                 break
         kept = kept + raw_moment_sums(Y, resp)
-    if since >= module.FRAME_SEARCH_FRACTION * float(kept[:, 0].sum()):
+    threshold = module.FRAME_SEARCH_FRACTION * float(kept[:, 0].sum())
+    if since >= threshold or (since > 0 and len(X) >= threshold):  # a call that brought that much ends with one
         model._moment_step(kept, shift, scale, module.EMPTY_FRACTION * float(kept[:, 0].sum()), True)
         since = 0.0
     model._set_kept_statistics(shift, scale, kept, since_search=since)
@@ -394,15 +395,15 @@ def test_partial_fit_at_fixed_frames_is_the_m_step_on_the_raw_sums(n_features, b
 @pytest.mark.parametrize("call_size", [1, 7])
 def test_a_stream_split_into_calls_is_absorbed_as_in_one_call(call_size, monkeypatch):
     # The frame search runs once FRAME_SEARCH_FRACTION of the kept mass has arrived since the last
-    # one, counted across calls: a stream fed sample by sample (a search at the end of every call
-    # made it 19x slower than one call, 131 against 2,491 samples per second at d = 10, K = 8) is
-    # absorbed as the same stream in one call. Only the rounding differs (the batches join the raw
-    # sums in another order), amplified by the frame search's finite-difference stencil: measured
-    # 7.3e-9 at most (centres, calls of 7 rows), 2e-13 on the moment sums, against rtol 1e-6.
+    # one, counted across calls (and at the end of a call that brought that much): a stream fed
+    # sample by sample (a search at the end of every call made it 19x slower than one call, 131
+    # against 2,491 samples per second at d = 10, K = 8) is absorbed as the same stream in one call,
+    # up to the rows that came after its last search. Only the rounding differs (the batches join
+    # the raw sums in another order), amplified by the frame search's finite-difference stencil:
+    # measured 6.2e-9 at most (centres), 3e-13 on the moment sums, against rtol 1e-6.
     history, new = _bent_extension()
     base = CurvedGaussianMixture(3, random_state=0).fit(history)
     stream = new[:120]
-    whole = copy.deepcopy(base).partial_fit(stream)
     split = copy.deepcopy(base)
     # Between searches a call takes the frame moment sums its predecessor left (FrameSumsCache)
     # instead of rebuilding them from the raw sums: one rebuild per search (every ~9 rows here,
@@ -413,9 +414,16 @@ def test_a_stream_split_into_calls_is_absorbed_as_in_one_call(call_size, monkeyp
     for start in range(0, len(stream), call_size):
         split.partial_fit(stream[start:start + call_size])
     assert 0 < len(rebuilds) <= 20
+    after_search = len(stream) - int(split.mass_since_frame_search_)
+    assert 0 < after_search <= len(stream) and float(split.mass_since_frame_search_) < 0.01 * (len(history) + len(stream))
+    whole = copy.deepcopy(base).partial_fit(stream[:after_search])
+    for row in stream[after_search:]:
+        whole.partial_fit(row[None])
     for name in ("weights_", "centers_", "rotations_", "variances_", "curvatures_", "moment_sums_",
                  "mass_since_frame_search_"):
         torch.testing.assert_close(getattr(split, name), getattr(whole, name), rtol=1e-6, atol=1e-6, msg=name)
     assert not torch.allclose(whole.centers_, base.centers_)  # the frames were searched on the way
+    # A call of at least the fraction ends with a search.
+    assert float(copy.deepcopy(split).partial_fit(new[120:140]).mass_since_frame_search_) == 0.0
     # A fit starts the count afresh.
     assert float(copy.deepcopy(split).fit(history).mass_since_frame_search_) == 0.0

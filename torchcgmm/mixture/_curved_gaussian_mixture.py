@@ -835,14 +835,15 @@ class CurvedGaussianMixture(BaseMixture):
         as little: its rounds update ``a``, ``S`` and ``π`` in closed form at the current frames
         (an ECM step, :meth:`_fixed_frame_step`), on the frame moment sums of what is kept plus
         the batch's own, and the frame search runs once that much mass has arrived since the last
-        one, counted across calls (``mass_since_frame_search_``). At fixed frames a round is elementwise in the batch's local coordinates,
+        one, counted across calls (``mass_since_frame_search_``), and at the end of a call that
+        brought that much. At fixed frames a round is elementwise in the batch's local coordinates,
         computed once, and the kept moment sums, which are linear in the batches, take such
         batches at the next frame search in one pass, not one by one.
         """
         fuzziness = self._fuzziness()
         shift, scale = self._statistics_units()
         kept = self.moment_sums_
-        kept_mass = float(kept[:, 0].sum())
+        kept_mass = mass_before_call = float(kept[:, 0].sum())
         pending = []  # (Y, memberships) of batches absorbed at fixed frames, not yet in `kept`
         at_frames = frames = None  # the frame moment sums of everything kept, at the frames `frames`
         coordinate_map = None  # the frames' LocalCoordinateMap
@@ -941,7 +942,11 @@ class CurvedGaussianMixture(BaseMixture):
                 pending.append((Y, resp))
         kept = _absorb(kept, pending)
         self._frame_sums_cache = None
-        if since_search >= FRAME_SEARCH_FRACTION * kept_mass:  # as within the call (fixed-frame steps until then)
+        # A call that brings that much mass ends with a search (its model is the M-step's on all it
+        # absorbed); smaller calls, a stream fed a few samples at a time, leave it to the call that
+        # completes the fraction.
+        threshold = FRAME_SEARCH_FRACTION * kept_mass
+        if since_search >= threshold or (since_search > 0 and kept_mass - mass_before_call >= threshold):
             self._moment_step(kept, shift, scale, EMPTY_FRACTION * float(kept[:, 0].sum()), True)
             self._set_kept_statistics(shift, scale, kept)
         elif at_frames is None:  # no batch was absorbed at fixed frames (every one searched, or none had weight)

@@ -43,7 +43,7 @@ log = logging.getLogger("benchmark")
 ROOT = Path(__file__).resolve().parent
 QUICK = {"em": {"n_samples": [10000, 50000], "n_features": [3, 10], "n_components": [6], "cgmm_max_samples": 50000,
                 "repeats": 1, "short_iterations": 1, "long_iterations": 3, "small_long_iterations": 6}, "ik": {"n_trajectories": 4, "n_steps": 60, "with_pytorch_kinematics": False},
-         "online": {"sequential_samples": 500, "minibatch_samples": [20000]}, "regression": {"repeats": 2},
+         "online": {"sequential_samples": 500, "per_call_samples": 200, "minibatch_samples": [20000]}, "regression": {"repeats": 2},
          "whole_fit": {"n_samples": 20000, "repeats": 1}, "curved_fit": {"n_samples": 20000, "flat_components": [16, 64]}}
 
 
@@ -267,7 +267,9 @@ def tables(results: dict, command: str) -> str:
     rates = ", ".join(f"{rate:,.0f} samples/s after {n:,} samples (peak RSS {peak:.0f} MiB)" for rate, n, peak in
                       zip(online["minibatch_samples_per_second"], online["samples_streamed"], online["peak_rss_mib"]))
     lines += ["", f"partial_fit (CGMM, d = {online['n_features']}, K = {online['n_components']}): sequential "
-              f"{online['sequential_samples_per_second']:,.0f} samples/s; mini-batch {online['minibatch_size']}: {rates}; "
+              f"{online['sequential_samples_per_second']:,.0f} samples/s; one sample per call "
+              f"{online['per_call_samples_per_second']['cgmm']:,.0f} samples/s (torchcgmm GMM "
+              f"{online['per_call_samples_per_second']['gmm']:,.0f}); mini-batch {online['minibatch_size']}: {rates}; "
               f"state kept {online['state_bytes']:,} bytes."]
     lines += ["", f"IK, {results['ik']['n_trajectories']} trajectories × {results['ik']['n_steps']} steps:", "",
               "| solver | s | × per-pose loop | max p_E error (mm) |", "| --- | --- | --- | --- |"]

@@ -17,7 +17,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from torchcgmm import CurvedGaussianMixture
+from torchcgmm import CurvedGaussianMixture, GaussianMixture
 from torchcgmm.apps.configs import register
 
 
@@ -32,13 +32,26 @@ def run(cfg: DictConfig) -> dict:
     def chunk(n):
         return torch.as_tensor(centers[rng.integers(0, cfg.n_components, n)] + rng.normal(size=(n, cfg.n_features)))
 
+    model_rows = chunk(5000)
     model = CurvedGaussianMixture(cfg.n_components, frame_update="thesis", max_iter=20,
-                                  random_state=cfg.random_state).fit(chunk(5000))
+                                  random_state=cfg.random_state).fit(model_rows)
     sequential = copy.deepcopy(model).set_params(batch_size=1)
     X = chunk(cfg.sequential_samples)
     start = time.perf_counter()
     sequential.partial_fit(X)
     sequential_rate = len(X) / (time.perf_counter() - start)
+
+    # A stream: one partial_fit call per sample, the CGMM beside torchcgmm's GaussianMixture
+    # (its direct update) fitted on the same rows.
+    per_call = {}
+    flat = GaussianMixture(cfg.n_components, random_state=cfg.random_state).fit(model_rows)
+    X = chunk(cfg.per_call_samples)
+    for name, fitted in (("cgmm", model), ("gmm", flat)):
+        streaming = copy.deepcopy(fitted)
+        start = time.perf_counter()
+        for row in X:
+            streaming.partial_fit(row[None])
+        per_call[name] = len(X) / (time.perf_counter() - start)
 
     batched = copy.deepcopy(model).set_params(batch_size=cfg.minibatch_size)
     streamed, rates, peaks = 0, [], []
@@ -54,6 +67,7 @@ def run(cfg: DictConfig) -> dict:
     return {
         "n_features": cfg.n_features, "n_components": cfg.n_components,
         "sequential_samples_per_second": sequential_rate,
+        "per_call_samples_per_second": per_call,
         "minibatch_size": cfg.minibatch_size,
         "minibatch_samples_per_second": rates,
         "samples_streamed": list(cfg.minibatch_samples),
@@ -72,6 +86,9 @@ def main(cfg: DictConfig) -> None:
     (Path(HydraConfig.get().runtime.output_dir) / cfg.output).write_text(json.dumps(result, indent=2))
     print(f"d={result['n_features']} K={result['n_components']}")
     print(f"sequential (batch_size=1): {result['sequential_samples_per_second']:,.0f} samples/s (target 2,000)")
+    rates = result["per_call_samples_per_second"]
+    print(f"one sample per call: CGMM {rates['cgmm']:,.0f} samples/s, GMM {rates['gmm']:,.0f} "
+          f"({rates['cgmm'] / rates['gmm']:.2f}x the GMM's rate)")
     for n, rate, peak in zip(result["samples_streamed"], result["minibatch_samples_per_second"], result["peak_rss_mib"]):
         print(f"mini-batch {result['minibatch_size']}: {rate:,.0f} samples/s (target 100,000); "
               f"peak RSS {peak:.0f} MiB after {n:,} samples")

@@ -156,10 +156,12 @@ def test_online_learning_on_one_glyph(tmp_path):
 def test_online_benchmark_on_a_tiny_stream():
     with initialize_config_dir(config_dir=CONF, version_base=None):
         cfg = compose(config_name="benchmark_online", overrides=[
-            "sequential_samples=50", "minibatch_samples=[2000,4000]", "chunk=1000", "n_features=3",
+            "sequential_samples=50", "per_call_samples=20", "minibatch_samples=[2000,4000]", "chunk=1000", "n_features=3",
             "n_components=2"])
     result = _recipe("benchmark_online").run(cfg)
     assert result["sequential_samples_per_second"] > 0 and len(result["peak_rss_mib"]) == 2
+    assert set(result["per_call_samples_per_second"]) == {"cgmm", "gmm"}
+    assert all(rate > 0 for rate in result["per_call_samples_per_second"].values())
 
 
 def test_regression_accuracy_on_synthetic_trajectories(tmp_path):
@@ -232,7 +234,8 @@ def test_benchmark_recipe_on_a_tiny_grid(tmp_path):
     with initialize_config_dir(config_dir=CONF, version_base=None):
         cfg = compose(config_name="benchmark", overrides=[
             "em.n_samples=[3000]", "em.n_features=[3]", "em.n_components=[4]", "em.cgmm_max_samples=3000",
-            "online.sequential_samples=100", "online.minibatch_samples=[5000]", "ik.n_trajectories=2", "ik.n_steps=6",
+            "online.sequential_samples=100", "online.per_call_samples=20", "online.minibatch_samples=[5000]",
+            "ik.n_trajectories=2", "ik.n_steps=6",
             "ik.with_pytorch_kinematics=false", "regression.repeats=1", "regression.lasa.names=[Angle]",
             "regression.lasa.n_components=[2]", "curved_fit.n_samples=1500", "curved_fit.n_features=3",
             "curved_fit.n_components=2", "curved_fit.flat_components=[2,4]"])

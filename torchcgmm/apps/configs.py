@@ -281,6 +281,7 @@ class OnlineSizes:
     n_features: int = MISSING
     n_components: int = MISSING
     sequential_samples: int = MISSING
+    per_call_samples: int = MISSING
     minibatch_size: int = MISSING
     minibatch_samples: list[int] = MISSING
 

@@ -5,6 +5,7 @@ defaults:
 n_features: 10
 n_components: 8
 sequential_samples: 4000
+per_call_samples: 500              # one partial_fit call per sample (a stream), CGMM and GMM
 minibatch_size: 1000
 minibatch_samples: [100000, 1000000]   # peak memory must stay flat between these
 chunk: 10000

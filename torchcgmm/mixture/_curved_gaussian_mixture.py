@@ -12,6 +12,7 @@ from .._distributed import reduce_sum
 from .._validation import BOOLEAN, NONE, Interval, Options, user_stacklevel
 from ..kernels.curved import (
     CurvedParameters,
+    LocalCoordinateMap,
     bend,
     curved_log_prob,
     curved_log_prob_local,
@@ -123,8 +124,8 @@ class FrameSumsCache(NamedTuple):
     centers: torch.Tensor
     rotations: torch.Tensor
     host: bool
-    frames: tuple
-    coordinate_map: object
+    frames: tuple[torch.Tensor, torch.Tensor]
+    coordinate_map: LocalCoordinateMap
     at_frames: FrameMomentSums
 
 

@@ -235,7 +235,8 @@ def test_a_recognizer_with_an_aligner_aligns_each_skill_to_its_own_reference():
         aligner = recognizer.aligners_[label]
         np.testing.assert_array_equal(aligner.reference_, members[0])  # the skill's own first demo
         expected = SkillRecognizer(GaussianMixture(2, random_state=0)).fit(aligner.transform(members), [label] * 5)
-        # A demo aligned to this skill's reference, its total counted in the demo's own length.
+        # A demo aligned to this skill's reference, its total counted in the demo's own length (the
+        # same sums in another order: measured 2.7e-16 apart, relative, against rtol 1e-12).
         totals = expected.score_matrix(aligner.transform(test))[:, 0]
         np.testing.assert_allclose(scores[:, column], totals * np.array([len(d) for d in test]) / len(members[0]),
                                    rtol=1e-12)

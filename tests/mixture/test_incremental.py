@@ -353,13 +353,10 @@ def _partial_fit_on_raw_sums(model, X):
         since = 0.0 if search else since
         Y = (batch - shift) / scale
         resp = memberships(model._estimate_weighted_log_prob(batch))[0]
-        frames_settled = False  # a round whose search gained under ROUND_SETTLED_SHARE: the later ones keep the frames
         for _ in range(module.INCREMENTAL_ROUNDS):
             total = kept + raw_moment_sums(Y, resp)
-            share = model._moment_step(total, shift, scale, module.EMPTY_FRACTION * float(total[:, 0].sum()), True,
-                                       None if search else 0, search=not frames_settled)
-            frames_settled = frames_settled or (search and share is not None
-                                                and bool((share < module.ROUND_SETTLED_SHARE).all()))
+            model._moment_step(total, shift, scale, module.EMPTY_FRACTION * float(total[:, 0].sum()), True,
+                               None if search else 0)
             updated = memberships(model._estimate_weighted_log_prob(batch))[0]
             settled = float((updated - resp).abs().sum()) < module.MEMBERSHIP_TOL * len(batch)
             resp = updated
@@ -374,8 +371,8 @@ def _partial_fit_on_raw_sums(model, X):
     return model
 
 
-@pytest.mark.parametrize("n_features, batch_size", [(2, 1), (8, 1), (8, 7), (2, 60)])
-def test_partial_fit_at_fixed_frames_is_the_m_step_on_the_raw_sums(n_features, batch_size, monkeypatch):
+@pytest.mark.parametrize("n_features, batch_size", [(2, 1), (8, 1), (8, 7)])
+def test_partial_fit_at_fixed_frames_is_the_m_step_on_the_raw_sums(n_features, batch_size):
     # Between frame searches partial_fit updates a, S and pi on frame moment sums at the kept frames
     # and folds the batches into the raw sums later: the same incremental EM as taking every round's
     # M-step from the raw sums. Only the rounding differs (the raw sums are added in another order),
@@ -387,15 +384,7 @@ def test_partial_fit_at_fixed_frames_is_the_m_step_on_the_raw_sums(n_features, b
     X = centers[labels] + rng.normal(size=(1200, n_features))
     X[:, 1] += 0.3 * (X[:, 0] - centers[labels, 0]) ** 2
     base = CurvedGaussianMixture(3, random_state=0).fit(X[:960])
-    # Rounds after a search that gained under ROUND_SETTLED_SHARE take the step without a search
-    # (moment_m_step(search=False), in the reference too): counted 1 of 23 moment steps at d = 2 sample by sample, none at d = 8,
-    # 2 of 6 at batches of 60 rows.
-    searched, step = [], CurvedGaussianMixture._moment_step
-    monkeypatch.setattr(CurvedGaussianMixture, "_moment_step",
-                        lambda self, *a, search=True, **k: searched.append(search) or step(self, *a, search=search, **k))
     model = copy.deepcopy(base).set_params(batch_size=batch_size).partial_fit(X[960:])
-    monkeypatch.undo()
-    assert searched.count(False) >= (2 if batch_size == 60 else 0)
     reference = _partial_fit_on_raw_sums(copy.deepcopy(base).set_params(batch_size=batch_size), X[960:])
     for name in ("weights_", "centers_", "rotations_", "variances_", "curvatures_", "moment_sums_"):
         torch.testing.assert_close(getattr(model, name), getattr(reference, name), rtol=1e-6, atol=1e-6, msg=name)

@@ -95,11 +95,6 @@ FRAME_SEARCH_FRACTION = 0.01
 INCREMENTAL_ROUNDS = 5
 MEMBERSHIP_TOL = 1e-3
 
-#: A ``partial_fit`` batch's later rounds keep the frames once a round's frame search gained less
-#: than this share of the frame noise in every component (the pause rule of ``fit`` on samples):
-#: the rounds are then the closed-form step at those frames (``moment_m_step(search=False)``).
-ROUND_SETTLED_SHARE = 1.0
-
 #: ``partial_fit`` batches of at most this many rows take the next batch's first memberships in the
 #: same E-step as their own settling check (both are dispatch-bound at that size).
 LOOKAHEAD_ROWS = 16
@@ -915,15 +910,11 @@ class CurvedGaussianMixture(BaseMixture):
             # whether a round settled also gives the next batch's first memberships (the parameters
             # do not change between the two), in one call on both.
             following = starts[index + 1] if index + 1 < len(starts) and len(batch) <= LOOKAHEAD_ROWS else None
-            frames_settled = False  # once a round's search gains under ROUND_SETTLED_SHARE, later rounds keep the frames
             for _ in range(INCREMENTAL_ROUNDS):
                 ahead = None
                 if search:
                     total = kept + raw_moment_sums(batch, resp, monomials, order=order)
-                    gain_share = self._moment_step(total, shift, scale, EMPTY_FRACTION * float(total[:, 0].sum()), True,
-                                                   search=not frames_settled)
-                    frames_settled = frames_settled or (gain_share is not None
-                                                        and bool((gain_share < ROUND_SETTLED_SHARE).all()))
+                    self._moment_step(total, shift, scale, EMPTY_FRACTION * float(total[:, 0].sum()), True)
                     at_frames = local = None
                     updated = self._batch_memberships(batch, None, None, fuzziness)
                 else:

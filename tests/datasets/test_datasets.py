@@ -46,9 +46,11 @@ def test_new_glyph_points_lie_in_the_bold_glyph_only():
     assert _inside(X[is_new], _glyph_polygons("6", bold=True)).all()
 
 
-def test_sensory_sets_are_standardised():
-    X, _ = load_density_dataset("wine")
-    np.testing.assert_allclose(X.mean(axis=0), 0.0, atol=1e-12)  # standardised: measured 6.7e-17
+@pytest.mark.parametrize("name", ["wine", "diabetes", "breast_cancer"])
+def test_sensory_sets_are_standardised(name):
+    X, _ = load_density_dataset(name)
+    # Measured at most 6.5e-15 on the means and 8.9e-16 on the spreads: 1e-12 is a margin.
+    np.testing.assert_allclose(X.mean(axis=0), 0.0, atol=1e-12)
     np.testing.assert_allclose(X.std(axis=0), 1.0, rtol=1e-12)
 
 
@@ -95,8 +97,6 @@ def test_the_sensory_stand_ins_are_dequantized_unless_asked_for_the_recorded_val
     recorded = load_sensory("diabetes", dequantized=False)
     X = load_sensory("diabetes")
     assert np.unique(recorded[:, 1]).size == 2 and np.unique(X[:, 1]).size == len(X)  # the sex column
-    np.testing.assert_allclose(X.mean(axis=0), 0.0, atol=1e-12)  # standardised: measured 6.7e-17
-    np.testing.assert_allclose(X.std(axis=0), 1.0)
 
 
 @pytest.mark.parametrize("X, message", [(np.array([[0.0, np.nan]]), "with NaN or inf"), (np.zeros(3), "shape \\(3,\\)")])

@@ -777,11 +777,15 @@ class CurvedGaussianMixture(BaseMixture):
                                       standardised.rotations)
             counts = sums[:, 0]
         else:
-            for name in ("moment_sums_", "mass_since_frame_search_"):
-                if hasattr(self, name):
-                    delattr(self, name)
+            self._drop_moment_sums()
         frame = type(frame)(*(torch.as_tensor(value, device=shift.device).to(dtype) for value in frame))
         self._set_state(state_from_moments(counts.to(dtype), frame, standardised.curvatures))
+
+    def _drop_moment_sums(self) -> None:
+        """Forget the kept moment sums and their search count (``partial_fit`` then uses Alg. 4)."""
+        for name in ("moment_sums_", "mass_since_frame_search_"):
+            if hasattr(self, name):
+                delattr(self, name)
 
     def _set_state(self, state: IncrementalState) -> None:
         self.memberships_sum_, self.curved_covariances_ = state.memberships, state.covariances
@@ -821,9 +825,7 @@ class CurvedGaussianMixture(BaseMixture):
         self.weights_ = weights
         self._set_standardised(params, shift, scale)
         self._set_state(state)
-        for name in ("moment_sums_", "mass_since_frame_search_"):  # no longer the statistics of what was absorbed
-            if hasattr(self, name):
-                delattr(self, name)
+        self._drop_moment_sums()  # no longer the statistics of what was absorbed
 
     def _partial_fit_em(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
         """Incremental EM on the kept moment sums (Neal & Hinton, 1998).

@@ -10,6 +10,7 @@ import math
 import numbers
 import sys
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -175,6 +176,14 @@ DTYPE = _DtypeConstraint()
 ARRAY_LIKE = _ArrayLikeConstraint()
 
 
+@lru_cache(maxsize=None)
+def _constructor_parameter_names(estimator_class: type) -> tuple:
+    """``estimator_class._get_param_names()``, read once per class (scikit-learn inspects the
+    constructor's signature on every ``get_params``, a cost a stream's per-sample ``partial_fit``
+    would pay on every call)."""
+    return tuple(estimator_class._get_param_names())
+
+
 def validate_parameters(estimator) -> None:
     """Check every constructor parameter of ``estimator`` against ``_parameter_constraints``.
 
@@ -183,10 +192,14 @@ def validate_parameters(estimator) -> None:
     ValueError
         Naming the parameter, the estimator, what is allowed and what was given.
     """
-    constraints = type(estimator)._parameter_constraints
-    params = estimator.get_params(deep=False)
+    estimator_class = type(estimator)
+    constraints = estimator_class._parameter_constraints
+    names = _constructor_parameter_names(estimator_class)
     for name, allowed in constraints.items():
-        value = params[name]
+        if name not in names:
+            raise KeyError(f"{estimator_class.__name__}._parameter_constraints names {name!r}, which is not a "
+                           "constructor parameter.")
+        value = getattr(estimator, name)
         if any(constraint.is_satisfied_by(value) for constraint in allowed):
             continue
         descriptions = [str(c) for c in allowed]
@@ -260,6 +273,11 @@ def check_data(
             )
         info = InputInfo(True, X.device, X.dtype if X.is_floating_point() else None)
         tensor = X.detach()
+    elif type(X) is np.ndarray and X.dtype.kind in "fiu" and X.dtype.isnative:
+        # A plain numeric array is what check_array would return as it is (the checks below are
+        # the rest); skipping it saves most of a one-sample partial_fit's validation.
+        info = InputInfo(False, None, None)
+        tensor = torch.tensor(X)
     else:
         array = check_array(
             X,
@@ -273,7 +291,10 @@ def check_data(
             input_name=name,
         )
         info = InputInfo(False, None, None)
-        tensor = torch.tensor(np.asarray(array))
+        array = np.asarray(array)
+        if not array.dtype.isnative:  # e.g. big-endian data read from a file: torch takes native byte order only
+            array = array.astype(array.dtype.newbyteorder("="))
+        tensor = torch.tensor(array)
     if tensor.dim() != 2:
         shape = tuple(tensor.shape)
         if tensor.dim() < 2:

@@ -114,23 +114,24 @@ def test_sums_over_monomials_in_any_order_are_the_packed_sums(n_rows, n_componen
         assert not torch.equal(features, packed)  # the grouped order really is another order
 
 
+@pytest.mark.parametrize("n_rows", [50, 300])  # at most GATHERED_MONOMIAL_ROWS rows are summed in the packed order
 @pytest.mark.parametrize("n_features", [1, 2, 4])
-def test_raw_moments_unpack_to_the_symmetric_tensors_of_an_einsum_oracle(n_features):
+def test_raw_moments_unpack_to_the_symmetric_tensors_of_an_einsum_oracle(n_features, n_rows):
     generator = torch.Generator().manual_seed(1)
-    Y = torch.randn(50, n_features, dtype=torch.float64, generator=generator)
-    resp = torch.rand(50, 3, dtype=torch.float64, generator=generator)
+    Y = torch.randn(n_rows, n_features, dtype=torch.float64, generator=generator)
+    resp = torch.rand(n_rows, 3, dtype=torch.float64, generator=generator)
     sums = raw_moment_sums(Y, resp)
-    # Blocks of a few rows, or the kept features, give the same sums.
+    # Blocks of a few rows (beyond GATHERED_MONOMIAL_ROWS), or the kept features, give the same sums.
     torch.testing.assert_close(raw_moment_sums(Y, resp, block_elements=3 * sums.shape[1]), sums)
     torch.testing.assert_close(raw_moment_sums(Y, resp, monomial_features(Y)), sums)
     raw = unpack_moments(sums, n_features)
     # The oracle: Σ r z⊗z⊗z⊗z in the homogeneous coordinates z = (1, y), normalised by n_k + 10 ε.
-    Z = torch.cat([torch.ones(50, 1, dtype=Y.dtype), Y], dim=1)
+    Z = torch.cat([torch.ones(n_rows, 1, dtype=Y.dtype), Y], dim=1)
     counts = resp.sum(0)
     oracle = torch.einsum("nk,na,nb,nc,nd->kabcd", resp, Z, Z, Z, Z) / (counts + 10 * torch.finfo(Y.dtype).eps)[
         :, None, None, None, None]
     width = n_features + 1
-    # Sums of 50 products up to |y|⁴ ≈ 100 in another order: rounding ≤ 50 ε Σ|terms| ≈ 1e-12.
+    # Sums of 50–300 products up to |y|⁴ ≈ 100 in another order: rounding ≤ N ε Σ|terms| / N ≤ 1e-12.
     torch.testing.assert_close(raw.counts, counts, rtol=1e-12, atol=1e-10)
     torch.testing.assert_close(raw.expectations, oracle.reshape(3, width * width, width * width), rtol=1e-12, atol=1e-10)
 

@@ -1,6 +1,7 @@
 """Every error path: bad data and bad parameters get a message that names the problem and the fix."""
 
 import re
+from numbers import Real
 
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ import torch
 from sklearn.exceptions import NotFittedError
 
 from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
+from torchcgmm._validation import Interval
 
 ESTIMATORS = [GaussianMixture, CurvedGaussianMixture, FuzzyGaussianMixture]
 pytestmark = pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
@@ -248,3 +250,45 @@ def test_half_precision_queries_get_float32_log_densities(X):
     far = torch.as_tensor(X * 100.0, dtype=torch.float16)  # log-densities far below float16's −65504
     scores = model.score_samples(far)
     assert scores.dtype == torch.float32 and bool(torch.isfinite(scores).all())
+
+
+@pytest.mark.parametrize("convert", [lambda X: X.astype(np.float32), lambda X: np.asfortranarray(X),
+                                     lambda X: X.astype(">f8"), lambda X: (X * 100).astype(np.int64),
+                                     lambda X: X.tolist()],
+                         ids=["float32", "fortran-order", "big-endian", "integers", "nested-list"])
+def test_every_numeric_input_fits_as_its_float64_values(Estimator, X, convert):
+    # A plain native numeric ndarray skips scikit-learn's check_array (what a one-sample partial_fit
+    # spends most of its validation on); every other input still goes through it. Both give the
+    # same model as the float64 copy of the values.
+    given = convert(X)
+    expected = Estimator(2, random_state=0).fit(np.asarray(given, dtype=np.float64))
+    model = Estimator(2, random_state=0).fit(given)
+    np.testing.assert_array_equal(model.weights_, expected.weights_)
+    np.testing.assert_array_equal(model.score_samples(given), expected.score_samples(np.asarray(given, dtype=np.float64)))
+
+
+def test_a_subclass_with_its_own_parameter_is_validated_by_its_own_constructor(X):
+    # validate_parameters reads each class's constructor parameters once (not per call).
+    class Damped(GaussianMixture):
+        _parameter_constraints = {"n_components": GaussianMixture._parameter_constraints["n_components"],
+                                  "damping": [Interval(Real, 0, 1, "both")]}
+
+        def __init__(self, n_components=1, damping=0.5):
+            super().__init__(n_components)
+            self.damping = damping
+
+    Damped(2).fit(X)
+    with pytest.raises(ValueError, match=r"The 'damping' parameter of Damped must be a float in the range \[0, 1\]"):
+        Damped(2, damping=2.0).fit(X)
+    model = GaussianMixture(2).fit(X)
+    model.n_components = 0  # set after construction: the next call still checks it
+    with pytest.raises(ValueError, match=r"The 'n_components' parameter of GaussianMixture must be an int"):
+        model.partial_fit(X)
+
+
+def test_a_constraint_on_no_constructor_parameter_names_it(X):
+    class Misdeclared(GaussianMixture):
+        _parameter_constraints = {"n_component": GaussianMixture._parameter_constraints["n_components"]}
+
+    with pytest.raises(KeyError, match=r"Misdeclared._parameter_constraints names 'n_component', which is not a constructor"):
+        Misdeclared(2).fit(X)

@@ -260,6 +260,8 @@ def raw_moment_sums(
         return sums if order is None else sums[:, order]
     Y64 = Y.to(STATISTICS_DTYPE)
     basis = monomial_basis(Y.shape[1], Y.device)
+    if 0 < Y.shape[0] <= GATHERED_MONOMIAL_ROWS:  # a few rows: built in the packed order (no permutation)
+        return _weighted_sums(monomial_features(Y64, basis), resp64)
     width = basis.offsets[-1]
     rows = max(1, block_elements // width)
     total = None

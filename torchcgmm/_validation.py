@@ -14,7 +14,7 @@ from functools import lru_cache
 
 import numpy as np
 import torch
-from sklearn.utils.validation import check_array
+from sklearn.utils.validation import _check_feature_names, check_array
 
 from ._device import resolve_dtype
 
@@ -342,6 +342,19 @@ def check_data(
             f"({_describe_non_finite(~finite)}). Remove those rows or rescale the data."
         )
     return tensor, info
+
+
+def check_feature_names(estimator, X, *, reset: bool) -> None:
+    """scikit-learn's column-name contract for ``X`` as the caller passed it (a DataFrame's
+    string column names).
+
+    With ``reset`` (``fit``) the names become ``feature_names_in_``, or it is removed for data
+    without names. Otherwise names that differ from fit's are an error, and names on one side
+    only warn, in scikit-learn's words. This is scikit-learn's own check (``validate_data``
+    runs it before the feature count; the count is :func:`check_data`'s, with its own message),
+    so call it before :func:`check_data` outside ``fit``.
+    """
+    _check_feature_names(estimator, X, reset=reset)
 
 
 def check_sample_weight(sample_weight, n_samples: int, device, dtype, allow_all_zero: bool = False) -> torch.Tensor:

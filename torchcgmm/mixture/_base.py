@@ -36,6 +36,7 @@ from .._validation import (
     Interval,
     Options,
     check_data,
+    check_feature_names,
     check_sample_weight,
     to_output,
     user_stacklevel,
@@ -406,6 +407,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         ``standardize`` in the units the model works in (see :meth:`_standardized`)."""
         check_is_fitted(self)
         reference = self.weights_
+        check_feature_names(self, X, reset=False)
         X, info = check_data(
             X,
             estimator_name=type(self).__name__,
@@ -626,6 +628,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         validate_parameters(self)
         name = type(self).__name__
         error = None
+        given = X  # as passed: its column names, if any, become feature_names_in_
         try:
             device, dtype = self._compute_device_dtype(X)
             X, info = check_data(X, estimator_name=name, device=device, dtype=dtype)
@@ -687,6 +690,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         generator = make_generator(self.random_state)
 
         self._fit_runs(data, generator, do_init, self._initialize, n_features, n_total)
+        check_feature_names(self, given, reset=True)
         self._fitted_on_tensor = info.is_tensor
         weighted_log_prob = self._estimate_weighted_log_prob(X, data.features, data.shift)
         labels = weighted_log_prob.max(dim=1).indices

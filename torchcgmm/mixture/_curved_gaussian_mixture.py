@@ -283,7 +283,7 @@ class CurvedGaussianMixture(BaseMixture):
     variances_ : torch.Tensor of shape (n_components, n_features)
     curvatures_ : torch.Tensor of shape (n_components, n_features)
         Column 0 is always 0.
-    converged_, n_iter_, best_iter_, lower_bound_, lower_bounds_, n_features_in_
+    converged_, n_iter_, best_iter_, lower_bound_, lower_bounds_, n_features_in_, feature_names_in_
         As in :class:`~torchcgmm.GaussianMixture`; the returned parameters are those of the
         best iterate, and ``lower_bound_`` is their mean log-likelihood.
     moment_sums_ : torch.Tensor of shape (n_components, C(d+4, 4)), float64

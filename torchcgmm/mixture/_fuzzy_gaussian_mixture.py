@@ -65,7 +65,8 @@ class FuzzyGaussianMixture(BaseMixture):
     coefficients_, offsets_ : torch.Tensor of shape (n_components, n_features)
         The parabolas' ``c`` and ``b`` (column 0 zero; zero rows for flat components).
     curved_ : torch.Tensor of shape (n_components,), bool
-    converged_, n_iter_, best_iter_, lower_bound_, lower_bounds_, n_features_in_
+    converged_, n_iter_, best_iter_, lower_bound_, lower_bounds_, n_features_in_, feature_names_in_
+        As in :class:`~torchcgmm.GaussianMixture`.
     posterior_sums_ : torch.Tensor of shape (n_components,)
         Cumulated memberships of all samples seen, kept for :meth:`partial_fit`.
 

@@ -86,6 +86,9 @@ class GaussianMixture(BaseMixture):
         ``lower_bounds_[i]``: mean log-likelihood per sample of the parameters that entered
         iteration ``i + 1`` (scikit-learn's convention).
     n_features_in_ : int
+    feature_names_in_ : ndarray of shape (n_features_in_,), object
+        The column names of a DataFrame ``X`` passed to ``fit`` (all strings); absent otherwise.
+        Later calls check a DataFrame's names against them, as scikit-learn's estimators do.
     posterior_sums_ : torch.Tensor of shape (n_components,)
         The cumulated posteriors ``E⁰_k`` of all samples seen, kept for :meth:`partial_fit`.
     n_samples_seen_ : int

@@ -15,7 +15,17 @@ from sklearn.metrics import r2_score
 from sklearn.utils.validation import check_is_fitted
 
 from .._arrays import tensor_attributes, wrap_public_methods
-from .._validation import BOOLEAN, NONE, Interval, Options, check_data, to_output, user_stacklevel, validate_parameters
+from .._validation import (
+    BOOLEAN,
+    NONE,
+    Interval,
+    Options,
+    check_data,
+    check_feature_names,
+    to_output,
+    user_stacklevel,
+    validate_parameters,
+)
 from ..kernels.regression import RidgeModel, cgmr_predict, gmr_predict, ridge_model
 from ..mixture import CurvedGaussianMixture, GaussianMixture
 
@@ -102,6 +112,7 @@ class _MixtureRegressor(RegressorMixin, BaseEstimator):
         validate_parameters(self)
         self._single_output = False
         self._joint_form = y is None  # fit(X) on joint data, not fit(X_inputs, y_outputs)
+        given = X  # as passed: in the regressor form its column names become feature_names_in_
         if y is not None:
             X, y = self._inputs_and_outputs(X, y)
             self.input_dims_ = tuple(range(X.shape[1]))
@@ -139,6 +150,10 @@ class _MixtureRegressor(RegressorMixin, BaseEstimator):
             )
         self.n_joint_features_ = n_features
         self.n_features_in_ = len(self.input_dims_)  # the columns predict takes
+        if not self._joint_form:
+            check_feature_names(self, given, reset=True)
+        elif hasattr(self, "feature_names_in_"):  # joint data name no inputs (a refit drops fit(X, y)'s names)
+            del self.feature_names_in_
         self.n_outputs_ = n_features - len(self.input_dims_)
         self.n_iter_ = int(getattr(self.mixture_, "n_iter_", 1))  # the mixture's EM iterations
         return self
@@ -186,6 +201,7 @@ class _MixtureRegressor(RegressorMixin, BaseEstimator):
         if one_input and isinstance(T, (np.ndarray, torch.Tensor)) and T.ndim == 1:
             # The joint form with one conditioning column (time): a 1-D T is n queries.
             T = T[:, None] if isinstance(T, torch.Tensor) else np.asarray(T, dtype=np.float64)[:, None]
+        check_feature_names(self, T, reset=False)
         T, info = check_data(T, estimator_name=type(self).__name__, device=device, dtype=dtype,
                              n_features=len(self.input_dims_), name="X")
         if self.location_ is not None:
@@ -283,6 +299,9 @@ class GMR(_MixtureRegressor):
         The joint data's input columns (``input_dims``, or X's columns with ``fit(X, y)``).
     n_features_in_ : int
         The columns ``predict`` takes (the inputs).
+    feature_names_in_ : ndarray of shape (n_features_in_,), object
+        With ``fit(X, y)`` on a DataFrame ``X``, its column names (checked by ``predict``, as in
+        scikit-learn); absent otherwise, and for joint data.
     n_joint_features_ : int
         The joint dimension d the mixture was fitted on.
     n_outputs_ : int

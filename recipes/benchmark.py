@@ -43,7 +43,7 @@ log = logging.getLogger("benchmark")
 ROOT = Path(__file__).resolve().parent
 QUICK = {"em": {"n_samples": [10000, 50000], "n_features": [3, 10], "n_components": [6], "cgmm_max_samples": 50000,
                 "repeats": 1, "short_iterations": 1, "long_iterations": 3, "small_long_iterations": 6}, "ik": {"n_trajectories": 4, "n_steps": 60, "with_pytorch_kinematics": False},
-         "online": {"sequential_samples": 500, "per_call_samples": 200, "minibatch_samples": [20000]}, "regression": {"repeats": 2},
+         "online": {"sequential_samples": 500, "per_call_samples": 200, "minibatch_samples": [20000], "timing_repeats": 1}, "regression": {"repeats": 2},
          "whole_fit": {"n_samples": 20000, "repeats": 1}, "curved_fit": {"n_samples": 20000, "flat_components": [16, 64]}}
 
 

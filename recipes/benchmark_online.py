@@ -35,23 +35,26 @@ def run(cfg: DictConfig) -> dict:
     model_rows = chunk(5000)
     model = CurvedGaussianMixture(cfg.n_components, frame_update="thesis", max_iter=20,
                                   random_state=cfg.random_state).fit(model_rows)
-    sequential = copy.deepcopy(model).set_params(batch_size=1)
     X = chunk(cfg.sequential_samples)
-    start = time.perf_counter()
-    sequential.partial_fit(X)
-    sequential_rate = len(X) / (time.perf_counter() - start)
+    sequential_rate = 0.0
+    for _ in range(cfg.timing_repeats):  # the best run: a shared 2-core machine's slow phases fall on single runs
+        sequential = copy.deepcopy(model).set_params(batch_size=1)
+        start = time.perf_counter()
+        sequential.partial_fit(X)
+        sequential_rate = max(sequential_rate, len(X) / (time.perf_counter() - start))
 
     # A stream: one partial_fit call per sample, the CGMM beside torchcgmm's GaussianMixture
-    # (its direct update) fitted on the same rows.
-    per_call = {}
+    # (its direct update) fitted on the same rows, their runs interleaved.
+    per_call = {"cgmm": 0.0, "gmm": 0.0}
     flat = GaussianMixture(cfg.n_components, random_state=cfg.random_state).fit(model_rows)
     X = chunk(cfg.per_call_samples)
-    for name, fitted in (("cgmm", model), ("gmm", flat)):
-        streaming = copy.deepcopy(fitted)
-        start = time.perf_counter()
-        for row in X:
-            streaming.partial_fit(row[None])
-        per_call[name] = len(X) / (time.perf_counter() - start)
+    for _ in range(cfg.timing_repeats):
+        for name, fitted in (("cgmm", model), ("gmm", flat)):
+            streaming = copy.deepcopy(fitted)
+            start = time.perf_counter()
+            for row in X:
+                streaming.partial_fit(row[None])
+            per_call[name] = max(per_call[name], len(X) / (time.perf_counter() - start))
 
     batched = copy.deepcopy(model).set_params(batch_size=cfg.minibatch_size)
     streamed, rates, peaks = 0, [], []

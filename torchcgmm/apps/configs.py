@@ -284,6 +284,8 @@ class OnlineSizes:
     per_call_samples: int = MISSING
     minibatch_size: int = MISSING
     minibatch_samples: list[int] = MISSING
+    #: The sequential and one-per-call rates are the best of this many timed runs.
+    timing_repeats: int = MISSING
 
 
 @dataclass

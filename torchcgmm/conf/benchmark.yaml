@@ -22,7 +22,7 @@ whole_fit: {n_samples: 100000, n_features: 10, n_components: 16, repeats: 3}   #
 curved_fit: {n_samples: 100000, n_features: 10, n_components: 16, flat_components: [16, 64, 128], repeats: 1}  # curved data: the GMM at more K
 regression: {n_queries: 1000, n_components: 10, n_features: 10, repeats: 5,
              lasa: {names: null, n_components: [3, 6], n_steps: 100, n_train: 4}}
-online: {n_features: 10, n_components: 8, sequential_samples: 2000, per_call_samples: 500, minibatch_size: 1000, minibatch_samples: [100000]}
+online: {n_features: 10, n_components: 8, sequential_samples: 2000, per_call_samples: 500, minibatch_size: 1000, minibatch_samples: [100000], timing_repeats: 3}
 ik: {n_trajectories: 10, n_steps: 200, with_pytorch_kinematics: true}
 random_state: 0
 docs_dir: docs

@@ -151,6 +151,27 @@ def test_online_learning_on_one_glyph(tmp_path):
     assert "| glyph_6 | CGMM | " in summary.split("The history claim at the same seeds")[1]
     assert "## Seed dependence" in summary and "| glyph_6 | CGMM | warm refit |" in summary
     assert math.isfinite(run["final_rl_warm_refit"])
+    for verdict in out["claims"].values():
+        levels = verdict["history_levels"]
+        assert levels["online"] - levels["history"] == verdict["history_change"]
+        assert levels["batch"] - levels["history"] == verdict["batch_history_change"]
+
+
+def test_a_failed_history_claim_is_reported_with_the_levels_behind_it(tmp_path):
+    from torchcgmm.experiments import online
+
+    table = {"L_history_on_new": -20.0, "L_online_on_new": -11.0, "L_all_on_new": -10.5,
+             "L_history_on_history": -9.5, "L_online_on_history": -10.5, "L_all_on_history": -10.0,
+             "L_warm_refit_on_history": -10.4}
+    run = {"table": table, "final_rl": {"new": 0.95, "all": 0.9, "history": 0.0}, "n_history": 10, "n_new": 5,
+           "bytes_incremental": 1, "bytes_batch": 2}
+    results = {("wine", "CGMM", "posterior"): run}
+    verdicts = online.claims(results)
+    assert not verdicts["wine/CGMM/posterior"]["history_held"]  # -1.0 against the batch model's -0.5
+    summary = online.summary_markdown(results, verdicts, tmp_path / "rl.png", "cmd")
+    assert ("- wine/CGMM/posterior: RL(X_new) = 0.950 (threshold 0.5), ΔL on X_his = -1.000 (batch model: -0.500); "
+            "L on X_his: Θ_his -9.500, Θ_M -10.500, Θ_all -10.000, the batch EM on all the data from Θ_his -10.400") \
+        in summary
 
 
 def test_online_benchmark_on_a_tiny_stream():

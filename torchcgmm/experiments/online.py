@@ -126,6 +126,9 @@ def claims(results: dict) -> dict:
             "rl_new_held": bool(run["final_rl"]["new"] >= threshold),
             "history_change": change, "batch_history_change": batch_change,
             "history_held": history_held(change, batch_change),
+            # The levels behind the changes: a model that fits its history closer starts higher and has more to give up.
+            "history_levels": {"history": table["L_history_on_history"], "online": table["L_online_on_history"],
+                               "batch": table["L_all_on_history"], "warm_refit": table["L_warm_refit_on_history"]},
         }
     return verdicts
 
@@ -225,8 +228,11 @@ def summary_markdown(results: dict, verdicts: dict, figure: Path, command: str, 
     ]
     for key, v in verdicts.items():
         if not (v["rl_new_held"] and v["history_held"]):
+            levels = v["history_levels"]
             lines.append(f"- {key}: RL(X_new) = {v['rl_new']:.3f} (threshold {v['threshold']}), ΔL on X_his = "
-                         f"{v['history_change']:+.3f} (batch model: {v['batch_history_change']:+.3f})")
+                         f"{v['history_change']:+.3f} (batch model: {v['batch_history_change']:+.3f}); L on X_his: "
+                         f"Θ_his {levels['history']:.3f}, Θ_M {levels['online']:.3f}, Θ_all {levels['batch']:.3f}, "
+                         f"the batch EM on all the data from Θ_his {levels['warm_refit']:.3f}")
     thresholds = {key.split("/")[0]: v["threshold"] for key, v in verdicts.items()}
     lines += seed_markdown(seed_spreads or {}, thresholds)
     lines += ["", "RL(X_his) is plotted with the thesis's formula; its denominator L(Θ_all|X_his) − L(Θ_his|X_his) is "

@@ -50,6 +50,22 @@ def test_a_standardised_model_round_trips_its_units(tmp_path, data):
         assert torch.equal(getattr(loaded, name), getattr(model, name)), name
 
 
+def test_a_dataframes_column_names_round_trip_and_files_without_them_load(tmp_path, data):
+    import pandas as pd
+
+    history, new, X = data
+    model = CurvedGaussianMixture(3, random_state=0).fit(pd.DataFrame(history, columns=["x", "y"]))
+    loaded = torchcgmm.load(torchcgmm.save(model, tmp_path / "model.tcgmm"))
+    np.testing.assert_array_equal(loaded.feature_names_in_, ["x", "y"])
+    assert loaded.feature_names_in_.dtype == object
+    with pytest.raises(ValueError, match="The feature names should match those that were passed during fit"):
+        loaded.score(pd.DataFrame(X, columns=["y", "x"]))
+    # A model saved before the names were kept (no "feature_names" entry) loads without them.
+    path = torchcgmm.save(model, tmp_path / "old.tcgmm")
+    _rewrite(path, lambda payload: payload.pop("feature_names"))
+    assert not hasattr(torchcgmm.load(path), "feature_names_in_")
+
+
 def test_array_parameters_round_trip(tmp_path, data):
     history, _, _ = data
     means = np.array([[0.0, 0.0], [4.5, 1.0], [1.5, 4.5]])
@@ -141,6 +157,8 @@ def _rewrite(path, change):
     (lambda p: (p.__setitem__("class", "CurvedGaussianMixture"), p["params"].clear(), p["array_params"].clear()),
      r"holds tensors \[.*'means_'.*\] that a CurvedGaussianMixture does not have"),
     (lambda p: p["tensors"].pop("covariances_"), r"is a GaussianMixture without \['covariances_'\]"),
+    (lambda p: p.__setitem__("feature_names", ["x"]), r"its feature names are not one string per feature"),
+    (lambda p: p.__setitem__("feature_names", [0, 1]), r"its feature names are not one string per feature"),
 ])
 def test_payloads_that_passed_the_checksum_but_are_not_a_usable_model(tmp_path, data, change, message):
     path = torchcgmm.save(GaussianMixture(3, random_state=0).fit(data[0]), tmp_path / "model.tcgmm")

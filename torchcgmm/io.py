@@ -87,6 +87,8 @@ def save(estimator, path) -> Path:
     }
     scalars = {attribute: getattr(estimator, attribute) for attribute in _SCALARS if hasattr(estimator, attribute)}
     payload = {"class": name, "params": plain, "array_params": arrays, "tensors": tensors, "scalars": scalars}
+    if hasattr(estimator, "feature_names_in_"):  # a DataFrame's column names (strings), checked by later calls
+        payload["feature_names"] = [str(column) for column in estimator.feature_names_in_]
     buffer = io.BytesIO()
     torch.save(payload, buffer)
     data = buffer.getvalue()
@@ -165,6 +167,13 @@ def load(path, map_location=None):
         setattr(estimator, name, value)
     for name, value in payload["scalars"].items():
         setattr(estimator, name, value)
+    names = payload.get("feature_names")  # absent in files saved before names were kept
+    if names is not None:
+        if not (isinstance(names, list) and all(isinstance(column, str) for column in names)
+                and len(names) == payload["scalars"].get("n_features_in_", len(names))):
+            raise ValueError(f"{path}: its feature names are not one string per feature; the file is corrupt. Re-save "
+                             "the model.")
+        estimator.feature_names_in_ = np.asarray(names, dtype=object)
     return estimator
 
 

@@ -292,3 +292,10 @@ def test_a_constraint_on_no_constructor_parameter_names_it(X):
 
     with pytest.raises(KeyError, match=r"Misdeclared._parameter_constraints names 'n_component', which is not a constructor"):
         Misdeclared(2).fit(X)
+
+
+def test_column_names_of_mixed_types_are_refused_before_the_fit(Estimator, X):
+    import pandas as pd
+
+    with pytest.raises(TypeError, match=r"Feature names are only supported if all input features have string names"):
+        Estimator(2).fit(pd.DataFrame(X, columns=["a", 1, "c"]))

@@ -43,6 +43,15 @@ def test_npy_file_by_memory_map_and_a_list_of_chunks(tmp_path, data):
     assert len(chunks(tmp_path / "points.npy", 999)) == 7
 
 
+def test_a_chunked_refit_drops_the_column_names_of_an_earlier_dataframe_fit(data):
+    import pandas as pd
+
+    model = GaussianMixture(4, random_state=0).fit(pd.DataFrame(data, columns=list("abcd")))
+    assert list(model.feature_names_in_) == list("abcd")
+    model.fit(chunks(data, 700))
+    assert not hasattr(model, "feature_names_in_")
+
+
 def test_bad_chunk_sources(tmp_path, data):
     with pytest.raises(TypeError, match="re-iterable"):
         GaussianMixture(2).fit(chunk for chunk in [data[:100], data[100:]])

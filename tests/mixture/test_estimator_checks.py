@@ -62,3 +62,6 @@ def test_names_on_one_side_only_warn_and_a_refit_without_names_drops_them(estima
     assert not hasattr(model, "feature_names_in_")
     with pytest.warns(UserWarning, match=f"X has feature names, but {type(model).__name__} was fitted without"):
         model.predict(frame[["x"]].iloc[:5] if regressor else frame.iloc[:5])
+    if regressor:  # joint data (fit(X) with input_dims) name no inputs: a refit on them drops fit(X, y)'s names
+        model.fit(frame[["x"]], X[:, 1]).fit(X)
+        assert not hasattr(model, "feature_names_in_")

@@ -586,6 +586,8 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
                        data.n_samples)
         self._fitted_on_tensor = data.tensor_input
         self._finalize_chunks(data)
+        if hasattr(self, "feature_names_in_"):  # chunks name no columns: names of an earlier fit do not apply
+            del self.feature_names_in_
         return self
 
     def fit_predict(self, X, y=None, sample_weight=None):
@@ -628,9 +630,10 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         validate_parameters(self)
         name = type(self).__name__
         error = None
-        given = X  # as passed: its column names, if any, become feature_names_in_
         try:
             device, dtype = self._compute_device_dtype(X)
+            # A DataFrame's column names become feature_names_in_ (as scikit-learn's fit does first).
+            check_feature_names(self, X, reset=True)
             X, info = check_data(X, estimator_name=name, device=device, dtype=dtype)
             n_samples, n_features = X.shape
             self._check_parameters(n_features)
@@ -690,7 +693,6 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         generator = make_generator(self.random_state)
 
         self._fit_runs(data, generator, do_init, self._initialize, n_features, n_total)
-        check_feature_names(self, given, reset=True)
         self._fitted_on_tensor = info.is_tensor
         weighted_log_prob = self._estimate_weighted_log_prob(X, data.features, data.shift)
         labels = weighted_log_prob.max(dim=1).indices

@@ -112,7 +112,10 @@ class _MixtureRegressor(RegressorMixin, BaseEstimator):
         validate_parameters(self)
         self._single_output = False
         self._joint_form = y is None  # fit(X) on joint data, not fit(X_inputs, y_outputs)
-        given = X  # as passed: in the regressor form its column names become feature_names_in_
+        if not self._joint_form:  # in the regressor form a DataFrame's column names become feature_names_in_
+            check_feature_names(self, X, reset=True)
+        elif hasattr(self, "feature_names_in_"):  # joint data name no inputs (a refit drops fit(X, y)'s names)
+            del self.feature_names_in_
         if y is not None:
             X, y = self._inputs_and_outputs(X, y)
             self.input_dims_ = tuple(range(X.shape[1]))
@@ -150,10 +153,6 @@ class _MixtureRegressor(RegressorMixin, BaseEstimator):
             )
         self.n_joint_features_ = n_features
         self.n_features_in_ = len(self.input_dims_)  # the columns predict takes
-        if not self._joint_form:
-            check_feature_names(self, given, reset=True)
-        elif hasattr(self, "feature_names_in_"):  # joint data name no inputs (a refit drops fit(X, y)'s names)
-            del self.feature_names_in_
         self.n_outputs_ = n_features - len(self.input_dims_)
         self.n_iter_ = int(getattr(self.mixture_, "n_iter_", 1))  # the mixture's EM iterations
         return self

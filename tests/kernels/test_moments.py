@@ -131,7 +131,8 @@ def test_raw_moments_unpack_to_the_symmetric_tensors_of_an_einsum_oracle(n_featu
     oracle = torch.einsum("nk,na,nb,nc,nd->kabcd", resp, Z, Z, Z, Z) / (counts + 10 * torch.finfo(Y.dtype).eps)[
         :, None, None, None, None]
     width = n_features + 1
-    # Sums of 50–300 products up to |y|⁴ ≈ 100 in another order: rounding ≤ N ε Σ|terms| / N ≤ 1e-12.
+    # Sums of 50–300 products up to |y|⁴ ≈ 100 in another order: rounding ≤ N ε Σ|terms| / N ≤ 1e-12
+    # (measured at most 4.4e-15 absolute, against atol 1e-10).
     torch.testing.assert_close(raw.counts, counts, rtol=1e-12, atol=1e-10)
     torch.testing.assert_close(raw.expectations, oracle.reshape(3, width * width, width * width), rtol=1e-12, atol=1e-10)
 

@@ -83,6 +83,8 @@ def test_dequantize_spreads_each_value_within_half_its_column_resolution():
                                 np.full(500, 7.0)])                        # one value: left as it is
     X = dequantize(recorded, random_state=0)
     np.testing.assert_array_equal(X[:, 2], recorded[:, 2])
+    # The 0.1 grid's smallest gap is 0.09999999999999964 in float64 and one addition rounds by ~4e-16: the
+    # 1e-12 slack covers both (the largest offset measured is 0.049981, 1.9e-5 inside the bound).
     assert np.all(np.abs(X[:, 0] - recorded[:, 0]) <= 1.0) and np.all(np.abs(X[:, 1] - recorded[:, 1]) <= 0.05 + 1e-12)
     # Rounding to each column's grid gives the recorded values back, and the noise fills the
     # interval (a spread well over a quarter of it on each side).

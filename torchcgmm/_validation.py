@@ -354,6 +354,8 @@ def check_feature_names(estimator, X, *, reset: bool) -> None:
     runs it before the feature count; the count is :func:`check_data`'s, with its own message),
     so call it before :func:`check_data` outside ``fit``.
     """
+    if not reset and isinstance(X, (torch.Tensor, np.ndarray)) and "feature_names_in_" not in vars(estimator):
+        return  # no names on either side: scikit-learn's check returns at once (a one-sample call's time)
     _check_feature_names(estimator, X, reset=reset)
 
 

@@ -19,7 +19,13 @@ from torchcgmm.kernels import (
     quadratic_features,
     unbend,
 )
-from torchcgmm.kernels.curved import curved_log_prob_expanded, curved_log_prob_local, local_coordinates
+from torchcgmm.kernels.curved import (
+    curved_log_prob_expanded,
+    curved_log_prob_local,
+    local_coordinate_map,
+    local_coordinates,
+    mapped_local_coordinates,
+)
 
 
 @settings(max_examples=40, deadline=None)
@@ -118,6 +124,25 @@ def test_the_density_from_local_coordinates_equals_direct(curvature):
     local = curved_log_prob_local(local_coordinates(X, centers, rotations), variances, curvatures)
     # Two routes (whitened before or after the bend) of a few roundings on values up to ~1e3.
     torch.testing.assert_close(local, direct, rtol=1e-10, atol=1e-10)
+
+
+def test_local_coordinates_and_density_of_ndarrays_are_the_tensors():
+    # partial_fit's one-sample batches at fixed frames run on the host: the map's product in
+    # NumPy's BLAS (another summation order than torch's addmm may be taken elsewhere) and the
+    # density's elementwise terms without torch's fused multiply-add. Measured over seeds 0-4:
+    # coordinates (up to 19) equal, log densities (up to 6.3e4) 4.2e-16 apart at most, relative;
+    # rtol 1e-12 leaves 2,400x (and a 4-term product summed in another order stays within 1e-15).
+    centers, rotations, variances, curvatures = random_curved_params(K=5, d=4, seed=2, curvature=2.0)
+    X = torch.randn(7, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(2)) * 3
+    coordinate_map = local_coordinate_map(centers, rotations)
+    u = mapped_local_coordinates(X, coordinate_map)
+    host_map = type(coordinate_map)(*(value.numpy() for value in coordinate_map))
+    u_host = mapped_local_coordinates(X.numpy(), host_map)
+    assert isinstance(u_host, np.ndarray) and u_host.shape == (7, 5, 4)
+    np.testing.assert_allclose(u_host, u.numpy(), rtol=1e-12, atol=1e-12)
+    density = curved_log_prob_local(u_host, variances.numpy(), curvatures.numpy())
+    assert isinstance(density, np.ndarray)
+    np.testing.assert_allclose(density, curved_log_prob_local(u, variances, curvatures).numpy(), rtol=1e-12)
 
 
 @pytest.mark.parametrize("scale", [1e-100, 1e150])

@@ -102,3 +102,36 @@ def test_log_sum_exp_is_torch_s_and_keeps_its_infinities():
     special = torch.tensor([[-math.inf, -math.inf], [math.inf, 0.0], [math.nan, 0.0]], dtype=torch.float64)
     result = log_sum_exp(special)
     assert result[0] == -math.inf and result[1] == math.inf and math.isnan(result[2])
+
+
+@pytest.mark.parametrize("fuzziness", [None, 1.5, 3.0])
+def test_memberships_of_an_ndarray_are_the_tensor_s(weighted_log_prob, fuzziness):
+    # partial_fit's one-sample batches take their memberships in NumPy on the host: the same
+    # formulas on the same shifted values, so they differ from torch's only where the two
+    # libraries' exp and log round differently: measured 4.1e-16 relative at most on memberships
+    # (down to 1e-290) and 1.6e-16 on log densities (up to 85); rtol 1e-13 leaves 240x, a few ulps
+    # of any libm. Terms that underflow are 0 in both, exactly.
+    import numpy as np
+
+    values = weighted_log_prob.clone()
+    values[:20, 0] -= 2000.0  # far below its row: set to 0, not left subnormal
+    resp, log_norm = memberships(values.numpy(), fuzziness)
+    assert isinstance(resp, np.ndarray) and isinstance(log_norm, np.ndarray)
+    oracle_resp, oracle_norm = memberships(values.clone(), fuzziness)
+    np.testing.assert_allclose(resp, oracle_resp.numpy(), rtol=1e-13, atol=1e-300)
+    np.testing.assert_allclose(log_norm, oracle_norm.numpy(), rtol=1e-13)
+    assert (resp[:20, 0] == 0).all() and (oracle_resp[:20, 0] == 0).all()
+
+
+def test_memberships_of_an_ndarray_propagate_nan_silently_and_check_the_fuzziness():
+    import warnings
+
+    import numpy as np
+
+    values = np.array([[0.0, np.nan, -1.0], [0.0, -1.0, -2.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning from NumPy: NaN propagates, as in torch
+        resp, log_norm = memberships(values, None)
+    assert np.isnan(resp[0]).all() and np.isnan(log_norm[0]) and np.isfinite(resp[1]).all()
+    with pytest.raises(ValueError, match=r"fuzziness must be > 1, got 1.0"):
+        memberships(values, 1.0)

@@ -523,3 +523,21 @@ def test_the_moment_m_step_gives_the_same_parameters_on_the_host_and_in_torch(n_
     # Stencil differences over h² = 1e-6 turn rounding (1e-16) into about 1e-10.
     for a, b in zip(on_host, in_torch):
         torch.testing.assert_close(a, b, rtol=1e-7, atol=1e-8)
+
+
+@pytest.mark.parametrize("n_rows", [1, 5])
+def test_raw_moment_sums_of_a_few_ndarray_rows_are_torch_s(n_rows):
+    # partial_fit's one-sample batches join the kept sums in NumPy: the packed monomials are the
+    # same products, so one row's sums (products only) are torch's bits. Over several rows the
+    # (C, n) × (n, K) product sums n terms in its BLAS's order: equal here, but another BLAS may
+    # add the 5 terms (up to 210, sums up to 160) in another order or fused, about 1.2e-13 apart
+    # at most; atol 1e-10 leaves 800x.
+    generator = torch.Generator().manual_seed(3)
+    Y = 2.0 * torch.randn(n_rows, 6, dtype=torch.float64, generator=generator)
+    resp = torch.rand(n_rows, 4, dtype=torch.float64, generator=generator)
+    host = raw_moment_sums(Y.numpy(), resp.numpy())
+    assert isinstance(host, torch.Tensor) and host.dtype == torch.float64
+    if n_rows == 1:
+        assert torch.equal(host, raw_moment_sums(Y, resp))
+    else:
+        torch.testing.assert_close(host, raw_moment_sums(Y, resp), rtol=1e-12, atol=1e-10)

@@ -427,3 +427,56 @@ def test_a_stream_split_into_calls_is_absorbed_as_in_one_call(call_size, monkeyp
     assert float(copy.deepcopy(split).partial_fit(new[120:140]).mass_since_frame_search_) == 0.0
     # A fit starts the count afresh.
     assert float(copy.deepcopy(split).fit(history).mass_since_frame_search_) == 0.0
+
+
+def test_the_host_s_alg4_state_and_absorbed_rows_are_torch_s():
+    # partial_fit's one-sample calls end on the host: Alg. 4's state from the frame moments in
+    # NumPy (elementwise, so torch's bits), and the call's rows joined to the raw sums in NumPy while
+    # they are a few (GATHERED_MONOMIAL_ROWS), in torch's blocks beyond.
+    from torchcgmm.kernels.em import CurvedMoments
+    from torchcgmm.kernels.incremental import state_from_moments
+    from torchcgmm.kernels.moments import raw_moment_sums
+    from torchcgmm.mixture._curved_gaussian_mixture import _absorb
+
+    generator = torch.Generator().manual_seed(4)
+    K, d = 3, 4
+    frame = CurvedMoments(torch.randn(K, d, dtype=torch.float64, generator=generator),
+                          torch.randn(K, d, d, dtype=torch.float64, generator=generator),
+                          torch.randn(K, d, dtype=torch.float64, generator=generator),
+                          torch.rand(K, dtype=torch.float64, generator=generator))
+    counts, curvatures = torch.rand(K, dtype=torch.float64, generator=generator) * 50, torch.randn(K, d, dtype=torch.float64)
+    in_torch = state_from_moments(counts, frame, curvatures)
+    on_host = state_from_moments(counts.numpy(), CurvedMoments(*(value.numpy() for value in frame)), curvatures.numpy())
+    for name, value, host in zip(in_torch._fields, in_torch, on_host):
+        assert isinstance(host, np.ndarray) and torch.equal(torch.from_numpy(host), value), name
+    Y = torch.randn(350, d, dtype=torch.float64, generator=generator)
+    resp = torch.rand(350, K, dtype=torch.float64, generator=generator)
+    kept = raw_moment_sums(Y[:50], resp[:50])
+    # 1 and 20 rows in NumPy, 300 in torch's blocks. The 20 rows' sums add monomials up to ~200 in
+    # NumPy's BLAS order: measured 5.7e-14 apart from torch's at most (20 draws); atol 1e-10 leaves
+    # 1,700x.
+    for rows in (slice(50, 51), slice(50, 70), slice(50, 350)):
+        pending = [(Y[i:i + 1].numpy(), resp[i:i + 1].numpy()) for i in range(rows.start, rows.stop)]
+        torch.testing.assert_close(_absorb(kept, pending), kept + raw_moment_sums(Y[rows], resp[rows]),
+                                   rtol=1e-12, atol=1e-10)
+
+
+def test_one_sample_calls_of_a_float32_model_keep_its_dtype_and_follow_float64():
+    # The host's rounds run in float64 NumPy and write the estimator's parameters in its dtype at
+    # the end of each call (and before each frame search); Alg. 4's state is taken in that dtype,
+    # the moment sums in float64. The float32 stream follows the float64 one: measured 3.2e-7 apart
+    # at most (curvatures; 2.3e-7 on centres up to 3.5) after 60 calls; atol 1e-4 leaves 300x.
+    history, new = _bent_extension()
+    streams = {}
+    for dtype in (torch.float32, torch.float64):
+        model = CurvedGaussianMixture(3, random_state=0, dtype=dtype).fit(history)
+        for row in new[:60]:
+            model.partial_fit(row[None])
+        streams[dtype] = model
+    single = streams[torch.float32]
+    for name in single._parameter_names + ("memberships_sum_", "curved_covariances_", "curved_means_"):
+        assert getattr(single, name).dtype == torch.float32, name
+    assert single.moment_sums_.dtype == torch.float64
+    for name in ("weights_", "centers_", "variances_", "curvatures_"):
+        torch.testing.assert_close(getattr(single, name).double(), getattr(streams[torch.float64], name), rtol=1e-3,
+                                   atol=1e-4, msg=name)

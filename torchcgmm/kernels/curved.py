@@ -70,7 +70,12 @@ def local_coordinate_map(centers: torch.Tensor, rotations: torch.Tensor) -> Loca
 
 
 def mapped_local_coordinates(X: torch.Tensor, coordinate_map: LocalCoordinateMap) -> torch.Tensor:
-    """:func:`local_coordinates` by a :class:`LocalCoordinateMap`: ``(N, d) -> (N, K, d)``."""
+    """:func:`local_coordinates` by a :class:`LocalCoordinateMap`: ``(N, d) -> (N, K, d)``.
+
+    NumPy rows with a map of ndarrays give an ndarray (``partial_fit``'s one-sample batches on the
+    host, where torch's dispatch costs more than the product)."""
+    if isinstance(X, np.ndarray):
+        return (X @ coordinate_map.weight + coordinate_map.offset).reshape(X.shape[0], -1, X.shape[1])
     u = torch.addmm(coordinate_map.offset, X, coordinate_map.weight)  # one GEMM for all components
     return u.view(X.shape[0], -1, X.shape[1])
 
@@ -245,16 +250,21 @@ def curved_log_prob_local(u: torch.Tensor, variances: torch.Tensor, curvatures: 
 
     Parameters
     ----------
-    u : torch.Tensor of shape (N, K, d)
+    u : torch.Tensor or ndarray of shape (N, K, d)
         :func:`local_coordinates`.
-    variances : torch.Tensor of shape (K, d)
+    variances : torch.Tensor or ndarray of shape (K, d)
         Strictly positive.
-    curvatures : torch.Tensor of shape (K, d)
+    curvatures : torch.Tensor or ndarray of shape (K, d)
+        In the namespace of ``u`` (NumPy: ``partial_fit``'s one-sample batches on the host).
 
     Returns
     -------
-    torch.Tensor of shape (N, K)
+    torch.Tensor or ndarray of shape (N, K)
     """
+    if isinstance(u, np.ndarray):
+        z = u + curvatures * (u[..., :1] * u[..., :1])
+        mahalanobis = (z * z / variances).sum(axis=-1)
+        return -0.5 * (mahalanobis + np.log(variances).sum(axis=1) + u.shape[-1] * math.log(2.0 * math.pi))
     z = bend(u, curvatures)
     mahalanobis = (z.square() / variances).sum(dim=-1)
     return -0.5 * (mahalanobis + variances.log().sum(dim=1) + u.shape[-1] * math.log(2.0 * math.pi))

@@ -1123,7 +1123,7 @@ def fixed_frame_update(sums: FrameMomentSums, variances, curvatures, *, empty: f
     ----------
     sums : FrameMomentSums
         At the components' frames (standardised units); packed in a tensor or an ndarray.
-    variances, curvatures : torch.Tensor of shape (K, d)
+    variances, curvatures : torch.Tensor or ndarray of shape (K, d)
         The current ones, kept where the update is not taken.
     empty : float
         The mass at or below which a component keeps its parameters.
@@ -1137,7 +1137,7 @@ def fixed_frame_update(sums: FrameMomentSums, variances, curvatures, *, empty: f
     host = is_numpy(sums.packed) or sums.packed.device.type == "cpu"
     if host:
         sums = sums if is_numpy(sums.packed) else FrameMomentSums(sums.packed.detach().numpy())
-        variances, curvatures = variances.detach().numpy(), curvatures.detach().numpy()
+        variances, curvatures = (value if is_numpy(value) else value.detach().numpy() for value in (variances, curvatures))
     xp = namespace(sums.packed)
     counts = sums.counts
     # An update that is not finite is not taken (below): NumPy need not warn of it, as torch does not.

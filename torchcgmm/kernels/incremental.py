@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import torch
 
+from ._namespace import copy, namespace
 from .curved import CurvedParameters, bend, local_coordinates, unbend
 from .em import CurvedMoments, curved_space_covariance, scatter_about, weighted_moments
 from .linalg import sorted_eigh
@@ -67,16 +68,19 @@ def state_from_moments(counts: torch.Tensor, frame: CurvedMoments, curvatures: t
     frame : CurvedMoments
         Moments of ``u = R_k(x - C_k)`` at the fitted frame, normalised by the counts.
     curvatures : torch.Tensor of shape (K, d)
+        All three may be ndarrays instead (``partial_fit``'s one-sample calls on the host): the
+        state is then of ndarrays, the same products.
 
     Returns
     -------
     IncrementalState
     """
+    xp = namespace(counts)
     numerators = frame.cubic * counts[:, None]
-    numerators = torch.cat([torch.zeros_like(numerators[:, :1]), numerators[:, 1:]], dim=1)
+    numerators = xp.concatenate([xp.zeros_like(numerators[:, :1]), numerators[:, 1:]], axis=1)
     curved_mean = frame.mean + curvatures * frame.second[:, :1, 0]  # E[z] = E[u] + a E[u_1²]
     return IncrementalState(
-        counts.clone(), curved_space_covariance(frame, curvatures), numerators, frame.quartic * counts, curved_mean
+        copy(counts), curved_space_covariance(frame, curvatures), numerators, frame.quartic * counts, curved_mean
     )
 
 

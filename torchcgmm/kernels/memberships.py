@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 #: Log-memberships below ``log(tiny) + UNDERFLOW_MARGIN`` (about -700 in float64) give memberships of 0.
@@ -102,13 +103,36 @@ def log_fuzzy_memberships(weighted_log_prob: torch.Tensor, fuzziness: float) -> 
     return torch.log_softmax(weighted_log_prob / (fuzziness - 1.0), dim=1)
 
 
+def _host_memberships(weighted_log_prob: np.ndarray, fuzziness: float | None):
+    """:func:`memberships` of an ndarray (a few rows, on the host): the same formulas, and the same
+    rule for terms within ``e^8`` of the smallest normal number (they give 0)."""
+    maximum = weighted_log_prob.max(axis=1, keepdims=True)
+    shifted = weighted_log_prob - maximum
+    floor = math.log(np.finfo(shifted.dtype).tiny) + UNDERFLOW_MARGIN
+
+    def exp(values):
+        if not values.min() < floor:
+            return np.exp(values)
+        return np.where(values < floor, 0.0, np.exp(np.maximum(values, floor)))
+
+    with np.errstate(invalid="ignore"):  # NaN propagates, as in torch, without a warning
+        if fuzziness is None:
+            resp = exp(shifted)
+            total = resp.sum(axis=1, keepdims=True)
+            return resp / total, (maximum + np.log(total))[:, 0]
+        log_prob_norm = maximum[:, 0] + np.log(exp(shifted).sum(axis=1))
+        resp = exp(shifted * (1.0 / (fuzziness - 1.0)))
+        return resp / resp.sum(axis=1, keepdims=True), log_prob_norm
+
+
 def memberships(weighted_log_prob: torch.Tensor, fuzziness: float | None = None, overwrite: bool = False):
     """Memberships for the M-step and the per-sample log mixture density.
 
     Parameters
     ----------
-    weighted_log_prob : torch.Tensor of shape (N, K)
-        Any memory layout; the outputs keep it.
+    weighted_log_prob : torch.Tensor or ndarray of shape (N, K)
+        Any memory layout; the outputs keep it. An ndarray (``partial_fit``'s one-sample batches
+        on the host, where torch's dispatch costs more than the work) gives ndarrays.
     fuzziness : float or None
         ``None`` for the posterior γ, else the fuzziness ``m > 1`` of ψ.
     overwrite : bool
@@ -121,6 +145,10 @@ def memberships(weighted_log_prob: torch.Tensor, fuzziness: float | None = None,
     log_prob_norm : torch.Tensor of shape (N,)
         The log mixture density of each sample (independent of ``fuzziness``).
     """
+    if fuzziness is not None and not fuzziness > 1.0:
+        raise ValueError(f"fuzziness must be > 1, got {fuzziness!r}.")
+    if isinstance(weighted_log_prob, np.ndarray):
+        return _host_memberships(weighted_log_prob, fuzziness)
     maximum = weighted_log_prob.amax(dim=1, keepdim=True)
     shifted = weighted_log_prob.sub_(maximum) if overwrite else weighted_log_prob - maximum
     if fuzziness is None:
@@ -128,8 +156,6 @@ def memberships(weighted_log_prob: torch.Tensor, fuzziness: float | None = None,
         total = resp.sum(dim=1, keepdim=True)
         log_prob_norm = (maximum + total.log()).squeeze(1)
         return resp.div_(total), log_prob_norm
-    if not fuzziness > 1.0:
-        raise ValueError(f"fuzziness must be > 1, got {fuzziness!r}.")
     log_prob_norm = maximum.squeeze(1) + log_sum_exp(shifted, dim=1)
     # softmax(ℓ / (m - 1)): the row maximum of ℓ/(m-1) is maximum/(m-1), so exp(0) = 1 is the
     # largest term and the normaliser never vanishes, for any m > 1.

@@ -186,6 +186,25 @@ def monomial_features(Y: torch.Tensor, basis: MonomialBasis | None = None) -> to
     return features
 
 
+@lru_cache(maxsize=None)
+def _host_factors(n_features: int) -> tuple:
+    """The ``offsets`` and ``factors`` of :class:`MonomialBasis` as ndarrays."""
+    _, _, offsets, _, factors = _basis_arrays(n_features)
+    return offsets, factors
+
+
+def _host_monomial_features(Y: np.ndarray) -> np.ndarray:
+    """:func:`monomial_features` of a few ndarray rows (the packed order; the same products)."""
+    n_features = Y.shape[1]
+    offsets, factors = _host_factors(n_features)
+    features = np.empty((offsets[-1], Y.shape[0]), dtype=Y.dtype)
+    features[0] = 1.0
+    features[1:n_features + 1] = Y.T
+    for degree, (prefix, variable) in zip(range(2, 5), factors):
+        np.multiply(features[prefix], features[variable], out=features[offsets[degree]:offsets[degree + 1]])
+    return features
+
+
 def monomial_features_any_order(Y: torch.Tensor, basis: MonomialBasis | None = None):
     """:func:`monomial_features` in whichever order is cheaper to build, and the permutation to the packed one.
 
@@ -240,7 +259,9 @@ def raw_moment_sums(
     Y : torch.Tensor of shape (N, d), or None with ``features``
         Samples about the common shift.
     resp : torch.Tensor of shape (N, K)
-        Memberships times sample weights.
+        Memberships times sample weights. ``Y`` and ``resp`` may be ndarrays of a few rows
+        instead (``partial_fit``'s one-sample batches on the host): the sums are then taken in
+        NumPy, the same products, and returned as a CPU tensor.
     features : torch.Tensor of shape (C(d+4, 4), N), optional
         ``monomial_features(Y)`` in float64, when the caller keeps them between iterations;
         otherwise they are built block by block (at most ``block_elements`` numbers at a time).
@@ -254,6 +275,9 @@ def raw_moment_sums(
     torch.Tensor of shape (K, C(d+4, 4)), float64
         Packed sums; column 0 is ``Σ_i r_ik``.
     """
+    if isinstance(resp, np.ndarray):  # a few rows on the host (partial_fit's one-sample batches)
+        return torch.from_numpy(_weighted_sums(_host_monomial_features(Y.astype(np.float64, copy=False)),
+                                               resp.astype(np.float64, copy=False)))
     resp64 = resp.to(STATISTICS_DTYPE)
     if features is not None:
         sums = _weighted_sums(features, resp64)

@@ -6,6 +6,7 @@ import warnings
 from numbers import Integral, Real
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from .._distributed import reduce_sum
@@ -39,6 +40,7 @@ from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.linalg import continuous_rotations, sorted_eigh
 from ..kernels.memberships import memberships
 from ..kernels.moments import (
+    GATHERED_MONOMIAL_ROWS,
     STATISTICS_DTYPE,
     frame_moment_sums_from_raw,
     frame_moments,
@@ -101,9 +103,15 @@ LOOKAHEAD_ROWS = 16
 
 
 def _absorb(sums: torch.Tensor, pending: list) -> torch.Tensor:
-    """``sums`` plus the raw moment sums of the pending ``(Y, memberships)`` batches, in one pass."""
+    """``sums`` plus the raw moment sums of the pending ``(Y, memberships)`` batches, in one pass
+    (tensors, or the host's ndarrays: summed in NumPy while they are a few rows)."""
     if not pending:
         return sums
+    if isinstance(pending[0][0], np.ndarray):
+        Y, resp = (np.concatenate([item[index] for item in pending]) for index in (0, 1))
+        if Y.shape[0] > GATHERED_MONOMIAL_ROWS:
+            Y, resp = torch.from_numpy(Y), torch.from_numpy(resp)
+        return sums + raw_moment_sums(Y, resp)
     Y = torch.cat([rows for rows, _ in pending])
     resp = torch.cat([weights for _, weights in pending])
     return sums + raw_moment_sums(Y, resp)
@@ -126,11 +134,13 @@ class FrameSumsCache(NamedTuple):
 
 class LocalParameters(NamedTuple):
     """``partial_fit``'s parameters at fixed frames, in the kept statistics' standardised units and
-    dtype: variances ``(K, d)``, curvatures ``(K, d)``, log-weights ``(K,)``."""
+    dtype: variances ``(K, d)``, curvatures ``(K, d)``, log-weights and weights ``(K,)``. Tensors,
+    or ndarrays for one-sample batches on the host."""
 
     variances: torch.Tensor
     curvatures: torch.Tensor
     log_weights: torch.Tensor
+    weights: torch.Tensor
 
 
 class MixedScaleWarning(UserWarning):
@@ -765,21 +775,33 @@ class CurvedGaussianMixture(BaseMixture):
         the standardised frames) and ``counts``. ``since_search`` is the mass absorbed since the
         last frame search (``mass_since_frame_search_``).
         """
-        self.statistics_shift_ = shift.to(STATISTICS_DTYPE)
-        self.statistics_scale_ = torch.tensor(float(scale), dtype=STATISTICS_DTYPE, device=shift.device)
+        if getattr(self, "statistics_shift_", None) is not shift:  # (a partial_fit call passes the kept ones)
+            self.statistics_shift_ = shift.to(STATISTICS_DTYPE)
+        if not (hasattr(self, "statistics_scale_") and self.statistics_scale_.device == shift.device
+                and float(self.statistics_scale_) == float(scale)):
+            self.statistics_scale_ = torch.tensor(float(scale), dtype=STATISTICS_DTYPE, device=shift.device)
         dtype = self.weights_.dtype
-        standardised = self._standardised(shift, scale)
         if sums is not None:
             self.moment_sums_ = sums
             self.mass_since_frame_search_ = torch.tensor(float(since_search), dtype=STATISTICS_DTYPE, device=shift.device)
             if frame is None:
+                standardised = self._standardised(shift, scale)
                 frame = frame_moments(unpack_moments(sums, self.centers_.shape[1]), standardised.centers,
                                       standardised.rotations)
             counts = sums[:, 0]
         else:
             self._drop_moment_sums()
+        curvatures = self.curvatures_ * scale  # standardised (as in _standardised)
+        if isinstance(frame.mean, np.ndarray) and shift.device.type == "cpu":
+            # The host's frame moments (one-sample partial_fit calls): the state in NumPy, in the
+            # estimator's dtype (the same elementwise products as in torch), then viewed as tensors.
+            host_dtype = torch.empty(0, dtype=dtype).numpy().dtype
+            frame = type(frame)(*(np.asarray(value).astype(host_dtype, copy=False) for value in frame))
+            state = state_from_moments(counts.numpy().astype(host_dtype), frame, curvatures.detach().numpy())
+            self._set_state(IncrementalState(*(torch.from_numpy(value) for value in state)))
+            return
         frame = type(frame)(*(torch.as_tensor(value, device=shift.device).to(dtype) for value in frame))
-        self._set_state(state_from_moments(counts.to(dtype), frame, standardised.curvatures))
+        self._set_state(state_from_moments(counts.to(dtype), frame, curvatures))
 
     def _drop_moment_sums(self) -> None:
         """Forget the kept moment sums and their search count (``partial_fit`` then uses Alg. 4)."""
@@ -841,7 +863,14 @@ class CurvedGaussianMixture(BaseMixture):
         one, counted across calls (``mass_since_frame_search_``), and at the end of a call that
         brought that much. At fixed frames a round is elementwise in the batch's local coordinates,
         computed once, and the kept moment sums, which are linear in the batches, take such
-        batches at the next frame search in one pass, not one by one.
+        batches at the next frame search in one pass, not one by one. The parameters of those
+        rounds are written to the estimator before a search and at the end of the call.
+
+        One sample a batch on the CPU runs those rounds in NumPy: the sample's local coordinates,
+        memberships, frame moment sums and closed-form step, the raw moment sums it adds and the
+        statistics the call ends with. Each is a handful of operations on ``(K, d)`` arrays, where
+        torch's dispatch costs several times NumPy's (docs/design_measurements.md, "One sample per
+        call on the host"); the products are the same.
         """
         fuzziness = self._fuzziness()
         shift, scale = self._statistics_units()
@@ -850,13 +879,12 @@ class CurvedGaussianMixture(BaseMixture):
         pending = []  # (Y, memberships) of batches absorbed at fixed frames, not yet in `kept`
         at_frames = frames = None  # the frame moment sums of everything kept, at the frames `frames`
         coordinate_map = None  # the frames' LocalCoordinateMap
-        # One sample a batch on the CPU: the frame moment sums at fixed frames are kept in NumPy,
-        # where a sample's outer product and the closed-form step cost a fraction of torch's
-        # dispatch (kernels.curved_em.fixed_frame_update; the same bits).
         host = X.device.type == "cpu" and self.batch_size == 1
-
-        def batch_sums(u, resp) -> FrameMomentSums:
-            return frame_moment_sums(u.detach().numpy(), resp.detach().numpy()) if host else frame_moment_sums(u, resp)
+        # Every row in the statistics' units at once (elementwise: the same values batch by batch);
+        # on the host also as an ndarray view, with the sample weights.
+        Y_all = ((X - shift) / scale).to(STATISTICS_DTYPE)
+        Y_rows = Y_all.detach().numpy() if host else Y_all
+        weight_rows = sample_weight.detach().numpy() if host else sample_weight
 
         def fix_frames(Y):
             """The batch's local coordinates at the current frames, and the kept sums there."""
@@ -872,42 +900,60 @@ class CurvedGaussianMixture(BaseMixture):
                 frames = (standardised.centers.to(STATISTICS_DTYPE), standardised.rotations.to(STATISTICS_DTYPE))
                 coordinate_map = local_coordinate_map(*frames)
                 at_frames = frame_moment_sums_from_raw(unpack_moments(kept, X.shape[1]), *frames)
-                at_frames = FrameMomentSums(at_frames.packed.detach().numpy()) if host else at_frames
+                if host:
+                    coordinate_map = LocalCoordinateMap(*(value.detach().numpy() for value in coordinate_map))
+                    at_frames = FrameMomentSums(at_frames.packed.detach().numpy())
             return mapped_local_coordinates(Y, coordinate_map)
+
+        local = None  # the standardised variances, curvatures and weights, while the frames stay fixed
+        written = True  # whether the estimator's parameters are those of `local`
+
+        def write_local():
+            nonlocal written
+            if not written:
+                self._set_local_parameters(local, scale)
+                written = True
 
         # The mass absorbed since the last frame search, across calls: a stream fed one sample per
         # call would otherwise search at the end of every call.
         since_search = float(self.mass_since_frame_search_) if hasattr(self, "mass_since_frame_search_") else 0.0
-        local = None  # the standardised variances, curvatures and log-weights, while the frames stay fixed
         ahead = None  # (start, Y, u, memberships) of the next batch, taken in the last E-step
         starts = range(0, X.shape[0], self.batch_size)
         # Every batch's mass in one transfer (not a host sync per batch), and no products with
         # unit weights (x · 1 = x): small batches are bound by the dispatch of each operation.
-        batch_index = torch.arange(X.shape[0], device=sample_weight.device) // self.batch_size
-        batch_masses = sample_weight.new_zeros(len(starts)).index_add_(0, batch_index, sample_weight).tolist()
-        positive = (sample_weight > 0).to(sample_weight.dtype)
-        present = positive.new_zeros(len(starts)).index_add_(0, batch_index, positive).tolist()
-        unit_weights = bool((sample_weight == 1).all())
+        if host:  # one sample a batch
+            batch_masses, present = weight_rows.tolist(), (weight_rows > 0).tolist()
+            unit_weights = bool((weight_rows == 1).all())
+        else:
+            batch_index = torch.arange(X.shape[0], device=sample_weight.device) // self.batch_size
+            batch_masses = sample_weight.new_zeros(len(starts)).index_add_(0, batch_index, sample_weight).tolist()
+            positive = (sample_weight > 0).to(sample_weight.dtype)
+            present = positive.new_zeros(len(starts)).index_add_(0, batch_index, positive).tolist()
+            unit_weights = bool((sample_weight == 1).all())
         for index, start in enumerate(starts):
             if not present[index]:
                 continue  # a zero weight is an absent sample
-            batch, weights = X[start:start + self.batch_size], sample_weight[start:start + self.batch_size]
+            stop = start + self.batch_size
+            batch, weights = X[start:stop], weight_rows[start:stop]
             batch_mass = batch_masses[index]
             since_search += batch_mass
             search = since_search >= FRAME_SEARCH_FRACTION * kept_mass
             kept_mass += batch_mass
             carried = ahead is not None and ahead[0] == start
-            Y = ahead[1] if carried else ((batch - shift) / scale).to(STATISTICS_DTYPE)
             if search:
-                since_search, u = 0.0, None
+                write_local()
+                since_search, u, Y = 0.0, None, Y_all[start:stop]
                 kept, pending = _absorb(kept, pending), []
                 monomials, order = monomial_features_any_order(Y)
             else:  # the local coordinates at the fixed frames
+                Y = ahead[1] if carried else Y_rows[start:stop]
                 u = ahead[2] if carried else fix_frames(Y)  # (a carried batch's frames have not moved since)
-                local = local if local is not None else self._local_parameters(scale)
+                local = local if local is not None else self._local_parameters(scale, host)
             resp = ahead[3] if carried else self._batch_memberships(batch, u, local, fuzziness)
+            if search and isinstance(resp, np.ndarray):  # carried from the host's last E-step
+                resp = torch.from_numpy(resp)
             if not unit_weights:
-                resp = resp * weights[:, None]
+                resp = resp * (torch.as_tensor(weights) if search else weights)[:, None]
             # Small batches are bound by the dispatch of each operation: the E-step that checks
             # whether a round settled also gives the next batch's first memberships (the parameters
             # do not change between the two), in one call on both.
@@ -920,29 +966,31 @@ class CurvedGaussianMixture(BaseMixture):
                     at_frames = local = None
                     updated = self._batch_memberships(batch, None, None, fuzziness)
                 else:
-                    total = at_frames + batch_sums(u, resp)
+                    total = at_frames + frame_moment_sums(u, resp)
                     # The total mass is the kept mass with this batch (no host sync for the sums' total).
-                    local = self._fixed_frame_step(total, local, scale, EMPTY_FRACTION * kept_mass)
+                    local, written = self._fixed_frame_step(total, local, scale, EMPTY_FRACTION * kept_mass), False
                     if following is None:
                         updated = self._batch_memberships(batch, u, local, fuzziness)
                     else:
-                        Y_next = ((X[following:following + self.batch_size] - shift) / scale).to(STATISTICS_DTYPE)
+                        Y_next = Y_rows[following:following + self.batch_size]
                         u_next = mapped_local_coordinates(Y_next, coordinate_map)
-                        both = self._batch_memberships(None, torch.cat([u, u_next]), local, fuzziness)
+                        stacked = np.concatenate([u, u_next]) if host else torch.cat([u, u_next])
+                        both = self._batch_memberships(None, stacked, local, fuzziness)
                         updated, ahead = both[:len(batch)], (following, Y_next, u_next, both[len(batch):])
                 if not unit_weights:
-                    updated = updated * weights[:, None]
+                    updated = updated * (torch.as_tensor(weights) if search else weights)[:, None]
                 # The rounds stop once the batch's memberships settle (what they exist for); the
                 # M-step itself keeps improving the whole objective, so no score settles.
-                settled = float((updated - resp).abs().sum()) < MEMBERSHIP_TOL * batch_mass
+                settled = float(abs(updated - resp).sum()) < MEMBERSHIP_TOL * batch_mass
                 resp = updated
                 if settled:
                     break
             if search:
                 kept = kept + raw_moment_sums(batch, resp, monomials, order=order)
             else:  # the frames are those of `at_frames`: the batch joins them, and `kept` later
-                at_frames = at_frames + batch_sums(u, resp)
+                at_frames = at_frames + frame_moment_sums(u, resp)
                 pending.append((Y, resp))
+        write_local()
         kept = _absorb(kept, pending)
         self._frame_sums_cache = None
         # A call that brings that much mass ends with a search (its model is the M-step's on all it
@@ -959,18 +1007,27 @@ class CurvedGaussianMixture(BaseMixture):
             self._frame_sums_cache = FrameSumsCache(self.moment_sums_, self.centers_, self.rotations_, host, frames,
                                                     coordinate_map, at_frames)
 
-    def _local_parameters(self, scale: float) -> LocalParameters:
-        """The variances, curvatures and log-weights in the kept statistics' standardised units and dtype."""
+    def _local_parameters(self, scale: float, host: bool = False) -> LocalParameters:
+        """The variances, curvatures and weights in the kept statistics' standardised units and
+        dtype (ndarrays with ``host``)."""
+        if host:  # on views of the CPU tensors: the same quotients and products, without torch's dispatch
+            weights, variances, curvatures = (value.detach().numpy().astype(np.float64)
+                                              for value in (self.weights_, self.variances_, self.curvatures_))
+            return LocalParameters(variances / scale ** 2, curvatures * scale, np.log(weights), weights)
+        weights = self.weights_.to(STATISTICS_DTYPE)
         return LocalParameters(self.variances_.to(STATISTICS_DTYPE) / scale ** 2,
-                               self.curvatures_.to(STATISTICS_DTYPE) * scale, self.weights_.to(STATISTICS_DTYPE).log())
+                               self.curvatures_.to(STATISTICS_DTYPE) * scale, weights.log(), weights)
 
     def _batch_memberships(self, batch: torch.Tensor | None, u: torch.Tensor | None, local, fuzziness) -> torch.Tensor:
         """A ``partial_fit`` batch's memberships: from its local coordinates ``u`` at fixed frames and
         the ``local`` parameters (standardised units, which shift every component's log-density by
-        the same constant, so the memberships are the same), else from the samples."""
+        the same constant, so the memberships are the same), else from the samples. Host
+        ndarrays ``u`` and ``local`` give an ndarray."""
         if u is None:
             return memberships(self._estimate_weighted_log_prob(batch), fuzziness, overwrite=True)[0]
         log_prob = curved_log_prob_local(u, local.variances, local.curvatures)
+        if isinstance(log_prob, np.ndarray):
+            return memberships(log_prob + local.log_weights, fuzziness)[0]
         return memberships(log_prob.add_(local.log_weights), fuzziness, overwrite=True)[0]
 
     def _fixed_frame_step(self, sums: FrameMomentSums, local: LocalParameters, scale: float,
@@ -979,17 +1036,26 @@ class CurvedGaussianMixture(BaseMixture):
         (Eq. 4.5), then ``a`` and ``S`` in closed form (:func:`~torchcgmm.kernels.curved_em.fixed_frame_update`).
 
         The frames ``(C_k, R_k)`` of the sums stay as they are; ``local`` is the current
-        :meth:`_local_parameters`; returns the new ones."""
-        dtype = self.weights_.dtype
+        :meth:`_local_parameters`; returns the new ones, in its namespace. The estimator's own
+        parameters are written by :meth:`_set_local_parameters`."""
         # A component that is empty, or whose update is not finite, keeps its parameters.
         counts, variances, curvatures = fixed_frame_update(sums, local.variances, local.curvatures, empty=empty,
                                                            reg_covar=self.reg_covar / scale ** 2,
                                                            variance_update=self.variance_update)
+        host = isinstance(local.variances, np.ndarray)
+        if host:  # (fixed_frame_update gives tensors viewing its ndarrays)
+            counts, variances, curvatures = counts.numpy(), variances.numpy(), curvatures.numpy()
         floored = counts + component_floor(counts.dtype)
         weights = floored / floored.sum()
-        self.weights_, self.variances_ = weights.to(dtype), (variances * scale ** 2).to(dtype)
-        self.curvatures_ = (curvatures / scale).to(dtype)
-        return LocalParameters(variances, curvatures, weights.log())
+        return LocalParameters(variances, curvatures, np.log(weights) if host else weights.log(), weights)
+
+    def _set_local_parameters(self, local: LocalParameters, scale: float) -> None:
+        """Write :meth:`_fixed_frame_step`'s parameters to the estimator, in its units and dtype."""
+        dtype = self.weights_.dtype
+        values = (local.weights, local.variances * scale ** 2, local.curvatures / scale)
+        if isinstance(local.weights, np.ndarray):
+            values = tuple(torch.from_numpy(value) for value in values)
+        self.weights_, self.variances_, self.curvatures_ = (value.to(dtype) for value in values)
 
     def _n_parameters(self) -> int:
         K, d = self.centers_.shape

@@ -259,9 +259,9 @@ def raw_moment_sums(
     Y : torch.Tensor of shape (N, d), or None with ``features``
         Samples about the common shift.
     resp : torch.Tensor of shape (N, K)
-        Memberships times sample weights. ``Y`` and ``resp`` may be ndarrays of a few rows
-        instead (``partial_fit``'s one-sample batches on the host): the sums are then taken in
-        NumPy, the same products, and returned as a CPU tensor.
+        Memberships times sample weights. ``Y`` and ``resp`` may be ndarrays instead
+        (``partial_fit``'s one-sample batches on the host): up to :data:`GATHERED_MONOMIAL_ROWS`
+        rows the sums are taken in NumPy, the same products; the result is a CPU tensor.
     features : torch.Tensor of shape (C(d+4, 4), N), optional
         ``monomial_features(Y)`` in float64, when the caller keeps them between iterations;
         otherwise they are built block by block (at most ``block_elements`` numbers at a time).
@@ -275,9 +275,11 @@ def raw_moment_sums(
     torch.Tensor of shape (K, C(d+4, 4)), float64
         Packed sums; column 0 is ``Σ_i r_ik``.
     """
-    if isinstance(resp, np.ndarray):  # a few rows on the host (partial_fit's one-sample batches)
-        return torch.from_numpy(_weighted_sums(_host_monomial_features(Y.astype(np.float64, copy=False)),
-                                               resp.astype(np.float64, copy=False)))
+    if isinstance(resp, np.ndarray):  # on the host (partial_fit's one-sample batches)
+        Y64, resp64 = Y.astype(np.float64, copy=False), resp.astype(np.float64, copy=False)
+        if Y.shape[0] <= GATHERED_MONOMIAL_ROWS:
+            return torch.from_numpy(_weighted_sums(_host_monomial_features(Y64), resp64))
+        Y, resp = torch.from_numpy(Y64), torch.from_numpy(resp64)  # more rows: torch's blocks
     resp64 = resp.to(STATISTICS_DTYPE)
     if features is not None:
         sums = _weighted_sums(features, resp64)

@@ -40,7 +40,6 @@ from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.linalg import continuous_rotations, sorted_eigh
 from ..kernels.memberships import memberships
 from ..kernels.moments import (
-    GATHERED_MONOMIAL_ROWS,
     STATISTICS_DTYPE,
     frame_moment_sums_from_raw,
     frame_moments,
@@ -104,16 +103,11 @@ LOOKAHEAD_ROWS = 16
 
 def _absorb(sums: torch.Tensor, pending: list) -> torch.Tensor:
     """``sums`` plus the raw moment sums of the pending ``(Y, memberships)`` batches, in one pass
-    (tensors, or the host's ndarrays: summed in NumPy while they are a few rows)."""
+    (tensors, or the host's ndarrays)."""
     if not pending:
         return sums
-    if isinstance(pending[0][0], np.ndarray):
-        Y, resp = (np.concatenate([item[index] for item in pending]) for index in (0, 1))
-        if Y.shape[0] > GATHERED_MONOMIAL_ROWS:
-            Y, resp = torch.from_numpy(Y), torch.from_numpy(resp)
-        return sums + raw_moment_sums(Y, resp)
-    Y = torch.cat([rows for rows, _ in pending])
-    resp = torch.cat([weights for _, weights in pending])
+    concatenate = np.concatenate if isinstance(pending[0][0], np.ndarray) else torch.cat
+    Y, resp = (concatenate([item[index] for item in pending]) for index in (0, 1))
     return sums + raw_moment_sums(Y, resp)
 
 

@@ -142,7 +142,10 @@ def test_local_coordinates_and_density_of_ndarrays_are_the_tensors():
     np.testing.assert_allclose(u_host, u.numpy(), rtol=1e-12, atol=1e-12)
     density = curved_log_prob_local(u_host, variances.numpy(), curvatures.numpy())
     assert isinstance(density, np.ndarray)
-    np.testing.assert_allclose(density, curved_log_prob_local(u, variances, curvatures).numpy(), rtol=1e-12)
+    # The density's roundings are absolute in its largest terms (Mahalanobis sums up to 2e3, an ulp
+    # 4.5e-13), so the smallest densities (2.5 here) get atol 1e-10 besides: about 50x a few ulps.
+    np.testing.assert_allclose(density, curved_log_prob_local(u, variances, curvatures).numpy(), rtol=1e-12,
+                               atol=1e-10)
 
 
 @pytest.mark.parametrize("scale", [1e-100, 1e150])

@@ -119,7 +119,9 @@ def test_memberships_of_an_ndarray_are_the_tensor_s(weighted_log_prob, fuzziness
     assert isinstance(resp, np.ndarray) and isinstance(log_norm, np.ndarray)
     oracle_resp, oracle_norm = memberships(values.clone(), fuzziness)
     np.testing.assert_allclose(resp, oracle_resp.numpy(), rtol=1e-13, atol=1e-300)
-    np.testing.assert_allclose(log_norm, oracle_norm.numpy(), rtol=1e-13)
+    # log densities near 0 (0.28 here) sum the row maximum and a log of order 1: atol 1e-12 covers
+    # a few ulps of those terms (up to 85) on any libm.
+    np.testing.assert_allclose(log_norm, oracle_norm.numpy(), rtol=1e-13, atol=1e-12)
     assert (resp[:20, 0] == 0).all() and (oracle_resp[:20, 0] == 0).all()
 
 

@@ -184,8 +184,18 @@ def _constructor_parameter_names(estimator_class: type) -> tuple:
     return tuple(estimator_class._get_param_names())
 
 
-def validate_parameters(estimator) -> None:
+def validate_parameters(estimator, *, remember: bool = False) -> None:
     """Check every constructor parameter of ``estimator`` against ``_parameter_constraints``.
+
+    Parameters
+    ----------
+    estimator : estimator with ``_parameter_constraints``
+    remember : bool
+        Skip the check where every constrained parameter is the same object as at the last check
+        made with ``remember`` (``partial_fit``: a stream's one-sample calls would otherwise pay
+        it on every call). Every constraint is on a value's type, or on the value of an immutable
+        one, so the same object still satisfies it; ``set_params`` or an assignment gives a new
+        object and the check runs again.
 
     Raises
     ------
@@ -194,6 +204,11 @@ def validate_parameters(estimator) -> None:
     """
     estimator_class = type(estimator)
     constraints = estimator_class._parameter_constraints
+    if remember:
+        values = tuple(getattr(estimator, name, _MISSING) for name in constraints)
+        last = estimator.__dict__.get(_VALIDATED_VALUES)
+        if last is not None and len(last) == len(values) and all(a is b for a, b in zip(last, values)):
+            return
     names = _constructor_parameter_names(estimator_class)
     for name, allowed in constraints.items():
         if name not in names:
@@ -211,6 +226,13 @@ def validate_parameters(estimator) -> None:
             f"The {name!r} parameter of {type(estimator).__name__} must be {expected}. "
             f"Got {value!r} instead."
         )
+    if remember:
+        estimator.__dict__[_VALIDATED_VALUES] = values
+
+
+#: Where :func:`validate_parameters` remembers the values it checked (not a parameter, not fitted).
+_VALIDATED_VALUES = "_validated_parameter_values"
+_MISSING = object()
 
 
 # --------------------------------------------------------------------------------------------

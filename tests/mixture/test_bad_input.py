@@ -286,6 +286,41 @@ def test_a_subclass_with_its_own_parameter_is_validated_by_its_own_constructor(X
         model.partial_fit(X)
 
 
+def test_partial_fit_checks_its_parameters_again_once_one_changes(Estimator, X):
+    # A stream's partial_fit calls skip the parameter check while every parameter is the object
+    # the last call checked (it cost 30-40 us of a one-sample call's 1 ms); a new value, by
+    # set_params or by assignment, is checked on the next call, and fit always checks.
+    checks = []
+
+    class Counting:
+        def is_satisfied_by(self, value):
+            checks.append(value)
+            return True
+
+    class Counted(Estimator):
+        _parameter_constraints = {**Estimator._parameter_constraints, "tol": [Counting()]}
+
+    model = Counted(2, random_state=0).fit(X)
+    fitted = len(checks)
+    model.partial_fit(X[:5])
+    model.partial_fit(X[5:10])
+    assert len(checks) == fitted + 1  # the second call found the same objects
+    model.set_params(tol=1e-4)
+    model.partial_fit(X[:5])
+    assert len(checks) == fitted + 2
+    model.fit(X)
+    assert len(checks) == fitted + 3
+    model.partial_fit(X[:5])
+    model.set_params(reg_covar=-1.0)
+    with pytest.raises(ValueError, match=r"The 'reg_covar' parameter of Counted must be a float in the range \[0.0, inf\)"):
+        model.partial_fit(X[:5])
+    model.reg_covar = 1e-6
+    model.partial_fit(X[:5])
+    model.n_components = 0
+    with pytest.raises(ValueError, match=r"The 'n_components' parameter of Counted must be an int"):
+        model.partial_fit(X[:5])
+
+
 def test_a_constraint_on_no_constructor_parameter_names_it(X):
     class Misdeclared(GaussianMixture):
         _parameter_constraints = {"n_component": GaussianMixture._parameter_constraints["n_components"]}

@@ -405,7 +405,8 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
     def _validate_predict_data(self, X, standardize: bool = True):
         """Validated ``X`` (as a tensor on the model's device and dtype) and its input info; with
         ``standardize`` in the units the model works in (see :meth:`_standardized`)."""
-        check_is_fitted(self)
+        if "converged_" not in self.__dict__:  # (set by fit: the model is fitted, as check_is_fitted would find)
+            check_is_fitted(self)
         reference = self.weights_
         check_feature_names(self, X, reset=False)
         X, info = check_data(
@@ -761,7 +762,7 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
         """
         if not hasattr(self, "converged_"):
             return self.fit(X, sample_weight=sample_weight)
-        validate_parameters(self)
+        validate_parameters(self, remember=True)
         X, info = self._validate_predict_data(X, standardize=False)
         weights = check_sample_weight(sample_weight, X.shape[0], X.device, X.dtype, allow_all_zero=True)
         if bool((weights > 0).any()):

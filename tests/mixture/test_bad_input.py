@@ -288,7 +288,7 @@ def test_a_subclass_with_its_own_parameter_is_validated_by_its_own_constructor(X
 
 def test_partial_fit_checks_its_parameters_again_once_one_changes(Estimator, X):
     # A stream's partial_fit calls skip the parameter check while every parameter is the object
-    # the last call checked (it cost 30-40 us of a one-sample call's 1 ms); a new value, by
+    # the last call checked (it cost 34-46 us of a one-sample call's 1 ms); a new value, by
     # set_params or by assignment, is checked on the next call, and fit always checks.
     checks = []
 

@@ -80,6 +80,10 @@ def main(cfg: DictConfig) -> None:
         against_warm = sum(map(online.history_held, check.history_change, check.warm_refit_history_change))
         print(f"seed check {name}/{model_name:<24} history kept at {against_all} of {len(check.history_change)} seeds "
               f"against Θ_all, {against_warm} against the warm refit")
+    for c in online.level_comparisons(out["seed_check"]):
+        print(f"seed check {c.dataset}: {c.model}'s Θ_M above {c.other}'s Θ_M at {c.above_online_new} of {c.n_seeds} seeds "
+              f"on X_new and {c.above_online_history} on X_his; above {c.other}'s Θ_all at {c.above_batch_new} and "
+              f"{c.above_batch_history}")
     print(f"summary: {docs_dir / 'results' / 'online.md'}")
 
 

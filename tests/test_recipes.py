@@ -3,6 +3,7 @@
 import importlib.util
 import json
 import math
+import statistics
 from pathlib import Path
 
 import pytest
@@ -150,11 +151,43 @@ def test_online_learning_on_one_glyph(tmp_path):
                for check in out["seed_check"].values())
     assert "| glyph_6 | CGMM | " in summary.split("The history claim at the same seeds")[1]
     assert "## Seed dependence" in summary and "| glyph_6 | CGMM | warm refit |" in summary
+    # The levels model against model: the CGMM's Θ_M against the GMM's, on both data.
+    from torchcgmm.experiments import online
+
+    (comparison,) = online.level_comparisons(out["seed_check"])
+    assert (comparison.dataset, comparison.model, comparison.other, comparison.n_seeds) == ("glyph_6", "CGMM", "GMM", 2)
+    cgmm, gmm = out["seed_check"][("glyph_6", "CGMM")], out["seed_check"][("glyph_6", "GMM")]
+    assert comparison.above_online_new == sum(a > b for a, b in zip(cgmm.online_on_new, gmm.online_on_new))
+    assert comparison.medians_history[2] == statistics.median(gmm.batch_on_history)
+    assert "| glyph_6 | CGMM / GMM | X_new | " in summary and "| glyph_6 | CGMM / GMM | X_his | " in summary
     assert math.isfinite(run["final_rl_warm_refit"])
     for verdict in out["claims"].values():
         levels = verdict["history_levels"]
         assert levels["online"] - levels["history"] == verdict["history_change"]
         assert levels["batch"] - levels["history"] == verdict["batch_history_change"]
+
+
+def test_level_comparisons_count_the_seeds_where_one_online_model_scores_higher():
+    from torchcgmm.experiments import online
+
+    def spread(online_new, online_history, batch_new, batch_history):
+        n = len(online_new)
+        return online.SeedSpread([0.9] * n, [0.9] * n, [0.0] * n, [0.0] * n, [0.0] * n,
+                                 online_new, online_history, batch_new, batch_history)
+
+    spreads = {("wine", "CGMM"): spread([-10.0, -12.0, -11.0], [-9.0, -9.5, -11.0], [-9.9, -11.0, -10.5], [-9.0] * 3),
+               ("wine", "GMM"): spread([-11.0, -11.5, -11.5], [-10.0, -9.0, -10.0], [-10.5, -11.8, -10.8],
+                                       [-9.2, -9.6, -9.8])}
+    (c,) = online.level_comparisons(spreads)
+    assert (c.model, c.other, c.n_seeds) == ("CGMM", "GMM", 3)
+    assert (c.above_online_new, c.above_online_history) == (2, 1)  # -10 > -11, -11 > -11.5; -9 > -10 only
+    assert (c.above_batch_new, c.above_batch_history) == (1, 2)  # -10 > -10.5; -9 > -9.2, -9.5 > -9.6
+    assert c.medians_new == (-11.0, -11.5, -10.8) and c.medians_history == (-9.5, -10.0, -9.6)
+    lines = online.seed_markdown(spreads, {"wine": 0.5})
+    assert "| wine | CGMM / GMM | X_new | 2/3 | 1/3 | -11.000 / -11.500 / -10.800 |" in lines
+    spreads[("wine", "GMM")] = spread([-11.0], [-10.0], [-10.5], [-9.2])
+    with pytest.raises(ValueError, match="ran 3 seeds for CGMM and 1 for GMM: compare models over the same seeds"):
+        online.level_comparisons(spreads)
 
 
 def test_a_failed_history_claim_is_reported_with_the_levels_behind_it(tmp_path):

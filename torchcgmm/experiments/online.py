@@ -84,7 +84,8 @@ def online_run(model, X_history, X_new, record_every: int = 10) -> dict:
 
 
 class SeedSpread(NamedTuple):
-    """RL(X_new) at the end of :func:`online_run`, one value per seed."""
+    """RL(X_new), the history's change and the levels behind them at the end of :func:`online_run`, one
+    value per seed."""
 
     #: Against Θ_all, the batch fit from its own initialisation (the thesis's RL).
     rl_new: list[float]
@@ -96,6 +97,74 @@ class SeedSpread(NamedTuple):
     batch_history_change: list[float]
     #: The same for the batch EM on all the data started from Θ_his.
     warm_refit_history_change: list[float]
+    #: The levels behind them, in nats per sample: Θ_M's mean log-likelihood on X_new and on X_his,
+    #: and Θ_all's, so that models of different kinds compare on the same data.
+    online_on_new: list[float]
+    online_on_history: list[float]
+    batch_on_new: list[float]
+    batch_on_history: list[float]
+
+
+class LevelComparison(NamedTuple):
+    """One model's online Θ_M against another model's Θ_M and Θ_all on the same data, over the seeds of
+    a seed check: how many seeds it scores higher, and the medians (nats per sample)."""
+
+    dataset: str
+    model: str
+    other: str
+    n_seeds: int
+    #: Seeds where ``model``'s Θ_M scores higher than ``other``'s Θ_M: on X_new, on X_his.
+    above_online_new: int
+    above_online_history: int
+    #: Seeds where ``model``'s Θ_M scores higher than ``other``'s batch fit Θ_all: on X_new, on X_his.
+    above_batch_new: int
+    above_batch_history: int
+    #: Medians over the seeds: ``model``'s Θ_M, ``other``'s Θ_M, ``other``'s Θ_all; on X_new, on X_his.
+    medians_new: tuple[float, float, float]
+    medians_history: tuple[float, float, float]
+
+
+def _seeds_above(values, others) -> int:
+    return sum(value > other for value, other in zip(values, others))
+
+
+def level_comparisons(spreads: dict) -> list[LevelComparison]:
+    """Every pair of models checked on the same data set, compared in absolute terms.
+
+    RL divides by each model's own gain from Θ_his to Θ_all, so a model whose batch fit is much better
+    reads a lower RL for the same online model; these levels say which online model a user would
+    rather have.
+
+    Parameters
+    ----------
+    spreads : dict
+        ``{(dataset, model): SeedSpread}`` from :func:`seed_spread`, the same seeds for every model.
+
+    Returns
+    -------
+    list of LevelComparison
+        For each data set, each ordered pair of its models (``model`` before ``other`` in sorted order).
+    """
+    comparisons = []
+    datasets = sorted({dataset for dataset, _ in spreads})
+    for dataset in datasets:
+        models = sorted(model for d, model in spreads if d == dataset)
+        for index, model in enumerate(models):
+            for other in models[index + 1:]:
+                mine, theirs = spreads[(dataset, model)], spreads[(dataset, other)]
+                if len(mine.online_on_new) != len(theirs.online_on_new):
+                    raise ValueError(f"the seed check on {dataset!r} ran {len(mine.online_on_new)} seeds for {model} and "
+                                     f"{len(theirs.online_on_new)} for {other}: compare models over the same seeds")
+                comparisons.append(LevelComparison(
+                    dataset, model, other, len(mine.online_on_new),
+                    _seeds_above(mine.online_on_new, theirs.online_on_new),
+                    _seeds_above(mine.online_on_history, theirs.online_on_history),
+                    _seeds_above(mine.online_on_new, theirs.batch_on_new),
+                    _seeds_above(mine.online_on_history, theirs.batch_on_history),
+                    tuple(float(np.median(v)) for v in (mine.online_on_new, theirs.online_on_new, theirs.batch_on_new)),
+                    tuple(float(np.median(v)) for v in (mine.online_on_history, theirs.online_on_history,
+                                                        theirs.batch_on_history))))
+    return comparisons
 
 
 def seed_spread(model, X_history, X_new, seeds, record_every: int = 10) -> SeedSpread:
@@ -108,7 +177,9 @@ def seed_spread(model, X_history, X_new, seeds, record_every: int = 10) -> SeedS
     return SeedSpread([run["final_rl"]["new"] for run in runs], [run["final_rl_warm_refit"] for run in runs],
                       [t["L_online_on_history"] - t["L_history_on_history"] for t in tables],
                       [t["L_all_on_history"] - t["L_history_on_history"] for t in tables],
-                      [t["L_warm_refit_on_history"] - t["L_history_on_history"] for t in tables])
+                      [t["L_warm_refit_on_history"] - t["L_history_on_history"] for t in tables],
+                      [t["L_online_on_new"] for t in tables], [t["L_online_on_history"] for t in tables],
+                      [t["L_all_on_new"] for t in tables], [t["L_all_on_history"] for t in tables])
 
 
 def claims(results: dict) -> dict:
@@ -193,6 +264,20 @@ def seed_markdown(spreads: dict, thresholds: dict) -> list[str]:
         lines.append(f"| {dataset} | {model} | {', '.join(f'{a:+.2f} / {w:+.2f} / {b:+.2f}' for a, w, b in triples)} "
                      f"| {sum(history_held(a, w) for a, w, _ in triples)}/{len(triples)} "
                      f"| {sum(history_held(a, b) for a, _, b in triples)}/{len(triples)} |")
+    comparisons = level_comparisons(spreads)
+    if comparisons:
+        lines += ["", "The levels behind these, model against model (RL and ΔL divide or subtract within one model, "
+                  "so a model whose batch fit is better reads a lower RL for the same online model): Θ_M's mean "
+                  "log-likelihood per sample against the other model's Θ_M and Θ_all at the same seeds, and the "
+                  "medians over the seeds.", "",
+                  "| data set | model / other | on | seeds above the other's Θ_M | seeds above the other's Θ_all "
+                  "| median: Θ_M / other's Θ_M / other's Θ_all |", "| --- | --- | --- | --- | --- | --- |"]
+        for c in comparisons:
+            for on, online_count, batch_count, medians in (
+                    ("X_new", c.above_online_new, c.above_batch_new, c.medians_new),
+                    ("X_his", c.above_online_history, c.above_batch_history, c.medians_history)):
+                lines.append(f"| {c.dataset} | {c.model} / {c.other} | {on} | {online_count}/{c.n_seeds} "
+                             f"| {batch_count}/{c.n_seeds} | {' / '.join(f'{m:.3f}' for m in medians)} |")
     return lines
 
 

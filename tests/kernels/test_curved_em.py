@@ -45,7 +45,7 @@ def test_profile_objective_equals_the_refitted_expected_log_likelihood():
     from torchcgmm.kernels import curved_curvatures, curved_moments, curved_variances
 
     frame = curved_moments(Passes.of(X, resp), moments, centers, rotations)
-    a = curved_curvatures(frame, torch.zeros(1, 2, dtype=torch.float64))
+    a = curved_curvatures(frame, torch.zeros(1, 2, dtype=torch.float64), reg_covar=0.0)
     s = curved_variances(frame, a, 0.0)
     exact = curved_log_prob(X, centers, rotations, s, a).sum()
     constant = -0.5 * len(X) * 2 * (1 + np.log(2 * np.pi))

@@ -95,7 +95,7 @@ def test_curvature_update_maximises_the_objective(problem):
     centers, rotations, variances, curvatures = random_curved_params(K=4, d=3, seed=3)
     moments = weighted_moments(X_shifted, resp)
     frame = curved_moments(Passes.of(X_shifted, resp), moments, centers, rotations)
-    best = curved_curvatures(frame, curvatures)
+    best = curved_curvatures(frame, curvatures, reg_covar=0.0)
     assert bool((best[:, 0] == 0).all())
 
     def objective(a):
@@ -117,7 +117,7 @@ def test_vanishing_denominator_keeps_previous_curvature():
     centers = torch.zeros(1, 2, dtype=torch.float64)
     previous = torch.tensor([[0.0, 0.7]], dtype=torch.float64)
     frame = curved_moments(Passes.of(X_shifted, resp), weighted_moments(X_shifted, resp), centers, rotations)
-    torch.testing.assert_close(curved_curvatures(frame, previous), previous)
+    torch.testing.assert_close(curved_curvatures(frame, previous, reg_covar=1e-6), previous)
 
 
 def test_hard_memberships_are_weighted_one_hot():
@@ -157,3 +157,21 @@ def test_block_buffer_is_reused_per_role_and_grows():
     grown = blocks.block_buffer(like, 4, 1000, "test role")
     assert grown.shape == (4, 1000) and grown.is_contiguous()
     assert blocks.block_buffer(like.float(), 4, 8, "test role").dtype == torch.float32
+
+
+def test_the_incremental_curvature_update_is_bounded_as_the_batch_one():
+    # Alg. 4's Eq. 5.10 on a component of one repeated point: its λ = Σ ψ u_1⁴ is at rounding level
+    # (1e-60 here), so -γ/λ read 1e40. Bounded in units of the new regularised principal spread.
+    from torchcgmm.kernels.curved import CurvedParameters
+    from torchcgmm.kernels.em import MAX_BEND
+    from torchcgmm.kernels.incremental import IncrementalState, incremental_step
+
+    f64 = dict(dtype=torch.float64)
+    params = CurvedParameters(torch.zeros(1, 2, **f64), torch.eye(2, **f64)[None], torch.full((1, 2), 1e-6, **f64),
+                              torch.zeros(1, 2, **f64))
+    state = IncrementalState(torch.tensor([10.0], **f64), torch.zeros(1, 2, 2, **f64),
+                             torch.tensor([[0.0, 1e-20]], **f64), torch.tensor([1e-60], **f64))
+    X = torch.zeros(3, 2, **f64)  # the point again: u = 0 adds nothing to γ or λ
+    _, new, _ = incremental_step(X, torch.ones(3, **f64), torch.ones(1, **f64), params, state, reg_covar=1e-6)
+    assert float(new.curvatures[0, 1]) == pytest.approx(-MAX_BEND / float(new.variances[0, 0]) ** 0.5)
+    assert float(new.variances[0, 0]) == pytest.approx(1e-6)

@@ -363,7 +363,7 @@ def test_moment_m_step_recovers_a_bent_cluster_and_matches_the_sample_objective(
     assert abs(float(params.curvatures[0, 1])) == pytest.approx(0.6, abs=0.03)
     # The parameters are the closed forms of Eqs. 4.10 and 4.13 at the frame found, on the samples.
     frame = curved_moments(Passes.of(X, resp), weighted_moments(X, resp), params.centers, params.rotations)
-    a = curved_curvatures(frame, torch.zeros(1, 2, dtype=torch.float64))
+    a = curved_curvatures(frame, torch.zeros(1, 2, dtype=torch.float64), reg_covar=1e-6)
     torch.testing.assert_close(params.curvatures, a, rtol=1e-8, atol=1e-10)
     torch.testing.assert_close(params.variances, curved_variances(frame, a, 1e-6), rtol=1e-8, atol=1e-12)
     assert bool(torch.isfinite(curved_log_prob(X, *params[:2], params.variances, params.curvatures)).all())
@@ -388,8 +388,12 @@ def test_curvatures_are_bounded_and_tiny_components_stay_flat():
     # E[u_1²] = 1e-8, E[u_1⁴] = 1e-15, E[u_1² u_2] = 1e-3: unbounded, a = 1e12.
     moments = frame(torch.zeros(1, 2, dtype=torch.float64), torch.diag(torch.tensor([1e-8, 1.0]))[None].double(),
                     torch.tensor([[0.0, 1e-3]], dtype=torch.float64), torch.tensor([1e-15], dtype=torch.float64))
-    a = curved_curvatures(moments, torch.zeros(1, 2, dtype=torch.float64))
+    a = curved_curvatures(moments, torch.zeros(1, 2, dtype=torch.float64), reg_covar=0.0)
     assert float(a[0, 1].abs()) * 1e-4 == pytest.approx(MAX_BEND)
+    # The bound is in units of the regularised spread σ_1² = E[u_1²] + reg_covar, the one the
+    # component's density and samples have: here 1e-8 + 1e-6.
+    a = curved_curvatures(moments, torch.zeros(1, 2, dtype=torch.float64), reg_covar=1e-6)
+    assert float(a[0, 1].abs()) * math.sqrt(1e-8 + 1e-6) == pytest.approx(MAX_BEND)
     # Three points: the moment M-step keeps the component flat.
     X = torch.tensor([[0.0, 0.0], [1.0, 1.0], [2.0, 0.5]], dtype=torch.float64)
     params = CurvedParameters(X.mean(0, keepdim=True), torch.eye(2, dtype=torch.float64)[None],

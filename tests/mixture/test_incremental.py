@@ -10,6 +10,7 @@ from sklearn.base import clone
 
 from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture, relative_log_likelihood
 from torchcgmm.datasets import load_density_dataset
+from torchcgmm.kernels.em import MAX_BEND
 
 # These tests compare fitted attributes with torch: they read them as tensors (tests/mixture/test_namespace.py
 # checks the NumPy view of a NumPy fit).
@@ -334,6 +335,25 @@ def test_components_of_a_few_points_sample_within_the_data():
         assert np.abs(samples).max() < 15.0
         for name in model._parameter_names + model._statistic_names:
             assert bool(torch.isfinite(getattr(model, name)).all()), name
+
+
+@pytest.mark.parametrize("frame_update, algorithm", [("profile", "full_em"), ("thesis", "full_em"),
+                                                      ("thesis", "em_opt")])
+def test_a_point_repeated_bends_no_sample_away_from_the_data(frame_update, algorithm):
+    # Half the rows one repeated point (a paused demonstration): its component's E[u_1²] is at
+    # rounding level, so a bound in units of that spread let the thesis's updates bend it by
+    # 1e16–1e26 and sample 1e19–1e58 away from data within |x| ≤ 3. In units of the regularised
+    # spread the samples have, the bend stays within the bound there too.
+    rng = np.random.default_rng(1)
+    for seed in range(4):
+        X = rng.normal(size=(50, 3))
+        X[:25] = X[0]
+        model = CurvedGaussianMixture(4, random_state=seed, frame_update=frame_update, algorithm=algorithm).fit(X)
+        assert bool((model.curvatures_.abs() * model.variances_[:, :1].sqrt() <= MAX_BEND * (1 + 1e-9)).all())
+        samples, _ = model.sample(2000)
+        assert np.abs(samples).max() < 4 * np.abs(X).max()
+    # Alg. 4's Eq. 5.10 is bounded the same way: tests/kernels/test_em.py (here its state's λ for
+    # the repeated point rounds to ≤ 0, where the previous curvature is kept).
 
 
 def _partial_fit_on_raw_sums(model, X):

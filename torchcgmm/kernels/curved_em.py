@@ -272,7 +272,7 @@ def full_em_m_step(
             centers, rotations = optimize_frames(passes, moments, centers, rotations, reg_covar=reg_covar,
                                                  max_steps=15 * frame_steps)
             frame = curved_moments(passes, moments, centers, rotations)
-        curvatures = curved_curvatures(frame, params.curvatures)
+        curvatures = curved_curvatures(frame, params.curvatures, reg_covar=reg_covar)
         variances = curved_variances(frame, curvatures, reg_covar, variance_update)
         new = CurvedParameters(centers, rotations, variances, curvatures)
         return CurvedMStep(freeze_components(moments.counts > empty_threshold, new, params), gain_share)
@@ -287,12 +287,12 @@ def full_em_m_step(
     frame = curved_moments(passes, soft, centers, rotations)
     if not monotone:
         variances = curved_variances(frame, old_curvatures, reg_covar, variance_update)
-        curvatures = curved_curvatures(frame, old_curvatures)
+        curvatures = curved_curvatures(frame, old_curvatures, reg_covar=reg_covar)
     else:
-        curvatures = curved_curvatures(frame, old_curvatures)
+        curvatures = curved_curvatures(frame, old_curvatures, reg_covar=reg_covar)
         variances = curved_variances(frame, curvatures, reg_covar, variance_update)
         old_frame = curved_moments(passes, soft, old_centers, old_rotations)
-        kept_curvatures = curved_curvatures(old_frame, old_curvatures)
+        kept_curvatures = curved_curvatures(old_frame, old_curvatures, reg_covar=reg_covar)
         kept_variances = curved_variances(old_frame, kept_curvatures, reg_covar, variance_update)
         q_new = expected_complete_log_likelihood(frame, soft.counts, curvatures, variances)
         q_kept = expected_complete_log_likelihood(old_frame, soft.counts, kept_curvatures, kept_variances)
@@ -383,7 +383,7 @@ def optimization_step(
         rotations = partition_rotations(moments, n_points, old_rotations, n_features + 1)
     frame = curved_moments(Passes.of(X_shifted, hard_resp), moments, centers, rotations)
     variances = curved_variances(frame, old_curvatures, reg_covar, variance_update)
-    curvatures = curved_curvatures(frame, old_curvatures)
+    curvatures = curved_curvatures(frame, old_curvatures, reg_covar=reg_covar)
     new = CurvedParameters(centers, rotations, variances, curvatures)
     return freeze_components(moments.counts > empty_threshold, new, params)
 
@@ -1094,7 +1094,7 @@ def _variances_and_curvatures(frame: CurvedMoments, counts, previous, reg_covar:
     ``E[u_1⁴]`` vanishes)."""
     xp = namespace(frame.quartic)
     n_features = previous.shape[-1]
-    curvatures = curved_curvatures(frame, previous)
+    curvatures = curved_curvatures(frame, previous, reg_covar=reg_covar)
     curvatures = xp.where((counts >= 2 * (n_features + 1))[:, None], curvatures, 0.0)
     return curved_variances(frame, curvatures, reg_covar, variance_update), curvatures
 

@@ -440,24 +440,29 @@ def curved_variances(
 
 
 #: Largest bend of a component, in units of its spread along the principal axis: ``|a_j| σ_1 ≤ MAX_BEND``
-#: with ``σ_1² = E[u_1²]``. It bounds the 0/0 of components holding a few points (whose unbounded
-#: estimate reaches 1e14–1e17) and the folds of a parabola bent along a thin axis, while admitting
-#: the strongest bends of the thesis's synthetic sets (``a σ_1`` up to 2.4).
+#: with ``σ_1² = E[u_1²] + reg_covar``, the spread its density and samples have along that axis. It
+#: bounds the 0/0 of components holding a few points (whose unbounded estimate reaches 1e14–1e17)
+#: or one point repeated (``E[u_1²]`` at rounding level, where the regularised spread is what the
+#: samples have), and the folds of a parabola bent along a thin axis, while admitting the strongest
+#: bends of the thesis's synthetic sets (``a σ_1`` up to 2.4).
 MAX_BEND = 3.0
 
 
-def curved_curvatures(frame: CurvedMoments, previous: torch.Tensor, max_bend: float = MAX_BEND) -> torch.Tensor:
+def curved_curvatures(frame: CurvedMoments, previous: torch.Tensor, *, reg_covar: float,
+                      max_bend: float = MAX_BEND) -> torch.Tensor:
     """Curvatures ``a_kt = -E_r[u_1² u_{t+1}] / E_r[u_1⁴]`` (Eqs. 3.26, 4.13, 4.26), bounded.
 
     Exact maximiser of the EM objective in ``a`` for fixed ``(R, C)``, whatever ``S``, clipped to
-    ``|a_j| ≤ max_bend / σ_1`` (``σ_1² = E[u_1²]``, see :data:`MAX_BEND`; the objective is unimodal
-    in each ``a_j``, so the clipped value is the constrained maximiser). Where ``E[u_1⁴]``
+    ``|a_j| ≤ max_bend / σ_1`` (``σ_1² = E[u_1²] + reg_covar``, see :data:`MAX_BEND`; the objective
+    is unimodal in each ``a_j``, so the clipped value is the constrained maximiser). Where ``E[u_1⁴]``
     vanishes (an emptied component: the thesis's 0/0) the previous curvature is kept.
 
     Parameters
     ----------
     frame : CurvedMoments
     previous : torch.Tensor of shape (K, d)
+    reg_covar : float
+        The variances' regularisation, part of the spread ``σ_1`` the bound is in units of.
     max_bend : float
         The bound on ``|a_j| σ_1``; ``math.inf`` disables it.
 
@@ -472,7 +477,7 @@ def curved_curvatures(frame: CurvedMoments, previous: torch.Tensor, max_bend: fl
     # Where E[u_1⁴] is not defined the previous curvature is returned (the last line), so any
     # finite divisor serves there: the clipped one saves a masked copy.
     curvatures = -frame.cubic / clip_min(frame.quartic, tiny ** 0.5)[:, None]
-    bound = (max_bend / xp.sqrt(clip_min(frame.second[:, 0, 0], tiny)))[:, None]
+    bound = (max_bend / xp.sqrt(clip_min(frame.second[:, 0, 0], 0.0) + max(reg_covar, tiny)))[:, None]
     curvatures = xp.clip(curvatures, -bound, bound)
     curvatures[:, 0] = 0.0
     return xp.where(defined[:, None], curvatures, previous)

@@ -32,7 +32,7 @@ import torch
 
 from ._namespace import copy, namespace
 from .curved import CurvedParameters, bend, local_coordinates, unbend
-from .em import CurvedMoments, curved_space_covariance, scatter_about, weighted_moments
+from .em import MAX_BEND, CurvedMoments, curved_space_covariance, scatter_about, weighted_moments
 from .linalg import sorted_eigh
 from .memberships import memberships
 
@@ -97,6 +97,10 @@ def incremental_step(
     centered: bool = False,
 ):
     """Absorb a batch of new samples (Eqs. 5.2–5.10), memberships included.
+
+    The curvatures of Eq. 5.10 are bounded as the batch M-steps bound theirs
+    (:func:`~torchcgmm.kernels.em.curved_curvatures`): ``|a_j| σ_1 ≤ MAX_BEND`` with ``σ_1²`` the
+    new, regularised principal variance.
 
     Parameters
     ----------
@@ -168,6 +172,11 @@ def incremental_step(
     defined = denominators > torch.finfo(denominators.dtype).tiny ** 0.5
     safe = torch.where(defined, denominators, torch.ones_like(denominators))
     new_curvatures = torch.where(defined[:, None], -numerators / safe[:, None], curvatures)  # (5.10)
+    # Bounded as the batch M-steps bound it: |a_j| σ_1 ≤ MAX_BEND in units of the new principal
+    # spread (regularised, as the samples have it), so a component of one repeated point stays flat
+    # in effect where its rounding-level moments would bend it by 1e16.
+    bound = MAX_BEND / new_variances[:, :1].clamp_min(torch.finfo(new_variances.dtype).tiny).sqrt()
+    new_curvatures = torch.where(torch.isfinite(new_curvatures), new_curvatures.clamp(-bound, bound), new_curvatures)
     new_curvatures[:, 0] = 0.0
 
     finite = (

@@ -400,6 +400,15 @@ def test_curvatures_are_bounded_and_tiny_components_stay_flat():
                               torch.ones(1, 2, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64))
     new = moment_m_step(raw_moment_sums(X, torch.ones(3, 1, dtype=torch.float64)), params, reg_covar=1e-6).params
     assert bool((new.curvatures == 0).all()) and all(bool(torch.isfinite(v).all()) for v in new)
+    # ... in the flat Gaussian's optimal frame: the mean, the covariance's eigenvectors by
+    # decreasing variance (signs following the start's axes) and its eigenvalues (+ reg_covar).
+    covariance = torch.cov(X.T, correction=0)
+    eigenvalues, eigenvectors = torch.linalg.eigh(covariance)
+    axes = eigenvectors.flip(-1).T
+    axes = axes * torch.where((axes * params.rotations[0]).sum(-1) < 0, -1.0, 1.0)[:, None]
+    torch.testing.assert_close(new.centers[0], X.mean(0), rtol=0, atol=1e-12)
+    torch.testing.assert_close(new.rotations[0], axes, rtol=0, atol=1e-10)
+    torch.testing.assert_close(new.variances[0], eigenvalues.flip(-1) + 1e-6, rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize("n_features", [2, 3, 5])

@@ -337,6 +337,24 @@ def test_components_of_a_few_points_sample_within_the_data():
             assert bool(torch.isfinite(getattr(model, name)).all()), name
 
 
+def test_components_too_small_to_bend_keep_their_frames_near_their_points():
+    # 14 points in 4-D, five components: the frame search, whose objective profiles the curvature
+    # out, fitted parabolas through a component's two or three points, which then stayed flat in a
+    # frame 30-15,000 away (samples up to 70,000 away). Their frame is now the flat optimum.
+    X = np.array([[-0.245, -0.052, 0.245, -0.443], [0.059, -0.339, -1.76, -0.137], [0.575, -0.915, 0.825, 1.458],
+                  [0.855, 0.992, -1.517, 0.876], [0.415, -0.095, 0.299, -0.627], [0.295, -1.265, 1.065, 2.978],
+                  [0.412, 1.165, -0.527, 1.743], [-0.839, 0.02, 0.727, -0.722], [0.08, 0.871, 3.373, 0.895],
+                  [1.031, -0.621, 1.805, -1.157], [1.56, 0.095, -1.257, -0.118], [0.264, 0.371, 0.271, 0.15],
+                  [0.376, -1.044, 0.239, -0.591], [-0.975, -0.806, -1.543, -1.342]])
+    X_new = np.array([[-0.193, -0.013, 0.43, -0.373], [0.026, -0.341, -1.884, -0.0], [0.604, -0.864, 0.839, 1.52],
+                      [0.901, 1.116, -1.894, 0.764]])
+    reach = np.abs(X).max()
+    for seed in range(10):
+        model = CurvedGaussianMixture(5, random_state=seed, standardize=True).fit(X).partial_fit(X_new)
+        assert float(model.centers_.abs().max()) < 1.5 * reach
+        assert float(np.abs(model.sample(2000)[0]).max()) < 4 * reach
+
+
 @pytest.mark.parametrize("frame_update, algorithm", [("profile", "full_em"), ("thesis", "full_em"),
                                                       ("thesis", "em_opt")])
 def test_a_point_repeated_bends_no_sample_away_from_the_data(frame_update, algorithm):

@@ -44,7 +44,7 @@ from .em import (
 )
 from .frame_statistics import MomentFrameStatistics, SampleFrameStatistics, strided_subsample
 from .linalg import continuous_rotations, sorted_eigh
-from .moments import moment_covariance, unpack_moments
+from .moments import RawMoments, moment_covariance, unpack_moments
 
 
 def profile_log_likelihood(
@@ -1089,13 +1089,69 @@ def frame_closed_form(frame: CurvedMoments, counts, params: CurvedParameters, *,
     return params._replace(variances=variances, curvatures=curvatures)
 
 
+def bends(counts, n_features: int):
+    """Which components may bend: those of at least ``2(d + 1)`` points (summed memberships).
+
+    Through fewer points a parabola interpolates rather than estimates (as a rotation needs
+    ``d + 1`` points), so the moment M-step keeps the others flat (``a_k = 0``) in the flat
+    Gaussian's optimal frame (:func:`flat_frames`).
+
+    Parameters
+    ----------
+    counts : array of shape (K,)
+    n_features : int
+
+    Returns
+    -------
+    array of bool, shape (K,)
+    """
+    return counts >= 2 * (n_features + 1)
+
+
+def flat_frames(raw: RawMoments, centers, rotations, flat):
+    """The optimal frames of the components that stay flat: their weighted mean and the
+    eigenvectors of their covariance by decreasing variance, each axis's sign following the
+    current one (Eqs. 4.6–4.8 with ``a_k = 0``: a Gaussian's maximum-likelihood frame).
+
+    With ``a_k`` fixed at 0 the profile objective over the frame is the flat Gaussian's, so this
+    frame is its maximiser; the frame search, whose objective profiles the curvature out, would
+    fit a parabola through the few points instead and can move the centre far along ``r_1``
+    (docs/design_measurements.md, "Tiny components' frames"). A component whose moments give no
+    finite frame keeps its own.
+
+    Parameters
+    ----------
+    raw : RawMoments
+        Leading dimension K; tensors or ndarrays (the result is in the same namespace).
+    centers : array of shape (K, d)
+        About the moments' shift.
+    rotations : array of shape (K, d, d)
+        Rows are the axes.
+    flat : array of bool, shape (K,)
+        The components to set (:func:`bends` is False for them).
+
+    Returns
+    -------
+    centers : array of shape (K, d)
+    rotations : array of shape (K, d, d)
+    """
+    xp = namespace(centers)
+    means, covariances = moment_covariance(raw)
+    _, axes = continuous_rotations(torch.as_tensor(covariances), match=False)
+    axes = to_numpy(axes) if is_numpy(centers) else axes
+    signs = xp.where((axes * rotations).sum(axis=-1) < 0, -1.0, 1.0)  # (K, d): each axis's sign, kept
+    axes = axes * signs[..., None]
+    ok = flat & xp.isfinite(means).all(axis=1) & xp.isfinite(axes.reshape(axes.shape[0], -1)).all(axis=1)
+    return xp.where(ok[:, None], means, centers), xp.where(ok[:, None, None], axes, rotations)
+
+
 def _variances_and_curvatures(frame: CurvedMoments, counts, previous, reg_covar: float, variance_update: str):
     """:func:`frame_closed_form`'s ``S`` and ``a`` (``previous``: the curvatures kept where
     ``E[u_1⁴]`` vanishes)."""
     xp = namespace(frame.quartic)
     n_features = previous.shape[-1]
     curvatures = curved_curvatures(frame, previous, reg_covar=reg_covar)
-    curvatures = xp.where((counts >= 2 * (n_features + 1))[:, None], curvatures, 0.0)
+    curvatures = xp.where(bends(counts, n_features)[:, None], curvatures, 0.0)
     return curved_variances(frame, curvatures, reg_covar, variance_update), curvatures
 
 
@@ -1238,6 +1294,10 @@ def moment_m_step(
             centers, rotations, frame = refit_minor_axes(statistics.exact(scaled.centers, scaled.rotations),
                                                          scaled.centers, scaled.rotations, reg)
             gain_share = None
+        flat = ~bends(raw.counts, n_features)
+        if bool(flat.any()):
+            centers, rotations = flat_frames(raw, centers, rotations, flat)
+            frame = statistics.exact(centers, rotations)
         new = frame_closed_form(frame, raw.counts, scaled._replace(centers=centers, rotations=rotations),
                                 reg_covar=reg, variance_update=variance_update).in_units(1.0 / scale)
         new = freeze_components(raw.counts > empty_threshold, new, current)

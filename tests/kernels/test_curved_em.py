@@ -103,3 +103,23 @@ def test_log_det_of_tensors_by_cholesky_equals_the_eigenvalues_and_flags_what_is
     bad[3] = 0.0                                      # singular
     _, flags = _log_det_positive_definite(bad)
     assert flags.tolist() == [False, False, False, False, True]
+
+
+@pytest.mark.parametrize("search", [True, False])
+def test_the_sample_m_step_keeps_a_component_too_small_to_bend_flat_in_its_gaussian_frame(search):
+    # Three points in 2-D (fewer than 2(d + 1) = 6): a = 0 in the flat Gaussian's optimal frame,
+    # as the moment M-step gives it (tests/kernels/test_moments.py); before, the sample path bent
+    # such components and kept the frame search's frame.
+    X = torch.tensor([[0.0, 0.0], [1.0, 1.0], [2.0, 0.5]], dtype=torch.float64)
+    params = CurvedParameters(X.mean(0, keepdim=True) + 0.3, torch.eye(2, dtype=torch.float64)[None],
+                              torch.ones(1, 2, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64))
+    new = full_em_m_step(Passes.of(X, torch.ones(3, 1, dtype=torch.float64)), params, reg_covar=1e-6,
+                         search=search).params
+    eigenvalues, eigenvectors = torch.linalg.eigh(torch.cov(X.T, correction=0))
+    axes = eigenvectors.flip(-1).T
+    axes = axes * torch.where((axes * params.rotations[0]).sum(-1) < 0, -1.0, 1.0)[:, None]
+    # Values of order 1 from 3-point sums and a 2 × 2 eigenproblem with a gap of 0.6: rounding ~1e-15.
+    assert bool((new.curvatures == 0).all())
+    torch.testing.assert_close(new.centers[0], X.mean(0), rtol=0, atol=1e-12)
+    torch.testing.assert_close(new.rotations[0], axes, rtol=0, atol=1e-10)
+    torch.testing.assert_close(new.variances[0], eigenvalues.flip(-1) + 1e-6, rtol=1e-10, atol=1e-12)

@@ -594,3 +594,13 @@ def test_split_merge_keeps_only_moves_that_raise_the_likelihood(random_state):
             assert torch.equal(torch.as_tensor(getattr(moved, name)), torch.as_tensor(getattr(plain, name))), name
     else:
         assert moved.score(X) > plain.score(X) + plain.tol
+
+
+
+def test_one_feature_fits_on_samples_as_on_moments():
+    # d = 1 has no minor axes: a settled frame's closed form (search=False) has nothing to solve;
+    # on samples it raised a shape error from an empty batched product.
+    X = np.random.default_rng(0).normal(size=(60, 1))
+    on_samples = CurvedGaussianMixture(3, frame_statistics="samples", random_state=0).fit(X)
+    on_moments = CurvedGaussianMixture(3, frame_statistics="moments", random_state=0).fit(X)
+    assert on_samples.score(X) == pytest.approx(on_moments.score(X), rel=1e-9)

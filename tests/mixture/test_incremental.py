@@ -355,6 +355,28 @@ def test_components_too_small_to_bend_keep_their_frames_near_their_points():
         assert float(np.abs(model.sample(2000)[0]).max()) < 4 * reach
 
 
+
+@pytest.mark.parametrize("Estimator, options", [(FuzzyGaussianMixture, {})] + [
+    (GaussianMixture, {"covariance_type": kind}) for kind in ("full", "diag", "tied", "spherical")])
+def test_a_component_with_no_mass_keeps_its_mean_and_covariance_in_partial_fit(Estimator, options):
+    # Six points on a grid, five components: one ends the fit with no mass at all. The direct
+    # update divided its zero sums by a zero count into a zero covariance: the FGMM went NaN
+    # silently (and sample() failed on the NaN weights), the GMM raised "ill-defined covariance".
+    X = np.array([[1.0, -1.0], [-1.0, 0.0], [-1.0, -2.0], [-1.0, 0.0], [1.0, -1.0], [0.0, 1.0]])
+    model = Estimator(5, random_state=40, **options).fit(X)
+    empty = model.posterior_sums_ == 0
+    assert int(empty.sum()) == 1
+    before = copy.deepcopy(model)
+    model.partial_fit(X[:2] + [[0.02, -0.03], [-0.01, 0.02]])
+    assert bool(torch.isfinite(model.weights_).all()) and bool(np.isfinite(model.score_samples(X)).all())
+    assert bool((model.posterior_sums_[empty] == 0).all()) and float(model.weights_[empty].max()) < 1e-12
+    for name in ("means_", "covariances_" if Estimator is GaussianMixture else "variances_"):
+        if Estimator is GaussianMixture and options["covariance_type"] == "tied" and name == "covariances_":
+            continue  # one shared covariance: the others' mass moves it
+        torch.testing.assert_close(getattr(model, name)[empty], getattr(before, name)[empty], rtol=0, atol=0)
+    samples, _ = model.sample(100)
+    assert bool(np.isfinite(samples).all())
+
 @pytest.mark.parametrize("frame_update, algorithm", [("profile", "full_em"), ("thesis", "full_em"),
                                                       ("thesis", "em_opt")])
 def test_a_point_repeated_bends_no_sample_away_from_the_data(frame_update, algorithm):

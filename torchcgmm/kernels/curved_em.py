@@ -44,7 +44,7 @@ from .em import (
 )
 from .frame_statistics import MomentFrameStatistics, SampleFrameStatistics, strided_subsample
 from .linalg import continuous_rotations, sorted_eigh
-from .moments import RawMoments, moment_covariance, unpack_moments
+from .moments import moment_covariance, unpack_moments
 
 
 def profile_log_likelihood(
@@ -198,7 +198,9 @@ def full_em_m_step(
     a_k (4.13). ``frame_update="profile"``: the frame (R_k, C_k) maximises the EM objective with
     a_k and S_k profiled out (:func:`optimize_frames`), then a_k (4.13) and S_k (4.10) follow in
     closed form; every block is then maximised or improved, so with posterior memberships and
-    ``"diagonal"`` variances the log-likelihood never decreases.
+    ``"diagonal"`` variances the log-likelihood never decreases. A component too small to bend
+    (:func:`bends`) stays flat in the flat Gaussian's optimal frame (:func:`flat_frames`), as in
+    :func:`moment_m_step`.
 
     Parameters
     ----------
@@ -259,7 +261,7 @@ def full_em_m_step(
             variances, rotations = continuous_rotations(covariance, rotations, match=False)
             variances = variances.clamp_min(0.0) + reg_covar
         gain_share = None
-        if frame_search == "newton" and not search and match_axes:
+        if frame_search == "newton" and not search and match_axes and n_features > 1:
             centers, rotations, frame = refit_minor_axes(statistics.exact(centers, rotations), centers, rotations,
                                                          reg_covar)
             moments = statistics.moments
@@ -272,7 +274,21 @@ def full_em_m_step(
             centers, rotations = optimize_frames(passes, moments, centers, rotations, reg_covar=reg_covar,
                                                  max_steps=15 * frame_steps)
             frame = curved_moments(passes, moments, centers, rotations)
+        # Components too small to bend stay flat, in the flat Gaussian's optimal frame (one more
+        # pass over their memberships, only where there are such components).
+        counts = statistics.moments.counts
+        flat = ~bends(counts, n_features)
+        if bool(flat.any()):
+            moments = statistics.moments
+            floored = counts + component_floor(counts.dtype)
+            means = moments.first / floored[:, None]
+            centers, rotations = flat_frames(means, scatter_about(moments, means) / floored[:, None, None], centers,
+                                             rotations, flat)
+            chosen = torch.where(flat)[0]
+            at_flat = statistics.exact(centers[chosen], rotations[chosen], chosen)
+            frame = CurvedMoments(*(value.index_copy(0, chosen, new) for value, new in zip(frame, at_flat)))
         curvatures = curved_curvatures(frame, params.curvatures, reg_covar=reg_covar)
+        curvatures = torch.where(flat[:, None], 0.0, curvatures)
         variances = curved_variances(frame, curvatures, reg_covar, variance_update)
         new = CurvedParameters(centers, rotations, variances, curvatures)
         return CurvedMStep(freeze_components(moments.counts > empty_threshold, new, params), gain_share)
@@ -1108,7 +1124,7 @@ def bends(counts, n_features: int):
     return counts >= 2 * (n_features + 1)
 
 
-def flat_frames(raw: RawMoments, centers, rotations, flat):
+def flat_frames(means, covariances, centers, rotations, flat):
     """The optimal frames of the components that stay flat: their weighted mean and the
     eigenvectors of their covariance by decreasing variance, each axis's sign following the
     current one (Eqs. 4.6–4.8 with ``a_k = 0``: a Gaussian's maximum-likelihood frame).
@@ -1121,10 +1137,13 @@ def flat_frames(raw: RawMoments, centers, rotations, flat):
 
     Parameters
     ----------
-    raw : RawMoments
-        Leading dimension K; tensors or ndarrays (the result is in the same namespace).
+    means : array of shape (K, d)
+        The memberships' weighted means, about the same shift as ``centers``; tensors or
+        ndarrays (the result is in the same namespace).
+    covariances : array of shape (K, d, d)
+        Their weighted covariances.
     centers : array of shape (K, d)
-        About the moments' shift.
+        The current centres.
     rotations : array of shape (K, d, d)
         Rows are the axes.
     flat : array of bool, shape (K,)
@@ -1136,7 +1155,6 @@ def flat_frames(raw: RawMoments, centers, rotations, flat):
     rotations : array of shape (K, d, d)
     """
     xp = namespace(centers)
-    means, covariances = moment_covariance(raw)
     _, axes = continuous_rotations(torch.as_tensor(covariances), match=False)
     axes = to_numpy(axes) if is_numpy(centers) else axes
     signs = xp.where((axes * rotations).sum(axis=-1) < 0, -1.0, 1.0)  # (K, d): each axis's sign, kept
@@ -1296,7 +1314,7 @@ def moment_m_step(
             gain_share = None
         flat = ~bends(raw.counts, n_features)
         if bool(flat.any()):
-            centers, rotations = flat_frames(raw, centers, rotations, flat)
+            centers, rotations = flat_frames(*moment_covariance(raw), centers, rotations, flat)
             frame = statistics.exact(centers, rotations)
         new = frame_closed_form(frame, raw.counts, scaled._replace(centers=centers, rotations=rotations),
                                 reg_covar=reg, variance_update=variance_update).in_units(1.0 / scale)

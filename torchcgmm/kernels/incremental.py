@@ -208,7 +208,8 @@ def gaussian_direct_update(
 
     ``π = (E⁰ + E) / Σ(E⁰ + E)``, ``μ = (E⁰ μ⁰ + Σ_b p_b x_b) / (E⁰ + E)`` and
     ``Σ = [E⁰ (Σ⁰ + (μ⁰ - μ)(μ⁰ - μ)ᵀ) + Σ_b p_b (x_b - μ)(x_b - μ)ᵀ + E reg I] / (E⁰ + E)``
-    (``Σ⁰`` already holds ``reg I``, so a fixed point of the batch fit stays a fixed point).
+    (``Σ⁰`` already holds ``reg I``, so a fixed point of the batch fit stays a fixed point). A
+    component with no mass at all (``E⁰ + E = 0``) keeps its mean and covariance.
 
     Parameters
     ----------
@@ -256,6 +257,10 @@ def gaussian_direct_update(
             old_counts[:, None, None] * (old_covariances + difference[:, :, None] * difference[:, None, :])
             + scatter + batch_counts[:, None, None] * reg_covar * eye
         ) / safe[:, None, None]
+    empty = total <= 0
+    if bool(empty.any()):  # no mass before or now: nothing to update (a zero covariance would follow)
+        means_shifted = torch.where(empty[:, None], old_shifted, means_shifted)
+        covariances = torch.where(empty.reshape((-1,) + (1,) * (covariances.dim() - 1)), old_covariances, covariances)
     if pooled == "tied":
         covariances = (total[:, None, None] * covariances).sum(dim=0) / total.sum()
     elif pooled == "spherical":

@@ -355,7 +355,6 @@ def test_components_too_small_to_bend_keep_their_frames_near_their_points():
         assert float(np.abs(model.sample(2000)[0]).max()) < 4 * reach
 
 
-
 @pytest.mark.parametrize("Estimator, options", [(FuzzyGaussianMixture, {})] + [
     (GaussianMixture, {"covariance_type": kind}) for kind in ("full", "diag", "tied", "spherical")])
 def test_a_component_with_no_mass_keeps_its_mean_and_covariance_in_partial_fit(Estimator, options):
@@ -377,12 +376,13 @@ def test_a_component_with_no_mass_keeps_its_mean_and_covariance_in_partial_fit(E
     samples, _ = model.sample(100)
     assert bool(np.isfinite(samples).all())
 
+
 @pytest.mark.parametrize("frame_update, algorithm", [("profile", "full_em"), ("thesis", "full_em"),
                                                       ("thesis", "em_opt")])
 def test_a_point_repeated_bends_no_sample_away_from_the_data(frame_update, algorithm):
     # Half the rows one repeated point (a paused demonstration): its component's E[u_1²] is at
-    # rounding level, so a bound in units of that spread let the thesis's updates bend it by
-    # 1e16–1e26 and sample 1e19–1e58 away from data within |x| ≤ 3. In units of the regularised
+    # rounding level, so a bound in units of that spread let the thesis's updates bend it by up to
+    # 1e26 and sample up to 1e58 away from data within |x| ≤ 3.2. In units of the regularised
     # spread the samples have, the bend stays within the bound there too.
     rng = np.random.default_rng(1)
     for seed in range(4):

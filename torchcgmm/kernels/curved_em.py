@@ -1109,8 +1109,8 @@ def bends(counts, n_features: int):
     """Which components may bend: those of at least ``2(d + 1)`` points (summed memberships).
 
     Through fewer points a parabola interpolates rather than estimates (as a rotation needs
-    ``d + 1`` points), so the moment M-step keeps the others flat (``a_k = 0``) in the flat
-    Gaussian's optimal frame (:func:`flat_frames`).
+    ``d + 1`` points), so the profile M-steps, on moments and on samples, keep the others flat
+    (``a_k = 0``) in the flat Gaussian's optimal frame (:func:`flat_frames`).
 
     Parameters
     ----------

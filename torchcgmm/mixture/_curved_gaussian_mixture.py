@@ -326,9 +326,10 @@ class CurvedGaussianMixture(BaseMixture):
     Empty components: a component whose summed membership falls below ``1e-6`` of the total
     weight keeps its previous parameters (it is frozen, its weight tiny but positive); a
     component with fewer than ``d + 1`` points in its hard partition keeps its rotation; one with
-    fewer than ``2(d + 1)`` points stays flat in the moment M-step; every curvature is bounded by
-    ``|a_j| √E[u_1²] ≤ 3``; a curvature whose denominator ``Σ r u_1⁴`` vanishes keeps its previous
-    value. No NaN or inf reaches a fitted attribute.
+    fewer than ``2(d + 1)`` points stays flat in the profile M-step, in its mean and principal axes
+    (the flat Gaussian's optimal frame); every curvature is bounded by
+    ``|a_j| √(E[u_1²] + reg_covar) ≤ 3``, Alg. 4's too; a curvature whose denominator ``Σ r u_1⁴``
+    vanishes keeps its previous value. No NaN or inf reaches a fitted attribute.
     """
 
     _parameter_constraints = {

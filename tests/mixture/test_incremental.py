@@ -372,7 +372,9 @@ def test_a_component_with_no_mass_keeps_its_mean_and_covariance_in_partial_fit(E
     for name in ("means_", "covariances_" if Estimator is GaussianMixture else "variances_"):
         if Estimator is GaussianMixture and options["covariance_type"] == "tied" and name == "covariances_":
             continue  # one shared covariance: the others' mass moves it
-        torch.testing.assert_close(getattr(model, name)[empty], getattr(before, name)[empty], rtol=0, atol=0)
+        # Kept, not recomputed: the same values up to the reconstruction's rounding (the FGMM stores
+        # eigenvalues of Rᵀ diag(s) R, a few ulps from s on another LAPACK).
+        torch.testing.assert_close(getattr(model, name)[empty], getattr(before, name)[empty], rtol=1e-12, atol=1e-18)
     samples, _ = model.sample(100)
     assert bool(np.isfinite(samples).all())
 

@@ -37,6 +37,7 @@ from .em import (
     curved_variances,
     expected_complete_log_likelihood,
     freeze_components,
+    gaussian_parameters,
     partition_rotations,
     pass_moments,
     scatter_about,
@@ -280,10 +281,8 @@ def full_em_m_step(
         flat = ~bends(counts, n_features)
         if bool(flat.any()):
             moments = statistics.moments
-            floored = counts + component_floor(counts.dtype)
-            means = moments.first / floored[:, None]
-            centers, rotations = flat_frames(means, scatter_about(moments, means) / floored[:, None, None], centers,
-                                             rotations, flat)
+            _, means, covariances = gaussian_parameters(moments, torch.zeros_like(centers[0]), 0.0)
+            centers, rotations = flat_frames(means, covariances, centers, rotations, flat)
             chosen = torch.where(flat)[0]
             at_flat = statistics.exact(centers[chosen], rotations[chosen], chosen)
             frame = CurvedMoments(*(value.index_copy(0, chosen, new) for value, new in zip(frame, at_flat)))

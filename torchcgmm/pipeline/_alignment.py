@@ -53,9 +53,12 @@ class DTWAligner(TransformerMixin, BaseEstimator):
     def _path(self, reference, demo):
         from tslearn.metrics import dtw_path
 
+        # The backend named: tslearn infers it from str() of each input otherwise, which formats
+        # every number of an array under 1,000 elements (docs/design_measurements.md, "DTW's backend").
         if self.sakoe_chiba_radius is None:
-            return dtw_path(reference, demo)
-        return dtw_path(reference, demo, global_constraint="sakoe_chiba", sakoe_chiba_radius=self.sakoe_chiba_radius)
+            return dtw_path(reference, demo, be="numpy")
+        return dtw_path(reference, demo, global_constraint="sakoe_chiba", sakoe_chiba_radius=self.sakoe_chiba_radius,
+                        be="numpy")
 
     def fit(self, demos, y=None):
         """Choose the reference demo.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import warnings
 
 import numpy as np
@@ -140,6 +141,16 @@ def test_joint_convention_round_trip_and_limits():
     assert robot.upper[1].item() == pytest.approx(ROBOT_UPPER[1] - math.pi / 2)
     assert bool(robot.within_limits(robot.neutral))
     assert not bool(robot.within_limits(torch.zeros(7, dtype=torch.float64)))  # the thesis's φ = 0
+
+
+@pytest.mark.parametrize("convert, name", [(dh_to_robot, "q_dh"), (robot_to_dh, "q_robot")])
+@pytest.mark.parametrize("shape", [(50, 6), (5, 1), ()])
+def test_joint_conventions_refuse_anything_but_seven_joints(convert, name, shape):
+    # (5, 1) broadcast to (5, 7) before: one angle copied to all seven joints.
+    with pytest.raises(ValueError, match=rf"{name} must hold the 7 joint angles .* got shape \{re.escape(str(shape))[1:]}"):
+        convert(np.zeros(shape))
+    with pytest.raises(ValueError, match=f"{name} must hold the 7 joint angles"):
+        convert(torch.zeros(shape, dtype=torch.float64))
 
 
 def test_bad_inputs(robot):
@@ -428,6 +439,11 @@ def test_joint_trajectory_bad_files(tmp_path, robot):
     (tmp_path / "bad.csv").write_text("time,right_j0\n0.0,abc\n")
     with pytest.raises(ValueError, match="not a joint trajectory"):
         JointTrajectory.load(tmp_path / "bad.csv")
+    (tmp_path / "no_points.json").write_text(json.dumps({"joint_names": list(JOINT_NAMES), "points": []}))
+    with pytest.raises(ValueError, match="no_points.json' is not a joint trajectory written by torchcgmm: its 'points' list is empty"):
+        JointTrajectory.load(tmp_path / "no_points.json")
+    with pytest.raises(ValueError, match=r"q_dh must hold the 7 joint angles .* got shape \(3, 6\)"):
+        JointTrajectory.from_dh(np.zeros((3, 6)), [0.0, 1.0, 2.0])
     (tmp_path / "names.json").write_text('{"joint_names": ["a"], "points": [{"positions": [0.0], "time_from_start": 0}]}')
     with pytest.raises(ValueError, match="joint_names must be"):
         JointTrajectory.load(tmp_path / "names.json")
@@ -626,6 +642,25 @@ def test_timed_trajectory_is_executable_and_round_trips(tmp_path, robot):
     assert set(point) == {"positions", "velocities", "accelerations", "time_from_start"}
     assert point["time_from_start"] == {"sec": 0, "nanosec": 10_000_000}
     assert JointTrajectory.load(tmp_path / "timed.json").demonstration_times[-1] == pytest.approx(1.0)
+
+
+def test_retiming_configures_no_logging_and_keeps_toppra_retries_quiet(robot, caplog):
+    # This path makes TOPP-RA retry its forward pass (a WARNING it recovers from). The retiming
+    # used to call toppra.setup_logging on every call: one more console handler each time, so
+    # that each retry printed once per earlier retiming.
+    import logging
+
+    pytest.importorskip("toppra")  # (importing it adds its NullHandler)
+    neutral = np.array([0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161])
+    q_dh = robot_to_dh(neutral + np.linspace(0.0, 0.3, 50)[:, None])
+    toppra_logger = logging.getLogger("toppra")
+    handlers, level = list(toppra_logger.handlers), toppra_logger.level
+    with caplog.at_level(logging.DEBUG):
+        for _ in range(2):
+            JointTrajectory.timed(q_dh, np.linspace(0.0, 2.0, 50))
+    assert toppra_logger.handlers == handlers and toppra_logger.level == level
+    assert not [record for record in caplog.records
+                if record.name.startswith("toppra") and record.levelno >= logging.WARNING]
 
 
 def test_trajectory_files_of_earlier_versions_still_load(tmp_path):

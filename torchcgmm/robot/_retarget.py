@@ -346,6 +346,8 @@ class JointTrajectory:
                 content = json.loads(path.read_text())
                 names = tuple(content["joint_names"])
                 points = content["points"]
+                if not points:
+                    raise ValueError("its 'points' list is empty")
                 times = np.array([_seconds(p["time_from_start"]) for p in points], dtype=float)
                 positions = np.array([p["positions"] for p in points], dtype=float).reshape(len(times), -1)
                 if points and "velocities" in points[0]:

@@ -70,11 +70,15 @@ _OFFSET = np.array([0.0, -math.pi / 2, 0.0, math.pi, 0.0, math.pi, 0.0])
 URDF_PATH = Path(__file__).resolve().parent / "data" / "sawyer_dh.urdf"
 
 
-def _affine(q, scale, offset):
+def _affine(q, scale, offset, name: str):
+    q = q if isinstance(q, torch.Tensor) else np.asarray(q, dtype=float)
+    if q.ndim == 0 or q.shape[-1] != 7:  # (a trailing 1 would broadcast to all seven joints)
+        raise ValueError(f"{name} must hold the 7 joint angles of the Sawyer in its last dimension, shape (..., 7); "
+                         f"got shape {tuple(q.shape)}.")
     if isinstance(q, torch.Tensor):
         return q * torch.as_tensor(scale, dtype=q.dtype, device=q.device) + torch.as_tensor(
             offset, dtype=q.dtype, device=q.device)
-    return np.asarray(q, dtype=float) * scale + offset
+    return q * scale + offset
 
 
 def robot_to_dh(q_robot):
@@ -88,7 +92,7 @@ def robot_to_dh(q_robot):
     -------
     Same type and shape.
     """
-    return _affine(q_robot, _SIGN, _OFFSET)
+    return _affine(q_robot, _SIGN, _OFFSET, "q_robot")
 
 
 def dh_to_robot(q_dh):
@@ -102,7 +106,7 @@ def dh_to_robot(q_dh):
     -------
     Same type and shape.
     """
-    return _affine(q_dh, _SIGN, -_OFFSET * _SIGN)
+    return _affine(q_dh, _SIGN, -_OFFSET * _SIGN, "q_dh")
 
 
 def dh_limits():

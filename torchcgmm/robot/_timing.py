@@ -9,6 +9,8 @@ neutral pose by default) to the path's first point.
 
 from __future__ import annotations
 
+import logging
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -32,8 +34,24 @@ def _toppra():
         import toppra.constraint
     except ImportError as exc:  # pragma: no cover - exercised only without the extra
         raise ImportError("Retiming needs toppra: pip install 'torchcgmm[robot]' (or pip install toppra).") from exc
-    toppra.setup_logging("WARNING")
     return toppra
+
+
+@contextmanager
+def _without_toppra_warnings():
+    """Drop toppra's log records below ERROR for the duration of one retiming.
+
+    TOPP-RA logs a WARNING each time its forward pass needs a numerical retry, which it then makes
+    itself; a failure reaches the caller as our ``ValueError`` instead. Nothing is configured
+    beyond the call: the ``toppra`` logger's level is restored afterwards and no handler is added.
+    """
+    toppra_logger = logging.getLogger("toppra")
+    level = toppra_logger.level
+    toppra_logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        toppra_logger.setLevel(level)
 
 
 @dataclass(frozen=True)
@@ -114,7 +132,8 @@ def _time_optimal(waypoints: np.ndarray, stations: np.ndarray, velocity: np.ndar
                        toppra.constraint.JointAccelerationConstraint(np.column_stack([-a, a]))]
         gridpoints = np.linspace(stations[0], stations[-1], GRIDPOINTS_PER_WAYPOINT * (len(stations) - 1) + 1)
         instance = toppra.algorithm.TOPPRA(constraints, path, gridpoints=gridpoints, parametrizer="ParametrizeConstAccel")
-        trajectory = instance.compute_trajectory(0.0, 0.0)
+        with _without_toppra_warnings():
+            trajectory = instance.compute_trajectory(0.0, 0.0)
         if trajectory is None:
             raise ValueError("TOPP-RA found no time parameterisation of the joint path under the limits (the path "
                              "may stop at a point where it turns sharply); smooth the joint path or relax the limits.")

@@ -27,6 +27,37 @@ def tensor_view():
 
 
 @pytest.fixture
+def failing_rename(monkeypatch):
+    """Every ``os.replace`` raises ``OSError("disk full")``: a save that fails at its last step."""
+    import os
+
+    def replace(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", replace)
+
+
+@pytest.fixture
+def interrupted_csv(monkeypatch):
+    """CSV writers raise ``KeyboardInterrupt`` at their third row: a save stopped half-way."""
+    import csv
+
+    make_writer = csv.writer
+
+    class Interrupted:
+        def __init__(self, *args, **kwargs):
+            self.writer, self.rows = make_writer(*args, **kwargs), 0
+
+        def writerow(self, row):
+            self.rows += 1
+            if self.rows == 3:
+                raise KeyboardInterrupt
+            return self.writer.writerow(row)
+
+    monkeypatch.setattr(csv, "writer", Interrupted)
+
+
+@pytest.fixture
 def bent():
     """The bundled bent clusters (900 × 2) and their generating labels."""
     return load_bent_clusters()

@@ -7,7 +7,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "torchcgmm"
 
-INFRASTRUCTURE = {"_arrays", "_device", "_distributed", "_threads", "_validation"}
+INFRASTRUCTURE = {"_arrays", "_device", "_distributed", "_files", "_threads", "_validation"}
 ALLOWED = {
     "kernels": set(),
     "mixture": {"kernels"},

@@ -108,15 +108,11 @@ def test_truncated_and_corrupt_files_are_reported_and_left_untouched(tmp_path, d
         torchcgmm.load(header_only)
 
 
-def test_a_failed_save_leaves_the_previous_file_in_place(tmp_path, data, monkeypatch):
+def test_a_failed_save_leaves_the_previous_file_in_place(tmp_path, data, request):
     model = CurvedGaussianMixture(3, random_state=0).fit(data[0])
     path = torchcgmm.save(model, tmp_path / "m.tcgmm")
     good = path.read_bytes()
-
-    def failing_replace(*args, **kwargs):
-        raise OSError("disk full")
-
-    monkeypatch.setattr(os, "replace", failing_replace)
+    request.getfixturevalue("failing_rename")
     with pytest.raises(OSError, match="disk full"):
         torchcgmm.save(model, path)
     assert path.read_bytes() == good
@@ -168,7 +164,7 @@ def test_payloads_that_passed_the_checksum_but_are_not_a_usable_model(tmp_path, 
 
 
 def test_a_temporary_left_by_a_killed_save_is_removed_by_the_next_save(tmp_path, data):
-    from torchcgmm.io import STALE_TEMPORARY_SECONDS
+    from torchcgmm._files import STALE_TEMPORARY_SECONDS
 
     stale = tmp_path / ".model.tcgmm.abc123.tmp"
     stale.write_bytes(b"half a model")

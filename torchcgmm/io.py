@@ -13,22 +13,18 @@ from __future__ import annotations
 
 import hashlib
 import io
-import os
 import struct
-import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from ._arrays import tensor_view
+from ._files import write_atomically
 from .mixture import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
 
 MAGIC = b"TORCHCGMM 1\n"
 _HEADER = len(MAGIC) + 32 + 8
-#: Age after which :func:`save` removes a temporary file an interrupted save of the same path left.
-STALE_TEMPORARY_SECONDS = 600
 _SCALARS = ("converged_", "n_iter_", "best_iter_", "lower_bound_", "lower_bounds_", "n_features_in_",
             "n_samples_seen_", "_fitted_on_tensor")
 
@@ -92,26 +88,7 @@ def save(estimator, path) -> Path:
     buffer = io.BytesIO()
     torch.save(payload, buffer)
     data = buffer.getvalue()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # A save killed before its rename (no exception handler runs on SIGKILL) leaves its temporary;
-    # the next save of the same file removes those older than STALE_TEMPORARY_SECONDS.
-    now = time.time()
-    for stale in path.parent.glob(f".{path.name}.*.tmp"):
-        try:
-            if now - stale.stat().st_mtime > STALE_TEMPORARY_SECONDS:
-                stale.unlink()
-        except OSError:  # removed meanwhile, or not ours to remove
-            pass
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as out:
-            out.write(MAGIC + hashlib.sha256(data).digest() + struct.pack("<Q", len(data)) + data)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    return path
+    return write_atomically(path, MAGIC + hashlib.sha256(data).digest() + struct.pack("<Q", len(data)) + data)
 
 
 @tensor_view

@@ -88,6 +88,19 @@ def test_write_read_round_trip(tmp_path):
     assert segment(loaded) == [slice(3, 13)]
 
 
+@pytest.mark.parametrize("failure", ["failing_rename", "interrupted_csv"])
+def test_a_failed_recording_write_leaves_the_previous_file_as_it_was(tmp_path, request, failure):
+    recording = _recording(np.tile([0.3, 1.0, -0.2] + IDENTITY, (4, 1)), np.tile([0.0, 1.0, 0.0] + IDENTITY, (4, 1)))
+    path = write_recording(tmp_path / "session.csv", recording)
+    previous = path.read_bytes()
+    longer = _recording(np.tile([0.3, 1.0, -0.2] + IDENTITY, (6, 1)), np.tile([0.0, 1.0, 0.0] + IDENTITY, (6, 1)))
+    request.getfixturevalue(failure)
+    with pytest.raises((OSError, KeyboardInterrupt)):
+        write_recording(path, longer)
+    assert path.read_bytes() == previous
+    assert [p.name for p in tmp_path.iterdir()] == ["session.csv"]  # no temporary left
+
+
 def test_segmentation_by_trigger():
     trigger = np.array([0, 1, 1, 1, 0, 0, 1, 1, 0, 1], dtype=bool)
     recording = _recording(np.tile([0.3, 1.0, -0.2] + IDENTITY, (10, 1)), np.tile([0.0, 1.0, 0.0] + IDENTITY, (10, 1)), trigger)

@@ -149,6 +149,35 @@ def test_bad_demonstrations_are_rejected_with_the_reason():
         LifelongSkillLearner.load("/nonexistent/library")
 
 
+@pytest.mark.parametrize("failing_file", ["skill_1.tcgmm", "skill_1_reference.npy", "library.json"])
+def test_a_library_save_that_fails_leaves_every_file_whole_and_the_library_readable(tmp_path, monkeypatch,
+                                                                                    failing_file):
+    import os
+
+    demos, labels = _skill_demos()
+    learner = LifelongSkillLearner(GaussianMixture(1, random_state=0)).fit(demos, labels)
+    directory = learner.save(tmp_path / "library")
+    previous = {path.name: path.read_bytes() for path in directory.iterdir()}
+    learner.observe(demos[0])
+    replace = os.replace
+
+    def failing_replace(source, target):  # the disk fills up as this file is written
+        if os.path.basename(target) == failing_file:
+            raise OSError("disk full")
+        return replace(source, target)
+
+    monkeypatch.setattr(os, "replace", failing_replace)
+    with pytest.raises(OSError, match="disk full"):
+        learner.save(directory)
+    monkeypatch.undo()
+    now = {path.name: path.read_bytes() for path in directory.iterdir()}
+    assert set(now) == set(previous)  # no temporary left
+    assert now[failing_file] == previous[failing_file] and now["library.json"] == previous["library.json"]
+    assert LifelongSkillLearner.load(directory).history_ == []  # the manifest saved before, whole
+    learner.save(directory)
+    assert len(LifelongSkillLearner.load(directory).history_) == 1
+
+
 def test_model_size_by_bic_is_chosen_per_skill_and_saved(tmp_path):
     demos, labels = _skill_demos(n_per_skill=5, seed=2)
     learner = LifelongSkillLearner(GaussianMixture(1, random_state=0), n_components="bic",

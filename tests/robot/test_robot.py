@@ -663,6 +663,18 @@ def test_retiming_configures_no_logging_and_keeps_toppra_retries_quiet(robot, ca
                 if record.name.startswith("toppra") and record.levelno >= logging.WARNING]
 
 
+@pytest.mark.parametrize("suffix, failure", [(".json", "failing_rename"), (".csv", "failing_rename"),
+                                             (".csv", "interrupted_csv")])
+def test_a_failed_trajectory_save_leaves_the_previous_file_as_it_was(tmp_path, robot, request, suffix, failure):
+    path = JointTrajectory.from_dh(robot.neutral.expand(2, 7), [0.0, 1.0]).save(tmp_path / f"trajectory{suffix}")
+    previous = path.read_bytes()
+    request.getfixturevalue(failure)
+    with pytest.raises((OSError, KeyboardInterrupt)):
+        JointTrajectory.from_dh(robot.neutral.expand(4, 7), [0.0, 1.0, 2.0, 3.0]).save(path)
+    assert path.read_bytes() == previous
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]  # no temporary left
+
+
 def test_trajectory_files_of_earlier_versions_still_load(tmp_path):
     # Positions only, time_from_start in seconds (as written before the retiming).
     points = [{"positions": [0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161], "time_from_start": t} for t in (0.0, 1.0)]

@@ -4,11 +4,14 @@ and trigger segmentation."""
 from __future__ import annotations
 
 import csv
+import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from .._files import write_atomically
 
 COLUMNS = (
     ["timestamp", "trigger"]
@@ -83,13 +86,12 @@ def _pose_matrix(pose: np.ndarray) -> np.ndarray:
 def write_recording(path, recording: Recording) -> Path:
     """Write a recording in the documented CSV format."""
     _validate(recording, source=str(path))
-    path = Path(path)
-    with path.open("w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(COLUMNS)
-        for t, trig, hand, elbow in zip(recording.timestamps, recording.trigger, recording.hand, recording.elbow):
-            writer.writerow([repr(float(t)), int(bool(trig))] + [repr(float(v)) for v in hand] + [repr(float(v)) for v in elbow])
-    return path
+    text = io.StringIO(newline="")
+    writer = csv.writer(text)
+    writer.writerow(COLUMNS)
+    for t, trig, hand, elbow in zip(recording.timestamps, recording.trigger, recording.hand, recording.elbow):
+        writer.writerow([repr(float(t)), int(bool(trig))] + [repr(float(v)) for v in hand] + [repr(float(v)) for v in elbow])
+    return write_atomically(path, text.getvalue())  # a failed write leaves an earlier recording as it was
 
 
 def _validate(recording: Recording, source: str) -> None:

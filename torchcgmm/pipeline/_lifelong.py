@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import warnings
 from numbers import Integral
@@ -12,6 +13,7 @@ from sklearn.base import BaseEstimator, clone
 from sklearn.utils.validation import check_is_fitted
 
 from .._arrays import wrap_public_methods
+from .._files import write_atomically
 from .._validation import BOOLEAN, Options, validate_parameters
 from ..io import load, save
 from ..mixture import CurvedGaussianMixture, MixedScaleWarning, select_n_components
@@ -141,12 +143,16 @@ class LifelongSkillLearner(BaseEstimator):
         manifest = {"skills": [], "history": self.history_}
         for i, (label, (aligner, model)) in enumerate(self.skills_.items()):
             save(model, directory / f"skill_{i}.tcgmm")
-            np.save(directory / f"skill_{i}_reference.npy", aligner.reference_)
+            reference = io.BytesIO()
+            np.save(reference, aligner.reference_)
+            write_atomically(directory / f"skill_{i}_reference.npy", reference.getvalue())
             entry = {"label": label.item() if hasattr(label, "item") else label, "aligner": aligner.get_params()}
             if label in getattr(self, "bic_", {}):
                 entry["bic"] = {str(k): v for k, v in self.bic_[label].items()}
             manifest["skills"].append(entry)
-        (directory / "library.json").write_text(json.dumps(manifest, indent=2))
+        # Last, and whole or not at all: a save that fails before this point leaves the previous
+        # manifest, which still reads its skills.
+        write_atomically(directory / "library.json", json.dumps(manifest, indent=2))
         return directory
 
     @classmethod

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import warnings
 from dataclasses import dataclass, field
@@ -11,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .._files import write_atomically
 from ._kinematics import quaternion_to_rotation, rotation_to_quaternion
 from ._sawyer import JOINT_NAMES, ROBOT_LOWER, ROBOT_UPPER, dh_to_robot, robot_to_dh
 from ._timing import DEFAULT_START, JointLimits, approach_segment, finite_difference_accelerations, retime_path
@@ -296,14 +298,17 @@ class JointTrajectory:
         extras = [(key, suffix, value) for key, suffix, value in (("velocities", "velocity", self.velocities),
                                                                    ("accelerations", "acceleration", self.accelerations))
                   if value is not None]
+        # The whole file is formed in memory, then written through a temporary and a rename: a
+        # failed or interrupted save leaves the previous file as it was.
         if path.suffix == ".csv":
-            with path.open("w", newline="") as handle:
-                writer = csv.writer(handle)
-                writer.writerow(["time", *self.joint_names,
-                                 *(f"{joint}_{suffix}" for _, suffix, _ in extras for joint in self.joint_names)])
-                for index, (t, row) in enumerate(zip(self.times, self.positions)):
-                    writer.writerow([repr(float(t)), *(repr(float(v)) for v in row),
-                                     *(repr(float(v)) for _, _, value in extras for v in value[index])])
+            text = io.StringIO(newline="")
+            writer = csv.writer(text)
+            writer.writerow(["time", *self.joint_names,
+                             *(f"{joint}_{suffix}" for _, suffix, _ in extras for joint in self.joint_names)])
+            for index, (t, row) in enumerate(zip(self.times, self.positions)):
+                writer.writerow([repr(float(t)), *(repr(float(v)) for v in row),
+                                 *(repr(float(v)) for _, _, value in extras for v in value[index])])
+            write_atomically(path, text.getvalue())
         elif path.suffix == ".json":
             points = []
             for index, (t, row) in enumerate(zip(self.times, self.positions)):
@@ -314,7 +319,7 @@ class JointTrajectory:
             content = {"joint_names": list(self.joint_names), "points": points}
             if self.demonstration_times is not None:
                 content["demonstration_times"] = [None if not np.isfinite(v) else float(v) for v in self.demonstration_times]
-            path.write_text(json.dumps(content, indent=1))
+            write_atomically(path, json.dumps(content, indent=1))
         else:
             raise ValueError(f"Unknown trajectory format {path.suffix!r}; use a .csv or .json path.")
         return path

@@ -298,8 +298,8 @@ def check_data(
     elif type(X) is np.ndarray and X.dtype.kind in "fiu" and X.dtype.isnative:
         # A plain numeric array is what check_array would return as it is (the checks below are
         # the rest); skipping it saves most of a one-sample partial_fit's validation.
-        info = InputInfo(False, None, None)
         tensor = torch.tensor(X)
+        info = InputInfo(False, None, tensor.dtype if tensor.is_floating_point() else None)
     else:
         array = check_array(
             X,
@@ -312,11 +312,11 @@ def check_data(
             ensure_min_features=0,
             input_name=name,
         )
-        info = InputInfo(False, None, None)
         array = np.asarray(array)
         if not array.dtype.isnative:  # e.g. big-endian data read from a file: torch takes native byte order only
             array = array.astype(array.dtype.newbyteorder("="))
         tensor = torch.tensor(array)
+        info = InputInfo(False, None, tensor.dtype if tensor.is_floating_point() else None)
     if tensor.dim() != 2:
         shape = tuple(tensor.shape)
         if tensor.dim() < 2:
@@ -414,10 +414,11 @@ def check_sample_weight(sample_weight, n_samples: int, device, dtype, allow_all_
 
 def to_output(tensor: torch.Tensor, info: InputInfo):
     """Return ``tensor`` in the caller's type: numpy for array-likes, a tensor on the input's
-    device (and floating dtype, for floating results) for tensors. Half-precision inputs get
+    device for tensors; floating results in the input's floating dtype (as scikit-learn keeps
+    float32; a list of numbers converts to float64), float64 for integer inputs. Half-precision inputs get
     float32 results: log-densities overflow float16's range (−65504) and lose its 3 digits."""
+    if tensor.is_floating_point() and info.dtype is not None and info.dtype.is_floating_point:
+        tensor = tensor.to(info.dtype if torch.finfo(info.dtype).bits >= 32 else torch.float32)
     if info.is_tensor:
-        if tensor.is_floating_point() and info.dtype is not None and info.dtype.is_floating_point:
-            tensor = tensor.to(info.dtype if torch.finfo(info.dtype).bits >= 32 else torch.float32)
         return tensor.to(info.device)
     return tensor.detach().cpu().numpy()

@@ -259,12 +259,17 @@ def test_half_precision_queries_get_float32_log_densities(X):
 def test_every_numeric_input_fits_as_its_float64_values(Estimator, X, convert):
     # A plain native numeric ndarray skips scikit-learn's check_array (what a one-sample partial_fit
     # spends most of its validation on); every other input still goes through it. Both give the
-    # same model as the float64 copy of the values.
+    # same model as the float64 copy of the values. Floating results come in the input's floating
+    # dtype, as scikit-learn keeps float32 (the float64 values rounded once).
     given = convert(X)
     expected = Estimator(2, random_state=0).fit(np.asarray(given, dtype=np.float64))
     model = Estimator(2, random_state=0).fit(given)
     np.testing.assert_array_equal(model.weights_, expected.weights_)
-    np.testing.assert_array_equal(model.score_samples(given), expected.score_samples(np.asarray(given, dtype=np.float64)))
+    output = np.float32 if np.asarray(given).dtype == np.float32 else np.float64
+    for method in ("score_samples", "predict_proba"):
+        result = getattr(model, method)(given)
+        assert result.dtype == output
+        np.testing.assert_array_equal(result, getattr(expected, method)(np.asarray(given, dtype=np.float64)).astype(output))
 
 
 def test_a_subclass_with_its_own_parameter_is_validated_by_its_own_constructor(X):

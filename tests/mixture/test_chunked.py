@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from torchcgmm import CurvedGaussianMixture, GaussianMixture
+from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture
 from torchcgmm.datasets import chunks
 
 # These tests compare fitted attributes with torch: they read them as tensors (tests/mixture/test_namespace.py
@@ -135,3 +135,19 @@ def test_chunked_cgmm_one_chunk_is_the_in_memory_fit(bent):
         for fitted in (one_chunk, several):
             np.testing.assert_allclose(getattr(fitted, attribute).numpy(), getattr(memory, attribute).numpy(),
                                        rtol=1e-6, atol=1e-6, err_msg=attribute)
+
+
+@pytest.mark.parametrize("Estimator", [GaussianMixture, CurvedGaussianMixture, FuzzyGaussianMixture])
+def test_partial_fit_streams_chunks_as_one_call_each(bent, Estimator):
+    # partial_fit(chunks) raised a TypeError on the object array of chunks before.
+    X = bent[0]
+    streamed = Estimator(3, random_state=0).partial_fit(chunks(X[:300], 300)).partial_fit(chunks(X[300:], 200))
+    called = Estimator(3, random_state=0).partial_fit(X[:300])  # the first call fits (FGMM: no chunked fit)
+    for start in range(300, len(X), 200):
+        called.partial_fit(X[start:start + 200])
+    for name in called._parameter_names:
+        np.testing.assert_array_equal(getattr(streamed, name).numpy(), getattr(called, name).numpy(), err_msg=name)
+    assert streamed.n_samples_seen_ == called.n_samples_seen_ == len(X)
+    with pytest.raises(ValueError, match=rf"{Estimator.__name__}.partial_fit on chunks does not take sample_weight; "
+                                         "call partial_fit on each chunk with its own weights"):
+        streamed.partial_fit([X[:10], X[10:20]], sample_weight=np.ones(20))

@@ -752,14 +752,26 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
 
         Parameters
         ----------
-        X : array-like or torch.Tensor of shape (n_samples, n_features)
+        X : array-like or torch.Tensor of shape (n_samples, n_features), or a re-iterable of chunks
+            Chunks (a list of arrays, :func:`torchcgmm.datasets.chunks`) are streamed: each is
+            absorbed in turn, as one call each (the first fits an unfitted estimator).
         y : ignored
         sample_weight : array-like of shape (n_samples,), optional
+            Not with chunks.
 
         Returns
         -------
         self
         """
+        from ._chunked import is_chunk_source  # here, not at the top: _chunked imports this module
+
+        if is_chunk_source(X):
+            if sample_weight is not None:
+                raise ValueError(f"{type(self).__name__}.partial_fit on chunks does not take sample_weight; "
+                                 "call partial_fit on each chunk with its own weights instead.")
+            for chunk in X:
+                self.partial_fit(chunk)
+            return self
         if not hasattr(self, "converged_"):
             return self.fit(X, sample_weight=sample_weight)
         validate_parameters(self, remember=True)

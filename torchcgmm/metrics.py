@@ -6,8 +6,18 @@ import numpy as np
 import torch
 
 
-def _as_numpy(value) -> np.ndarray:
-    return value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value, dtype=np.float64)
+def _as_numpy(value, name: str | None = None) -> np.ndarray:
+    """``value`` as a float ndarray; with ``name``, a finite one (the error names the argument)."""
+    if isinstance(value, torch.Tensor):
+        array = value.detach().cpu().numpy()
+    elif name is not None and isinstance(value, (list, tuple)) and len({np.shape(item) for item in value}) > 1:
+        raise ValueError(f"The items of {name} have different shapes {sorted({np.shape(item) for item in value})}: "
+                         "align them on the reproduction's T time steps first (e.g. torchcgmm.pipeline.DTWAligner).")
+    else:
+        array = np.asarray(value, dtype=np.float64)
+    if name is not None and not np.isfinite(array).all():
+        raise ValueError(f"NaN or infinity in {name}: the error would be NaN; drop or repair those time steps.")
+    return array
 
 
 def mean_squared_norm_error(reproduction, demonstrations) -> float:
@@ -25,8 +35,8 @@ def mean_squared_norm_error(reproduction, demonstrations) -> float:
     float
         A mean squared norm, in squared units of the data.
     """
-    reproduction = _as_numpy(reproduction)
-    demonstrations = _as_numpy(demonstrations)
+    reproduction = _as_numpy(reproduction, "reproduction")
+    demonstrations = _as_numpy(demonstrations, "demonstrations")
     if demonstrations.ndim == 2:
         demonstrations = demonstrations[None]
     if demonstrations.shape[1:] != reproduction.shape:

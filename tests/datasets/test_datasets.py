@@ -12,7 +12,7 @@ from torchcgmm.datasets import (
     make_bent_clusters,
     make_glyph,
 )
-from torchcgmm.datasets._density import _glyph_polygons, _inside
+from torchcgmm.datasets._density import _glyph_polygons, _inside, _sample_region
 
 SIZES = {
     "gaussian_2d": (1000, 2), "curved_2d": (1200, 2), "gaussian_3d": (900, 3), "curved_3d": (1800, 3),
@@ -44,6 +44,24 @@ def test_new_glyph_points_lie_in_the_bold_glyph_only():
     assert _inside(X[~is_new], _glyph_polygons("6", bold=False)).all()
     assert not _inside(X[is_new], _glyph_polygons("6", bold=False)).any()
     assert _inside(X[is_new], _glyph_polygons("6", bold=True)).all()
+
+
+@pytest.mark.parametrize("character, kwargs, message", [
+    (" ", {}, r"The glyph of ' ' has no outline in DejaVu Serif"),  # matplotlib's TextPath raised AttributeError
+    ("ab", {}, r"character must be a single character such as '6' or 'R'; got 'ab'"),  # sampled both before
+    ("6", {"n_samples": 0}, r"n_samples must be a positive int; got 0"),
+    ("6", {"bold": True, "n_new": -1}, r"n_new must be a positive int; got -1"),
+])
+def test_bad_glyph_requests_name_the_fix(character, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        make_glyph(character, **kwargs)
+
+
+def test_a_region_without_area_is_refused_not_sampled_for_ever():
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="The bold glyph of 'x' beyond the regular one has no area"):
+        _sample_region(rng, 10, lambda p: np.zeros(len(p), dtype=bool), np.zeros(2), np.ones(2),
+                       "The bold glyph of 'x' beyond the regular one")
 
 
 @pytest.mark.parametrize("name", ["wine", "diabetes", "breast_cancer"])

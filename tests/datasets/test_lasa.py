@@ -37,6 +37,12 @@ def test_time_indexing_resamples_on_normalised_time(lasa_folder):
     demos = time_indexed(load_lasa("Toy", lasa_folder), n_steps=20)
     assert demos[0].shape == (20, 3)
     np.testing.assert_allclose(demos[0][:, 0], np.linspace(0, 1, 20))
+    # n_steps = 0 gave empty demos and 1 a single point, silently.
+    for n_steps in (0, 1, 2.5):
+        with pytest.raises(ValueError, match=rf"n_steps must be an int >= 2 .* got {n_steps}"):
+            time_indexed(load_lasa("Toy", lasa_folder), n_steps=n_steps)
+    with pytest.raises(ValueError, match=r"demos\[1\] must be a \(T, d\) array with T >= 2; got shape \(5,\)"):
+        time_indexed([np.zeros((5, 2)), np.zeros(5)])
 
 
 def test_the_real_data_set_when_installed():

@@ -210,6 +210,13 @@ def test_the_mean_squared_norm_error_is_eq_8_1():
     assert root_mean_squared_norm_error(reproduction, demos) == pytest.approx(math.sqrt(2.0))
     with pytest.raises(ValueError, match="do not match the reproduction"):
         mean_squared_norm_error(reproduction, np.ones((3, 5, 2)))
+    # A NaN went through as a NaN error; ragged demos gave NumPy's inhomogeneous-shape message.
+    with pytest.raises(ValueError, match="NaN or infinity in reproduction: the error would be NaN"):
+        mean_squared_norm_error(np.full((4, 2), np.nan), demos)
+    with pytest.raises(ValueError, match="NaN or infinity in demonstrations"):
+        root_mean_squared_norm_error(reproduction, np.where(np.arange(4)[:, None] == 2, np.inf, demos))
+    with pytest.raises(ValueError, match=r"The items of demonstrations have different shapes \[\(3, 2\), \(4, 2\)\]: align"):
+        mean_squared_norm_error(reproduction, [np.ones((4, 2)), np.ones((3, 2))])
 
 
 @pytest.mark.usefixtures("tensor_view")  # compares attributes with torch

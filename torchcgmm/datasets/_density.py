@@ -83,6 +83,8 @@ def _glyph_polygons(character: str, bold: bool):
             "Glyph data sets need matplotlib (it ships the DejaVu Serif font): "
             "pip install 'torchcgmm[viz]' (or pip install matplotlib)."
         ) from exc
+    if not character.strip():  # whitespace has no outline (and matplotlib's TextPath fails on it)
+        return []
     font = FontProperties(family="DejaVu Serif", weight="bold" if bold else "normal")
     path = TextPath((0.0, 0.0), character, size=10.0, prop=font)
     return [polygon for polygon in path.to_polygons(closed_only=True) if len(polygon) >= 3]
@@ -98,11 +100,15 @@ def _inside(points: np.ndarray, polygons) -> np.ndarray:
     return count % 2 == 1
 
 
-def _sample_region(rng, n: int, inside, low, high) -> np.ndarray:
-    points = np.empty((0, 2))
+def _sample_region(rng, n: int, inside, low, high, what: str) -> np.ndarray:
+    points, empty_rounds = np.empty((0, 2)), 0
     while len(points) < n:
         candidates = rng.uniform(low, high, size=(4 * n, 2))
-        points = np.concatenate([points, candidates[inside(candidates)]])
+        accepted = candidates[inside(candidates)]
+        empty_rounds = 0 if len(accepted) else empty_rounds + 1
+        if empty_rounds == 20:  # 80 n uniform candidates and none inside: the region has no area
+            raise ValueError(f"{what} has no area to sample points in; choose another character.")
+        points = np.concatenate([points, accepted])
     return points[:n]
 
 
@@ -112,7 +118,8 @@ def make_glyph(character: str, *, bold: bool = False, n_samples: int | None = No
 
     Parameters
     ----------
-    character : {"6", "O"} or any single character
+    character : str
+        One character ("6", "O" and "R" are the thesis's); it must have an outline in DejaVu Serif.
     bold : bool
         Return the bold variant: the regular points followed by ``n_new`` points inside the bold
         glyph but outside the regular one.
@@ -126,18 +133,27 @@ def make_glyph(character: str, *, bold: bool = False, n_samples: int | None = No
     is_new : ndarray of shape (n_samples [+ n_new],), bool
         True for the points only the bold glyph adds.
     """
+    if not isinstance(character, str) or len(character) != 1:
+        raise ValueError(f"character must be a single character such as '6' or 'R'; got {character!r}.")
     default_n, default_new = GLYPH_SIZES.get(character, (1000, 500))
     n_samples = default_n if n_samples is None else n_samples
     n_new = default_new if n_new is None else n_new
+    for name, value in (("n_samples", n_samples),) + ((("n_new", n_new),) if bold else ()):
+        if not (isinstance(value, (int, np.integer)) and value >= 1):
+            raise ValueError(f"{name} must be a positive int; got {value!r}.")
     rng = np.random.default_rng(random_state)
     regular = _glyph_polygons(character, bold=False)
+    if not regular:
+        raise ValueError(f"The glyph of {character!r} has no outline in DejaVu Serif to sample inside; choose a "
+                         "visible character such as '6' or 'R'.")
     everything = np.concatenate(regular + _glyph_polygons(character, bold=True))
     low, high = everything.min(axis=0), everything.max(axis=0)
-    X = _sample_region(rng, n_samples, lambda p: _inside(p, regular), low, high)
+    X = _sample_region(rng, n_samples, lambda p: _inside(p, regular), low, high, f"The glyph of {character!r}")
     is_new = np.zeros(len(X), dtype=bool)
     if bold:
         heavy = _glyph_polygons(character, bold=True)
-        added = _sample_region(rng, n_new, lambda p: _inside(p, heavy) & ~_inside(p, regular), low, high)
+        added = _sample_region(rng, n_new, lambda p: _inside(p, heavy) & ~_inside(p, regular), low, high,
+                               f"The bold glyph of {character!r} beyond the regular one")
         X = np.concatenate([X, added])
         is_new = np.concatenate([is_new, np.ones(len(added), dtype=bool)])
     return X, is_new

@@ -69,8 +69,13 @@ def time_indexed(demos, n_steps: int | None = None) -> list[np.ndarray]:
     -------
     list of ndarray of shape (n_steps or T_i, 1 + d)
     """
+    if n_steps is not None and not (isinstance(n_steps, (int, np.integer)) and n_steps >= 2):
+        raise ValueError(f"n_steps must be an int >= 2 (a trajectory's first and last points) or None; got {n_steps!r}.")
     out = []
-    for demo in demos:
+    for index, demo in enumerate(demos):
+        demo = np.asarray(demo, dtype=np.float64)
+        if demo.ndim != 2 or len(demo) < 2:
+            raise ValueError(f"demos[{index}] must be a (T, d) array with T >= 2; got shape {demo.shape}.")
         steps = len(demo) if n_steps is None else n_steps
         t = np.linspace(0.0, 1.0, steps)
         source = np.linspace(0.0, 1.0, len(demo))

@@ -189,6 +189,10 @@ def test_bad_input_names_the_problem():
         model.predict(np.zeros((3, 2)))
     with pytest.raises(ValueError, match="prefit=True needs a fitted mixture"):
         CGMR(CurvedGaussianMixture(2), prefit=True).fit(X)
+    # The data were ignored: a mixture of other width gave predictions of the wrong dimensions.
+    with pytest.raises(ValueError, match=r"prefit=True: the mixture was fitted on 2 features but the data passed to "
+                                         r"fit have 3 \(inputs and outputs together\)"):
+        GMR(GaussianMixture(2, random_state=0).fit(np.asarray(X)[:, :2]), prefit=True).fit(X)
     with pytest.raises(TypeError, match="CGMR needs a CurvedGaussianMixture as mixture; got GaussianMixture"):
         CGMR(GaussianMixture(2)).fit(X)
     with pytest.raises(TypeError, match="GMR needs a GaussianMixture as mixture; got FuzzyGaussianMixture"):

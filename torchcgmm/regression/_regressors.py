@@ -127,6 +127,11 @@ class _MixtureRegressor(RegressorMixin, BaseEstimator):
         if self.prefit:
             check_is_fitted(mixture, msg=(f"prefit=True needs a fitted mixture; {type(mixture).__name__} is not "
                                           "fitted yet. Fit it first or set prefit=False."))
+            width = None if X is None else stack_demonstrations(X).shape[-1]
+            if width is not None and width != mixture.n_features_in_:  # the data would be ignored, the dimensions wrong
+                raise ValueError(f"prefit=True: the mixture was fitted on {mixture.n_features_in_} features but the "
+                                 f"data passed to fit have {width} (inputs and outputs together); pass the data the "
+                                 "mixture was fitted on, or set prefit=False to fit it on these.")
             self.mixture_ = mixture
             self.location_ = self.scale_ = None
             self._fitted_on_tensor = vars(mixture).get("_fitted_on_tensor", True)
@@ -281,6 +286,8 @@ class GMR(_MixtureRegressor):
     input_dims : tuple of int, default=(0,)
         The conditioning dimensions (time by default); the others are predicted.
     prefit : bool, default=False
+        Use ``mixture`` as it was fitted: ``fit(None)``, or ``fit`` on data of the mixture's width
+        (not refitted; another width is an error).
     standardize : bool, default=True
         Fit the mixture on z-scored joint data and map predictions back (ignored with
         ``prefit=True``). GMR's EM is affine-equivariant but its k-means initialisation is not, so
@@ -362,6 +369,8 @@ class CGMR(_MixtureRegressor):
         Default ``CurvedGaussianMixture(3, random_state=0)``.
     input_dims : tuple of int, default=(0,)
     prefit : bool, default=False
+        Use ``mixture`` as it was fitted: ``fit(None)``, or ``fit`` on data of the mixture's width
+        (not refitted; another width is an error).
     standardize : bool, default=True
         Fit the mixture on z-scored joint data and map predictions back (ignored with
         ``prefit=True``). A CGMM is not invariant to anisotropic scaling: on LASA (time in [0, 1],
@@ -505,6 +514,8 @@ class GMMGPR(_MixtureRegressor):
     mixture : torchcgmm.GaussianMixture, optional
     input_dims : tuple of int, default=(0,)
     prefit : bool, default=False
+        Use ``mixture`` as it was fitted: ``fit(None)``, or ``fit`` on data of the mixture's width
+        (not refitted; another width is an error).
     standardize : bool, default=True
         As for :class:`GMR`.
     """

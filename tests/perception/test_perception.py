@@ -101,6 +101,35 @@ def test_a_failed_recording_write_leaves_the_previous_file_as_it_was(tmp_path, r
     assert [p.name for p in tmp_path.iterdir()] == ["session.csv"]  # no temporary left
 
 
+@pytest.mark.parametrize("change, message", [
+    ({"upper_arm": 0.0}, r"ViveConfig.upper_arm must be a positive number; got 0.0"),
+    ({"upper_arm": float("nan")}, r"ViveConfig.upper_arm must be a positive number; got nan"),
+    ({"scale": -1.0}, r"ViveConfig.scale must be a positive number; got -1.0"),
+    ({"elbow_offset": (0.0, 0.05)}, r"ViveConfig.elbow_offset must be 3 finite numbers \(metres\)"),
+    ({"hand_to_end_effector": np.diag([1.0, 1.0, -1.0])}, r"hand_to_end_effector must be a proper 3×3 rotation"),
+    ({"shoulder": "left"}, r"ViveConfig.shoulder must be 'mean' or 'first'; got 'left'"),
+])
+def test_a_bad_vive_geometry_is_refused_where_it_is_set(change, message):
+    # Each was accepted before: the states came out mirrored, NaN or at the wrong shoulder.
+    with pytest.raises(ValueError, match=message):
+        ViveConfig(**change)
+
+
+def test_rotation_helpers_name_bad_shapes_and_values():
+    with pytest.raises(ValueError, match=r"q must hold quaternions \(w, x, y, z\), shape \(\.\.\., 4\); got shape \(3,\)"):
+        quaternion_to_matrix(np.zeros(3))  # NumPy's reshape error before
+    with pytest.raises(ValueError, match="q contains NaN or infinity"):
+        quaternion_to_matrix(np.array([np.nan, 0.0, 0.0, 0.0]))  # scipy's "zero norm" message before
+    with pytest.raises(ValueError, match="q contains NaN or infinity"):
+        continuous_quaternions(np.array([IDENTITY, [np.nan, 0.0, 0.0, 0.0]]))  # passed the NaN through
+    with pytest.raises(ValueError, match=r"q must be a sequence of quaternions, shape \(T, 4\)"):
+        continuous_quaternions(np.zeros((2, 3, 4)))
+    with pytest.raises(ValueError, match=r"R must hold rotation matrices, shape \(\.\.\., 3, 3\); got shape \(4, 4\)"):
+        matrix_to_quaternion(np.eye(4))
+    with pytest.raises(ValueError, match="R contains NaN or infinity"):
+        matrix_to_quaternion(np.full((3, 3), np.inf))
+
+
 def test_segmentation_by_trigger():
     trigger = np.array([0, 1, 1, 1, 0, 0, 1, 1, 0, 1], dtype=bool)
     recording = _recording(np.tile([0.3, 1.0, -0.2] + IDENTITY, (10, 1)), np.tile([0.0, 1.0, 0.0] + IDENTITY, (10, 1)), trigger)

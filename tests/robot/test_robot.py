@@ -393,8 +393,10 @@ def test_retargeting_maps_openvr_axes_and_scale():
         Retargeting(rotation=np.eye(3) * 2)
     with pytest.raises(ValueError, match="scale must be a positive float"):
         Retargeting(scale=0.0)
-    with pytest.raises(ValueError, match="offset must have 3 entries"):
+    with pytest.raises(ValueError, match=r"offset must be 3 finite numbers \(metres\); got \(0.0, 0.0\)"):
         Retargeting(offset=(0.0, 0.0))
+    with pytest.raises(ValueError, match="offset must be 3 finite numbers"):  # every target went NaN before
+        Retargeting(offset=(np.nan, 0.0, 0.0))
     with pytest.raises(ValueError, match="NaN or infinity"):
         Retargeting()(np.full((2, 10), np.nan))
     states = np.zeros((3, 10))

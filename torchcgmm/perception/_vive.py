@@ -32,6 +32,22 @@ class ViveConfig:
     hand_to_end_effector: np.ndarray = field(default_factory=lambda: HAND_TO_END_EFFECTOR.copy())
     shoulder: str = "mean"  # world origin: the "mean" or "first" inferred shoulder position
 
+    def __post_init__(self):
+        offset = np.asarray(self.elbow_offset, dtype=np.float64)
+        if offset.shape != (3,) or not np.isfinite(offset).all():
+            raise ValueError(f"ViveConfig.elbow_offset must be 3 finite numbers (metres); got {self.elbow_offset!r}.")
+        for name in ("upper_arm", "scale"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float, np.integer, np.floating)) and np.isfinite(value) and value > 0):
+                raise ValueError(f"ViveConfig.{name} must be a positive number; got {value!r}.")
+        rotation = np.asarray(self.hand_to_end_effector, dtype=np.float64)
+        if (rotation.shape != (3, 3) or not np.isfinite(rotation).all()
+                or not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6) or np.linalg.det(rotation) < 0):
+            raise ValueError("ViveConfig.hand_to_end_effector must be a proper 3×3 rotation matrix (Eq. 6.2's "
+                             f"hand-to-end-effector axes); got {self.hand_to_end_effector!r}.")
+        if self.shoulder not in ("mean", "first"):
+            raise ValueError(f"ViveConfig.shoulder must be 'mean' or 'first'; got {self.shoulder!r}.")
+
 
 @dataclass
 class Recording:
@@ -46,10 +62,21 @@ class Recording:
 # ----------------------------------------------------------------------------- rotations
 
 
+def _finite(value, trailing: tuple, name: str, what: str) -> np.ndarray:
+    """``value`` as a float64 array of shape ``(..., *trailing)`` with finite entries (else a ValueError)."""
+    array = np.asarray(value, dtype=np.float64)
+    if array.ndim < len(trailing) or array.shape[array.ndim - len(trailing):] != trailing:
+        shape = "(..., " + ", ".join(map(str, trailing)) + ")"
+        raise ValueError(f"{name} must hold {what}, shape {shape}; got shape {array.shape}.")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} contains NaN or infinity; {what} must be finite.")
+    return array
+
+
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices from quaternions ``(w, x, y, z)``: ``(..., 4) → (..., 3, 3)`` (scipy's
     ``Rotation``, which normalises them)."""
-    q = np.asarray(q, dtype=np.float64)
+    q = _finite(q, (4,), "q", "quaternions (w, x, y, z)")
     if q.size == 0:
         return np.zeros((*q.shape[:-1], 3, 3))
     return Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_matrix().reshape(*q.shape[:-1], 3, 3)
@@ -58,7 +85,7 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
     """Unit quaternions ``(w, x, y, z)`` with ``w ≥ 0`` from rotation matrices ``(..., 3, 3)``
     (scipy's ``Rotation``, canonical sign)."""
-    R = np.asarray(R, dtype=np.float64)
+    R = _finite(R, (3, 3), "R", "rotation matrices")
     if R.size == 0:
         return np.zeros((*R.shape[:-2], 4))
     return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat(canonical=True, scalar_first=True).reshape(*R.shape[:-2], 4)
@@ -66,7 +93,9 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
 
 def continuous_quaternions(q: np.ndarray) -> np.ndarray:
     """Flip signs so that consecutive quaternions ``(T, 4)`` have a non-negative dot product."""
-    q = np.array(q, dtype=np.float64)
+    q = np.array(_finite(q, (4,), "q", "quaternions (w, x, y, z)"), dtype=np.float64)
+    if q.ndim != 2:
+        raise ValueError(f"q must be a sequence of quaternions, shape (T, 4); got shape {q.shape}.")
     flips = np.sum(q[1:] * q[:-1], axis=1) < 0
     signs = np.concatenate([[1.0], np.where(np.cumsum(flips) % 2 == 1, -1.0, 1.0)])
     return q * signs[:, None]

@@ -56,8 +56,9 @@ class Retargeting:
             raise ValueError("Retargeting.rotation must be a proper 3×3 rotation matrix.")
         if not (np.isfinite(self.scale) and self.scale > 0):
             raise ValueError(f"Retargeting.scale must be a positive float; got {self.scale!r}.")
-        if np.asarray(self.offset, dtype=float).shape != (3,):
-            raise ValueError("Retargeting.offset must have 3 entries (metres).")
+        offset = np.asarray(self.offset, dtype=float)
+        if offset.shape != (3,) or not np.isfinite(offset).all():
+            raise ValueError(f"Retargeting.offset must be 3 finite numbers (metres); got {self.offset!r}.")
 
     def __call__(self, states, dtype=torch.float64, device=None):
         """Targets for :meth:`NullSpaceIK.solve`.

@@ -229,6 +229,18 @@ def test_interpolation_hits_the_known_steps():
     full = interpolate_configurations(known, index, 7)
     torch.testing.assert_close(full[:, index], known)
     torch.testing.assert_close(full[0, 2], 0.5 * (known[0, 0] + known[0, 1]))
+    # An unsorted index interpolated silently between the wrong steps.
+    with pytest.raises(ValueError, match=r"known_index must hold at least 2 strictly increasing time steps; got \[4, 0, 6\]"):
+        interpolate_configurations(known, torch.tensor([4, 0, 6]), 7)
+
+
+def test_bad_step_bounds_and_paths_are_named():
+    from torchcgmm.robot import clip_step, retime_path
+
+    with pytest.raises(ValueError, match=r"max_norm must be positive \(radians\); got -1.0"):
+        clip_step(torch.ones(7), -1.0)  # every step came out reversed
+    with pytest.raises(ValueError, match="positions and times must be finite; the joint path holds NaN"):
+        retime_path(np.full((5, 7), np.nan), np.arange(5.0))  # scipy's "`y` must contain only finite values"
 
 
 # ---------------------------------------------------------------------------- IK

@@ -203,6 +203,8 @@ def clip_step(step: torch.Tensor, max_norm: float) -> torch.Tensor:
     -------
     torch.Tensor of shape (..., n)
     """
+    if not max_norm > 0:  # a negative bound would reverse every step
+        raise ValueError(f"max_norm must be positive (radians); got {max_norm!r}.")
     norm = step.norm(dim=-1, keepdim=True)
     return step * (max_norm / norm.clamp_min(max_norm))
 
@@ -221,6 +223,8 @@ def interpolate_configurations(known: torch.Tensor, known_index: torch.Tensor, n
     -------
     torch.Tensor of shape (B, n_steps, n)
     """
+    if known_index.numel() < 2 or bool((known_index[1:] <= known_index[:-1]).any()):
+        raise ValueError(f"known_index must hold at least 2 strictly increasing time steps; got {known_index.tolist()}.")
     steps = torch.arange(n_steps, device=known.device)
     right = torch.searchsorted(known_index, steps, right=False).clamp(1, known_index.numel() - 1)
     left = right - 1

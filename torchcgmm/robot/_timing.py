@@ -185,6 +185,8 @@ def retime_path(positions, times, limits: JointLimits | None = None, *, sample_r
     times = np.asarray(times, dtype=float)
     if positions.ndim != 2 or positions.shape[1] != 7 or times.shape != (positions.shape[0],):
         raise ValueError(f"positions must have shape (T, 7) and times (T,); got {positions.shape} and {times.shape}.")
+    if not (np.isfinite(positions).all() and np.isfinite(times).all()):
+        raise ValueError("positions and times must be finite; the joint path holds NaN or infinity.")
     if positions.shape[0] < 2 or (np.diff(times) <= 0).any():
         raise ValueError("retime_path needs at least 2 points with strictly increasing times.")
     if not (np.isfinite(sample_rate) and sample_rate > 0):

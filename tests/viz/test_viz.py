@@ -24,6 +24,15 @@ def test_gaussian_outlines_lie_on_the_two_sigma_ellipse(blobs):
     np.testing.assert_allclose(mahalanobis, 4.0, rtol=1e-8)
 
 
+def test_curves_of_an_unfitted_mixture_or_of_fewer_than_two_points_are_refused(bent):
+    from sklearn.exceptions import NotFittedError
+
+    with pytest.raises(NotFittedError, match="CurvedGaussianMixture instance is not fitted yet"):
+        component_curves(CurvedGaussianMixture(3))  # AttributeError on covariances_ before
+    with pytest.raises(ValueError, match="n_points must be an int >= 2; got 1"):
+        component_curves(GaussianMixture(2, random_state=0).fit(bent[0]), n_points=1)
+
+
 @pytest.mark.usefixtures("tensor_view")  # compares attributes with torch
 def test_curved_axis_is_the_preimage_of_the_principal_coordinate(bent):
     X, _ = bent

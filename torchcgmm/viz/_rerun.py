@@ -44,6 +44,11 @@ def component_curves(mixture, n_points: int = 48, width: float = 2.0):
     axes : ndarray of shape (K, n_points, d)
     outlines : ndarray of shape (K, n_points, d)
     """
+    from sklearn.utils.validation import check_is_fitted
+
+    check_is_fitted(mixture)  # (an unfitted CGMM has no curvatures_ and read as a flat mixture)
+    if not (isinstance(n_points, (int, np.integer)) and n_points >= 2):
+        raise ValueError(f"n_points must be an int >= 2; got {n_points!r}.")
     if hasattr(mixture, "curvatures_"):
         centers, rotations = _numpy(mixture.centers_), _numpy(mixture.rotations_)
         variances, curvatures = _numpy(mixture.variances_), _numpy(mixture.curvatures_)

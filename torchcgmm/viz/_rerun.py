@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from sklearn.utils.validation import check_is_fitted
 
 from .._arrays import tensor_view, wrap_public_methods
 from ..kernels.curved import curved_map_inverse
@@ -44,8 +45,6 @@ def component_curves(mixture, n_points: int = 48, width: float = 2.0):
     axes : ndarray of shape (K, n_points, d)
     outlines : ndarray of shape (K, n_points, d)
     """
-    from sklearn.utils.validation import check_is_fitted
-
     check_is_fitted(mixture)  # (an unfitted CGMM has no curvatures_ and read as a flat mixture)
     if not (isinstance(n_points, (int, np.integer)) and n_points >= 2):
         raise ValueError(f"n_points must be an int >= 2; got {n_points!r}.")

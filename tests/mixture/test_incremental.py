@@ -11,6 +11,7 @@ from sklearn.base import clone
 from torchcgmm import CurvedGaussianMixture, FuzzyGaussianMixture, GaussianMixture, relative_log_likelihood
 from torchcgmm.datasets import load_density_dataset
 from torchcgmm.kernels.em import MAX_BEND
+from torchcgmm.mixture import _curved_gaussian_mixture as _curved_module
 
 # These tests compare fitted attributes with torch: they read them as tensors (tests/mixture/test_namespace.py
 # checks the NumPy view of a NumPy fit).
@@ -434,7 +435,10 @@ def _partial_fit_on_raw_sums(model, X):
 
 
 @pytest.mark.parametrize("n_features, batch_size", [(2, 1), (8, 1), (8, 7)])
-def test_partial_fit_at_fixed_frames_is_the_m_step_on_the_raw_sums(n_features, batch_size):
+def test_partial_fit_at_fixed_frames_is_the_m_step_on_the_raw_sums(n_features, batch_size, monkeypatch):
+    # The absorption sample by sample itself: the whole call as one batch is not compared here
+    # (test_a_call_keeps_the_better_of_sample_by_sample_and_one_batch checks that).
+    monkeypatch.setattr(_curved_module, "WHOLE_CALL_ELEMENTS", 0)
     # Between frame searches partial_fit updates a, S and pi on frame moment sums at the kept frames
     # and folds the batches into the raw sums later: the same incremental EM as taking every round's
     # M-step from the raw sums. Only the rounding differs (the raw sums are added in another order),
@@ -456,6 +460,9 @@ def test_partial_fit_at_fixed_frames_is_the_m_step_on_the_raw_sums(n_features, b
 
 @pytest.mark.parametrize("call_size", [1, 7])
 def test_a_stream_split_into_calls_is_absorbed_as_in_one_call(call_size, monkeypatch):
+    # Sample by sample in both (a call of several rows may instead keep its absorption as one
+    # batch, where that is better on the incremental objective: not compared here).
+    monkeypatch.setattr(_curved_module, "WHOLE_CALL_ELEMENTS", 0)
     # The frame search runs once FRAME_SEARCH_FRACTION of the kept mass has arrived since the last
     # one, counted across calls (and at the end of a call that brought that much): a stream fed
     # sample by sample (a search at the end of every call made it 19x slower than one call, 131
@@ -542,3 +549,59 @@ def test_one_sample_calls_of_a_float32_model_keep_its_dtype_and_follow_float64()
     for name in ("weights_", "centers_", "variances_", "curvatures_"):
         torch.testing.assert_close(getattr(single, name).double(), getattr(streams[torch.float64], name), rtol=1e-3,
                                    atol=1e-4, msg=name)
+
+
+def _sample_by_sample(model, X, monkeypatch):
+    with monkeypatch.context() as patch:
+        patch.setattr(_curved_module, "WHOLE_CALL_ELEMENTS", 0)
+        return copy.deepcopy(model).partial_fit(X)
+
+
+@pytest.mark.parametrize("case", ["bent", "diabetes"])
+def test_a_call_keeps_the_better_of_sample_by_sample_and_one_batch(case, monkeypatch):
+    # Arriving one by one, a call's rows can lead the incremental EM to a worse fixed point than
+    # all of them at once (diabetes), or a better one (the bent extension): a call absorbed with
+    # batch_size=1 is absorbed both ways and keeps the higher objective, bit for bit that model.
+    if case == "bent":
+        history, new = _bent_extension()
+        n_components = 3
+    else:
+        from torchcgmm.experiments.online import split
+
+        history, new = split("diabetes", 0.3, 0)
+        n_components = 4
+    base = CurvedGaussianMixture(n_components, random_state=0).fit(history)
+    weights = torch.ones(len(new), dtype=torch.float64)
+    kept = base.moment_sums_
+    candidates = {"sample by sample": _sample_by_sample(base, new, monkeypatch),
+                  "one batch": copy.deepcopy(base).set_params(batch_size=len(new)).partial_fit(new)}
+    objectives = {name: model._incremental_objective(kept, torch.as_tensor(new), weights)
+                  for name, model in candidates.items()}
+    chosen = copy.deepcopy(base).partial_fit(new)  # the default batch_size=1
+    best = max(objectives, key=objectives.get)
+    assert best == ("sample by sample" if case == "bent" else "one batch")
+    for name in ("weights_", "centers_", "rotations_", "variances_", "curvatures_", "moment_sums_"):
+        torch.testing.assert_close(getattr(chosen, name), getattr(candidates[best], name), rtol=0, atol=0, msg=name)
+    assert abs(objectives["one batch"] - objectives["sample by sample"]) > 10.0  # far from a tie (nats)
+    full = CurvedGaussianMixture(n_components, random_state=0).fit(np.concatenate([history, new]))
+    # RL(X_new): bent 1.000 either way it is chosen; diabetes 0.929 (sample by sample alone: 0.794).
+    assert relative_log_likelihood(chosen, base, full, new) > 0.9
+
+
+def test_the_incremental_objective_is_the_history_s_expected_log_likelihood_plus_the_new_rows(glyph):
+    # After fit the kept sums hold the posteriors at the fitted parameters, so the history's part is
+    # Σ_i Σ_k r_ik log(π_k N_k(x_i)) computed from the rows, in the statistics' standardised units
+    # (each log-density higher by d log(scale)).
+    history, new, _ = glyph
+    model = CurvedGaussianMixture(3, random_state=0).fit(history)
+    X_his, X_new = torch.as_tensor(history), torch.as_tensor(new[:50])
+    weights = torch.linspace(0.5, 2.0, 50, dtype=torch.float64)
+    weighted = model._estimate_weighted_log_prob(X_his)
+    resp = torch.softmax(weighted, dim=1)
+    scale = float(model.statistics_scale_)
+    expected = float((resp * weighted).sum()) + len(history) * history.shape[1] * np.log(scale)
+    expected += float((weights * torch.logsumexp(model._estimate_weighted_log_prob(X_new), dim=1)).sum())
+    objective = model._incremental_objective(model.moment_sums_, X_new, weights)
+    # Sums of ~900 rows in float64 through two routes (raw moment contractions against the rows'
+    # log-densities): measured 4.0e-14 relative here.
+    assert objective == pytest.approx(expected, rel=1e-9)

@@ -27,6 +27,7 @@ from ..kernels.em import (
     Passes,
     component_floor,
     curved_moments,
+    expected_complete_log_likelihood,
     frame_moment_sums,
     freeze_components,
     gaussian_parameters,
@@ -38,7 +39,7 @@ from ..kernels.frame_statistics import subsamples_proposals
 from ..kernels.incremental import IncrementalState, incremental_step, state_from_moments
 from ..kernels.init import kmeans, kmeans_plusplus
 from ..kernels.linalg import continuous_rotations, sorted_eigh
-from ..kernels.memberships import memberships
+from ..kernels.memberships import log_sum_exp, memberships
 from ..kernels.moments import (
     STATISTICS_DTYPE,
     frame_moment_sums_from_raw,
@@ -95,6 +96,11 @@ FRAME_SEARCH_FRACTION = 0.01
 #: stops earlier once the batch's memberships move by less than ``MEMBERSHIP_TOL`` per unit weight).
 INCREMENTAL_ROUNDS = 5
 MEMBERSHIP_TOL = 1e-3
+
+#: A ``partial_fit`` call absorbed sample by sample (``batch_size=1``) is also absorbed as one batch
+#: while its monomial features (``n_rows · C(d+4, 4)`` numbers) number at most this many (128 MiB in
+#: float64; a batch builds them once for its rounds); larger calls are absorbed sample by sample only.
+WHOLE_CALL_ELEMENTS = 1 << 24
 
 #: ``partial_fit`` batches of at most this many rows take the next batch's first memberships in the
 #: same E-step as their own settling check (both are dispatch-bound at that size).
@@ -265,7 +271,10 @@ class CurvedGaussianMixture(BaseMixture):
     batch_size : int, default=1
         Samples absorbed per step of :meth:`partial_fit`. 1 is the thesis's sequential Alg. 4;
         larger batches apply the same approximations to sums over the batch (memberships
-        computed once per batch), vectorised for speed.
+        computed once per batch), vectorised for speed. With the default update, a call of 1 that
+        brings at least :data:`FRAME_SEARCH_FRACTION` of the kept mass is also absorbed as one
+        batch, and the one of the two that scores higher on the incremental EM's objective is kept
+        (docs/concepts.md, "A call absorbed both ways").
     incremental_update : {"em", "centered", "thesis"}, default="em"
         How :meth:`partial_fit` learns from new samples. ``"em"``: an incremental EM on the kept
         moment sums (``moment_sums_``): for each batch, EM rounds with the history's statistics
@@ -812,7 +821,10 @@ class CurvedGaussianMixture(BaseMixture):
     def _partial_fit(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
         if self.incremental_update == "em":
             if hasattr(self, "moment_sums_"):
-                self._partial_fit_em(X, sample_weight)
+                if self._compares_whole_call(X, sample_weight):
+                    self._partial_fit_better_of_two(X, sample_weight)
+                else:
+                    self._partial_fit_em(X, sample_weight)
                 return
             warnings.warn(
                 "CurvedGaussianMixture.partial_fit uses incremental_update='centered': "
@@ -844,7 +856,59 @@ class CurvedGaussianMixture(BaseMixture):
         self._set_state(state)
         self._drop_moment_sums()  # no longer the statistics of what was absorbed
 
-    def _partial_fit_em(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
+    def _compares_whole_call(self, X: torch.Tensor, sample_weight: torch.Tensor) -> bool:
+        """Whether a ``partial_fit`` call absorbed sample by sample is also absorbed as one batch
+        (:meth:`_partial_fit_better_of_two`): posterior memberships (the objective is the
+        likelihood's), more than one sample of positive weight bringing at least
+        :data:`FRAME_SEARCH_FRACTION` of the kept mass (less moves the frames by less than a search
+        resolves, and both ways end alike; a stream of a few rows per call pays nothing for it),
+        and the batch's monomial features within :data:`WHOLE_CALL_ELEMENTS`."""
+        if not (self.batch_size == 1 and self._fuzziness() is None
+                and X.shape[0] * n_monomials(X.shape[1]) <= WHOLE_CALL_ELEMENTS):
+            return False
+        positive = sample_weight > 0
+        return (int(positive.sum()) > 1
+                and float(sample_weight.sum()) >= FRAME_SEARCH_FRACTION * float(self.moment_sums_[:, 0].sum()))
+
+    def _partial_fit_better_of_two(self, X: torch.Tensor, sample_weight: torch.Tensor) -> None:
+        """Absorb the call sample by sample and as one batch, and keep the better on the
+        incremental EM's objective.
+
+        Both are rounds of the same incremental EM (Neal & Hinton, 1998): the history's memberships
+        frozen in the kept moment sums, the call's rows' memberships refreshed. Arriving one by one,
+        the rows can lead the rounds to another fixed point than all of them at once, better or
+        worse depending on the data (docs/design_measurements.md, "The whole call as one batch").
+        The objective is the same for both and is exact on what the call holds:
+        :meth:`_incremental_objective`.
+        """
+        # partial_fit replaces the fitted tensors and never writes into them: a shallow copy of the
+        # attributes is a snapshot (their identity also keeps FrameSumsCache valid).
+        before = dict(self.__dict__)
+        kept_before = self.moment_sums_
+        self._partial_fit_em(X, sample_weight)
+        sequential, sequential_objective = dict(self.__dict__), self._incremental_objective(kept_before, X, sample_weight)
+        self.__dict__.clear()
+        self.__dict__.update(before)
+        self._partial_fit_em(X, sample_weight, batch_size=X.shape[0])
+        if sequential_objective >= self._incremental_objective(kept_before, X, sample_weight):
+            self.__dict__.clear()
+            self.__dict__.update(sequential)
+
+    def _incremental_objective(self, kept_before: torch.Tensor, X: torch.Tensor, sample_weight: torch.Tensor) -> float:
+        """The incremental EM's objective at the current parameters, up to a constant: the
+        history's expected complete log-likelihood under its kept memberships (Eq. 4.1, from the
+        moment sums the call started with) plus the log-likelihood of the call's rows (their
+        memberships the posteriors). Standardised units for the history: a constant shift."""
+        shift, scale = self._statistics_units()
+        standardised = CurvedParameters(*(value.to(STATISTICS_DTYPE) for value in self._standardised(shift, scale)))
+        raw = unpack_moments(kept_before, X.shape[1])
+        frame = frame_moments(raw, standardised.centers, standardised.rotations)
+        history = expected_complete_log_likelihood(frame, raw.counts, standardised.curvatures, standardised.variances)
+        history = history + raw.counts * self.weights_.to(STATISTICS_DTYPE).log()
+        rows = log_sum_exp(self._estimate_weighted_log_prob(X), dim=1)
+        return float(history.sum()) + float((sample_weight.to(rows.dtype) * rows).sum())
+
+    def _partial_fit_em(self, X: torch.Tensor, sample_weight: torch.Tensor, batch_size: int | None = None) -> None:
         """Incremental EM on the kept moment sums (Neal & Hinton, 1998).
 
         For each batch: EM rounds with the history's statistics fixed, each round the batch's
@@ -867,6 +931,7 @@ class CurvedGaussianMixture(BaseMixture):
         torch's dispatch costs several times NumPy's (docs/design_measurements.md, "One sample per
         call on the host"); the products are the same.
         """
+        batch_size = self.batch_size if batch_size is None else batch_size
         fuzziness = self._fuzziness()
         shift, scale = self._statistics_units()
         kept = self.moment_sums_
@@ -874,7 +939,7 @@ class CurvedGaussianMixture(BaseMixture):
         pending = []  # (Y, memberships) of batches absorbed at fixed frames, not yet in `kept`
         at_frames = frames = None  # the frame moment sums of everything kept, at the frames `frames`
         coordinate_map = None  # the frames' LocalCoordinateMap
-        host = X.device.type == "cpu" and self.batch_size == 1
+        host = X.device.type == "cpu" and batch_size == 1
         # Every row in the statistics' units at once (elementwise: the same values batch by batch);
         # on the host also as an ndarray view, with the sample weights.
         Y_all = ((X - shift) / scale).to(STATISTICS_DTYPE)
@@ -913,14 +978,14 @@ class CurvedGaussianMixture(BaseMixture):
         # call would otherwise search at the end of every call.
         since_search = float(self.mass_since_frame_search_) if hasattr(self, "mass_since_frame_search_") else 0.0
         ahead = None  # (start, Y, u, memberships) of the next batch, taken in the last E-step
-        starts = range(0, X.shape[0], self.batch_size)
+        starts = range(0, X.shape[0], batch_size)
         # Every batch's mass in one transfer (not a host sync per batch), and no products with
         # unit weights (x · 1 = x): small batches are bound by the dispatch of each operation.
         if host:  # one sample a batch
             batch_masses, present = weight_rows.tolist(), (weight_rows > 0).tolist()
             unit_weights = bool((weight_rows == 1).all())
         else:
-            batch_index = torch.arange(X.shape[0], device=sample_weight.device) // self.batch_size
+            batch_index = torch.arange(X.shape[0], device=sample_weight.device) // batch_size
             batch_masses = sample_weight.new_zeros(len(starts)).index_add_(0, batch_index, sample_weight).tolist()
             positive = (sample_weight > 0).to(sample_weight.dtype)
             present = positive.new_zeros(len(starts)).index_add_(0, batch_index, positive).tolist()
@@ -928,7 +993,7 @@ class CurvedGaussianMixture(BaseMixture):
         for index, start in enumerate(starts):
             if not present[index]:
                 continue  # a zero weight is an absent sample
-            stop = start + self.batch_size
+            stop = start + batch_size
             batch, weights = X[start:stop], weight_rows[start:stop]
             batch_mass = batch_masses[index]
             since_search += batch_mass
@@ -967,7 +1032,7 @@ class CurvedGaussianMixture(BaseMixture):
                     if following is None:
                         updated = self._batch_memberships(batch, u, local, fuzziness)
                     else:
-                        Y_next = Y_rows[following:following + self.batch_size]
+                        Y_next = Y_rows[following:following + batch_size]
                         u_next = mapped_local_coordinates(Y_next, coordinate_map)
                         stacked = np.concatenate([u, u_next]) if host else torch.cat([u, u_next])
                         both = self._batch_memberships(None, stacked, local, fuzziness)

@@ -673,8 +673,10 @@ def test_retiming_configures_no_logging_and_keeps_toppra_retries_quiet(robot, ca
         for _ in range(2):
             JointTrajectory.timed(q_dh, np.linspace(0.0, 2.0, 50))
     assert toppra_logger.handlers == handlers and toppra_logger.level == level
+    # Nor its INFO line per TOPP-RA instance (which solver it picked), which a job whose logging is
+    # at INFO (Hydra's) printed dozens of times.
     assert not [record for record in caplog.records
-                if record.name.startswith("toppra") and record.levelno >= logging.WARNING]
+                if record.name.startswith("toppra") and record.levelno >= logging.INFO]
 
 
 @pytest.mark.parametrize("suffix, failure", [(".json", "failing_rename"), (".csv", "failing_rename"),

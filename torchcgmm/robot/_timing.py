@@ -41,8 +41,9 @@ def _toppra():
 def _without_toppra_warnings():
     """Drop toppra's log records below ERROR for the duration of one retiming.
 
-    TOPP-RA logs a WARNING each time its forward pass needs a numerical retry, which it then makes
-    itself; a failure reaches the caller as our ``ValueError`` instead. Nothing is configured
+    TOPP-RA logs an INFO line for the solver it picks on every instance and a WARNING each time its
+    forward pass needs a numerical retry, which it then makes itself; a failure reaches the caller
+    as our ``ValueError`` instead. Nothing is configured
     beyond the call: the ``toppra`` logger's level is restored afterwards and no handler is added.
     """
     toppra_logger = logging.getLogger("toppra")
@@ -131,8 +132,9 @@ def _time_optimal(waypoints: np.ndarray, stations: np.ndarray, velocity: np.ndar
         constraints = [toppra.constraint.JointVelocityConstraint(np.column_stack([-v, v])),
                        toppra.constraint.JointAccelerationConstraint(np.column_stack([-a, a]))]
         gridpoints = np.linspace(stations[0], stations[-1], GRIDPOINTS_PER_WAYPOINT * (len(stations) - 1) + 1)
-        instance = toppra.algorithm.TOPPRA(constraints, path, gridpoints=gridpoints, parametrizer="ParametrizeConstAccel")
-        with _without_toppra_warnings():
+        with _without_toppra_warnings():  # (its INFO lines as well: the solver it picks, on every instance)
+            instance = toppra.algorithm.TOPPRA(constraints, path, gridpoints=gridpoints,
+                                               parametrizer="ParametrizeConstAccel")
             trajectory = instance.compute_trajectory(0.0, 0.0)
         if trajectory is None:
             raise ValueError("TOPP-RA found no time parameterisation of the joint path under the limits (the path "

@@ -227,6 +227,13 @@ def test_bad_pipeline_parameters_are_refused_with_their_names():
      r"KeyError: \"skills\[0\] has no 'aligner'\""),
     (lambda d: (d / "skill_0.tcgmm").unlink(), r"lists skill 'arc', but .*skill_0.tcgmm is missing"),
     (lambda d: (d / "library.json").write_bytes(b"\xff\xfe\x00garbage"), r"library.json is not a skill library manifest"),
+    # These three loaded before: a learner without skills (observe failed on max() of nothing),
+    # one skill silently replaced by another, and a reference whose width the model does not have.
+    (lambda d: (d / "library.json").write_text('{"skills": []}'), r"ValueError: its 'skills' list is empty"),
+    (lambda d: (d / "library.json").write_text('{"skills": [{"label": "arc", "aligner": {}}, {"label": "arc", "aligner": {}}]}'),
+     r"it lists the labels \['arc', 'arc'\], some more than once"),
+    (lambda d: np.save(d / "skill_0_reference.npy", np.zeros((20, 5))),
+     r"its model .*skill_0.tcgmm has 3 features but its reference .*skill_0_reference.npy gives 6"),
 ])
 def test_a_corrupt_library_names_the_file_and_the_problem(tmp_path, corrupt, message):
     demos, labels = _skill_demos(n_per_skill=2)

@@ -167,10 +167,17 @@ class LifelongSkillLearner(BaseEstimator):
             entries = manifest["skills"]
             if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
                 raise TypeError("'skills' must be a list of objects")
+            if not entries:
+                raise ValueError("its 'skills' list is empty")
             for index, entry in enumerate(entries):
                 for key in ("label", "aligner"):
                     if key not in entry:
                         raise KeyError(f"skills[{index}] has no {key!r}")
+                if not isinstance(entry["label"], (str, int, float)):
+                    raise TypeError(f"skills[{index}] has the label {entry['label']!r}, not a string or a number")
+            labels = [entry["label"] for entry in entries]
+            if len(set(labels)) != len(labels):  # one skill would silently replace another
+                raise ValueError(f"it lists the labels {labels}, some more than once")
         except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
             raise ValueError(f"{manifest_path} is not a skill library manifest written by LifelongSkillLearner.save "
                              f"({type(exc).__name__}: {exc}); restore it from the library's copy or save again.") from exc
@@ -190,7 +197,13 @@ class LifelongSkillLearner(BaseEstimator):
             except (ValueError, TypeError, OSError) as exc:
                 raise ValueError(f"Skill {entry['label']!r} of {manifest_path}: its aligner cannot be restored from "
                                  f"{reference} ({exc}).") from exc
-            learner.skills_[entry["label"]] = (aligner, load(model))
+            mixture = load(model)
+            width = aligner.n_features_in_ + (1 if aligner.add_time else 0)
+            if getattr(mixture, "n_features_in_", width) != width:
+                raise ValueError(f"Skill {entry['label']!r} of {manifest_path}: its model {model} has "
+                                 f"{mixture.n_features_in_} features but its reference {reference} gives {width}; "
+                                 "the two files come from different libraries. Restore them together or save again.")
+            learner.skills_[entry["label"]] = (aligner, mixture)
         return learner
 
 

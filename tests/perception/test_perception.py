@@ -86,6 +86,12 @@ def test_write_read_round_trip(tmp_path):
         np.testing.assert_array_equal(getattr(loaded, name)[:, :3], getattr(recording, name)[:, :3])
         np.testing.assert_allclose(getattr(loaded, name)[:, 3:], getattr(recording, name)[:, 3:], rtol=0, atol=1e-15)
     assert segment(loaded) == [slice(3, 13)]
+    # Blank lines (an editor's trailing newlines, a gap between blocks) hold no sample: they were
+    # reported as truncated rows of 0 fields.
+    path = tmp_path / "session.csv"
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines[:5] + ["", " , "] + lines[5:]) + "\n\n\n")
+    np.testing.assert_array_equal(read_recording(path).timestamps, recording.timestamps)
 
 
 @pytest.mark.parametrize("failure", ["failing_rename", "interrupted_csv"])

@@ -150,9 +150,9 @@ def read_recording(path, quaternion_tolerance: float = 1e-3) -> Recording:
     Raises
     ------
     ValueError
-        Naming the line and field of the first problem: wrong header, a short (truncated) row, a
-        non-numeric or non-finite value, a trigger other than 0/1, a non-unit quaternion,
-        timestamps that do not increase, or positions implausible in metres.
+        Naming the line and field of the first problem (blank lines are skipped): wrong header, a
+        short (truncated) row, a non-numeric or non-finite value, a trigger other than 0/1, a
+        non-unit quaternion, timestamps that do not increase, or positions implausible in metres.
     """
     path = Path(path)
     try:
@@ -169,6 +169,8 @@ def read_recording(path, quaternion_tolerance: float = 1e-3) -> Recording:
         raise ValueError(f"{path}: line 1 must be the header {','.join(COLUMNS)}; got {got!r}.")
     values = []
     for line, row in enumerate(rows[1:], start=2):
+        if not any(field.strip() for field in row):  # a blank line (an editor's trailing newline) holds no sample
+            continue
         if len(row) != len(COLUMNS):
             raise ValueError(f"{path}: line {line} has {len(row)} fields, expected {len(COLUMNS)} "
                              "(a truncated or malformed row).")

@@ -1,4 +1,6 @@
-"""Files written whole or not at all: everything torchcgmm saves goes through :func:`write_atomically`.
+"""Files written whole or not at all: what a user saves through torchcgmm (models, skill libraries,
+joint trajectories, recordings) goes through :func:`write_atomically`; a job's own outputs (figures,
+metrics) are written afresh in its run directory.
 
 The bytes are written to a temporary file next to the target, then renamed over it
 (:func:`os.replace`, atomic on POSIX and Windows within one file system), so an interrupted or

@@ -415,8 +415,9 @@ def check_sample_weight(sample_weight, n_samples: int, device, dtype, allow_all_
 def to_output(tensor: torch.Tensor, info: InputInfo):
     """Return ``tensor`` in the caller's type: numpy for array-likes, a tensor on the input's
     device for tensors; floating results in the input's floating dtype (as scikit-learn keeps
-    float32; a list of numbers converts to float64), float64 for integer inputs. Half-precision inputs get
-    float32 results: log-densities overflow float16's range (−65504) and lose its 3 digits."""
+    float32; a list of numbers converts to float64), float64 for integer inputs. Half-precision
+    inputs get float32 results: log-densities overflow float16's range (−65504) and lose its 3
+    digits."""
     if tensor.is_floating_point() and info.dtype is not None and info.dtype.is_floating_point:
         tensor = tensor.to(info.dtype if torch.finfo(info.dtype).bits >= 32 else torch.float32)
     if info.is_tensor:

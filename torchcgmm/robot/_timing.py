@@ -38,13 +38,13 @@ def _toppra():
 
 
 @contextmanager
-def _without_toppra_warnings():
+def _quiet_toppra():
     """Drop toppra's log records below ERROR for the duration of one retiming.
 
     TOPP-RA logs an INFO line for the solver it picks on every instance and a WARNING each time its
     forward pass needs a numerical retry, which it then makes itself; a failure reaches the caller
-    as our ``ValueError`` instead. Nothing is configured
-    beyond the call: the ``toppra`` logger's level is restored afterwards and no handler is added.
+    as our ``ValueError`` instead. Nothing is configured beyond the call: the ``toppra`` logger's
+    level is restored afterwards and no handler is added.
     """
     toppra_logger = logging.getLogger("toppra")
     level = toppra_logger.level
@@ -132,7 +132,7 @@ def _time_optimal(waypoints: np.ndarray, stations: np.ndarray, velocity: np.ndar
         constraints = [toppra.constraint.JointVelocityConstraint(np.column_stack([-v, v])),
                        toppra.constraint.JointAccelerationConstraint(np.column_stack([-a, a]))]
         gridpoints = np.linspace(stations[0], stations[-1], GRIDPOINTS_PER_WAYPOINT * (len(stations) - 1) + 1)
-        with _without_toppra_warnings():  # (its INFO lines as well: the solver it picks, on every instance)
+        with _quiet_toppra():
             instance = toppra.algorithm.TOPPRA(constraints, path, gridpoints=gridpoints,
                                                parametrizer="ParametrizeConstAccel")
             trajectory = instance.compute_trajectory(0.0, 0.0)

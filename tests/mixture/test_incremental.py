@@ -160,7 +160,11 @@ def test_zero_weight_samples_are_ignored(glyph, Estimator):
     # than the subset's (one E-step on two rows), so they agree to the rounding (measured 1e-11 on
     # centres of order 1, after the frame search's amplification).
     interleaved = np.tile([1.0, 0.0, 0.0, 1.0], 10)
-    masked = copy.deepcopy(base).partial_fit(new[:40], sample_weight=interleaved)
+    # An absent row far out (its log-density -inf) counts for nothing either, also in the CGMM's
+    # choice between sample by sample and one batch (0 · -inf was NaN there).
+    rows = new[:40].copy()
+    rows[1] = 1e200
+    masked = copy.deepcopy(base).partial_fit(rows, sample_weight=interleaved)
     subset = copy.deepcopy(base).partial_fit(new[:40][interleaved > 0])
     for name in base._parameter_names + base._statistic_names:
         torch.testing.assert_close(getattr(masked, name), getattr(subset, name), rtol=1e-8, atol=1e-8)

@@ -776,11 +776,17 @@ class BaseMixture(DensityMixin, BaseEstimator, metaclass=ABCMeta):
             return self.fit(X, sample_weight=sample_weight)
         validate_parameters(self, remember=True)
         X, info = self._validate_predict_data(X, standardize=False)
-        weights = check_sample_weight(sample_weight, X.shape[0], X.device, X.dtype, allow_all_zero=True)
-        if bool((weights > 0).any()):
+        n_rows = int(X.shape[0])
+        weights = check_sample_weight(sample_weight, n_rows, X.device, X.dtype, allow_all_zero=True)
+        present = weights > 0
+        if bool(present.any()):
+            if sample_weight is not None and not bool(present.all()):
+                # A zero weight is an absent sample: absent from every sum, where 0 times a far row's
+                # overflowing terms would be NaN.
+                X, weights = X[present], weights[present]
             with threads_for(fit_work(X, self.n_components)):
                 self._partial_fit(self._standardized(X), weights)
-        self.n_samples_seen_ = getattr(self, "n_samples_seen_", 0) + int(X.shape[0])
+        self.n_samples_seen_ = getattr(self, "n_samples_seen_", 0) + n_rows
         logger = getattr(self, "logger", None)
         if logger is not None:
             logger.log_partial_fit(self, self.n_samples_seen_, float(self.score(X)))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 from numbers import Integral, Real
 from typing import NamedTuple
@@ -890,7 +891,10 @@ class CurvedGaussianMixture(BaseMixture):
         self.__dict__.clear()
         self.__dict__.update(before)
         self._partial_fit_em(X, sample_weight, batch_size=X.shape[0])
-        if sequential_objective >= self._incremental_objective(kept_before, X, sample_weight):
+        one_batch_objective = self._incremental_objective(kept_before, X, sample_weight)
+        # A tie keeps sample by sample (the default's absorption); a non-finite objective loses.
+        if not (math.isfinite(one_batch_objective)
+                and (one_batch_objective > sequential_objective or not math.isfinite(sequential_objective))):
             self.__dict__.clear()
             self.__dict__.update(sequential)
 
@@ -905,8 +909,9 @@ class CurvedGaussianMixture(BaseMixture):
         frame = frame_moments(raw, standardised.centers, standardised.rotations)
         history = expected_complete_log_likelihood(frame, raw.counts, standardised.curvatures, standardised.variances)
         history = history + raw.counts * self.weights_.to(STATISTICS_DTYPE).log()
-        rows = log_sum_exp(self._estimate_weighted_log_prob(X), dim=1)
-        return float(history.sum()) + float((sample_weight.to(rows.dtype) * rows).sum())
+        present = sample_weight > 0  # (an absent row far out would add 0 · -inf)
+        rows = log_sum_exp(self._estimate_weighted_log_prob(X[present]), dim=1)
+        return float(history.sum()) + float((sample_weight[present].to(rows.dtype) * rows).sum())
 
     def _partial_fit_em(self, X: torch.Tensor, sample_weight: torch.Tensor, batch_size: int | None = None) -> None:
         """Incremental EM on the kept moment sums (Neal & Hinton, 1998).

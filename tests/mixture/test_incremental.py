@@ -155,10 +155,9 @@ def test_zero_weight_samples_are_ignored(glyph, Estimator):
     untouched = copy.deepcopy(base).partial_fit(new[:10], sample_weight=np.zeros(10))
     for name in base._parameter_names + base._statistic_names:
         assert torch.equal(getattr(untouched, name), getattr(base, name)), name
-    # Interleaved: the CGMM's sequential update takes a batch's first memberships in the previous
-    # batch's last E-step, which must skip the absent samples. The rows are summed in other groupings
-    # than the subset's (one E-step on two rows), so they agree to the rounding (measured 1e-11 on
-    # centres of order 1, after the frame search's amplification).
+    # Interleaved: partial_fit drops the absent samples before absorbing, so the rows left are the
+    # subset's, in its order (measured equal bit for bit; 1e-11 on centres of order 1 when the absent
+    # rows were skipped batch by batch instead, hence the margin).
     interleaved = np.tile([1.0, 0.0, 0.0, 1.0], 10)
     # An absent row far out (its log-density -inf) counts for nothing either, also in the CGMM's
     # choice between sample by sample and one batch (0 · -inf was NaN there).
